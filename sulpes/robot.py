@@ -1,0 +1,548 @@
+"""URDF to robot: the Pinocchio model, the SEA drives and the end-effector point.
+
+This is the only module that reads URDF.  A URDF for sulpes declares each actuated joint's series
+elastic actuator with a ``<sulpes:sea>`` element and may name its task point with
+``<sulpes:end_effector>``; both live in the namespace :data:`SULPES_NAMESPACE` so that other
+parsers ignore them (see ``docs/urdf.md``).
+
+Pinocchio accepts descriptions that are physically meaningless (``mass="nan"`` loads as a massless
+link, negative masses and inverted limits pass) and prints XML errors only to stderr, so
+:func:`load_robot` validates the XML itself before Pinocchio sees it and raises typed errors that
+name the file, the element and the value.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from sulpes.errors import (
+    ConfigError,
+    FrameNotFoundError,
+    JointNotFoundError,
+    SeaDriveError,
+    UrdfError,
+    UrdfParseError,
+)
+
+__all__ = ["SULPES_NAMESPACE", "SeaDrive", "Robot", "load_robot", "shipped_urdf"]
+
+SULPES_NAMESPACE = "urn:sulpes:urdf:1"
+_SEA_TAG = f"{{{SULPES_NAMESPACE}}}sea"
+_EE_TAG = f"{{{SULPES_NAMESPACE}}}end_effector"
+_EE_FRAME_NAME = "sulpes_end_effector"
+_SUPPORTED_JOINTS = ("revolute", "prismatic")
+_IGNORED_JOINTS = ("fixed",)
+
+
+@dataclass(frozen=True)
+class SeaDrive:
+    """One series elastic actuator, SPEC eqs. (2)-(3), all on the joint (output) side.
+
+    ``J_m θ̈_m + B_m θ̇_m + τ_s = τ_m`` and ``τ_s = K_s (θ_m − θ_l) + B_s (θ̇_m − θ̇_l)``.
+    """
+
+    joint: str
+    """Name of the actuated joint this drive moves."""
+    motor_inertia: float
+    """J_m, motor inertia reflected to the joint side [kg·m²], > 0."""
+    motor_damping: float
+    """B_m, motor viscous friction reflected to the joint side [N·m·s/rad], ≥ 0."""
+    stiffness: float
+    """K_s, spring stiffness [N·m/rad], > 0."""
+    damping: float
+    """B_s, spring damping [N·m·s/rad], ≥ 0."""
+    torque_limit: float
+    """Motor torque saturation, |τ_m| ≤ torque_limit [N·m], > 0."""
+
+    def __post_init__(self) -> None:
+        for name, value in self.parameters().items():
+            problem = _drive_problem(name, value)
+            if problem:
+                raise ConfigError(f"sea[{self.joint}].{name}", value, problem,
+                                  _DRIVE_HINTS[name])
+
+    def parameters(self) -> dict[str, float]:
+        """The numeric parameters by attribute name."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "joint"}
+
+
+_DRIVE_HINTS = {
+    "motor_inertia": "Give J_m reflected to the joint side in kg·m² (e.g. 1.0); a rotor-side "
+                     "inertia (~1e-4) must be multiplied by the gear ratio squared.",
+    "motor_damping": "Give B_m in N·m·s/rad, zero or positive.",
+    "stiffness": "Give K_s in N·m/rad, positive (e.g. 30).",
+    "damping": "Give B_s in N·m·s/rad, zero or positive.",
+    "torque_limit": "Give the drive's peak torque in N·m, positive.",
+}
+_DRIVE_STRICT = {"motor_inertia", "stiffness", "torque_limit"}
+
+
+def _drive_problem(name: str, value: Any) -> str:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return "must be a number"
+    if not math.isfinite(value):
+        return "must be finite"
+    if name in _DRIVE_STRICT and value <= 0:
+        return "must be > 0"
+    if value < 0:
+        return "must be >= 0"
+    return ""
+
+
+@dataclass(frozen=True, eq=False)
+class Robot:
+    """A loaded robot: Pinocchio model and data, SEA drives, joint limits and the task point.
+
+    Arrays are ordered like the model's joints (``joint_names``), shape ``(n,)``.
+    """
+
+    path: Path
+    """The URDF file the robot came from."""
+    name: str
+    model: pin.Model
+    """Pinocchio model; gravity is the model's default, −9.81 m/s² along world z."""
+    data: pin.Data
+    """A Pinocchio data for ``model``; not thread-safe, create another for parallel use."""
+    joint_names: tuple[str, ...]
+    position_lower: np.ndarray
+    """Lower joint limits [rad] (or [m] for prismatic joints)."""
+    position_upper: np.ndarray
+    """Upper joint limits [rad]."""
+    velocity_limit: np.ndarray
+    """Joint speed limits [rad/s]."""
+    effort_limit: np.ndarray
+    """The URDF's joint effort limits [N·m] (informative; the drive's limit is ``torque_limit``)."""
+    drives: tuple[SeaDrive, ...]
+    """One SEA drive per actuated joint, in joint order."""
+    end_effector_frame: str
+    """Name of the URDF frame carrying the task point."""
+    end_effector_offset: np.ndarray
+    """Task point in ``end_effector_frame`` [m], shape (3,)."""
+    end_effector_frame_id: int = field(repr=False)
+    """Pinocchio frame id of the task point (an operational frame sulpes adds)."""
+
+    # ----------------------------------------------------------------- drive parameters (n,)
+    @property
+    def nq(self) -> int:
+        """Number of actuated joints."""
+        return len(self.joint_names)
+
+    def _drive_array(self, name: str) -> np.ndarray:
+        return np.array([getattr(d, name) for d in self.drives], dtype=float)
+
+    @property
+    def motor_inertia(self) -> np.ndarray:
+        """J_m per joint [kg·m²]."""
+        return self._drive_array("motor_inertia")
+
+    @property
+    def motor_damping(self) -> np.ndarray:
+        """B_m per joint [N·m·s/rad]."""
+        return self._drive_array("motor_damping")
+
+    @property
+    def spring_stiffness(self) -> np.ndarray:
+        """K_s per joint [N·m/rad]."""
+        return self._drive_array("stiffness")
+
+    @property
+    def spring_damping(self) -> np.ndarray:
+        """B_s per joint [N·m·s/rad]."""
+        return self._drive_array("damping")
+
+    @property
+    def torque_limit(self) -> np.ndarray:
+        """Motor torque limit per joint [N·m]."""
+        return self._drive_array("torque_limit")
+
+    def with_drives(self, **changes: float | np.ndarray) -> Robot:
+        """A copy whose drives have some parameters replaced, e.g. ``with_drives(damping=0)``.
+
+        Each value is a scalar (all joints) or a sequence of length ``nq``.
+        """
+        per_joint = {k: np.broadcast_to(np.asarray(v, dtype=float), (self.nq,))
+                     for k, v in changes.items()}
+        drives = tuple(replace(d, **{k: float(v[i]) for k, v in per_joint.items()})
+                       for i, d in enumerate(self.drives))
+        return replace(self, drives=drives, data=self.model.createData())
+
+    # ----------------------------------------------------------------- dynamics
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Joint-space inertia matrix M(q), shape (n, n) [kg·m²]."""
+        m = pin.crba(self.model, self.data, np.asarray(q, dtype=float))
+        return np.triu(m) + np.triu(m, 1).T
+
+    def gravity_torque(self, q: np.ndarray) -> np.ndarray:
+        """G(q): the joint torques that hold the links still against gravity, shape (n,) [N·m]."""
+        return pin.computeGeneralizedGravity(self.model, self.data, np.asarray(q, dtype=float)).copy()
+
+    def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Link acceleration from SPEC eq. (1) by ABA, shape (n,) [rad/s²]."""
+        return pin.aba(self.model, self.data, q, v, tau).copy()
+
+    def link_energy(self, q: np.ndarray, v: np.ndarray) -> float:
+        """Kinetic plus gravitational potential energy of the links [J]."""
+        kinetic = pin.computeKineticEnergy(self.model, self.data, q, v)
+        potential = pin.computePotentialEnergy(self.model, self.data, q)
+        return float(kinetic + potential)
+
+    # ----------------------------------------------------------------- kinematics
+    def end_effector_position(self, q: np.ndarray) -> np.ndarray:
+        """Task point in the world frame, shape (3,) [m]."""
+        pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        placement = pin.updateFramePlacement(self.model, self.data, self.end_effector_frame_id)
+        return placement.translation.copy()
+
+    def end_effector_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Linear velocity Jacobian of the task point, world-aligned, shape (3, n)."""
+        jac = pin.computeFrameJacobian(self.model, self.data, np.asarray(q, dtype=float),
+                                       self.end_effector_frame_id, pin.LOCAL_WORLD_ALIGNED)
+        return jac[:3].copy()
+
+    def end_effector_jacobian_dot(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Time derivative of :meth:`end_effector_jacobian` along velocity ``v``, shape (3, n)."""
+        q = np.asarray(q, dtype=float)
+        v = np.asarray(v, dtype=float)
+        pin.computeJointJacobiansTimeVariation(self.model, self.data, q, v)
+        pin.updateFramePlacements(self.model, self.data)
+        jdot = pin.getFrameJacobianTimeVariation(self.model, self.data, self.end_effector_frame_id,
+                                                 pin.LOCAL_WORLD_ALIGNED)
+        return jdot[:3].copy()
+
+    def frame_names(self) -> list[str]:
+        """All frame names of the model, as Pinocchio sees them."""
+        return [f.name for f in self.model.frames]
+
+
+# ===================================================================== loading
+
+
+def load_robot(
+    path: str | Path,
+    *,
+    end_effector: str | None = None,
+    end_effector_offset: tuple[float, float, float] | np.ndarray | None = None,
+    drives: Mapping[str, SeaDrive] | None = None,
+) -> Robot:
+    """Load and validate a URDF that declares its SEA drives.
+
+    Args:
+        path: The URDF file.
+        end_effector: Frame of the task point.  Defaults to the file's ``<sulpes:end_effector>``.
+        end_effector_offset: Task point in that frame [m], shape (3,).  Defaults to the file's
+            ``xyz`` (or zero).
+        drives: SEA drives by joint name, for a URDF that does not declare them (or to override
+            those it does).
+
+    Raises:
+        UrdfParseError: The file is missing, is not well-formed XML, or its root is not ``<robot>``.
+        UrdfError: A mass, inertia or joint limit is invalid.
+        SeaDriveError: An actuated joint has no drive, or a drive parameter is invalid.
+        JointNotFoundError: A drive names a joint the model does not actuate.
+        FrameNotFoundError: The end-effector frame does not exist.
+    """
+    path = Path(path)
+    root = _parse_xml(path)
+    joints = _check_joints(path, root)
+    _check_links(path, root)
+    declared = _read_sea_drives(path, root, [j.name for j in joints])
+    if drives:
+        unknown = [name for name in drives if name not in {j.name for j in joints}]
+        if unknown:
+            raise JointNotFoundError(path, "drives", unknown[0], [j.name for j in joints])
+        declared.update(drives)
+
+    ee_frame, ee_offset = _read_end_effector(path, root)
+    if end_effector is not None:
+        ee_frame = end_effector
+    if end_effector_offset is not None:
+        ee_offset = np.asarray(end_effector_offset, dtype=float).reshape(3)
+    if ee_frame is None:
+        raise UrdfError(path, "sulpes:end_effector", None, "no end-effector frame is named",
+                        "Add <sulpes:end_effector frame=\"...\"/> to the URDF or pass "
+                        "end_effector=... to load_robot.")
+    if not np.all(np.isfinite(ee_offset)):
+        raise UrdfError(path, "sulpes:end_effector/@xyz", ee_offset.tolist(),
+                        "offset must be finite", "Give three finite numbers in metres.")
+
+    model = _build_pinocchio_model(path)
+    joint_names = tuple(model.names[1:])
+    missing = [name for name in joint_names if name not in declared]
+    if missing:
+        raise SeaDriveError(
+            path, f"joint[{missing[0]}]", None,
+            "this actuated joint has no SEA drive",
+            f"Add <sulpes:sea joint=\"{missing[0]}\" motor_inertia=... motor_damping=... "
+            "stiffness=... damping=... torque_limit=.../> (xmlns:sulpes=\""
+            f"{SULPES_NAMESPACE}\") or pass drives=... to load_robot.",
+        )
+    by_name = {j.name: j for j in joints}
+    if not model.existFrame(ee_frame):
+        raise FrameNotFoundError(path, ee_frame, [f.name for f in model.frames])
+    ee_id = _add_end_effector_frame(model, ee_frame, ee_offset)
+    robot = Robot(
+        path=path,
+        name=model.name,
+        model=model,
+        data=model.createData(),
+        joint_names=joint_names,
+        position_lower=np.array([by_name[n].lower for n in joint_names]),
+        position_upper=np.array([by_name[n].upper for n in joint_names]),
+        velocity_limit=np.array([by_name[n].velocity for n in joint_names]),
+        effort_limit=np.array([by_name[n].effort for n in joint_names]),
+        drives=tuple(declared[n] for n in joint_names),
+        end_effector_frame=ee_frame,
+        end_effector_offset=ee_offset,
+        end_effector_frame_id=ee_id,
+    )
+    _check_mass_matrix(path, robot)
+    return robot
+
+
+@dataclass(frozen=True)
+class _JointSpec:
+    name: str
+    lower: float
+    upper: float
+    velocity: float
+    effort: float
+
+
+def _parse_xml(path: Path) -> ET.Element:
+    try:
+        text = path.read_bytes()
+    except OSError as err:
+        raise UrdfParseError(path, "file", str(path), f"cannot be read: {err.strerror}",
+                             "Check the path.") from err
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as err:
+        line, column = err.position
+        raise UrdfParseError(path, f"line {line}, column {column}", _line(text, line),
+                             f"not well-formed XML: {err}",
+                             "Fix the XML at that position.") from err
+    if root.tag != "robot":
+        raise UrdfParseError(path, "root element", root.tag, "the root element must be <robot>",
+                             "A URDF file starts with <robot name=\"...\">.")
+    return root
+
+
+def _line(text: bytes, line: int) -> str:
+    lines = text.decode("utf-8", errors="replace").splitlines()
+    return lines[line - 1].strip() if 0 < line <= len(lines) else ""
+
+
+def _number(path: Path, element: str, raw: str | None, *, required: bool = True,
+            default: float = 0.0) -> float:
+    if raw is None:
+        if required:
+            raise UrdfError(path, element, None, "the attribute is missing", "Add it.")
+        return default
+    try:
+        value = float(raw)
+    except ValueError:
+        raise UrdfError(path, element, raw, "not a number", "Write a decimal number.") from None
+    if not math.isfinite(value):
+        raise UrdfError(path, element, raw, "must be finite", "Write a finite number.")
+    return value
+
+
+def _check_links(path: Path, root: ET.Element) -> None:
+    names = set()
+    for link in root.findall("link"):
+        name = link.get("name", "")
+        if name in names:
+            raise UrdfError(path, f"link[{name}]", name, "duplicate link name", "Rename one.")
+        names.add(name)
+        inertial = link.find("inertial")
+        if inertial is None:
+            continue
+        where = f"link[{name}]/inertial"
+        mass_el = inertial.find("mass")
+        if mass_el is None:
+            raise UrdfError(path, where, None, "<inertial> has no <mass>", "Add <mass value=.../>.")
+        mass = _number(path, f"{where}/mass/@value", mass_el.get("value"))
+        if mass <= 0:
+            raise UrdfError(path, f"{where}/mass/@value", mass_el.get("value"),
+                            "mass must be > 0", "Give the link's mass in kg, or remove "
+                            "<inertial> for a massless frame.")
+        inertia_el = inertial.find("inertia")
+        if inertia_el is None:
+            raise UrdfError(path, where, None, "<inertial> has no <inertia>",
+                            "Add <inertia ixx=... iyy=... izz=... ixy=... ixz=... iyz=.../>.")
+        c = {k: _number(path, f"{where}/inertia/@{k}", inertia_el.get(k),
+                        required=k in ("ixx", "iyy", "izz"))
+             for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+        inertia = np.array([[c["ixx"], c["ixy"], c["ixz"]],
+                            [c["ixy"], c["iyy"], c["iyz"]],
+                            [c["ixz"], c["iyz"], c["izz"]]])
+        principal = np.linalg.eigvalsh(inertia)
+        scale = max(float(np.max(np.abs(principal))), 1e-300)
+        tol = 1e-9 * scale
+        triangle = principal[0] + principal[1] >= principal[2] - tol
+        if principal[0] <= 0 or not triangle:
+            raise UrdfError(
+                path, f"{where}/inertia", {k: inertia_el.get(k) for k in c},
+                f"not a physically valid inertia (principal moments {principal.tolist()})",
+                "The inertia matrix about the centre of mass must be positive definite and its "
+                "principal moments must satisfy the triangle inequality (I1 + I2 >= I3).",
+            )
+
+
+def _check_joints(path: Path, root: ET.Element) -> list[_JointSpec]:
+    specs = []
+    for joint in root.findall("joint"):
+        name = joint.get("name", "")
+        kind = joint.get("type", "")
+        where = f"joint[{name}]"
+        if kind in _IGNORED_JOINTS:
+            continue
+        if kind not in _SUPPORTED_JOINTS:
+            raise UrdfError(path, f"{where}/@type", kind, "unsupported joint type",
+                            "sulpes drives revolute (or prismatic) joints with limits; the range "
+                            "of motion is a monitored safety limit. Use type=\"revolute\" with "
+                            "<limit lower=... upper=...>, or \"fixed\".")
+        limit = joint.find("limit")
+        if limit is None:
+            raise UrdfError(path, where, None, "the joint has no <limit>",
+                            "Add <limit lower=... upper=... effort=... velocity=.../>.")
+        lower = _number(path, f"{where}/limit/@lower", limit.get("lower"))
+        upper = _number(path, f"{where}/limit/@upper", limit.get("upper"))
+        if not lower < upper:
+            raise UrdfError(path, f"{where}/limit", {"lower": lower, "upper": upper},
+                            "the limits are inverted or empty (lower must be < upper)",
+                            "Swap or correct lower and upper.")
+        velocity = _number(path, f"{where}/limit/@velocity", limit.get("velocity"))
+        if velocity <= 0:
+            raise UrdfError(path, f"{where}/limit/@velocity", limit.get("velocity"),
+                            "the speed limit must be > 0",
+                            "Give the joint's maximum speed in rad/s; sulpes monitors it.")
+        effort = _number(path, f"{where}/limit/@effort", limit.get("effort"))
+        if effort < 0:
+            raise UrdfError(path, f"{where}/limit/@effort", limit.get("effort"),
+                            "the effort limit must be >= 0", "Give it in N·m.")
+        specs.append(_JointSpec(name, lower, upper, velocity, effort))
+    if not specs:
+        raise UrdfError(path, "robot", root.get("name"), "the robot has no actuated joint",
+                        "Add at least one revolute joint.")
+    return specs
+
+
+_SEA_ATTRIBUTES = ("motor_inertia", "motor_damping", "stiffness", "damping", "torque_limit")
+
+
+def _read_sea_drives(path: Path, root: ET.Element, joint_names: list[str]) -> dict[str, SeaDrive]:
+    drives: dict[str, SeaDrive] = {}
+    for element in root.iter(_SEA_TAG):
+        joint = element.get("joint")
+        where = f"sulpes:sea[{joint}]"
+        if joint is None:
+            raise SeaDriveError(path, "sulpes:sea", None, "the element has no joint attribute",
+                                "Add joint=\"NAME\".")
+        if joint not in joint_names:
+            raise JointNotFoundError(path, where, joint, joint_names)
+        if joint in drives:
+            raise SeaDriveError(path, where, joint, "the joint has two SEA drives",
+                                "Keep one <sulpes:sea> per joint.")
+        unknown = sorted(set(element.keys()) - {"joint", *_SEA_ATTRIBUTES})
+        if unknown:
+            raise SeaDriveError(path, f"{where}/@{unknown[0]}", element.get(unknown[0]),
+                                "unknown attribute",
+                                f"Allowed attributes: joint, {', '.join(_SEA_ATTRIBUTES)}.")
+        values = {}
+        for name in _SEA_ATTRIBUTES:
+            raw = element.get(name)
+            if raw is None:
+                raise SeaDriveError(path, f"{where}/@{name}", None, "the attribute is missing",
+                                    _DRIVE_HINTS[name])
+            try:
+                value = float(raw)
+            except ValueError:
+                raise SeaDriveError(path, f"{where}/@{name}", raw, "not a number",
+                                    _DRIVE_HINTS[name]) from None
+            problem = _drive_problem(name, value)
+            if problem:
+                raise SeaDriveError(path, f"{where}/@{name}", raw, problem, _DRIVE_HINTS[name])
+            values[name] = value
+        drives[joint] = SeaDrive(joint=joint, **values)
+    return drives
+
+
+def _read_end_effector(path: Path, root: ET.Element) -> tuple[str | None, np.ndarray]:
+    elements = list(root.iter(_EE_TAG))
+    if not elements:
+        return None, np.zeros(3)
+    if len(elements) > 1:
+        raise UrdfError(path, "sulpes:end_effector", len(elements), "declared more than once",
+                        "Keep one <sulpes:end_effector>.")
+    element = elements[0]
+    raw = element.get("xyz", "0 0 0")
+    try:
+        offset = np.array([float(x) for x in raw.split()])
+    except ValueError:
+        offset = np.array([])
+    if offset.shape != (3,):
+        raise UrdfError(path, "sulpes:end_effector/@xyz", raw, "must be three numbers",
+                        "Write xyz=\"x y z\" in metres.")
+    return element.get("frame"), offset
+
+
+def _build_pinocchio_model(path: Path) -> pin.Model:
+    try:
+        model = pin.buildModelFromUrdf(str(path))
+    except (ValueError, RuntimeError) as err:
+        raise UrdfParseError(path, "robot", str(path), f"Pinocchio cannot build a model: {err}",
+                             "Check the link/joint tree (parents, children, one root).") from err
+    if model.nq != model.nv:
+        raise UrdfError(path, "robot", model.nq, "configuration and velocity sizes differ",
+                        "Use revolute or prismatic joints only.")
+    return model
+
+
+def _add_end_effector_frame(model: pin.Model, frame: str, offset: np.ndarray) -> int:
+    parent_id = model.getFrameId(frame)
+    parent = model.frames[parent_id]
+    placement = parent.placement * pin.SE3(np.eye(3), np.asarray(offset, dtype=float))
+    new = pin.Frame(_EE_FRAME_NAME, parent.parentJoint, parent_id, placement,
+                    pin.FrameType.OP_FRAME)
+    return int(model.addFrame(new, False))
+
+
+def _check_mass_matrix(path: Path, robot: Robot) -> None:
+    q_mid = 0.5 * (robot.position_lower + robot.position_upper)
+    eigenvalues = np.linalg.eigvalsh(robot.mass_matrix(q_mid))
+    if eigenvalues[0] <= 1e-12 * max(eigenvalues[-1], 1.0):
+        raise UrdfError(path, "robot", eigenvalues.tolist(),
+                        "the joint-space mass matrix is singular: a moving joint carries no mass",
+                        "Give every link beyond an actuated joint an <inertial>.")
+
+
+def shipped_urdf(name: str = "sulpes_arm.urdf") -> Path:
+    """Path of a robot description shipped with sulpes (the repository's ``urdf/`` folder).
+
+    In a source checkout (or an editable install) that is ``urdf/`` beside the package; a wheel
+    carries the same files as the ``sulpes.urdf`` package data.
+
+    Raises:
+        FileNotFoundError: No such file is shipped; the message lists those that are.
+    """
+    folders = [Path(__file__).resolve().parents[1] / "urdf"]
+    try:
+        from importlib import resources
+
+        folders.append(Path(str(resources.files("sulpes.urdf"))))
+    except ModuleNotFoundError:
+        pass
+    for folder in folders:
+        if (folder / name).is_file():
+            return folder / name
+    available = sorted({p.name for f in folders if f.is_dir() for p in f.glob("*.urdf")})
+    raise FileNotFoundError(f"no shipped URDF {name!r}; available: {', '.join(available)}")

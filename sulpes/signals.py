@@ -1,0 +1,55 @@
+"""What crosses the line between plant and controller: measurements, references, commands.
+
+A controller sees only these.  They hold plain NumPy arrays of shape ``(n,)``, one entry per
+actuated joint, in the robot's joint order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Measurement", "Reference", "Command"]
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One sample of the drive's sensors (possibly noisy), at time ``t`` [s]."""
+
+    t: float
+    theta_motor: np.ndarray
+    """Motor encoder, joint side [rad], shape (n,)."""
+    dtheta_motor: np.ndarray
+    """Motor velocity, joint side [rad/s], shape (n,)."""
+    theta_link: np.ndarray
+    """Link (joint) encoder [rad], shape (n,)."""
+    dtheta_link: np.ndarray
+    """Link velocity [rad/s], shape (n,)."""
+    spring_torque: np.ndarray
+    """SEA torque from the measured deflection, K_s Δθ + B_s Δθ̇ [N·m], shape (n,)."""
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The patient's desired joint trajectory at time ``t`` [s] (SPEC §2, from the task's IK)."""
+
+    t: float
+    theta: np.ndarray
+    """θ_d [rad], shape (n,)."""
+    dtheta: np.ndarray
+    """θ̇_d [rad/s], shape (n,)."""
+    ddtheta: np.ndarray
+    """θ̈_d [rad/s²], shape (n,)."""
+
+
+@dataclass(frozen=True)
+class Command:
+    """What a controller returns for one period."""
+
+    motor_torque: np.ndarray
+    """τ_m to apply (zero-order hold) until the next sample [N·m], shape (n,)."""
+    assist_torque_ref: np.ndarray | None = None
+    """τ_r, the assistive-torque reference of the outer loop (SPEC eq. 6) [N·m], if any."""
+    diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+    """Named internal signals to log (e.g. ``theta_r``, ``z1``), each shape (n,) or scalar."""

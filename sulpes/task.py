@@ -1,0 +1,306 @@
+"""The task: a Cartesian circle P_d(t) for the hand, and its joint-space reference θ_d(t).
+
+SPEC §2 ("Desired trajectory" and "Kinematics")::
+
+    P_d(t) = c + r [cos(φ0 + s ω t) u + sin(φ0 + s ω t) v],   ω = 2π / T_c,  s = ±1
+    θ_d  : iterative IK on the end-effector frame position (Newton on the in-plane error)
+    θ̇_d = J⁻¹ Ṗ_d ,    θ̈_d = J⁻¹ (P̈_d − J̇ θ̇_d)
+
+J is Pinocchio's world-aligned linear frame Jacobian projected on the circle's plane (u, v), and
+J̇ comes from ``pinocchio.getFrameJacobianTimeVariation``.  Nothing here is specific to one
+robot: any URDF whose task point moves in the circle's plane with two joints works.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sulpes.errors import ConfigError, SingularityError, WorkspaceError
+from sulpes.robot import Robot
+from sulpes.signals import Reference
+
+__all__ = ["CircleTask", "JointTrajectory", "solve_joint_trajectory", "reach"]
+
+_PLANE_TOLERANCE = 1e-9
+"""Largest distance of the task point from the circle's plane [m]."""
+
+
+def _vector3(key: str, value: tuple[float, float, float] | np.ndarray) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ConfigError(key, value, "must be three finite numbers")
+    return arr
+
+
+@dataclass(frozen=True)
+class CircleTask:
+    """The desired hand path P_d(t), a circle in the plane spanned by ``axis_u`` and ``axis_v``.
+
+    Defaults are SPEC §2's: centre (0.35, 0) m in front of the shoulder, radius 0.15 m, period
+    5 s, counter-clockwise from (0.50, 0); the arm's plane is world x (forward) – z (up).
+    """
+
+    center: tuple[float, float, float] = (0.35, 0.0, 0.0)
+    """Circle centre in the world frame [m]."""
+    radius: float = 0.15
+    """[m], > 0."""
+    period: float = 5.0
+    """T_c, time for one turn [s], > 0."""
+    counter_clockwise: bool = True
+    """Turn from ``axis_u`` towards ``axis_v`` (True) or the other way."""
+    start_angle: float = 0.0
+    """φ0 [rad]: the start point is ``center + radius·(cos φ0 u + sin φ0 v)``."""
+    axis_u: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    """First in-plane unit vector, world frame."""
+    axis_v: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    """Second in-plane unit vector, orthogonal to ``axis_u``."""
+
+    def __post_init__(self) -> None:
+        _vector3("task.center", self.center)
+        u = _vector3("task.axis_u", self.axis_u)
+        v = _vector3("task.axis_v", self.axis_v)
+        for key, value in (("task.radius", self.radius), ("task.period", self.period)):
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(key, value, "must be finite and > 0")
+        if not math.isfinite(self.start_angle):
+            raise ConfigError("task.start_angle", self.start_angle, "must be finite")
+        if abs(np.linalg.norm(u) - 1) > 1e-9 or abs(np.linalg.norm(v) - 1) > 1e-9 \
+                or abs(u @ v) > 1e-9:
+            raise ConfigError("task.axis_u/axis_v", (self.axis_u, self.axis_v),
+                              "the plane axes must be orthonormal unit vectors")
+
+    @property
+    def plane(self) -> np.ndarray:
+        """Rows u and v, shape (2, 3)."""
+        return np.array([self.axis_u, self.axis_v], dtype=float)
+
+    @property
+    def normal(self) -> np.ndarray:
+        """Unit normal u × v of the circle's plane, shape (3,)."""
+        return np.cross(self.axis_u, self.axis_v)
+
+    def _angle(self, t: np.ndarray) -> tuple[np.ndarray, float]:
+        omega = (1.0 if self.counter_clockwise else -1.0) * 2.0 * math.pi / self.period
+        return self.start_angle + omega * np.asarray(t, dtype=float), omega
+
+    def position(self, t: float | np.ndarray) -> np.ndarray:
+        """P_d(t) in the world frame [m], shape (3,) or (N, 3)."""
+        phi, _ = self._angle(np.asarray(t))
+        return self._combine(np.cos(phi), np.sin(phi), 1.0)
+
+    def velocity(self, t: float | np.ndarray) -> np.ndarray:
+        """Ṗ_d(t) [m/s], shape (3,) or (N, 3)."""
+        phi, omega = self._angle(np.asarray(t))
+        return self._combine(-np.sin(phi), np.cos(phi), omega, offset=False)
+
+    def acceleration(self, t: float | np.ndarray) -> np.ndarray:
+        """P̈_d(t) [m/s²], shape (3,) or (N, 3)."""
+        phi, omega = self._angle(np.asarray(t))
+        return self._combine(-np.cos(phi), -np.sin(phi), omega**2, offset=False)
+
+    def _combine(self, a: np.ndarray, b: np.ndarray, scale: float,
+                 offset: bool = True) -> np.ndarray:
+        u = np.asarray(self.axis_u, dtype=float)
+        v = np.asarray(self.axis_v, dtype=float)
+        out = self.radius * scale * (np.multiply.outer(a, u) + np.multiply.outer(b, v))
+        return out + np.asarray(self.center, dtype=float) if offset else out
+
+
+@dataclass(frozen=True)
+class JointTrajectory:
+    """θ_d, θ̇_d, θ̈_d sampled at times ``t``; arrays of shape (N, n)."""
+
+    t: np.ndarray
+    theta: np.ndarray
+    dtheta: np.ndarray
+    ddtheta: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def reference(self, k: int) -> Reference:
+        """The k-th sample as a :class:`~sulpes.signals.Reference`."""
+        return Reference(t=float(self.t[k]), theta=self.theta[k], dtheta=self.dtheta[k],
+                         ddtheta=self.ddtheta[k])
+
+    def midpoints(self) -> tuple[np.ndarray, np.ndarray]:
+        """θ_d and θ̇_d halfway between consecutive samples, shape (N−1, n) each.
+
+        Cubic Hermite interpolation of θ_d (from θ_d, θ̇_d) and of θ̇_d (from θ̇_d, θ̈_d); the
+        interpolation error is O(Δt⁴), far below anything the RK4 plant step resolves.
+        """
+        dt = np.diff(self.t)[:, None]
+        theta_mid = 0.5 * (self.theta[:-1] + self.theta[1:]) \
+            + dt / 8.0 * (self.dtheta[:-1] - self.dtheta[1:])
+        dtheta_mid = 0.5 * (self.dtheta[:-1] + self.dtheta[1:]) \
+            + dt / 8.0 * (self.ddtheta[:-1] - self.ddtheta[1:])
+        return theta_mid, dtheta_mid
+
+
+def reach(robot: Robot, task: CircleTask, samples: int = 4000, seed: int = 0
+          ) -> tuple[float, float]:
+    """Approximate (min, max) in-plane distance from the circle's centre's origin of the arm.
+
+    Distances are measured from the first joint's origin, in the circle's plane, over random
+    configurations inside the joint limits [m].  Used to explain workspace errors.
+    """
+    rng = np.random.default_rng(seed)
+    base = robot.model.jointPlacements[1].translation
+    plane = task.plane
+    lo, hi = robot.position_lower, robot.position_upper
+    distances = []
+    for q in rng.uniform(lo, hi, size=(samples, robot.nq)):
+        distances.append(np.linalg.norm(plane @ (robot.end_effector_position(q) - base)))
+    return float(min(distances)), float(max(distances))
+
+
+def solve_joint_trajectory(
+    robot: Robot,
+    task: CircleTask,
+    times: np.ndarray,
+    *,
+    seed: np.ndarray | None = None,
+    singular_tolerance: float = 1e-3,
+    position_tolerance: float = 1e-12,
+    max_iterations: int = 50,
+) -> JointTrajectory:
+    """Map the circle to joint space by IK on the end-effector frame (SPEC §2, Kinematics).
+
+    The first point is solved from ``seed``, or from a grid of starts inside the joint limits
+    (the solution nearest mid-range wins, which picks the elbow-down branch for a human arm
+    whose elbow cannot hyper-extend); later points continue from a second-order prediction.
+
+    Args:
+        robot: The loaded robot; the task point is its end-effector frame.
+        task: The desired circle.
+        times: Sample times [s], shape (N,), increasing.
+        seed: Optional initial guess for θ_d(times[0]), shape (n,).
+        singular_tolerance: Smallest allowed ratio σ_min/σ_max of the in-plane Jacobian.
+        position_tolerance: IK convergence threshold on the in-plane position error [m].
+        max_iterations: Newton iterations allowed per point.
+
+    Raises:
+        WorkspaceError: A point cannot be reached inside the joint limits, or the task point
+            does not move in the circle's plane; names the first such time and point and the
+            arm's reach.
+        SingularityError: The in-plane Jacobian comes within ``singular_tolerance`` of rank loss.
+    """
+    times = np.asarray(times, dtype=float)
+    if robot.nq != 2:
+        raise ConfigError(
+            "robot", robot.nq,
+            "the circle task needs exactly two actuated joints (a planar task has two "
+            "dimensions); redundancy resolution for more joints is not available",
+        )
+    plane = task.plane
+    p_d = task.position(times)
+    v_d = task.velocity(times)
+    a_d = task.acceleration(times)
+    n = robot.nq
+    theta = np.empty((len(times), n))
+    dtheta = np.empty_like(theta)
+    ddtheta = np.empty_like(theta)
+    solver = _PlanarIk(robot, task, position_tolerance, max_iterations)
+
+    q = _first_solution(robot, task, solver, p_d[0], times[0], seed)
+    solver.solve(q, p_d[0])  # refresh the out-of-plane distance for the chosen solution
+    for k, t in enumerate(times):
+        if k > 0:
+            dt = times[k] - times[k - 1]
+            guess = theta[k - 1] + dtheta[k - 1] * dt + 0.5 * ddtheta[k - 1] * dt * dt
+            q = solver.solve(guess, p_d[k])
+            if q is None or not _inside(robot, q):
+                _raise_unreachable(robot, task, t, p_d[k], "cannot be reached inside the "
+                                   "joint limits (continuing from the previous point)")
+        _check_in_plane(solver, task, t, p_d[k])
+        jac = plane @ robot.end_effector_jacobian(q)
+        sigma = np.linalg.svd(jac, compute_uv=False)
+        if sigma[-1] < singular_tolerance * sigma[0]:
+            raise SingularityError(
+                f"The circle comes within {singular_tolerance:g} (σ_min/σ_max = "
+                f"{sigma[-1] / sigma[0]:.2e}) of a singularity at t = {t:.4f} s, point "
+                f"{np.round(p_d[k], 6).tolist()} m, joints {np.round(q, 4).tolist()} rad. "
+                "Move the circle away from the edge of the workspace or shrink its radius.",
+                time=t, point=p_d[k])
+        v = np.linalg.solve(jac, plane @ v_d[k])
+        jdot = plane @ robot.end_effector_jacobian_dot(q, v)
+        a = np.linalg.solve(jac, plane @ a_d[k] - jdot @ v)
+        theta[k], dtheta[k], ddtheta[k] = q, v, a
+    return JointTrajectory(t=times, theta=theta, dtheta=dtheta, ddtheta=ddtheta)
+
+
+class _PlanarIk:
+    """Newton iterations on the in-plane position error of the task point."""
+
+    def __init__(self, robot: Robot, task: CircleTask, tolerance: float, max_iterations: int):
+        self.robot = robot
+        self.plane = task.plane
+        self.normal = task.normal
+        self.center = np.asarray(task.center, dtype=float)
+        self.tolerance = tolerance
+        self.max_iterations = max_iterations
+        self.last_out_of_plane = 0.0
+
+    def solve(self, q0: np.ndarray, target: np.ndarray) -> np.ndarray | None:
+        q = np.array(q0, dtype=float)
+        for _ in range(self.max_iterations):
+            position = self.robot.end_effector_position(q)
+            error = self.plane @ (target - position)
+            if np.linalg.norm(error) < self.tolerance:
+                self.last_out_of_plane = float(abs(self.normal @ (position - self.center)))
+                return q
+            jac = self.plane @ self.robot.end_effector_jacobian(q)
+            try:
+                step = np.linalg.solve(jac, error)
+            except np.linalg.LinAlgError:
+                return None
+            norm = np.linalg.norm(step)
+            if norm > 0.5:  # keep Newton from leaping across branches
+                step *= 0.5 / norm
+            q = q + step
+        return None
+
+
+def _inside(robot: Robot, q: np.ndarray) -> bool:
+    return bool(np.all(q >= robot.position_lower) and np.all(q <= robot.position_upper))
+
+
+def _first_solution(robot: Robot, task: CircleTask, solver: _PlanarIk, target: np.ndarray,
+                    t0: float, seed: np.ndarray | None) -> np.ndarray:
+    lo, hi = robot.position_lower, robot.position_upper
+    mid = 0.5 * (lo + hi)
+    if seed is not None:
+        starts = [np.asarray(seed, dtype=float)]
+    else:
+        grid = [np.linspace(lo[i], hi[i], 7)[1:-1] for i in range(robot.nq)]
+        starts = [mid] + [np.array(p) for p in np.array(np.meshgrid(*grid)).reshape(robot.nq, -1).T]
+    found = [q for q in (solver.solve(s, target) for s in starts)
+             if q is not None and _inside(robot, q)]
+    if not found:
+        _raise_unreachable(robot, task, t0, target, "cannot be reached inside the joint limits")
+    return min(found, key=lambda q: float(np.sum(((q - mid) / (hi - lo)) ** 2)))
+
+
+def _check_in_plane(solver: _PlanarIk, task: CircleTask, t: float, point: np.ndarray) -> None:
+    if solver.last_out_of_plane > _PLANE_TOLERANCE:
+        raise WorkspaceError(
+            f"The end effector does not move in the circle's plane: at t = {t:.4f} s it sits "
+            f"{solver.last_out_of_plane:.3g} m off the plane (normal "
+            f"{np.round(task.normal, 6).tolist()}) at the in-plane point "
+            f"{np.round(point, 6).tolist()} m. Choose center, axis_u and axis_v in the arm's "
+            "plane of motion.", time=t, point=point)
+
+
+def _raise_unreachable(robot: Robot, task: CircleTask, t: float, point: np.ndarray,
+                       why: str) -> None:
+    lo_reach, hi_reach = reach(robot, task)
+    base = robot.model.jointPlacements[1].translation
+    distance = float(np.linalg.norm(task.plane @ (point - base)))
+    raise WorkspaceError(
+        f"The circle point at t = {t:.4f} s, {np.round(point, 6).tolist()} m "
+        f"({distance:.4f} m from the first joint), {why}. The arm reaches about "
+        f"{lo_reach:.3f}–{hi_reach:.3f} m from its first joint in this plane; move or shrink "
+        "the circle.", time=t, point=point, reach=(lo_reach, hi_reach))
