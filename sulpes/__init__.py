@@ -40,8 +40,14 @@ _EXPORTS = {
 __all__ = [*_EXPORTS, "__version__"]
 
 if TYPE_CHECKING:
-    from sulpes.patient import (ConstantActivity, Patient, PiecewiseLinearActivity,
-                                SinusoidalTremor, case2_activity, case2_tremor)
+    from sulpes.patient import (
+        ConstantActivity,
+        Patient,
+        PiecewiseLinearActivity,
+        SinusoidalTremor,
+        case2_activity,
+        case2_tremor,
+    )
     from sulpes.plant import PlantState, SeaPlant, SensorNoise, droop_equilibrium, max_stable_step
     from sulpes.robot import SULPES_NAMESPACE, Robot, SeaDrive, load_robot
     from sulpes.signals import Command, Measurement, Reference

@@ -37,7 +37,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.controller != "pd":
         raise SulpesError(f"unknown controller {args.controller!r}; available: pd")
     controller = MotorPD(MotorPDParams(), robot.nq)
-    bar = None if args.quiet or not sys.stderr.isatty() else _progress_bar(f"{args.controller} {args.duration:g} s")
+    show = not args.quiet and sys.stderr.isatty()
+    bar = _progress_bar(f"{args.controller} {args.duration:g} s") if show else None
     result = simulate(robot, controller, duration=args.duration, plant_dt=args.dt,
                       seed=args.seed, progress=bar)
     result.save(result_path, overwrite=args.force)

@@ -11,18 +11,20 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 __all__ = [
-    "SulpesError",
-    "UrdfError",
-    "UrdfParseError",
-    "SeaDriveError",
+    "ConfigError",
     "FrameNotFoundError",
     "JointNotFoundError",
-    "WorkspaceError",
-    "SingularityError",
-    "ConfigError",
-    "TimeStepError",
     "ResultFileError",
+    "SeaDriveError",
+    "SingularityError",
+    "SulpesError",
+    "TimeStepError",
+    "UrdfError",
+    "UrdfParseError",
+    "WorkspaceError",
 ]
 
 
@@ -92,7 +94,7 @@ class WorkspaceError(SulpesError, ValueError):
             where it is known, else ``None``.
     """
 
-    def __init__(self, message: str, time: float, point: Sequence[float],
+    def __init__(self, message: str, time: float, point: Sequence[float] | np.ndarray,
                  reach: tuple[float, float] | None = None) -> None:
         self.time = float(time)
         self.point = tuple(float(p) for p in point)

@@ -20,8 +20,8 @@ import numpy as np
 from sulpes.errors import ConfigError
 
 __all__ = [
-    "Patient",
     "ConstantActivity",
+    "Patient",
     "PiecewiseLinearActivity",
     "SinusoidalTremor",
     "case2_activity",
@@ -57,7 +57,8 @@ class PiecewiseLinearActivity:
                               "times and values must have the same, non-zero length")
         if any(not math.isfinite(t) for t in self.times) or any(
                 b <= a for a, b in zip(self.times, self.times[1:], strict=False)):
-            raise ConfigError("activity.times", self.times, "must be finite and strictly increasing")
+            raise ConfigError("activity.times", self.times,
+                              "must be finite and strictly increasing")
         for v in self.values:
             _check_activity("activity.values", v)
 

@@ -25,10 +25,10 @@ from sulpes.robot import Robot
 from sulpes.signals import Measurement, Reference
 
 __all__ = [
-    "PlantState",
-    "SensorNoise",
-    "SeaPlant",
     "NonFiniteCommandError",
+    "PlantState",
+    "SeaPlant",
+    "SensorNoise",
     "droop_equilibrium",
     "max_stable_step",
 ]

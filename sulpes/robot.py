@@ -32,7 +32,7 @@ from sulpes.errors import (
     UrdfParseError,
 )
 
-__all__ = ["SULPES_NAMESPACE", "SeaDrive", "Robot", "load_robot", "shipped_urdf"]
+__all__ = ["SULPES_NAMESPACE", "Robot", "SeaDrive", "load_robot", "shipped_urdf"]
 
 SULPES_NAMESPACE = "urn:sulpes:urdf:1"
 _SEA_TAG = f"{{{SULPES_NAMESPACE}}}sea"
@@ -168,10 +168,18 @@ class Robot:
 
         Each value is a scalar (all joints) or a sequence of length ``nq``.
         """
+        known = set(self.drives[0].parameters())
+        for key in changes:
+            if key not in known:
+                raise ConfigError(key, changes[key], "not an SEA drive parameter",
+                                  f"Use one of {sorted(known)}.")
         per_joint = {k: np.broadcast_to(np.asarray(v, dtype=float), (self.nq,))
                      for k, v in changes.items()}
-        drives = tuple(replace(d, **{k: float(v[i]) for k, v in per_joint.items()})
-                       for i, d in enumerate(self.drives))
+        drives = []
+        for i, drive in enumerate(self.drives):
+            values: dict[str, Any] = {k: float(v[i]) for k, v in per_joint.items()}
+            drives.append(replace(drive, **values))
+        return replace(self, drives=tuple(drives), data=self.model.createData())
         return replace(self, drives=drives, data=self.model.createData())
 
     # ----------------------------------------------------------------- dynamics
@@ -182,7 +190,8 @@ class Robot:
 
     def gravity_torque(self, q: np.ndarray) -> np.ndarray:
         """G(q): the joint torques that hold the links still against gravity, shape (n,) [N·m]."""
-        return pin.computeGeneralizedGravity(self.model, self.data, np.asarray(q, dtype=float)).copy()
+        q = np.asarray(q, dtype=float)
+        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
 
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Link acceleration from SPEC eq. (1) by ABA, shape (n,) [rad/s²]."""

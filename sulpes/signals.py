@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Measurement", "Reference", "Command"]
+__all__ = ["Command", "Measurement", "Reference"]
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ from sulpes.plant import PlantState, SeaPlant, SensorNoise, droop_equilibrium
 from sulpes.robot import Robot
 from sulpes.task import CircleTask, JointTrajectory, solve_joint_trajectory
 
-__all__ = ["SimulationResult", "simulate", "PatientLoad", "versions"]
+__all__ = ["PatientLoad", "SimulationResult", "simulate", "versions"]
 
 _FORMAT = "sulpes-result-1"
 
@@ -161,7 +161,7 @@ class PatientLoad:
         self.patient = patient
 
     def __call__(self, t: float, theta: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
-        i = int(round((t - self._t0) / self._half))
+        i = round((t - self._t0) / self._half)
         return self.patient.torque(t, theta, dtheta, self._theta[i], self._dtheta[i])
 
 
@@ -177,7 +177,7 @@ def versions() -> dict[str, str]:
 
 
 def _whole_multiple(key: str, value: float, step: float) -> int:
-    count = int(round(value / step))
+    count = round(value / step)
     if count < 1 or abs(count * step - value) > 1e-9 * max(value, step):
         raise TimeStepError(key, value, f"must be a whole, positive multiple of the plant step "
                                         f"{step:g} s")

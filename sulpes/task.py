@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NoReturn
 
 import numpy as np
 
@@ -22,7 +23,7 @@ from sulpes.errors import ConfigError, SingularityError, WorkspaceError
 from sulpes.robot import Robot
 from sulpes.signals import Reference
 
-__all__ = ["CircleTask", "JointTrajectory", "solve_joint_trajectory", "reach"]
+__all__ = ["CircleTask", "JointTrajectory", "reach", "solve_joint_trajectory"]
 
 _PLANE_TOLERANCE = 1e-9
 """Largest distance of the task point from the circle's plane [m]."""
@@ -211,10 +212,11 @@ def solve_joint_trajectory(
         if k > 0:
             dt = times[k] - times[k - 1]
             guess = theta[k - 1] + dtheta[k - 1] * dt + 0.5 * ddtheta[k - 1] * dt * dt
-            q = solver.solve(guess, p_d[k])
-            if q is None or not _inside(robot, q):
+            solved = solver.solve(guess, p_d[k])
+            if solved is None or not _inside(robot, solved):
                 _raise_unreachable(robot, task, t, p_d[k], "cannot be reached inside the "
                                    "joint limits (continuing from the previous point)")
+            q = solved
         _check_in_plane(solver, task, t, p_d[k])
         jac = plane @ robot.end_effector_jacobian(q)
         sigma = np.linalg.svd(jac, compute_uv=False)
@@ -295,7 +297,7 @@ def _check_in_plane(solver: _PlanarIk, task: CircleTask, t: float, point: np.nda
 
 
 def _raise_unreachable(robot: Robot, task: CircleTask, t: float, point: np.ndarray,
-                       why: str) -> None:
+                       why: str) -> NoReturn:
     lo_reach, hi_reach = reach(robot, task)
     base = robot.model.jointPlacements[1].translation
     distance = float(np.linalg.norm(task.plane @ (point - base)))

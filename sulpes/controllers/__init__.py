@@ -8,11 +8,11 @@ from sulpes.controllers.outer import AdmittanceParams, ImpedanceAdmittance, Oute
 from sulpes.controllers.pd import MotorPD, MotorPDParams
 
 __all__ = [
-    "Controller",
-    "per_joint",
     "AdmittanceParams",
+    "Controller",
     "ImpedanceAdmittance",
-    "OuterLoopOutput",
     "MotorPD",
     "MotorPDParams",
+    "OuterLoopOutput",
+    "per_joint",
 ]

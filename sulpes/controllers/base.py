@@ -17,7 +17,7 @@ import numpy as np
 from sulpes.errors import ConfigError
 from sulpes.signals import Command, Measurement, Reference
 
-__all__ = ["Controller", "per_joint", "jsonable"]
+__all__ = ["Controller", "jsonable", "per_joint"]
 
 
 class Controller(ABC):

@@ -26,7 +26,7 @@ import numpy as np
 from sulpes.controllers.base import per_joint
 from sulpes.signals import Measurement, Reference
 
-__all__ = ["AdmittanceParams", "OuterLoopOutput", "ImpedanceAdmittance"]
+__all__ = ["AdmittanceParams", "ImpedanceAdmittance", "OuterLoopOutput"]
 
 
 @dataclass(frozen=True)

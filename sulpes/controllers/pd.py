@@ -18,7 +18,7 @@ from sulpes.controllers.base import Controller, per_joint
 from sulpes.controllers.outer import AdmittanceParams, ImpedanceAdmittance
 from sulpes.signals import Command, Measurement, Reference
 
-__all__ = ["MotorPDParams", "MotorPD"]
+__all__ = ["MotorPD", "MotorPDParams"]
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,115 @@
+"""The SEA plant: energy, springs, saturation, sensors, and the droop-equilibrium start."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sulpes.controllers import AdmittanceParams, ImpedanceAdmittance
+from sulpes.errors import TimeStepError
+from sulpes.plant import (
+    NonFiniteCommandError,
+    PlantState,
+    SeaPlant,
+    SensorNoise,
+    droop_equilibrium,
+    max_stable_step,
+)
+from sulpes.task import CircleTask, solve_joint_trajectory
+
+START = PlantState(theta_link=np.array([-0.8, 1.6]), dtheta_link=np.array([0.5, -0.3]),
+                   theta_motor=np.array([-0.5, 1.7]), dtheta_motor=np.array([-0.2, 0.4]))
+
+
+def energies(plant: SeaPlant, steps: int) -> np.ndarray:
+    out = np.empty(steps + 1)
+    out[0] = plant.energy()
+    zero = np.zeros(2)
+    for k in range(steps):
+        plant.step(zero)
+        out[k + 1] = plant.energy()
+    return out
+
+
+def test_undamped_unforced_arm_conserves_energy(arm):
+    robot = arm.with_drives(motor_damping=0.0, damping=0.0)
+    energy = energies(SeaPlant(robot, START, 1e-4), 50_000)  # 5 s
+    drift = np.max(np.abs(energy - energy[0])) / abs(energy[0])
+    assert drift < 1e-6, drift
+    assert np.ptp(energy) > 0  # energy is exchanged, not trivially constant
+
+
+def test_damped_arm_never_gains_energy(arm):
+    energy = energies(SeaPlant(arm, START, 1e-4), 20_000)
+    increments = np.diff(energy)
+    assert np.max(increments) <= 1e-12 * abs(energy[0])
+    assert energy[-1] < energy[0] - 0.1  # and it really dissipates
+
+
+def test_zero_deflection_gives_zero_spring_torque(arm):
+    state = PlantState(np.array([0.3, 1.0]), np.array([0.2, -0.1]), np.array([0.3, 1.0]),
+                       np.array([0.2, -0.1]))
+    plant = SeaPlant(arm, state, 1e-4)
+    np.testing.assert_array_equal(plant.spring_torque(), [0.0, 0.0])
+    np.testing.assert_array_equal(plant.measure().spring_torque, [0.0, 0.0])
+    deflected = PlantState(state.theta_link, state.dtheta_link, state.theta_motor + np.array([0.1, -0.2]),
+                           state.dtheta_motor + np.array([1.0, 0.0]))
+    np.testing.assert_allclose(SeaPlant(arm, deflected, 1e-4).spring_torque(), [3.0 + 2.0, -6.0])
+
+
+def test_droop_equilibrium_starts_with_zero_motor_error(arm):
+    traj = solve_joint_trajectory(arm, CircleTask(), np.array([0.0, 1e-4]))
+    state = droop_equilibrium(arm, traj.reference(0))
+    plant = SeaPlant(arm, state, 1e-4)
+    # The springs carry the weight ...
+    np.testing.assert_allclose(plant.spring_torque(), arm.gravity_torque(traj.theta[0]), atol=1e-12)
+    # ... and the admittance reference starts where the motor is: z_1(0) = θ_m − θ_r = 0.
+    outer = ImpedanceAdmittance(AdmittanceParams(), 2)
+    out = outer.step(plant.measure(), traj.reference(0), 1e-4)
+    np.testing.assert_allclose(state.theta_motor - out.theta_r, 0.0, atol=1e-12)
+    np.testing.assert_allclose(out.assist_torque, arm.gravity_torque(traj.theta[0]), atol=1e-9)
+
+
+def test_motor_torque_saturates_at_the_drive_limit(arm):
+    plant = SeaPlant(arm, START, 1e-4)
+    applied = plant.step(np.array([1000.0, -1000.0]))
+    np.testing.assert_array_equal(applied, [200.0, -150.0])
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_command_is_refused(arm, bad):
+    plant = SeaPlant(arm, START, 1e-4)
+    with pytest.raises(NonFiniteCommandError, match=r"not finite"):
+        plant.step(np.array([0.0, bad]))
+
+
+def test_too_large_step_names_the_bound(arm):
+    bound = max_stable_step(arm, START.theta_link)
+    assert 1e-3 < bound < 1.0
+    SeaPlant(arm, START, 0.9 * bound)
+    with pytest.raises(TimeStepError, match=r"too large for RK4.*Use plant_dt <= "):
+        SeaPlant(arm, START, 1.1 * bound)
+    with pytest.raises(TimeStepError, match=r"must be finite and > 0"):
+        SeaPlant(arm, START, 0.0)
+
+
+def test_sensor_noise_is_seeded_and_bounded(arm):
+    noise = SensorNoise.case2()
+
+    def readings(seed: int) -> np.ndarray:
+        plant = SeaPlant(arm, START, 1e-4, noise=noise, seed=seed)
+        return np.array([plant.measure().theta_motor for _ in range(2000)])
+
+    a, b, c = readings(1), readings(1), readings(2)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    error = a - START.theta_motor
+    assert np.max(np.abs(error)) <= 1e-4
+    assert np.std(error) == pytest.approx(1e-4 / 3, rel=0.1)
+
+
+def test_exact_sensors_report_the_true_state(arm):
+    plant = SeaPlant(arm, START, 1e-4)
+    m = plant.measure()
+    np.testing.assert_array_equal(m.theta_link, START.theta_link)
+    np.testing.assert_array_equal(m.dtheta_motor, START.dtheta_motor)
