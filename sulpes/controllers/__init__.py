@@ -3,16 +3,40 @@
 Nothing in this package imports Pinocchio, the plant or the robot model.
 """
 
-from sulpes.controllers.base import Controller, per_joint
+from sulpes.controllers.base import Controller, jsonable, per_joint
+from sulpes.controllers.blftc import Blftc, BlftcParams
+from sulpes.controllers.feedforward import FEEDFORWARD_MODES, AccelerationFeedforward
+from sulpes.controllers.funnels import Funnel, FunnelParams, FunnelSample, Lens, LensParams
+from sulpes.controllers.nnsmc import NnSmc, NnSmcParams
 from sulpes.controllers.outer import AdmittanceParams, ImpedanceAdmittance, OuterLoopOutput
 from sulpes.controllers.pd import MotorPD, MotorPDParams
+from sulpes.controllers.rbf import GaussianRbf
+from sulpes.controllers.ulm import TimeDelayEstimator
+from sulpes.controllers.uppac import GUARD_KINDS, Uppac, UppacParams
 
 __all__ = [
-    "AdmittanceParams",
     "Controller",
+    "jsonable",
+    "per_joint",
+    "AdmittanceParams",
     "ImpedanceAdmittance",
+    "OuterLoopOutput",
+    "Funnel",
+    "FunnelParams",
+    "FunnelSample",
+    "Lens",
+    "LensParams",
+    "GaussianRbf",
+    "TimeDelayEstimator",
+    "AccelerationFeedforward",
+    "FEEDFORWARD_MODES",
+    "Uppac",
+    "UppacParams",
+    "GUARD_KINDS",
+    "NnSmc",
+    "NnSmcParams",
+    "Blftc",
+    "BlftcParams",
     "MotorPD",
     "MotorPDParams",
-    "OuterLoopOutput",
-    "per_joint",
 ]

@@ -1,0 +1,138 @@
+"""Prescribed error funnels and the velocity "lens": the constraint shapes of UPPAC.
+
+SPEC §3::
+
+    (12)  −μ_zl(t) < z_1(t) < μ_zu(t)
+    (13)  μ_zl(t) = (μ_zl0 − μ_zlf) e^{−k_zl t} + μ_zlf
+    (14)  μ_zu(t) = (μ_zu0 − μ_zuf) e^{−k_zu t} + μ_zuf
+    (4)   −μ_xl(z_1) < θ̇_m < μ_xu(z_1)
+    (~50) μ_x(z) = μ_a cos(π z / (2 μ_b))        option A, closes at |z| = μ_b
+          μ_x(z) = μ_a cos(z / μ_b)              option B, 0.54 μ_a at |z| = μ_b
+
+All functions are pure and work elementwise on per-joint arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from sulpes.controllers.base import per_joint
+from sulpes.errors import ConfigError
+
+__all__ = ["FunnelParams", "Funnel", "FunnelSample", "LensParams", "Lens"]
+
+
+@dataclass(frozen=True)
+class FunnelParams:
+    """Eqs. (13)–(14) per joint; SPEC (~53) case-1 defaults [ASSUMED]."""
+
+    lower_initial: Any = 0.01
+    """μ_zl0 [rad]."""
+    lower_final: Any = 1.0e-3
+    """μ_zlf [rad], 0 < μ_zlf ≤ μ_zl0."""
+    upper_initial: Any = 0.01
+    """μ_zu0 [rad]."""
+    upper_final: Any = (1.2e-3, 1.3e-3)
+    """μ_zuf [rad]."""
+    lower_rate: Any = 2.0
+    """k_zl [1/s], > 0."""
+    upper_rate: Any = 2.0
+    """k_zu [1/s], > 0."""
+
+
+@dataclass(frozen=True)
+class FunnelSample:
+    """Both funnel bounds and their first two time derivatives at one instant; shape (n,)."""
+
+    lower: np.ndarray
+    dlower: np.ndarray
+    ddlower: np.ndarray
+    upper: np.ndarray
+    dupper: np.ndarray
+    ddupper: np.ndarray
+
+
+class Funnel:
+    """The prescribed-performance bounds (13)–(14) on the motor error z_1."""
+
+    def __init__(self, params: FunnelParams, n: int) -> None:
+        self.params = params
+        self.l0 = per_joint("funnel.lower_initial", params.lower_initial, n, positive=True)
+        self.lf = per_joint("funnel.lower_final", params.lower_final, n, positive=True)
+        self.u0 = per_joint("funnel.upper_initial", params.upper_initial, n, positive=True)
+        self.uf = per_joint("funnel.upper_final", params.upper_final, n, positive=True)
+        self.kl = per_joint("funnel.lower_rate", params.lower_rate, n, positive=True)
+        self.ku = per_joint("funnel.upper_rate", params.upper_rate, n, positive=True)
+        if np.any(self.lf > self.l0) or np.any(self.uf > self.u0):
+            raise ConfigError("funnel", params, "a funnel must not widen: final <= initial")
+
+    def at(self, t: float | np.ndarray) -> FunnelSample:
+        """Bounds at time ``t`` since the start [s]; with an array ``t`` each field is (N, n)."""
+        t = np.asarray(t, dtype=float)[..., None] if np.ndim(t) else float(t)
+        el = np.exp(-self.kl * t)
+        eu = np.exp(-self.ku * t)
+        dl = (self.l0 - self.lf) * el
+        du = (self.u0 - self.uf) * eu
+        return FunnelSample(lower=dl + self.lf, dlower=-self.kl * dl, ddlower=self.kl**2 * dl,
+                            upper=du + self.uf, dupper=-self.ku * du, ddupper=self.ku**2 * du)
+
+    def ratio(self, t: np.ndarray, z1: np.ndarray) -> np.ndarray:
+        """How far into the funnel z_1 is: z_1/μ_zu above zero, −z_1/μ_zl below; ≥ 1 violates."""
+        sample = self.at(t)
+        return np.where(z1 >= 0, z1 / sample.upper, -z1 / sample.lower)
+
+
+@dataclass(frozen=True)
+class LensParams:
+    """The complex velocity constraint (~50); SPEC §10 case-1 values."""
+
+    amplitude: Any = (1.5, 1.0)
+    """μ_a, the speed bound at z_1 = 0 [rad/s]."""
+    width: Any = (6e-3, 9e-3)
+    """μ_b, the error scale [rad]."""
+    shape: Literal["A", "B"] = "A"
+    """"A": cos(π z/(2μ_b)) closes at μ_b (SPEC's recommendation); "B": cos(z/μ_b)."""
+
+
+class Lens:
+    """Symmetric velocity bound μ_x(z_1) of eq. (4), μ_xl = μ_xu = μ_x."""
+
+    def __init__(self, params: LensParams, n: int) -> None:
+        if params.shape not in ("A", "B"):
+            raise ConfigError("lens.shape", params.shape, "must be 'A' or 'B'")
+        self.params = params
+        self.amplitude = per_joint("lens.amplitude", params.amplitude, n, positive=True)
+        self.width = per_joint("lens.width", params.width, n, positive=True)
+        self.scale = (math.pi / 2 if params.shape == "A" else 1.0) / self.width
+        """Argument scale: μ_x = μ_a cos(scale · z)."""
+        self.argument_limit = 0.49 * math.pi
+        """Largest |scale · z| used (SPEC §8 guard); beyond it the bound is clamped."""
+
+    def bound(self, z1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """μ_x(z_1), dμ_x/dz and a mask of joints whose argument had to be clamped.
+
+        The clamp keeps μ_x > 0, so the barrier functions stay defined; a clamp means the
+        guarantee failed and the caller must count it.
+        """
+        arg = self.scale * z1
+        clamped = np.abs(arg) > self.argument_limit
+        arg = np.clip(arg, -self.argument_limit, self.argument_limit)
+        return self.amplitude * np.cos(arg), -self.amplitude * self.scale * np.sin(arg), clamped
+
+    def true_bound(self, z1: np.ndarray) -> np.ndarray:
+        """μ_x(z_1) without the guard, zero where the lens has closed [rad/s].
+
+        Option A closes at |z_1| = μ_b, option B at |z_1| = (π/2) μ_b.
+        """
+        arg = self.scale * z1
+        return np.where(np.abs(arg) < math.pi / 2, self.amplitude * np.cos(arg), 0.0)
+
+    def ratio(self, z1: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """|θ̇_m| / μ_x(z_1); ≥ 1 violates (inf where the bound has closed)."""
+        bound = self.true_bound(z1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(bound > 0, np.abs(velocity) / np.where(bound > 0, bound, 1.0), np.inf)
