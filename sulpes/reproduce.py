@@ -1,0 +1,117 @@
+"""Reproduce the paper's case studies: run the three controllers, write metrics, report, figures.
+
+``sulpes reproduce`` and ``notebooks/reproduce_case1.ipynb`` call :func:`reproduce_case`.  The
+output folder of a case holds ``metrics.json`` (schema in the README), ``report.md`` and the
+PNG figures; with ``save_runs`` also each controller's full log as ``<name>.npz``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sulpes.errors import ResultFileError
+from sulpes.metrics import compute_metrics
+from sulpes.report import case2_claims, case_claims, render_report, write_figures
+from sulpes.robot import Robot, load_robot, shipped_urdf
+from sulpes.scenarios import PAPER_CONTROLLERS, Scenario, plant_times, run_scenario, scenario
+from sulpes.simulate import SimulationResult
+from sulpes.task import solve_joint_trajectory
+
+__all__ = ["CaseOutput", "reproduce_case", "metrics_document", "write_metrics"]
+
+OUTPUT_FILES = ("metrics.json", "report.md")
+"""Files of a case folder that are never overwritten without force."""
+
+
+@dataclass
+class CaseOutput:
+    """What :func:`reproduce_case` produced."""
+
+    case: int
+    folder: Path
+    metrics: dict[str, Any]
+    results: dict[str, SimulationResult]
+    figures: list[str]
+
+
+def metrics_document(scenario: Scenario, per_controller: dict[str, dict[str, Any]]
+                     ) -> dict[str, Any]:
+    """The ``metrics.json`` document: ``{"case", "dt_s", "duration_s", "controllers"}``."""
+    return {"case": scenario.case, "dt_s": scenario.dt, "duration_s": scenario.duration,
+            "controllers": per_controller}
+
+
+def write_metrics(path: Path, document: dict[str, Any]) -> None:
+    """Write ``metrics.json`` as strict JSON (no NaN or Infinity)."""
+    path.write_text(json.dumps(document, indent=2, allow_nan=False) + "\n")
+
+
+def _check_free(folder: Path, force: bool, names: Sequence[str]) -> None:
+    taken = [folder / n for n in names if (folder / n).exists()]
+    if taken and not force:
+        raise ResultFileError(f"{taken[0]} exists; choose another output folder or pass "
+                              "--force (force=True) to overwrite.")
+
+
+def reproduce_case(
+    case: int,
+    out: str | Path,
+    *,
+    duration: float | None = None,
+    controllers: Sequence[str] = PAPER_CONTROLLERS,
+    robot: Robot | None = None,
+    force: bool = False,
+    save_runs: bool = False,
+    figures: bool = True,
+    progress: Callable[[str, float], None] | None = None,
+) -> CaseOutput:
+    """Run the paper's case ``case`` for each controller and write its outputs to ``out``.
+
+    Args:
+        case: 1 or 2.
+        out: Output folder (created).
+        duration: Simulated time [s]; default the case's (20 s, 25 s).
+        controllers: Names from :data:`~sulpes.scenarios.PAPER_CONTROLLERS` (and ``pd``).
+        robot: The plant's robot; default the shipped ``sulpes_arm.urdf``.
+        force: Overwrite existing outputs.
+        save_runs: Also save each controller's full log as ``<name>.npz``.
+        figures: Write the PNG figures.
+        progress: ``(controller, fraction)`` callback.
+
+    Raises:
+        ResultFileError: An output exists and ``force`` is False.
+    """
+    folder = Path(out)
+    _check_free(folder, force, OUTPUT_FILES)
+    folder.mkdir(parents=True, exist_ok=True)
+    robot = robot if robot is not None else load_robot(shipped_urdf("sulpes_arm.urdf"))
+    run_def = scenario(case, duration)
+    trajectory = solve_joint_trajectory(robot, run_def.task, plant_times(run_def))
+    results: dict[str, SimulationResult] = {}
+    per_controller: dict[str, dict[str, Any]] = {}
+    for name in controllers:
+        callback = None if progress is None else (lambda f, n=name: progress(n, f))
+        result = run_scenario(robot, run_def, name, trajectory=trajectory, progress=callback)
+        results[name] = result
+        per_controller[name] = compute_metrics(result, run_def)
+        if save_runs:
+            result.save(folder / f"{name}.npz", overwrite=force)
+    document = metrics_document(run_def, per_controller)
+    write_metrics(folder / "metrics.json", document)
+    claims = case_claims(case, document)
+    if case == 2 and "uppac" in results:
+        claims += case2_claims(results["uppac"], run_def)
+    names = write_figures(folder, case, results, run_def) if figures else []
+    (folder / "report.md").write_text(render_report(case, run_def, document, claims, names))
+    return CaseOutput(case, folder, document, results, names)
+
+
+def total_wall_time(outputs: Sequence[CaseOutput]) -> float:
+    """Seconds spent simulating, summed over cases and controllers."""
+    return math.fsum(m["wall_time_s"] for o in outputs
+                     for m in o.metrics["controllers"].values())

@@ -1,0 +1,165 @@
+"""The paper's two case studies as complete, explicit run definitions (SPEC §§10–12).
+
+A :class:`Scenario` holds everything a run needs besides the robot: the task, the patient, the
+sensor noise and seed, the time step, the initial-state offset, and the gains of each controller.
+:func:`case1` and :func:`case2` build the paper's; every value SPEC marks [ASSUMED] is a field
+with SPEC's default, so a study changes it with :func:`dataclasses.replace`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sulpes.controllers import (
+    AdmittanceParams,
+    Blftc,
+    BlftcParams,
+    Controller,
+    MotorPD,
+    MotorPDParams,
+    NnSmc,
+    NnSmcParams,
+    Uppac,
+    UppacParams,
+)
+from sulpes.errors import ConfigError
+from sulpes.patient import ConstantActivity, Patient, case2_activity, case2_tremor
+from sulpes.plant import SensorNoise, droop_equilibrium
+from sulpes.robot import Robot
+from sulpes.simulate import SimulationResult, simulate
+from sulpes.task import CircleTask, JointTrajectory, solve_joint_trajectory
+
+__all__ = [
+    "Scenario",
+    "PAPER_CONTROLLERS",
+    "CONTROLLERS",
+    "case1",
+    "case2",
+    "scenario",
+    "make_controller",
+    "plant_times",
+    "run_scenario",
+]
+
+PAPER_CONTROLLERS = ("uppac", "nnsmc", "blftc")
+"""The controllers compared in the paper, UPPAC first."""
+CONTROLLERS = (*PAPER_CONTROLLERS, "pd")
+"""Every controller a scenario can build."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One complete run definition, minus the robot and the controller choice."""
+
+    case: int
+    """1 or 2 for the paper's cases; any other number for a user's own."""
+    duration: float
+    """Simulated time [s] (SPEC §2: 20 s for case 1, 25 s for case 2) [ASSUMED]."""
+    dt: float = 1e-4
+    """Plant step and control period h [s] (SPEC §12) [ASSUMED]."""
+    task: CircleTask = field(default_factory=CircleTask)
+    patient: Patient = field(default_factory=Patient)
+    noise: SensorNoise | None = None
+    seed: int = 0
+    initial_offset: float | tuple[float, ...] = 0.0
+    """ε_0 of the droop-equilibrium start [rad], scalar or per joint (SPEC §11) [ASSUMED]."""
+    admittance: AdmittanceParams = field(default_factory=AdmittanceParams)
+    """Outer loop shared by every controller: K_a, B_a and the nominal K_s, B_s."""
+    uppac: UppacParams = field(default_factory=UppacParams)
+    nnsmc: NnSmcParams = field(default_factory=NnSmcParams)
+    blftc: BlftcParams = field(default_factory=BlftcParams)
+    pd: MotorPDParams = field(default_factory=MotorPDParams)
+    description: str = ""
+
+    def with_duration(self, duration: float | None) -> Scenario:
+        """The same scenario, run for ``duration`` seconds (``None`` keeps it)."""
+        return self if duration is None else dataclasses.replace(self, duration=duration)
+
+    def controller_params(self, name: str) -> Any:
+        """The parameter set of controller ``name``, with the scenario's outer loop."""
+        if name not in CONTROLLERS:
+            raise ConfigError("controller", name, f"unknown; available: {', '.join(CONTROLLERS)}")
+        params = getattr(self, name)
+        return dataclasses.replace(params, outer=self.admittance)
+
+
+def case1(duration: float | None = None) -> Scenario:
+    """SPEC §10 case 1: k_p = 0.1, no noise, no tremor, c_2 = 500, 20 s."""
+    return Scenario(
+        case=1, duration=20.0 if duration is None else duration,
+        patient=Patient(activity=ConstantActivity(0.1)),
+        description="Case 1 (k_p = 0.1): SPEC §10, exact sensors, droop-equilibrium start.",
+    )
+
+
+def case2(duration: float | None = None) -> Scenario:
+    """SPEC §10 case 2: k_p(t) schedule (~54), tremor, sensor noise, c_2 = 1000, 25 s."""
+    return Scenario(
+        case=2, duration=25.0 if duration is None else duration,
+        patient=Patient(activity=case2_activity(), tremor=case2_tremor()),
+        noise=SensorNoise.case2(),
+        uppac=UppacParams(c2=1000.0),
+        description="Case 2 (variable k_p): SPEC §10, tremor and measurement noise, c_2 = 1000.",
+    )
+
+
+def scenario(case: int, duration: float | None = None) -> Scenario:
+    """The paper's case ``case`` (1 or 2)."""
+    builders: dict[int, Callable[[float | None], Scenario]] = {1: case1, 2: case2}
+    if case not in builders:
+        raise ConfigError("case", case, "the paper has cases 1 and 2")
+    return builders[case](duration)
+
+
+def make_controller(scenario: Scenario, name: str, n: int) -> Controller:
+    """Build controller ``name`` (uppac, nnsmc, blftc or pd) with the scenario's gains."""
+    params = scenario.controller_params(name)
+    classes: dict[str, Callable[[Any, int], Controller]] = {
+        "uppac": Uppac, "nnsmc": NnSmc, "blftc": Blftc, "pd": MotorPD}
+    return classes[name](params, n)
+
+
+def plant_times(scenario: Scenario) -> np.ndarray:
+    """The plant grid 0, h, …, T on which the joint reference is solved."""
+    steps = round(scenario.duration / scenario.dt)
+    return scenario.dt * np.arange(steps + 1)
+
+
+def run_scenario(
+    robot: Robot,
+    scenario: Scenario,
+    controller: str | Controller,
+    *,
+    trajectory: JointTrajectory | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> SimulationResult:
+    """Run one controller through the scenario, from the droop-equilibrium start of SPEC §11.
+
+    Args:
+        robot: The plant's robot.
+        scenario: The run definition.
+        controller: A controller name of :data:`CONTROLLERS`, or a controller object.
+        trajectory: The scenario's joint reference, if already solved (reuse it across
+            controllers: the IK is the same for all).
+        progress: Progress callback, see :func:`~sulpes.simulate.simulate`.
+    """
+    if isinstance(controller, str):
+        controller = make_controller(scenario, controller, robot.nq)
+    if trajectory is None:
+        trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
+    initial = droop_equilibrium(robot, trajectory.reference(0),
+                                impedance_stiffness=scenario.admittance.impedance_stiffness,
+                                offset=np.asarray(scenario.initial_offset, dtype=float))
+    return simulate(robot, controller, task=scenario.task, patient=scenario.patient,
+                    duration=scenario.duration, plant_dt=scenario.dt, initial_state=initial,
+                    noise=scenario.noise, seed=scenario.seed, trajectory=trajectory,
+                    progress=progress,
+                    metadata={"scenario": {"case": scenario.case,
+                                           "description": scenario.description,
+                                           "initial_offset": np.asarray(
+                                               scenario.initial_offset).tolist()}})

@@ -1,0 +1,80 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sulpes.controllers import Funnel, FunnelParams, GaussianRbf, Lens, LensParams
+from sulpes.errors import ConfigError
+
+
+def test_funnel_values_and_derivatives():
+    funnel = Funnel(FunnelParams(), 2)
+    start, late = funnel.at(0.0), funnel.at(50.0)
+    np.testing.assert_allclose(start.lower, [0.01, 0.01])
+    np.testing.assert_allclose(start.upper, [0.01, 0.01])
+    np.testing.assert_allclose(late.lower, [1e-3, 1e-3])
+    np.testing.assert_allclose(late.upper, [1.2e-3, 1.3e-3])
+    t, h = 0.7, 1e-6
+    a, b, m = funnel.at(t + h), funnel.at(t - h), funnel.at(t)
+    np.testing.assert_allclose(m.dlower, (a.lower - b.lower) / (2 * h), rtol=1e-6)
+    np.testing.assert_allclose(m.dupper, (a.upper - b.upper) / (2 * h), rtol=1e-6)
+    np.testing.assert_allclose(m.ddlower, (a.dlower - b.dlower) / (2 * h), rtol=1e-6)
+    np.testing.assert_allclose(m.ddupper, (a.dupper - b.dupper) / (2 * h), rtol=1e-6)
+    batch = funnel.at(np.array([0.0, 0.7]))
+    assert batch.upper.shape == (2, 2)
+    np.testing.assert_allclose(batch.upper[1], m.upper)
+
+
+def test_funnel_ratio_flags_violations():
+    funnel = Funnel(FunnelParams(), 2)
+    t = np.array([0.0, 50.0])
+    z1 = np.array([[0.005, -0.02], [1.3e-3, -0.5e-3]])
+    np.testing.assert_allclose(funnel.ratio(t, z1), [[0.5, 2.0], [1.3e-3 / 1.2e-3, 0.5]])
+
+
+def test_widening_funnel_is_rejected():
+    with pytest.raises(ConfigError, match="must not widen"):
+        Funnel(FunnelParams(lower_final=0.02), 2)
+
+
+@pytest.mark.parametrize("shape", ["A", "B"])
+def test_lens_shape_and_derivative(shape):
+    lens = Lens(LensParams(shape=shape), 2)
+    z = np.array([0.0, 0.0])
+    mu, dmu, clamped = lens.bound(z)
+    np.testing.assert_allclose(mu, [1.5, 1.0])
+    np.testing.assert_allclose(dmu, 0.0)
+    assert not clamped.any()
+    z, h = np.array([2e-3, -3e-3]), 1e-9
+    mu, dmu, _ = lens.bound(z)
+    fd = (lens.bound(z + h)[0] - lens.bound(z - h)[0]) / (2 * h)
+    np.testing.assert_allclose(dmu, fd, rtol=1e-6)
+    edge = lens.bound(np.array([6e-3, 9e-3]))[0]
+    if shape == "A":
+        np.testing.assert_allclose(lens.true_bound(np.array([6e-3, 9e-3])), 0.0)
+    else:
+        np.testing.assert_allclose(edge, np.array([1.5, 1.0]) * np.cos(1.0), rtol=1e-12)
+
+
+def test_lens_clamp_is_reported_and_keeps_the_bound_positive():
+    lens = Lens(LensParams(), 2)
+    mu, _, clamped = lens.bound(np.array([5.99e-3, 0.02]))
+    assert clamped.tolist() == [True, True]
+    assert np.all(mu > 0)
+    ratio = lens.ratio(np.array([[0.0, 0.02]]), np.array([[0.75, 0.1]]))
+    assert ratio[0, 0] == pytest.approx(0.5) and np.isinf(ratio[0, 1])
+
+
+def test_rbf_layer():
+    rbf = GaussianRbf([1.0, 2.0], nodes=11)
+    np.testing.assert_allclose(rbf.centers[:, 0], np.linspace(-2, 2, 11))
+    q = rbf(np.array([[0.0, 0.0], [0.4, 0.8]]))
+    assert q.shape == (2, 11)
+    assert q[0, 5] == pytest.approx(1.0)            # at the middle centre
+    assert q[1, 6] == pytest.approx(1.0)            # normalised input (0.4, 0.4) sits on node 6
+    assert q[0, 4] == pytest.approx(np.exp(-(2 * 0.16) / 4))
+    assert np.all((q > 0) & (q <= 1))
+    with pytest.raises(ConfigError, match="rbf.scales"):
+        GaussianRbf([1.0, 0.0])
+    with pytest.raises(ConfigError, match="rbf.nodes"):
+        GaussianRbf([1.0], nodes=1)
