@@ -4,13 +4,18 @@ For a signal e sampled at the control period over the run: MAE = mean |e|, STD =
 standard deviation, and u̇ by first difference.  Each metric is per joint (or per in-plane axis of
 the end point) and is computed over the full run and again over the "steady" window t > 2 s.
 
+``saturated_samples`` counts the samples where the drive clipped the command.
+
 The constraint ratios measure every controller against UPPAC's own constraint definitions — the
 funnel (13)–(14) on z_1 and the lens (~50) on θ̇_m — so the baselines' violations show:
 
 * funnel ratio: z_1/μ_zu where z_1 ≥ 0, −z_1/μ_zl below; ≥ 1 is outside the funnel;
 * velocity ratio: |θ̇_m|/μ_x(z_1); ≥ 1 violates, and it is infinite where the lens has closed.
 
-z_1 = θ_m − θ_r uses the true motor angle and the controller's motor reference θ_r.  The torque
+z_1 = θ_m − θ_r is evaluated on the true state: θ_r = θ_l + Δθ with the true link angle and the
+controller's admittance deflection Δθ (its θ_r minus the link angle it measured), so that
+sensor noise on the link encoder does not pass for tracking error.  Without noise this is the
+controller's own z_1.  The torque
 error τ_r − τ_s uses the true spring torque and τ_r of eq. (6) evaluated on the true link state
 (with exact sensors this is the controller's own τ_r).
 """
@@ -37,7 +42,7 @@ METRIC_KEYS = (
     "motor_error_mae", "motor_error_std", "torque_error_mae", "torque_error_std",
     "endpoint_error_mae", "endpoint_error_std", "input_std", "input_rate_std",
     "max_funnel_ratio", "max_velocity_ratio", "funnel_violations", "velocity_violations",
-    "guard_events",
+    "saturated_samples", "guard_events",
 )
 
 
@@ -53,7 +58,8 @@ def signals_for_metrics(result: SimulationResult, scenario: Scenario) -> dict[st
     b_a = per_joint("impedance_damping", adm.impedance_damping, n)
     tau_r_true = k_a * (result.theta_d - result.theta_link) + b_a * (result.dtheta_d -
                                                                      result.dtheta_link)
-    z1 = result.theta_motor - result.diagnostics["theta_r"]
+    deflection = result.diagnostics["theta_r"] - result.meas_theta_link
+    z1 = result.theta_motor - (result.theta_link + deflection)
     uppac = scenario.uppac
     funnel = Funnel(uppac.funnel, n)
     lens = Lens(uppac.lens, n)
@@ -65,6 +71,7 @@ def signals_for_metrics(result: SimulationResult, scenario: Scenario) -> dict[st
         "torque_error": tau_r_true - result.spring_torque,
         "endpoint_error": result.endpoint_error @ plane.T,
         "u": result.motor_torque,
+        "saturated": result.motor_torque_cmd != result.motor_torque,
         "funnel_ratio": funnel.ratio(result.t, z1),
         "velocity_ratio": lens.ratio(z1, result.dtheta_motor),
         "guard_events": np.zeros(len(result.t)) if guards is None else np.asarray(guards),
@@ -97,6 +104,7 @@ def _window(signals: dict[str, np.ndarray], mask: np.ndarray, dt: float) -> dict
         "funnel_violations": [int(v) for v in np.sum(signals["funnel_ratio"][mask] >= 1, axis=0)],
         "velocity_violations": [int(v) for v in
                                 np.sum(signals["velocity_ratio"][mask] >= 1, axis=0)],
+        "saturated_samples": [int(v) for v in np.sum(signals["saturated"][mask], axis=0)],
         "guard_events": int(guards[mask][-1] - before) if np.any(mask) else 0,
     }
 

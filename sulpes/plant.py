@@ -175,6 +175,7 @@ class SeaPlant:
         self._rng = np.random.default_rng(seed)
         self._n = n
         self._ql, self._vl, self._qm, self._vm = np.split(x0.copy(), 4)
+        self._applied = np.zeros(n)
 
     # ----------------------------------------------------------------- dynamics
     def spring_torque(self) -> np.ndarray:
@@ -215,6 +216,7 @@ class SeaPlant:
                 f"Motor torque command {tau.tolist()} at t = {self.t:.6f} s is not finite; the "
                 "plant refuses it. Check the controller (or put a supervisor in front of it).")
         tau = self.saturate(tau)
+        self._applied = tau
         h, t = self.dt, self.t
         ql, vl, qm, vm = self._ql, self._vl, self._qm, self._vm
         k1 = self._derivative(t, ql, vl, qm, vm, tau)
@@ -234,7 +236,8 @@ class SeaPlant:
 
     # ----------------------------------------------------------------- sensors
     def measure(self) -> Measurement:
-        """Read the encoders and the spring torque (with noise, if configured)."""
+        """Read the encoders, the spring torque (with noise, if configured) and the drive's
+        applied-torque feedback (exact: it is the drive's own setpoint after saturation)."""
         ql, vl, qm, vm = self._ql, self._vl, self._qm, self._vm
         if self._noise is not None:
             ql, qm = ql + self._draw(), qm + self._draw()
@@ -242,7 +245,8 @@ class SeaPlant:
                 vl, vm = vl + self._draw(), vm + self._draw()
         tau_s = self._k * (qm - ql) + self._b * (vm - vl)
         return Measurement(t=self.t, theta_motor=qm.copy(), dtheta_motor=vm.copy(),
-                           theta_link=ql.copy(), dtheta_link=vl.copy(), spring_torque=tau_s)
+                           theta_link=ql.copy(), dtheta_link=vl.copy(), spring_torque=tau_s,
+                           applied_torque=self._applied.copy())
 
     def _draw(self) -> np.ndarray:
         assert self._noise is not None  # internal invariant, not user input

@@ -27,7 +27,15 @@ from sulpes.metrics import STEADY_AFTER_S, signals_for_metrics
 from sulpes.scenarios import Scenario
 from sulpes.simulate import SimulationResult
 
-__all__ = ["Claim", "case_claims", "case2_claims", "render_report", "write_figures"]
+__all__ = [
+    "Claim",
+    "REFERENCE_IMPLEMENTATION",
+    "case_claims",
+    "case2_claims",
+    "reference_claims",
+    "render_report",
+    "write_figures",
+]
 
 
 @dataclass(frozen=True)
@@ -220,10 +228,51 @@ def case2_claims(result: SimulationResult, scenario: Scenario) -> list[Claim]:
     return claims
 
 
+REFERENCE_IMPLEMENTATION = {
+    # SPEC §15: an independent NumPy implementation of the same spec (not the paper's code),
+    # full-run metrics per joint / axis.
+    1: {
+        "uppac": {"motor_error_mae": (1.47e-5, 1.14e-5), "motor_error_std": (1.81e-5, 1.38e-5),
+                  "torque_error_mae": (5.0e-4, 3.6e-4), "endpoint_error_mae": (1.69e-4, 7.45e-4),
+                  "input_std": (1.61, 0.89), "input_rate_std": (313.0, 858.0)},
+        "nnsmc": {"motor_error_mae": (1.19e-4, 3.38e-5), "motor_error_std": (7.3e-5, 3.2e-5),
+                  "torque_error_mae": (3.6e-3, 1.0e-3), "input_std": (1.61, 0.92),
+                  "input_rate_std": (332.0, 1280.0)},
+        "blftc": {"motor_error_mae": (1.6e-7, 3.1e-8), "motor_error_std": (1.9e-7, 3.7e-8),
+                  "torque_error_mae": (1.2e-4, 2.6e-5), "input_std": (1.63, 1.39),
+                  "input_rate_std": (3760.0, 17400.0)},
+    },
+    2: {
+        "uppac": {"motor_error_mae": (1.18e-5, 1.07e-5), "motor_error_std": (1.5e-5, 1.35e-5),
+                  "torque_error_mae": (3.0e-2, 6.8e-2), "endpoint_error_mae": (1.67e-4, 7.37e-4),
+                  "input_std": (50.0, 61.0), "input_rate_std": (7.0e5, 8.5e5)},
+    },
+}
+"""SPEC §15's reference numbers, for the "same spec, independent code" comparison."""
+
+
+def reference_claims(case: int, metrics: dict[str, Any]) -> list[Claim]:
+    """Our metrics against SPEC §15's independent implementation, each within a factor of 2."""
+    claims = []
+    for name, values in REFERENCE_IMPLEMENTATION.get(case, {}).items():
+        if name not in metrics["controllers"]:
+            continue
+        ours_all = metrics["controllers"][name]
+        for key, reference in values.items():
+            ours = ours_all[key]
+            ok = all(o is not None and r / 2 <= o <= 2 * r
+                     for o, r in zip(ours, reference, strict=False))
+            claims.append(Claim(f"{DISPLAY_NAMES[name]} {key.replace('_', ' ')}",
+                                ", ".join(f"{r:.3g}" for r in reference),
+                                ", ".join(_sci(o) for o in ours), ok))
+    return claims
+
+
 def _metrics_table(metrics: dict[str, Any], window: str) -> list[str]:
     rows = ["| controller | MAE z₁ [rad] | STD z₁ [rad] | MAE τ_r−τ_s [N·m] | MAE end point [m] | "
-            "STD u [N·m] | STD u̇ [N·m/s] | max funnel ratio | max velocity ratio | guards |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+            "STD u [N·m] | STD u̇ [N·m/s] | max funnel ratio | max velocity ratio | saturated "
+            "samples | guards |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, m in metrics["controllers"].items():
         m = m if window == "full" else m.get("steady") or {}
         if not m:
@@ -236,13 +285,14 @@ def _metrics_table(metrics: dict[str, Any], window: str) -> list[str]:
                     f"{cell('torque_error_mae')} | {cell('endpoint_error_mae')} | "
                     f"{cell('input_std')} | {cell('input_rate_std')} | "
                     f"{cell('max_funnel_ratio')} | {cell('max_velocity_ratio')} | "
+                    f"{', '.join(str(v) for v in m['saturated_samples'])} | "
                     f"{m['guard_events']} |")
     return rows
 
 
 def render_report(case: int, scenario: Scenario, metrics: dict[str, Any],
                   claims: list[Claim], figures: Sequence[str]) -> str:
-    """The text of ``report.md``."""
+    """The text of ``report.md``: the paper's claims, SPEC §15's cross-check, the metrics."""
     confirmed = [c for c in claims if c.reproduced]
     refuted = [c for c in claims if c.reproduced is False]
     lines = [
@@ -262,6 +312,18 @@ def render_report(case: int, scenario: Scenario, metrics: dict[str, Any],
     lines += [f"| {c.text} | {c.paper} | {c.ours} | **{c.verdict}** |" for c in claims]
     lines += ["", "Confirmed: " + ("; ".join(c.text for c in confirmed) or "none") + ".", "",
               "Not confirmed: " + ("; ".join(c.text for c in refuted) or "none") + ".", ""]
+    reference = reference_claims(case, metrics)
+    if reference:
+        agree = sum(1 for c in reference if c.reproduced)
+        lines += ["## Against an independent implementation of the same spec (SPEC §15)", "",
+                  "These numbers come from independent code written from the same equations, not "
+                  "from the paper: a large difference here points at an implementation error, "
+                  "not at the paper. Within a factor of 2 counts as agreement.", "",
+                  f"**{agree} of {len(reference)} agree.**", "",
+                  "| metric | SPEC §15 | ours | verdict |", "|---|---|---|---|"]
+        lines += [f"| {c.text} | {c.paper} | {c.ours} | "
+                  f"**{'agrees' if c.reproduced else 'differs'}** |" for c in reference]
+        lines += [""]
     lines += ["## Metrics, full run (per joint; end point per in-plane axis x, y)", ""]
     lines += _metrics_table(metrics, "full")
     lines += ["", f"## Metrics, t > {STEADY_AFTER_S:g} s", ""]

@@ -28,6 +28,10 @@ class Measurement:
     """Link velocity [rad/s], shape (n,)."""
     spring_torque: np.ndarray
     """SEA torque from the measured deflection, K_s Δθ + B_s Δθ̇ [N·m], shape (n,)."""
+    applied_torque: np.ndarray | None = None
+    """Drive feedback: the motor torque the drive applied over the previous period, after its
+    saturation (zero before the first period) [N·m], shape (n,); ``None`` if the drive does not
+    report it."""
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ def one_second(arm):
 
 # Regression values of this implementation (case 1, first second, droop-equilibrium start).
 EXPECTED_MAE_Z1 = {"uppac": [1.08e-5, 1.05e-5], "nnsmc": [2.80e-4, 6.09e-5],
-                   "blftc": [4.51e-8, 4.08e-8]}
+                   "blftc": [4.51e-8, 5.52e-8]}  # BLFTC saturates the elbow for 2 samples at start
 
 
 @pytest.mark.parametrize("name", ["uppac", "nnsmc", "blftc"])
@@ -127,3 +127,16 @@ def test_gains_are_checked():
         Uppac(UppacParams(c2=(1.0, 2.0, 3.0)), 2)
     with pytest.raises(ConfigError, match="μ_b must not exceed"):
         Uppac(UppacParams(lens=LensParams(width=0.02)), 2)
+
+
+def test_case1_uppac_agrees_with_the_reference_implementation(arm):
+    """Issue acceptance: the full 20 s of case 1 within ×2 of SPEC §15's independent code."""
+    from sulpes.report import REFERENCE_IMPLEMENTATION
+
+    scenario = case1()
+    m = compute_metrics(run_scenario(arm, scenario, "uppac"), scenario)
+    for key, reference in REFERENCE_IMPLEMENTATION[1]["uppac"].items():
+        for ours, ref in zip(m[key], reference, strict=True):
+            assert ref / 2 <= ours <= 2 * ref, (key, ours, ref)
+    assert max(m["max_funnel_ratio"]) < 1 and max(m["max_velocity_ratio"]) < 1
+    assert m["guard_events"] == 0

@@ -96,7 +96,9 @@
   </link>
 
   <!-- SEA drives (SPEC section 2: J_m, B_m assumed; K_s, B_s from the paper).  The torque limits
-       are generous so that the drive saturates only on faults, not in the paper's cases. -->
+       are an assumption of this model (the paper states none).  Case 1 never reaches them; in
+       case 2 the noise-driven command (std about 50-60 N m, SPEC pitfall 6) touches the
+       elbow's limit now and then, and the metrics count those samples. -->
   <sulpes:sea joint="shoulder" motor_inertia="1.0" motor_damping="0.5"
               stiffness="30" damping="2" torque_limit="200"/>
   <sulpes:sea joint="elbow" motor_inertia="0.8" motor_damping="0.3"

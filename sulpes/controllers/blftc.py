@@ -44,6 +44,8 @@ class BlftcParams:
     """ÿ_d inside α̇_1."""
     feedforward_time_constant: float = 5e-3
     guard_margin: float = 1e-3
+    drive_feedback: bool = True
+    """Use the drive's applied-torque report as u(t − Δ) in the TDE (10), as UPPAC does."""
 
 
 class Blftc(Controller):
@@ -85,6 +87,8 @@ class Blftc(Controller):
         self.guard_counts["error_bound"] += int(np.count_nonzero(e1 != e1_raw))
         alpha1 = out.dtheta_r - self.k1 * e1
         e2 = dy - alpha1
+        if self.params.drive_feedback:
+            self.tde.use_feedback(measurement.applied_torque)
         f_hat = self.tde.estimate(dy, dt)
         v = -f_hat - self.k2 * e2 - e1 / (self.bound**2 - e1**2)
         if self.params.alpha1_dot:

@@ -74,6 +74,10 @@ class UppacParams:
     """Keep the −½ z_1 K_1 and −½ z_2 K_2 Young terms of (24) and (38) [ASSUMED, default on]."""
     guard_margin: float = 1e-3
     """ε of the domain guards (SPEC §8)."""
+    drive_feedback: bool = True
+    """Use the drive's applied-torque report as u(t − Δ) in the TDE (10) when it is available,
+    so that saturation cannot wind up F̂.  False uses the controller's own previous command, as
+    the paper writes it; the two agree while the drive does not saturate."""
     rbf_nodes: int = 11
     """Gaussians per network (SPEC §7.4)."""
     x1_scales: tuple[float, ...] = X1_SCALES
@@ -171,7 +175,10 @@ class Uppac(Controller):
         k2 = kernel(dy_g, mu_x, mu_x)
         b2 = b_term(dy_g, mu_x, dmu_x, mu_x, dmu_x)
 
-        # 8: time-delay estimate of F (10), from the raw measured velocity.
+        # 8: time-delay estimate of F (10), from the raw measured velocity and the torque
+        # that acted over the last period (drive feedback where reported).
+        if self.params.drive_feedback:
+            self.tde.use_feedback(measurement.applied_torque)
         f_hat = self.tde.estimate(dy, dt)
 
         # 9–10: NN-2 and the control law (38).
