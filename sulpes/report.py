@@ -216,10 +216,11 @@ def case2_claims(result: SimulationResult, scenario: Scenario) -> list[Claim]:
 
     p = [peak(5.0 * k, 5.0 * (k + 1)) for k in range(5)]
     if all(math.isfinite(v) for v in p):
-        ok = p[2] < p[1] and p[4] > p[3]
+        # A change smaller than 10 % of the peak is not the "gradual decrease" the paper plots.
+        ok = p[2] < 0.9 * p[1] and p[4] > p[3] / 0.9
         claims.append(Claim(
             "Assistive torque decreases over 5–15 s and increases after 15 s",
-            "decrease, then increase",
+            "decrease, then increase (each by > 10 %)",
             "peak Σ|τ_r| per 5 s: " + ", ".join(f"{v:.2f}" for v in p) + " N·m", ok))
     ratio = peak(10.0, 20.0) / peak(0.0, 5.0)
     if math.isfinite(ratio):

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NoReturn
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -167,12 +167,20 @@ def solve_joint_trajectory(
     singular_tolerance: float = 1e-3,
     position_tolerance: float = 1e-12,
     max_iterations: int = 50,
+    knot_spacing: float = 2e-3,
+    check_tolerance: float = 1e-10,
 ) -> JointTrajectory:
     """Map the circle to joint space by IK on the end-effector frame (SPEC §2, Kinematics).
 
     The first point is solved from ``seed``, or from a grid of starts inside the joint limits
     (the solution nearest mid-range wins, which picks the elbow-down branch for a human arm
     whose elbow cannot hyper-extend); later points continue from a second-order prediction.
+
+    On a fine uniform grid (spacing below ``knot_spacing``/2) the IK runs on knots
+    ``knot_spacing`` apart and the samples between them come from quintic Hermite
+    interpolation of θ_d, θ̇_d, θ̈_d; its error is O(Δ⁶), below 1e-15 rad for the paper's circle.
+    The result is checked by forward kinematics on a few hundred samples against
+    ``check_tolerance``; if the check fails, every sample is solved by IK instead.
 
     Args:
         robot: The loaded robot; the task point is its end-effector frame.
@@ -182,6 +190,8 @@ def solve_joint_trajectory(
         singular_tolerance: Smallest allowed ratio σ_min/σ_max of the in-plane Jacobian.
         position_tolerance: IK convergence threshold on the in-plane position error [m].
         max_iterations: Newton iterations allowed per point.
+        knot_spacing: Spacing of the IK knots on fine grids [s]; 0 solves every sample.
+        check_tolerance: Largest allowed distance of FK(θ_d) from the circle [m].
 
     Raises:
         WorkspaceError: A point cannot be reached inside the joint limits, or the task point
@@ -189,6 +199,68 @@ def solve_joint_trajectory(
             arm's reach.
         SingularityError: The in-plane Jacobian comes within ``singular_tolerance`` of rank loss.
     """
+    times = np.asarray(times, dtype=float)
+    options: dict[str, Any] = {"singular_tolerance": singular_tolerance,
+               "position_tolerance": position_tolerance,
+               "max_iterations": max_iterations}
+    steps = np.diff(times)
+    uniform = len(times) > 3 and np.allclose(steps, steps[0], rtol=1e-9, atol=0.0)
+    stride = int(knot_spacing // steps[0]) if uniform and knot_spacing > 0 else 1
+    if stride < 2:
+        return _solve_every_sample(robot, task, times, seed=seed, **options)
+    knot_index = np.arange(0, len(times), stride)
+    if knot_index[-1] != len(times) - 1:
+        knot_index = np.append(knot_index, len(times) - 1)
+    try:
+        knots = _solve_every_sample(robot, task, times[knot_index], seed=seed, **options)
+    except WorkspaceError as err:
+        # Solve every sample up to the failing knot: that raises at the first failing sample.
+        last = knot_index[min(int(np.searchsorted(times[knot_index], err.time)),
+                              len(knot_index) - 1)]
+        _solve_every_sample(robot, task, times[:last + 1], seed=seed, **options)
+        raise
+    trajectory = _hermite(knots, times)
+    check = np.unique(np.linspace(0, len(times) - 1, 400).astype(int))
+    hand = np.array([robot.end_effector_position(q) for q in trajectory.theta[check]])
+    if np.max(np.linalg.norm(hand - task.position(times[check]), axis=1)) > check_tolerance:
+        return _solve_every_sample(robot, task, times, seed=seed, **options)
+    return trajectory
+
+
+def _hermite(knots: JointTrajectory, times: np.ndarray) -> JointTrajectory:
+    """Quintic Hermite interpolation of (θ, θ̇, θ̈) given at the knots, evaluated at ``times``."""
+    t_k = knots.t
+    i = np.clip(np.searchsorted(t_k, times, side="right") - 1, 0, len(t_k) - 2)
+    span = (t_k[i + 1] - t_k[i])[:, None]
+    s = ((times - t_k[i]) / (t_k[i + 1] - t_k[i]))[:, None]
+    p0, v0, a0 = knots.theta[i], knots.dtheta[i], knots.ddtheta[i]
+    p1, v1, a1 = knots.theta[i + 1], knots.dtheta[i + 1], knots.ddtheta[i + 1]
+    v0, v1, a0, a1 = v0 * span, v1 * span, a0 * span**2, a1 * span**2
+    s2, s3, s4, s5 = s**2, s**3, s**4, s**5
+    theta = ((1 - 10 * s3 + 15 * s4 - 6 * s5) * p0 + (s - 6 * s3 + 8 * s4 - 3 * s5) * v0
+             + (0.5 * s2 - 1.5 * s3 + 1.5 * s4 - 0.5 * s5) * a0
+             + (10 * s3 - 15 * s4 + 6 * s5) * p1 + (-4 * s3 + 7 * s4 - 3 * s5) * v1
+             + (0.5 * s3 - s4 + 0.5 * s5) * a1)
+    dtheta = ((-30 * s2 + 60 * s3 - 30 * s4) * p0 + (1 - 18 * s2 + 32 * s3 - 15 * s4) * v0
+              + (s - 4.5 * s2 + 6 * s3 - 2.5 * s4) * a0 + (30 * s2 - 60 * s3 + 30 * s4) * p1
+              + (-12 * s2 + 28 * s3 - 15 * s4) * v1 + (1.5 * s2 - 4 * s3 + 2.5 * s4) * a1) / span
+    ddtheta = ((-60 * s + 180 * s2 - 120 * s3) * p0 + (-36 * s + 96 * s2 - 60 * s3) * v0
+               + (1 - 9 * s + 18 * s2 - 10 * s3) * a0 + (60 * s - 180 * s2 + 120 * s3) * p1
+               + (-24 * s + 84 * s2 - 60 * s3) * v1 + (3 * s - 12 * s2 + 10 * s3) * a1) / span**2
+    return JointTrajectory(t=times, theta=theta, dtheta=dtheta, ddtheta=ddtheta)
+
+
+def _solve_every_sample(
+    robot: Robot,
+    task: CircleTask,
+    times: np.ndarray,
+    *,
+    seed: np.ndarray | None,
+    singular_tolerance: float,
+    position_tolerance: float,
+    max_iterations: int,
+) -> JointTrajectory:
+    """IK, Jacobian velocity and acceleration at every sample of ``times``."""
     times = np.asarray(times, dtype=float)
     if robot.nq != 2:
         raise ConfigError(
@@ -248,12 +320,16 @@ class _PlanarIk:
 
     def solve(self, q0: np.ndarray, target: np.ndarray) -> np.ndarray | None:
         q = np.array(q0, dtype=float)
+        converged = False
         for _ in range(self.max_iterations):
             position = self.robot.end_effector_position(q)
             error = self.plane @ (target - position)
-            if np.linalg.norm(error) < self.tolerance:
+            if converged:
                 self.last_out_of_plane = float(abs(self.normal @ (position - self.center)))
                 return q
+            # Once within tolerance, take one more Newton step: it squares the error, so the
+            # solution is exact to rounding and interpolated derivatives stay clean.
+            converged = bool(np.linalg.norm(error) < self.tolerance)
             jac = self.plane @ self.robot.end_effector_jacobian(q)
             try:
                 step = np.linalg.solve(jac, error)

@@ -98,3 +98,23 @@ def test_shifted_plane_is_out_of_plane(arm):
 def test_bad_circle_parameters(kwargs, key):
     with pytest.raises(ConfigError, match=key.replace("/", ".")):
         CircleTask(**kwargs)
+
+
+def test_knot_interpolation_equals_solving_every_sample(arm):
+    task = CircleTask()
+    times = np.arange(0.0, 1.0, 1e-4)
+    fast = solve_joint_trajectory(arm, task, times)
+    exact = solve_joint_trajectory(arm, task, times, knot_spacing=0.0)
+    np.testing.assert_allclose(fast.theta, exact.theta, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(fast.dtheta, exact.dtheta, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fast.ddtheta, exact.ddtheta, rtol=0, atol=1e-7)
+
+
+def test_out_of_reach_on_a_fine_grid_names_the_first_sample(arm):
+    task = CircleTask(center=(0.5, 0.0, 0.0), radius=0.2, start_angle=np.pi)
+    times = np.arange(0.0, 5.0, 1e-4)
+    with pytest.raises(WorkspaceError) as fine:
+        solve_joint_trajectory(arm, task, times)
+    with pytest.raises(WorkspaceError) as exact:
+        solve_joint_trajectory(arm, task, times, knot_spacing=0.0)
+    assert fine.value.time == exact.value.time
