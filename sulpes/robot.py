@@ -240,11 +240,15 @@ def load_robot(
     end_effector: str | None = None,
     end_effector_offset: tuple[float, float, float] | np.ndarray | None = None,
     drives: Mapping[str, SeaDrive] | None = None,
+    sea: str | Path | None = None,
 ) -> Robot:
     """Load and validate a URDF that declares its SEA drives.
 
     Args:
         path: The URDF file.
+        sea: A sidecar TOML file with the SEA drives, joint limits and end-effector point of a
+            URDF that was not written for sulpes (see ``docs/urdf.md``).  Its values replace
+            the URDF's.
         end_effector: Frame of the task point.  Defaults to the file's ``<sulpes:end_effector>``.
         end_effector_offset: Task point in that frame [m], shape (3,).  Defaults to the file's
             ``xyz`` (or zero).
@@ -260,9 +264,15 @@ def load_robot(
     """
     path = Path(path)
     root = _parse_xml(path)
-    joints = _check_joints(path, root)
+    sidecar = _read_sidecar(Path(sea)) if sea is not None else _Sidecar()
+    joints = _check_joints(path, root, sidecar)
     _check_links(path, root)
     declared = _read_sea_drives(path, root, [j.name for j in joints])
+    unknown_joints = [name for name in sidecar.drives if name not in {j.name for j in joints}]
+    if unknown_joints:
+        raise JointNotFoundError(sidecar.path, "joints", unknown_joints[0],
+                                 [j.name for j in joints])
+    declared.update(sidecar.drives)
     if drives:
         unknown = [name for name in drives if name not in {j.name for j in joints}]
         if unknown:
@@ -270,6 +280,8 @@ def load_robot(
         declared.update(drives)
 
     ee_frame, ee_offset = _read_end_effector(path, root)
+    if sidecar.end_effector is not None:
+        ee_frame, ee_offset = sidecar.end_effector
     if end_effector is not None:
         ee_frame = end_effector
     if end_effector_offset is not None:
@@ -406,7 +418,7 @@ def _check_links(path: Path, root: ET.Element) -> None:
             )
 
 
-def _check_joints(path: Path, root: ET.Element) -> list[_JointSpec]:
+def _check_joints(path: Path, root: ET.Element, sidecar: _Sidecar) -> list[_JointSpec]:
     specs = []
     for joint in root.findall("joint"):
         name = joint.get("name", "")
@@ -419,30 +431,121 @@ def _check_joints(path: Path, root: ET.Element) -> list[_JointSpec]:
                             "sulpes drives revolute (or prismatic) joints with limits; the range "
                             "of motion is a monitored safety limit. Use type=\"revolute\" with "
                             "<limit lower=... upper=...>, or \"fixed\".")
+        override = sidecar.limits.get(name, {})
         limit = joint.find("limit")
-        if limit is None:
+        if limit is None and len(override) < 4:
             raise UrdfError(path, where, None, "the joint has no <limit>",
-                            "Add <limit lower=... upper=... effort=... velocity=.../>.")
-        lower = _number(path, f"{where}/limit/@lower", limit.get("lower"))
-        upper = _number(path, f"{where}/limit/@upper", limit.get("upper"))
+                            "Add <limit lower=... upper=... effort=... velocity=.../>, or give "
+                            "lower, upper, velocity and effort in the SEA sidecar.")
+
+        def value(key: str, name: str = name, limit: ET.Element | None = limit
+                  ) -> tuple[float, Path, str]:
+            return _limit_value(path, sidecar, name, limit, key)
+
+        lower, _, _ = value("lower")
+        upper, _, _ = value("upper")
         if not lower < upper:
-            raise UrdfError(path, f"{where}/limit", {"lower": lower, "upper": upper},
+            from_sidecar = "lower" in override or "upper" in override
+            raise UrdfError(sidecar.path if from_sidecar else path,
+                            f"joints.{name}" if from_sidecar else f"{where}/limit",
+                            {"lower": lower, "upper": upper},
                             "the limits are inverted or empty (lower must be < upper)",
-                            "Swap or correct lower and upper.")
-        velocity = _number(path, f"{where}/limit/@velocity", limit.get("velocity"))
+                            "Swap or correct lower and upper (a sidecar's joints.NAME.lower and "
+                            ".upper replace the URDF's).")
+        velocity, file, element = value("velocity")
         if velocity <= 0:
-            raise UrdfError(path, f"{where}/limit/@velocity", limit.get("velocity"),
-                            "the speed limit must be > 0",
-                            "Give the joint's maximum speed in rad/s; sulpes monitors it.")
-        effort = _number(path, f"{where}/limit/@effort", limit.get("effort"))
+            raise UrdfError(file, element, velocity, "the speed limit must be > 0",
+                            "Give the joint's maximum speed in rad/s (in the URDF, or as "
+                            "joints.NAME.velocity in the SEA sidecar); sulpes monitors it.")
+        effort, file, element = value("effort")
         if effort < 0:
-            raise UrdfError(path, f"{where}/limit/@effort", limit.get("effort"),
-                            "the effort limit must be >= 0", "Give it in N·m.")
+            raise UrdfError(file, element, effort, "the effort limit must be >= 0",
+                            "Give it in N·m.")
         specs.append(_JointSpec(name, lower, upper, velocity, effort))
     if not specs:
         raise UrdfError(path, "robot", root.get("name"), "the robot has no actuated joint",
                         "Add at least one revolute joint.")
     return specs
+
+
+def _limit_value(path: Path, sidecar: _Sidecar, joint: str, limit: ET.Element | None,
+                 key: str) -> tuple[float, Path, str]:
+    """A joint limit, from the sidecar if it gives one, else from the URDF's <limit>."""
+    override = sidecar.limits.get(joint, {})
+    if key in override:
+        return override[key], sidecar.path, f"joints.{joint}.{key}"
+    element = f"joint[{joint}]/limit/@{key}"
+    return _number(path, element, limit.get(key) if limit is not None else None), path, element
+
+
+@dataclass
+class _Sidecar:
+    path: Path = Path("<none>")
+    drives: dict[str, SeaDrive] = field(default_factory=dict)
+    limits: dict[str, dict[str, float]] = field(default_factory=dict)
+    end_effector: tuple[str, np.ndarray] | None = None
+
+
+_LIMIT_KEYS = ("lower", "upper", "velocity", "effort")
+
+
+def _read_sidecar(path: Path) -> _Sidecar:
+    """Parse the SEA sidecar TOML (drives, limits and end effector for a plain URDF)."""
+    import tomllib
+
+    try:
+        document = tomllib.loads(path.read_text())
+    except OSError as err:
+        raise SeaDriveError(path, "file", str(path), f"cannot be read: {err.strerror}",
+                            "Check the --sea path.") from err
+    except tomllib.TOMLDecodeError as err:
+        raise SeaDriveError(path, "document", str(path), f"not valid TOML: {err}",
+                            "Fix the TOML syntax.") from err
+    unknown = sorted(set(document) - {"joints", "end_effector"})
+    if unknown:
+        raise SeaDriveError(path, unknown[0], document[unknown[0]], "unknown key",
+                            "A sidecar has [end_effector] and [joints.NAME] tables only.")
+    sidecar = _Sidecar(path=path)
+    joints = document.get("joints", {})
+    if not isinstance(joints, dict):
+        raise SeaDriveError(path, "joints", joints, "must be a table", "Write [joints.NAME].")
+    for joint, table in joints.items():
+        where = f"joints.{joint}"
+        if not isinstance(table, dict):
+            raise SeaDriveError(path, where, table, "must be a table", f"Write [{where}].")
+        unknown = sorted(set(table) - {*_SEA_ATTRIBUTES, *_LIMIT_KEYS})
+        if unknown:
+            raise SeaDriveError(path, f"{where}.{unknown[0]}", table[unknown[0]], "unknown key",
+                                f"Allowed: {', '.join((*_SEA_ATTRIBUTES, *_LIMIT_KEYS))}.")
+        for key, raw in table.items():
+            if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
+                raise SeaDriveError(path, f"{where}.{key}", raw, "must be a finite number",
+                                    _DRIVE_HINTS.get(key, "Give a number in SI units."))
+        present = [k for k in _SEA_ATTRIBUTES if k in table]
+        if present:
+            missing = [k for k in _SEA_ATTRIBUTES if k not in table]
+            if missing:
+                raise SeaDriveError(path, f"{where}.{missing[0]}", None, "missing",
+                                    _DRIVE_HINTS[missing[0]])
+            for key in _SEA_ATTRIBUTES:
+                problem = _drive_problem(key, float(table[key]))
+                if problem:
+                    raise SeaDriveError(path, f"{where}.{key}", table[key], problem,
+                                        _DRIVE_HINTS[key])
+            sidecar.drives[joint] = SeaDrive(joint=joint,
+                                             **{k: float(table[k]) for k in _SEA_ATTRIBUTES})
+        sidecar.limits[joint] = {k: float(table[k]) for k in _LIMIT_KEYS if k in table}
+    ee = document.get("end_effector")
+    if ee is not None:
+        if not isinstance(ee, dict) or set(ee) - {"frame", "offset"} or "frame" not in ee:
+            raise SeaDriveError(path, "end_effector", ee, "needs frame (and optional offset)",
+                                "Write [end_effector] frame = \"...\" offset = [x, y, z].")
+        offset = np.asarray(ee.get("offset", [0.0, 0.0, 0.0]), dtype=float)
+        if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+            raise SeaDriveError(path, "end_effector.offset", ee.get("offset"),
+                                "must be three finite numbers", "Give x, y, z in metres.")
+        sidecar.end_effector = (str(ee["frame"]), offset)
+    return sidecar
 
 
 _SEA_ATTRIBUTES = ("motor_inertia", "motor_damping", "stiffness", "damping", "torque_limit")

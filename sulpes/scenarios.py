@@ -29,7 +29,7 @@ from sulpes.controllers import (
 )
 from sulpes.errors import ConfigError
 from sulpes.patient import ConstantActivity, Patient, case2_activity, case2_tremor
-from sulpes.plant import SensorNoise, droop_equilibrium
+from sulpes.plant import PlantState, SensorNoise, droop_equilibrium
 from sulpes.robot import Robot
 from sulpes.simulate import SimulationResult, simulate
 from sulpes.task import CircleTask, JointTrajectory, solve_joint_trajectory
@@ -137,6 +137,7 @@ def run_scenario(
     *,
     trajectory: JointTrajectory | None = None,
     progress: Callable[[float], None] | None = None,
+    observer: Callable[[int, PlantState], None] | None = None,
 ) -> SimulationResult:
     """Run one controller through the scenario, from the droop-equilibrium start of SPEC §11.
 
@@ -147,6 +148,7 @@ def run_scenario(
         trajectory: The scenario's joint reference, if already solved (reuse it across
             controllers: the IK is the same for all).
         progress: Progress callback, see :func:`~sulpes.simulate.simulate`.
+        observer: Sample observer (a live viewer), see :func:`~sulpes.simulate.simulate`.
     """
     if isinstance(controller, str):
         controller = make_controller(scenario, controller, robot.nq)
@@ -158,7 +160,7 @@ def run_scenario(
     return simulate(robot, controller, task=scenario.task, patient=scenario.patient,
                     duration=scenario.duration, plant_dt=scenario.dt, initial_state=initial,
                     noise=scenario.noise, seed=scenario.seed, trajectory=trajectory,
-                    progress=progress,
+                    progress=progress, observer=observer,
                     metadata={"scenario": {"case": scenario.case,
                                            "description": scenario.description,
                                            "initial_offset": np.asarray(

@@ -198,6 +198,7 @@ def simulate(
     seed: int = 0,
     trajectory: JointTrajectory | None = None,
     progress: Callable[[float], None] | None = None,
+    observer: Callable[[int, PlantState], None] | None = None,
     metadata: dict[str, Any] | None = None,
 ) -> SimulationResult:
     """Simulate the SEA arm with the patient in the loop, tracking the circle.
@@ -218,6 +219,8 @@ def simulate(
         trajectory: A precomputed joint reference on the plant grid (from
             :func:`~sulpes.task.solve_joint_trajectory`), to reuse across runs.
         progress: Called with the fraction done, about a hundred times per run.
+        observer: Called as ``observer(i, state)`` with each sample's true state (a copy), e.g.
+            by a live viewer.  It only watches: nothing it does reaches the loop.
         metadata: Extra entries for the result's metadata (e.g. the scenario's name).
 
     Raises:
@@ -275,6 +278,8 @@ def simulate(
             if key not in diagnostics:
                 diagnostics[key] = np.full((samples, *np.shape(value)), np.nan)
             diagnostics[key][i] = value
+        if observer is not None:
+            observer(i, state)
         if progress is not None and (i % report_every == 0 or i == samples - 1):
             progress((i + 1) / samples)
     wall_time = time.perf_counter() - wall_start

@@ -169,6 +169,8 @@ def solve_joint_trajectory(
     max_iterations: int = 50,
     knot_spacing: float = 2e-3,
     check_tolerance: float = 1e-10,
+    posture: np.ndarray | None = None,
+    posture_weights: np.ndarray | None = None,
 ) -> JointTrajectory:
     """Map the circle to joint space by IK on the end-effector frame (SPEC §2, Kinematics).
 
@@ -192,6 +194,8 @@ def solve_joint_trajectory(
         max_iterations: Newton iterations allowed per point.
         knot_spacing: Spacing of the IK knots on fine grids [s]; 0 solves every sample.
         check_tolerance: Largest allowed distance of FK(θ_d) from the circle [m].
+        posture: Rest posture q_r of a three-joint arm [rad], shape (3,); default mid-range.
+        posture_weights: W of the posture cost, shape (3,), positive; default ones.
 
     Raises:
         WorkspaceError: A point cannot be reached inside the joint limits, or the task point
@@ -201,8 +205,9 @@ def solve_joint_trajectory(
     """
     times = np.asarray(times, dtype=float)
     options: dict[str, Any] = {"singular_tolerance": singular_tolerance,
-               "position_tolerance": position_tolerance,
-               "max_iterations": max_iterations}
+                               "position_tolerance": position_tolerance,
+                               "max_iterations": max_iterations, "posture": posture,
+                               "posture_weights": posture_weights}
     steps = np.diff(times)
     uniform = len(times) > 3 and np.allclose(steps, steps[0], rtol=1e-9, atol=0.0)
     stride = int(knot_spacing // steps[0]) if uniform and knot_spacing > 0 else 1
@@ -259,16 +264,11 @@ def _solve_every_sample(
     singular_tolerance: float,
     position_tolerance: float,
     max_iterations: int,
+    posture: np.ndarray | None = None,
+    posture_weights: np.ndarray | None = None,
 ) -> JointTrajectory:
     """IK, Jacobian velocity and acceleration at every sample of ``times``."""
     times = np.asarray(times, dtype=float)
-    if robot.nq != 2:
-        raise ConfigError(
-            "robot", robot.nq,
-            "the circle task needs exactly two actuated joints (a planar task has two "
-            "dimensions); redundancy resolution for more joints is not available",
-        )
-    plane = task.plane
     p_d = task.position(times)
     v_d = task.velocity(times)
     a_d = task.acceleration(times)
@@ -276,7 +276,7 @@ def _solve_every_sample(
     theta = np.empty((len(times), n))
     dtheta = np.empty_like(theta)
     ddtheta = np.empty_like(theta)
-    solver = _PlanarIk(robot, task, position_tolerance, max_iterations)
+    solver = _TaskIk(robot, task, position_tolerance, max_iterations, posture, posture_weights)
 
     q = _first_solution(robot, task, solver, p_d[0], times[0], seed)
     solver.solve(q, p_d[0])  # refresh the out-of-plane distance for the chosen solution
@@ -290,8 +290,7 @@ def _solve_every_sample(
                                    "joint limits (continuing from the previous point)")
             q = solved
         _check_in_plane(solver, task, t, p_d[k])
-        jac = plane @ robot.end_effector_jacobian(q)
-        sigma = np.linalg.svd(jac, compute_uv=False)
+        sigma = np.linalg.svd(solver.task_jacobian(q), compute_uv=False)
         if sigma[-1] < singular_tolerance * sigma[0]:
             raise SingularityError(
                 f"The circle comes within {singular_tolerance:g} (σ_min/σ_max = "
@@ -299,17 +298,32 @@ def _solve_every_sample(
                 f"{np.round(p_d[k], 6).tolist()} m, joints {np.round(q, 4).tolist()} rad. "
                 "Move the circle away from the edge of the workspace or shrink its radius.",
                 time=t, point=p_d[k])
-        v = np.linalg.solve(jac, plane @ v_d[k])
-        jdot = plane @ robot.end_effector_jacobian_dot(q, v)
-        a = np.linalg.solve(jac, plane @ a_d[k] - jdot @ v)
-        theta[k], dtheta[k], ddtheta[k] = q, v, a
+        v = solver.velocity(q, v_d[k])
+        theta[k], dtheta[k], ddtheta[k] = q, v, solver.acceleration(q, v, a_d[k])
     return JointTrajectory(t=times, theta=theta, dtheta=dtheta, ddtheta=ddtheta)
 
 
-class _PlanarIk:
-    """Newton iterations on the in-plane position error of the task point."""
+class _TaskIk:
+    """Inverse kinematics of the in-plane task point, with a posture for a redundant joint.
 
-    def __init__(self, robot: Robot, task: CircleTask, tolerance: float, max_iterations: int):
+    Two joints: F(q) = B (P_d − p(q)) = 0 with B the plane's rows.  Three joints (one more than
+    the planar task needs): the posture ½ (q − q_r)ᵀ W (q − q_r) is minimised on the task's
+    self-motion, whose stationarity is g(q) = z(q)ᵀ W (q − q_r) = 0 with z = J₁ × J₂ the null
+    vector of the in-plane Jacobian.  Both cases are square systems solved by damped Newton
+    (damped least squares on the augmented Jacobian), and the same augmented Jacobian gives
+    θ̇_d and θ̈_d exactly as J⁻¹Ṗ_d and J⁻¹(P̈_d − J̇θ̇_d) do for two joints.
+    """
+
+    _DAMPING = 1e-10
+    """λ² of the damped Newton step; the last, polishing step is undamped."""
+
+    def __init__(self, robot: Robot, task: CircleTask, tolerance: float, max_iterations: int,
+                 posture: np.ndarray | None, posture_weights: np.ndarray | None) -> None:
+        n = robot.nq
+        if n not in (2, 3):
+            raise ConfigError(
+                "robot", n, "the planar circle task needs two actuated joints, or three with the "
+                "posture resolving the redundant one; other counts are not supported")
         self.robot = robot
         self.plane = task.plane
         self.normal = task.normal
@@ -317,6 +331,52 @@ class _PlanarIk:
         self.tolerance = tolerance
         self.max_iterations = max_iterations
         self.last_out_of_plane = 0.0
+        self.redundant = n == 3
+        mid = 0.5 * (robot.position_lower + robot.position_upper)
+        self.posture = mid if posture is None else np.asarray(posture, dtype=float)
+        self.weights = np.ones(n) if posture_weights is None else \
+            np.asarray(posture_weights, dtype=float)
+        if self.posture.shape != (n,) or not np.all(np.isfinite(self.posture)):
+            raise ConfigError("ik.posture", self.posture.tolist(),
+                              f"needs {n} finite joint angles")
+        if self.weights.shape != (n,) or not np.all(self.weights > 0):
+            raise ConfigError("ik.posture_weights", self.weights.tolist(),
+                              f"needs {n} positive weights")
+
+    # --- the task and its posture row
+    def task_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """In-plane linear Jacobian of the task point, shape (2, n)."""
+        return self.plane @ self.robot.end_effector_jacobian(q)
+
+    def _posture_residual(self, q: np.ndarray) -> float:
+        jac = self.task_jacobian(q)
+        return float(np.cross(jac[0], jac[1]) @ (self.weights * (q - self.posture)))
+
+    def _posture_gradient(self, q: np.ndarray, step: float = 1e-6) -> np.ndarray:
+        eye = np.eye(len(q)) * step
+        return np.array([(self._posture_residual(q + e) - self._posture_residual(q - e))
+                         / (2 * step) for e in eye])
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """∂F/∂q of the (augmented) square system, shape (n, n)."""
+        jac = self.task_jacobian(q)
+        return np.vstack([jac, self._posture_gradient(q)]) if self.redundant else jac
+
+    def velocity(self, q: np.ndarray, p_dot: np.ndarray) -> np.ndarray:
+        """θ̇_d: J⁻¹ Ṗ_d (augmented with ġ = 0 for three joints)."""
+        rhs = self.plane @ p_dot
+        return np.linalg.solve(self.jacobian(q), np.append(rhs, 0.0) if self.redundant else rhs)
+
+    def acceleration(self, q: np.ndarray, v: np.ndarray, p_ddot: np.ndarray) -> np.ndarray:
+        """θ̈_d: J⁻¹ (P̈_d − J̇ θ̇_d) (augmented with g̈ = 0 for three joints)."""
+        jdot = self.plane @ self.robot.end_effector_jacobian_dot(q, v)
+        rhs = self.plane @ p_ddot - jdot @ v
+        if self.redundant:
+            eps = 1e-4 / max(float(np.linalg.norm(v)), 1e-12)
+            curvature = (self._posture_residual(q + eps * v) - 2 * self._posture_residual(q)
+                         + self._posture_residual(q - eps * v)) / eps**2
+            rhs = np.append(rhs, -curvature)
+        return np.linalg.solve(self.jacobian(q), rhs)
 
     def solve(self, q0: np.ndarray, target: np.ndarray) -> np.ndarray | None:
         q = np.array(q0, dtype=float)
@@ -324,15 +384,22 @@ class _PlanarIk:
         for _ in range(self.max_iterations):
             position = self.robot.end_effector_position(q)
             error = self.plane @ (target - position)
+            if self.redundant:
+                error = np.append(error, -self._posture_residual(q))
             if converged:
                 self.last_out_of_plane = float(abs(self.normal @ (position - self.center)))
                 return q
-            # Once within tolerance, take one more Newton step: it squares the error, so the
-            # solution is exact to rounding and interpolated derivatives stay clean.
+            # Once within tolerance, take one more (undamped) Newton step: it squares the
+            # error, so the solution is exact to rounding and interpolated derivatives stay
+            # clean.
             converged = bool(np.linalg.norm(error) < self.tolerance)
-            jac = self.plane @ self.robot.end_effector_jacobian(q)
+            jac = self.jacobian(q)
             try:
-                step = np.linalg.solve(jac, error)
+                if converged:
+                    step = np.linalg.solve(jac, error)
+                else:
+                    step = np.linalg.solve(jac.T @ jac + self._DAMPING * np.eye(len(q)),
+                                           jac.T @ error)
             except np.linalg.LinAlgError:
                 return None
             norm = np.linalg.norm(step)
@@ -346,7 +413,7 @@ def _inside(robot: Robot, q: np.ndarray) -> bool:
     return bool(np.all(q >= robot.position_lower) and np.all(q <= robot.position_upper))
 
 
-def _first_solution(robot: Robot, task: CircleTask, solver: _PlanarIk, target: np.ndarray,
+def _first_solution(robot: Robot, task: CircleTask, solver: _TaskIk, target: np.ndarray,
                     t0: float, seed: np.ndarray | None) -> np.ndarray:
     lo, hi = robot.position_lower, robot.position_upper
     mid = 0.5 * (lo + hi)
@@ -362,7 +429,7 @@ def _first_solution(robot: Robot, task: CircleTask, solver: _PlanarIk, target: n
     return min(found, key=lambda q: float(np.sum(((q - mid) / (hi - lo)) ** 2)))
 
 
-def _check_in_plane(solver: _PlanarIk, task: CircleTask, t: float, point: np.ndarray) -> None:
+def _check_in_plane(solver: _TaskIk, task: CircleTask, t: float, point: np.ndarray) -> None:
     if solver.last_out_of_plane > _PLANE_TOLERANCE:
         raise WorkspaceError(
             f"The end effector does not move in the circle's plane: at t = {t:.4f} s it sits "

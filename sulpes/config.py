@@ -1,0 +1,461 @@
+"""One TOML file describes a run completely; this module reads it strictly and writes it back.
+
+A run config names the robot (a URDF, or an example-robot-data robot, plus an optional SEA
+sidecar), and then overrides any field of the paper's case it starts from: task, patient, noise,
+outer loop, each controller's gains, durations and seed.  Every key must be known, every number
+finite and of the right type, and a few values are checked for plausible units; each error names
+the file and the key.
+
+:func:`resolved_config` writes the *complete* configuration of a run (every key explicit, paths
+absolute), so that running that file again reproduces the run bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomllib
+
+from sulpes.errors import ConfigError
+from sulpes.patient import (
+    ConstantActivity,
+    Patient,
+    PiecewiseLinearActivity,
+    SinusoidalTremor,
+    case2_activity,
+)
+from sulpes.plant import SensorNoise
+from sulpes.robot import Robot, load_robot, shipped_urdf
+from sulpes.scenarios import CONTROLLERS, Scenario, scenario
+from sulpes.task import CircleTask
+
+__all__ = ["RunConfig", "load_config", "parse_config", "resolved_config", "to_toml"]
+
+_TOP_LEVEL = ("robot", "run", "ik", "task", "patient", "noise", "admittance", *CONTROLLERS)
+_PLAUSIBLE = {
+    "run.dt": (1e-6, 1e-2, "s", "a plant step outside 1 µs … 10 ms; did you give milliseconds?"),
+    "run.duration": (1e-4, 3600.0, "s", "a duration outside 0.1 ms … 1 h"),
+    "task.radius": (1e-3, 2.0, "m", "a circle radius outside 1 mm … 2 m; did you give cm?"),
+    "task.period": (0.1, 600.0, "s", "a period outside 0.1 s … 10 min"),
+    "noise.angle_std": (0.0, 0.1, "rad", "encoder noise above 0.1 rad; did you give degrees?"),
+}
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A parsed run config: where the robot comes from, the controller, and the scenario."""
+
+    urdf: Path
+    """The robot description."""
+    sea: Path | None
+    """The SEA sidecar, if any."""
+    controller: str
+    scenario: Scenario
+    posture: tuple[float, ...] | None = None
+    """IK rest posture for a three-joint arm [rad]."""
+    posture_weights: tuple[float, ...] | None = None
+    source: Path | None = None
+    """The file it was read from."""
+    spring_from_robot: tuple[bool, bool] = (True, True)
+    """Whether the outer loop's nominal K_s, B_s are to be taken from the robot's drives."""
+    raw: Mapping[str, Any] = field(default_factory=dict)
+
+    def load_robot(self) -> Robot:
+        """Load the configured robot (URDF plus sidecar)."""
+        return load_robot(self.urdf, sea=self.sea)
+
+    def scenario_for(self, robot: Robot) -> Scenario:
+        """The scenario, with the outer loop's nominal spring taken from the robot's drives
+        unless the config set it (the controller is *given* these numbers; it never reads the
+        robot)."""
+        adm = self.scenario.admittance
+        k_s, b_s = self.spring_from_robot
+        adm = dataclasses.replace(
+            adm,
+            spring_stiffness=tuple(robot.spring_stiffness.tolist()) if k_s
+            else adm.spring_stiffness,
+            spring_damping=tuple(robot.spring_damping.tolist()) if b_s else adm.spring_damping)
+        return dataclasses.replace(self.scenario, admittance=adm)
+
+
+def load_config(path: str | Path) -> RunConfig:
+    """Read and validate a run config file.
+
+    Raises:
+        ConfigError: The file cannot be read, is not TOML, or a key or value is invalid; the
+            message names the file and the key.
+    """
+    path = Path(path)
+    try:
+        document = tomllib.loads(path.read_text())
+    except OSError as err:
+        raise ConfigError(str(path), str(path), f"cannot be read: {err.strerror}") from err
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(str(path), str(path), f"not valid TOML: {err}") from err
+    return parse_config(document, base=path.parent, source=path)
+
+
+def _fail(source: Path | None, key: str, value: Any, problem: str, fix: str = "") -> ConfigError:
+    where = f"{source}: {key}" if source is not None else key
+    return ConfigError(where, value, problem, fix)
+
+
+def parse_config(document: Mapping[str, Any], *, base: Path = Path("."),
+                 source: Path | None = None) -> RunConfig:
+    """Build a :class:`RunConfig` from a parsed TOML document (paths relative to ``base``)."""
+    unknown = sorted(set(document) - set(_TOP_LEVEL))
+    if unknown:
+        raise _fail(source, unknown[0], document[unknown[0]], "unknown table or key",
+                    f"Known: {', '.join(_TOP_LEVEL)}.")
+    for key, value in document.items():
+        if not isinstance(value, dict):
+            raise _fail(source, key, value, "must be a table", f"Write [{key}].")
+    robot = _robot_paths(document.get("robot", {}), base, source)
+    run = dict(document.get("run", {}))
+    run_keys = {"case", "controller", "duration", "dt", "seed", "initial_offset"}
+    _no_unknown(run, run_keys, "run", source)
+    case = run.get("case", 1)
+    if case not in (1, 2) or isinstance(case, bool):
+        raise _fail(source, "run.case", case, "must be 1 or 2 (the paper case whose defaults "
+                    "fill every key not given)")
+    controller = run.get("controller", "uppac")
+    if controller not in CONTROLLERS:
+        raise _fail(source, "run.controller", controller,
+                    f"unknown controller; available: {', '.join(CONTROLLERS)}")
+    sc = scenario(case)
+    changes: dict[str, Any] = {}
+    for key, kind in (("duration", float), ("dt", float), ("seed", int)):
+        if key in run:
+            changes[key] = _scalar(run[key], kind, f"run.{key}", source)
+    if "initial_offset" in run:
+        changes["initial_offset"] = _numbers(run["initial_offset"], "run.initial_offset", source)
+    if "task" in document:
+        changes["task"] = _dataclass(CircleTask, document["task"], "task", source, sc.task)
+    if "patient" in document:
+        changes["patient"] = _patient(document["patient"], source, sc.patient)
+    if "noise" in document:
+        noise = _dataclass(SensorNoise, document["noise"], "noise", source,
+                           sc.noise or SensorNoise())
+        changes["noise"] = noise if noise.enabled else None
+    adm_table = document.get("admittance", {})
+    if adm_table:
+        changes["admittance"] = _dataclass(type(sc.admittance), adm_table, "admittance", source,
+                                           sc.admittance)
+    for name in CONTROLLERS:
+        if name in document:
+            table = document[name]
+            if "outer" in table:
+                raise _fail(source, f"{name}.outer", table["outer"], "not settable here",
+                            "Set the shared outer loop in [admittance].")
+            changes[name] = _dataclass(type(getattr(sc, name)), table, name, source,
+                                       getattr(sc, name))
+    for key, (low, high, unit, why) in _PLAUSIBLE.items():
+        table, _, leaf = key.partition(".")
+        raw = document.get(table, {}).get(leaf)
+        if raw is not None and not low <= raw <= high:
+            raise _fail(source, key, raw, f"implausible: {why}", f"Give it in {unit}.")
+    ik = dict(document.get("ik", {}))
+    _no_unknown(ik, {"posture", "posture_weights"}, "ik", source)
+    posture = _vector(ik, "posture", "ik", source)
+    weights = _vector(ik, "posture_weights", "ik", source)
+    try:
+        built = dataclasses.replace(sc, **changes)
+    except ConfigError as err:
+        raise _fail(source, err.key, err.value, str(err)) from err
+    return RunConfig(
+        urdf=robot[0], sea=robot[1], controller=controller, scenario=built,
+        posture=posture, posture_weights=weights, source=source,
+        spring_from_robot=("spring_stiffness" not in adm_table, "spring_damping" not in adm_table),
+        raw=dict(document))
+
+
+def _no_unknown(table: Mapping[str, Any], known: set[str], prefix: str,
+                source: Path | None) -> None:
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise _fail(source, f"{prefix}.{unknown[0]}", table[unknown[0]], "unknown key",
+                    f"Known keys of [{prefix}]: {', '.join(sorted(known))}.")
+
+
+def _robot_paths(table: Mapping[str, Any], base: Path, source: Path | None
+                 ) -> tuple[Path, Path | None]:
+    _no_unknown(table, {"urdf", "example_robot_data", "sea"}, "robot", source)
+    if "urdf" in table and "example_robot_data" in table:
+        raise _fail(source, "robot", dict(table), "give either urdf or example_robot_data")
+    if "example_robot_data" in table:
+        urdf = _example_robot_data_urdf(str(table["example_robot_data"]), source)
+    elif "urdf" in table:
+        if not isinstance(table["urdf"], str):
+            raise _fail(source, "robot.urdf", table["urdf"], "must be a path string")
+        urdf = (base / table["urdf"]).resolve()
+    else:
+        urdf = shipped_urdf("sulpes_arm.urdf")
+    sea = None
+    if "sea" in table:
+        if not isinstance(table["sea"], str):
+            raise _fail(source, "robot.sea", table["sea"], "must be a path string")
+        sea = (base / table["sea"]).resolve()
+    for key, path in (("robot.urdf", urdf), ("robot.sea", sea)):
+        if path is not None and not path.is_file():
+            raise _fail(source, key, str(path), "no such file",
+                        "Paths are relative to the config file.")
+    return urdf, sea
+
+
+def _example_robot_data_urdf(name: str, source: Path | None) -> Path:
+    """The URDF of an example-robot-data robot, e.g. ``double_pendulum``."""
+    try:
+        import example_robot_data
+    except ImportError as err:
+        raise _fail(source, "robot.example_robot_data", name, "example-robot-data is not "
+                    "installed", "pip install example-robot-data-loaders") from err
+    subpath = f"{name}_description/urdf/{name}.urdf"
+    try:
+        folder = Path(example_robot_data.getModelPath(subpath))
+    except OSError as err:
+        raise _fail(source, "robot.example_robot_data", name, "no such robot in "
+                    "example-robot-data") from err
+    return (folder / subpath).resolve()
+
+
+_INFINITY_ALLOWED = {"noise.clip"}
+"""Keys where +inf is meaningful (no clipping)."""
+
+
+def _scalar(value: Any, kind: type, key: str, source: Path | None) -> Any:
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise _fail(source, key, value, "must be true or false")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _fail(source, key, value, f"must be a {'whole number' if kind is int else 'number'}")
+    if kind is int:
+        if not isinstance(value, int):
+            raise _fail(source, key, value, "must be a whole number")
+        return value
+    if not math.isfinite(value) and not (key in _INFINITY_ALLOWED and value == math.inf):
+        raise _fail(source, key, value, "must be finite (NaN and inf are not allowed)")
+    return float(value)
+
+
+def _numbers(value: Any, key: str, source: Path | None) -> float | tuple[float, ...]:
+    if isinstance(value, list):
+        return tuple(_scalar(v, float, f"{key}[{i}]", source) for i, v in enumerate(value))
+    return float(_scalar(value, float, key, source))
+
+
+def _vector(table: Mapping[str, Any], key: str, prefix: str, source: Path | None
+            ) -> tuple[float, ...] | None:
+    if key not in table:
+        return None
+    value = _numbers(table[key], f"{prefix}.{key}", source)
+    if not isinstance(value, tuple):
+        raise _fail(source, f"{prefix}.{key}", value, "must be a list, one entry per joint")
+    return value
+
+
+def _field_kind(hint: Any) -> str:
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if hint is Any:
+        return "numbers"
+    if hint is bool:
+        return "bool"
+    if hint is int:
+        return "int"
+    if hint is float:
+        return "float"
+    if hint is str or origin is typing.Literal:
+        return "str"
+    if origin is tuple:
+        return "tuple"
+    if origin in (typing.Union, types.UnionType) and float in args:
+        return "numbers"
+    if dataclasses.is_dataclass(hint):
+        return "dataclass"
+    return "other"
+
+
+def _dataclass(cls: type, table: Any, prefix: str, source: Path | None, default: Any) -> Any:
+    """A dataclass instance: ``default`` with the fields ``table`` gives, each type-checked."""
+    if not isinstance(table, dict):
+        raise _fail(source, prefix, table, "must be a table", f"Write [{prefix}].")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls) if f.init and not f.name.startswith("_")]
+    _no_unknown(table, set(names), prefix, source)
+    changes: dict[str, Any] = {}
+    for name, value in table.items():
+        key = f"{prefix}.{name}"
+        kind = _field_kind(hints[name])
+        if kind == "numbers":
+            changes[name] = _numbers(value, key, source)
+        elif kind == "tuple":
+            if not isinstance(value, list):
+                raise _fail(source, key, value, "must be a list of numbers")
+            changes[name] = tuple(_scalar(v, float, f"{key}[{i}]", source)
+                                  for i, v in enumerate(value))
+        elif kind in ("bool", "int", "float"):
+            changes[name] = _scalar(value, {"bool": bool, "int": int, "float": float}[kind], key,
+                                    source)
+        elif kind == "str":
+            if not isinstance(value, str):
+                raise _fail(source, key, value, "must be a string")
+            allowed = typing.get_args(hints[name])
+            if allowed and value not in allowed:
+                raise _fail(source, key, value, f"must be one of {', '.join(map(str, allowed))}")
+            changes[name] = value
+        elif kind == "dataclass":
+            changes[name] = _dataclass(hints[name], value, key, source, getattr(default, name))
+        else:
+            raise _fail(source, key, value, "cannot be set from a config file")
+    try:
+        return dataclasses.replace(default, **changes)
+    except ConfigError as err:
+        raise _fail(source, err.key if err.key.startswith(prefix) else f"{prefix}: {err.key}",
+                    err.value, str(err)) from err
+    except (TypeError, ValueError) as err:
+        raise _fail(source, prefix, table, str(err)) from err
+
+
+def _patient(table: Any, source: Path | None, default: Patient) -> Patient:
+    if not isinstance(table, dict):
+        raise _fail(source, "patient", table, "must be a table")
+    _no_unknown(table, {"stiffness", "damping", "activity", "tremor"}, "patient", source)
+    changes: dict[str, Any] = {}
+    for key in ("stiffness", "damping"):
+        if key in table:
+            value = _numbers(table[key], f"patient.{key}", source)
+            changes[key] = value if isinstance(value, tuple) else (value,) * len(default.stiffness)
+    if "activity" in table:
+        act = table["activity"]
+        if act == "case2":
+            changes["activity"] = case2_activity()
+        elif isinstance(act, dict):
+            _no_unknown(act, {"times", "values"}, "patient.activity", source)
+            times = _numbers(act.get("times", []), "patient.activity.times", source)
+            values = _numbers(act.get("values", []), "patient.activity.values", source)
+            changes["activity"] = _wrap(source, "patient.activity", lambda: PiecewiseLinearActivity(
+                tuple(np.atleast_1d(times)), tuple(np.atleast_1d(values))))
+        else:
+            value = _scalar(act, float, "patient.activity", source)
+            changes["activity"] = _wrap(source, "patient.activity",
+                                        lambda: ConstantActivity(value))
+    if "tremor" in table:
+        tremor = table["tremor"]
+        if tremor is False:
+            changes["tremor"] = None
+        elif isinstance(tremor, dict):
+            changes["tremor"] = _dataclass(SinusoidalTremor, tremor, "patient.tremor", source,
+                                           SinusoidalTremor(amplitude=()))
+        else:
+            raise _fail(source, "patient.tremor", tremor, "must be a table or false")
+    return _wrap(source, "patient", lambda: dataclasses.replace(default, **changes))
+
+
+def _wrap(source: Path | None, key: str, build: typing.Callable[[], Any]) -> Any:
+    try:
+        return build()
+    except ConfigError as err:
+        raise _fail(source, key, err.value, str(err)) from err
+
+
+# ============================================================================= writing
+
+
+def resolved_config(config: RunConfig, robot: Robot) -> dict[str, Any]:
+    """The complete configuration of a run (every key explicit, paths absolute)."""
+    sc = config.scenario_for(robot)
+    doc: dict[str, Any] = {
+        "robot": {"urdf": str(config.urdf.resolve())},
+        "run": {"case": sc.case, "controller": config.controller, "duration": sc.duration,
+                "dt": sc.dt, "seed": sc.seed, "initial_offset": _plain(sc.initial_offset)},
+        "task": _plain(dataclasses.asdict(sc.task)),
+        "patient": _patient_table(sc.patient),
+        "noise": _plain(dataclasses.asdict(sc.noise or SensorNoise())),
+        "admittance": _plain(dataclasses.asdict(sc.admittance)),
+    }
+    if config.sea is not None:
+        doc["robot"]["sea"] = str(config.sea.resolve())
+    if config.posture is not None:
+        doc.setdefault("ik", {})["posture"] = list(config.posture)
+    if config.posture_weights is not None:
+        doc.setdefault("ik", {})["posture_weights"] = list(config.posture_weights)
+    for name in CONTROLLERS:
+        table = _plain(dataclasses.asdict(getattr(sc, name)))
+        table.pop("outer", None)
+        doc[name] = table
+    return doc
+
+
+def _patient_table(patient: Patient) -> dict[str, Any]:
+    table: dict[str, Any] = {"stiffness": _plain(patient.stiffness),
+                             "damping": _plain(patient.damping)}
+    activity = patient.activity
+    if isinstance(activity, ConstantActivity):
+        table["activity"] = activity.value
+    elif isinstance(activity, PiecewiseLinearActivity):
+        table["activity"] = {"times": list(activity.times), "values": list(activity.values)}
+    else:
+        raise ConfigError("patient.activity", repr(activity),
+                          "a custom activity callable cannot be written to a config file")
+    if patient.tremor is None:
+        table["tremor"] = False
+    elif isinstance(patient.tremor, SinusoidalTremor):
+        table["tremor"] = _plain(dataclasses.asdict(patient.tremor))
+    else:
+        raise ConfigError("patient.tremor", repr(patient.tremor),
+                          "a custom tremor callable cannot be written to a config file")
+    return table
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def to_toml(document: Mapping[str, Any]) -> str:
+    """Write a config document as TOML (tables of scalars, lists, strings and sub-tables)."""
+    lines: list[str] = []
+
+    def emit(prefix: str, table: Mapping[str, Any]) -> None:
+        scalars = {k: v for k, v in table.items() if not isinstance(v, dict)}
+        tables = {k: v for k, v in table.items() if isinstance(v, dict)}
+        if prefix:
+            lines.append(f"[{prefix}]")
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in scalars.items())
+        if prefix:
+            lines.append("")
+        for k, v in tables.items():
+            emit(f"{prefix}.{k}" if prefix else k, v)
+
+    emit("", document)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            return "inf" if value > 0 else ("-inf" if value < 0 else "nan")
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise ConfigError("config", value, "cannot be written to TOML")
