@@ -10,8 +10,12 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from sulpes.errors import SulpesError
+
+if TYPE_CHECKING:
+    from sulpes.config import RunConfig
 
 __all__ = ["main"]
 
@@ -31,34 +35,105 @@ def _show_progress(args: argparse.Namespace) -> bool:
     return not args.quiet and sys.stderr.isatty()
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from sulpes.metrics import compute_metrics
-    from sulpes.reproduce import metrics_document, write_metrics
-    from sulpes.robot import load_robot, shipped_urdf
-    from sulpes.scenarios import CONTROLLERS, run_scenario, scenario
+def _run_config(args: argparse.Namespace) -> RunConfig:
+    import dataclasses
 
-    if args.controller not in CONTROLLERS:
-        raise SulpesError(f"unknown controller {args.controller!r}; available: "
-                          f"{', '.join(CONTROLLERS)}")
-    out = Path(args.out)
-    targets = [out / "metrics.json", out / "result.npz"]
-    taken = [p for p in targets if p.exists()]
-    if taken and not args.force:
-        raise SulpesError(f"{taken[0]} exists; choose another --out or pass --force.")
-    robot = load_robot(args.urdf or shipped_urdf("sulpes_arm.urdf"))
-    run_def = scenario(args.case, args.duration)
-    label = f"case {args.case} {args.controller}"
+    from sulpes.config import load_config, parse_config
+
+    if args.config:
+        if args.urdf or args.sea or args.case is not None:
+            raise SulpesError("--config describes the robot and the case; put urdf, sea and "
+                              "case in the config file instead of on the command line.")
+        config = load_config(args.config)
+    else:
+        robot: dict[str, str] = {}
+        if args.urdf:
+            robot["urdf"] = str(Path(args.urdf).resolve())
+        if args.sea:
+            robot["sea"] = str(Path(args.sea).resolve())
+        config = parse_config({"robot": robot, "run": {"case": args.case or 1}})
+    if args.controller:
+        from sulpes.scenarios import CONTROLLERS
+
+        if args.controller not in CONTROLLERS:
+            raise SulpesError(f"unknown controller {args.controller!r}; available: "
+                              f"{', '.join(CONTROLLERS)}")
+        config = dataclasses.replace(config, controller=args.controller)
+    if args.duration is not None:
+        config = dataclasses.replace(
+            config, scenario=dataclasses.replace(config.scenario, duration=args.duration))
+    return config
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from sulpes.runs import execute
+
+    config = _run_config(args)
+    label = f"{config.urdf.stem} case {config.scenario.case} {config.controller}"
     bar = _progress_bar(label) if _show_progress(args) else None
-    result = run_scenario(robot, run_def, args.controller, progress=bar)
-    out.mkdir(parents=True, exist_ok=True)
-    result.save(out / "result.npz", overwrite=args.force)
-    document = metrics_document(run_def, {args.controller: compute_metrics(result, run_def)})
-    write_metrics(out / "metrics.json", document)
-    m = document["controllers"][args.controller]
-    print(f"{label}: {run_def.duration:g} s simulated in {m['wall_time_s']:.1f} s; "
+    observer = _live_viewer(config) if args.viz else None
+    output = execute(config, args.out, force=args.force, progress=bar, observer=observer)
+    m = output.metrics["controllers"][config.controller]
+    print(f"{label}: {config.scenario.duration:g} s simulated in {m['wall_time_s']:.1f} s; "
           f"MAE z1 {m['motor_error_mae']}, max funnel ratio {m['max_funnel_ratio']}, "
           f"max velocity ratio {m['max_velocity_ratio']}, guard events {m['guard_events']}")
-    print(f"wrote {out / 'metrics.json'} and {out / 'result.npz'}")
+    print(f"wrote {output.folder}/config.toml, metrics.json and result.npz")
+    return 0
+
+
+def _live_viewer(config: RunConfig) -> Callable[[int, Any], None] | None:
+    """A live meshcat view for ``--viz``, or None (with a warning) when meshcat cannot start."""
+    try:
+        from viz import LiveView, serve
+
+        robot = config.load_robot()
+        vis, url = serve(robot)
+        print(f"meshcat: {url}", flush=True)
+        return LiveView(robot, vis, every=100)
+    except Exception as err:  # any viewer failure must leave the run headless, not stop it
+        print(f"sulpes: warning: meshcat could not start ({type(err).__name__}: {err}); "
+              "running headless", file=sys.stderr)
+        return None
+
+
+def _cmd_animate(args: argparse.Namespace) -> int:
+    from sulpes.robot import load_robot
+    from sulpes.simulate import SimulationResult
+
+    folder = Path(args.run_dir)
+    result = SimulationResult.load(folder / "result.npz" if folder.is_dir() else folder)
+    robot_meta = result.metadata.get("robot", {})
+    config = result.metadata.get("config", {}).get("robot", {})
+    ee = robot_meta.get("end_effector", {})
+    robot = load_robot(robot_meta["path"], sea=config.get("sea"),
+                       end_effector=ee.get("frame"), end_effector_offset=ee.get("offset"))
+    from viz import export_html, serve
+
+    if args.html:
+        try:
+            path = export_html(robot, result, args.html, fps=args.fps, overwrite=args.force)
+        except FileExistsError as err:
+            raise SulpesError(str(err)) from err
+        print(f"wrote {path} (self-contained; open it in a browser, offline)")
+        return 0
+    viewer, url = serve(robot, result, fps=args.fps)
+    print(f"meshcat: {url}  (press Ctrl-C to stop)", flush=True)
+    try:
+        while not args.no_wait:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    viewer.close()
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from sulpes.compare import compare_runs
+
+    table, figure = compare_runs([Path(p) for p in args.runs], args.plot, force=args.force)
+    print(table)
+    if figure is not None:
+        print(f"wrote {figure}")
     return 0
 
 
@@ -106,16 +181,32 @@ def _parser() -> argparse.ArgumentParser:
         prog="sulpes", description="Model-driven control of SEA exoskeletons.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    run = sub.add_parser("run", help="simulate one controller through a case and save it")
-    run.add_argument("--case", type=int, choices=(1, 2), default=1, help="paper case (default 1)")
-    run.add_argument("--controller", default="uppac",
-                     help="uppac, nnsmc, blftc or pd (default uppac)")
+    run = sub.add_parser("run", help="simulate one controller (any URDF, or a config) and save it")
+    run.add_argument("--config", help="TOML file describing the whole run (see configs/)")
     run.add_argument("--urdf", help="robot description (default: the shipped sulpes_arm.urdf)")
+    run.add_argument("--sea", help="SEA sidecar TOML for a URDF that declares no drives")
+    run.add_argument("--case", type=int, choices=(1, 2), help="paper case (default 1)")
+    run.add_argument("--controller", help="uppac, nnsmc, blftc or pd (default uppac)")
     run.add_argument("--duration", type=float, help="simulated time [s] (default: the case's)")
     run.add_argument("--out", required=True, help="output folder")
+    run.add_argument("--viz", action="store_true", help="follow the run live in meshcat")
     run.add_argument("--force", action="store_true", help="overwrite existing outputs")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
+
+    anim = sub.add_parser("animate", help="animate a saved run in meshcat (or export a page)")
+    anim.add_argument("run_dir", help="a run folder (with result.npz) or a result .npz file")
+    anim.add_argument("--html", help="write a self-contained offline HTML page instead")
+    anim.add_argument("--fps", type=int, default=30, help="animation frames per second")
+    anim.add_argument("--force", action="store_true", help="overwrite the HTML file")
+    anim.add_argument("--no-wait", action="store_true", help=argparse.SUPPRESS)
+    anim.set_defaults(func=_cmd_animate)
+
+    cmp = sub.add_parser("compare", help="compare two or more runs: a table and an overlay plot")
+    cmp.add_argument("runs", nargs="+", help="run folders (each with metrics.json, result.npz)")
+    cmp.add_argument("--plot", default="compare.png", help="overlay plot (default compare.png)")
+    cmp.add_argument("--force", action="store_true", help="overwrite the plot")
+    cmp.set_defaults(func=_cmd_compare)
 
     rep = sub.add_parser("reproduce", help="reproduce the paper's cases: metrics, report, figures")
     rep.add_argument("--case", choices=("1", "2", "all"), default="1")

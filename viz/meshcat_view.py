@@ -1,0 +1,388 @@
+"""Animate a sulpes run in meshcat: the arm from its URDF, the circle, the hand's trace, torques.
+
+The scene is built once and then driven by one meshcat ``Animation`` (play and scrub in the
+viewer's controls), sampled at ``fps`` frames per simulated second:
+
+* the links, drawn from the URDF's visual geometry (boxes, cylinders, spheres, meshes), or as
+  simple capsules where a link has none or its mesh cannot be found;
+* the desired circle P_d (green) and the hand's path P_p (orange), with markers for both at the
+  current time;
+* each joint's assistive torque τ_r as an arrow along the joint axis, its length proportional
+  to the torque (right-hand rule).
+
+:func:`export_html` writes a self-contained page (the viewer's JavaScript inline) that works
+offline; :func:`serve` starts meshcat's local server and returns the visualizer and its URL;
+:class:`LiveView` follows a running simulation.  Nothing here can change a result: it reads the
+saved signals, or copies of the true state.
+"""
+
+from __future__ import annotations
+
+import base64
+import warnings
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import meshcat
+import meshcat.geometry as g
+import numpy as np
+import pinocchio as pin
+import umsgpack
+import yourdfpy
+from meshcat.animation import Animation
+
+from sulpes.robot import Robot
+from sulpes.simulate import SimulationResult
+
+__all__ = ["ArmScene", "RecordingWindow", "export_html", "serve", "LiveView", "look_at_task",
+           "TORQUE_ARROW_M_PER_NM"]
+
+TORQUE_ARROW_M_PER_NM = 0.01
+"""Arrow length per N·m of assistive torque [m]."""
+
+_ROOT = "sulpes"
+_CYLINDER_FIX = pin.SE3(pin.utils.rotate("x", np.pi / 2), np.zeros(3)).homogeneous
+"""URDF cylinders run along z, meshcat's along y."""
+
+
+def _color(rgba: Iterable[float] | None, default: int = 0xB0B4BA) -> tuple[int, float]:
+    if rgba is None:
+        return default, 1.0
+    r, gr, b, a = (float(x) for x in rgba)
+    return (int(r * 255) << 16) | (int(gr * 255) << 8) | int(b * 255), a
+
+
+@dataclass
+class _Visual:
+    link: str
+    geometry: Any
+    origin: np.ndarray
+    color: int
+    opacity: float
+
+
+class ArmScene:
+    """The meshcat scene of a robot and a run's task.
+
+    Args:
+        robot: The loaded robot (its URDF gives the visuals, its model the link placements).
+    """
+
+    def __init__(self, robot: Robot) -> None:
+        self.robot = robot
+        self.model = robot.model
+        self.data = robot.model.createData()
+        self.visuals = self._read_visuals(robot.path)
+        self.links = sorted({v.link for v in self.visuals})
+        self._frame_ids = {link: self.model.getFrameId(link) for link in self.links}
+        self._joint_ids = list(range(1, self.model.njoints))
+
+    # ----------------------------------------------------------------- geometry
+    def _read_visuals(self, path: Path) -> list[_Visual]:
+        urdf = yourdfpy.URDF.load(str(path), load_meshes=False, build_scene_graph=False)
+        colors = {m.name: (m.color.rgba if m.color is not None else None)
+                  for m in urdf.robot.materials}
+        visuals: list[_Visual] = []
+        for link in urdf.robot.links:
+            if not self.model.existFrame(link.name):
+                continue
+            drawn = False
+            for visual in link.visuals:
+                geometry = self._geometry(visual.geometry, path)
+                if geometry is None:
+                    continue
+                origin = visual.origin if visual.origin is not None else np.eye(4)
+                if visual.geometry.cylinder is not None:
+                    origin = origin @ _CYLINDER_FIX
+                material = visual.material
+                rgba = None
+                if material is not None:
+                    rgba = material.color.rgba if material.color is not None else \
+                        colors.get(material.name)
+                color, opacity = _color(rgba)
+                visuals.append(_Visual(link.name, geometry, np.asarray(origin), color, opacity))
+                drawn = True
+            if not drawn and link.inertial is not None:
+                visuals.extend(self._capsule(link.name))
+        return visuals
+
+    @staticmethod
+    def _geometry(geometry: Any, urdf_path: Path) -> Any:
+        if geometry.box is not None:
+            return g.Box(list(geometry.box.size))
+        if geometry.cylinder is not None:
+            return g.Cylinder(geometry.cylinder.length, geometry.cylinder.radius)
+        if geometry.sphere is not None:
+            return g.Sphere(geometry.sphere.radius)
+        if geometry.mesh is not None:
+            mesh_path = _resolve_mesh(geometry.mesh.filename, urdf_path)
+            if mesh_path is None:
+                warnings.warn(f"mesh {geometry.mesh.filename!r} not found; drawing a capsule",
+                              stacklevel=3)
+                return None
+            loaders = {".stl": g.StlMeshGeometry, ".obj": g.ObjMeshGeometry,
+                       ".dae": g.DaeMeshGeometry}
+            loader = loaders.get(mesh_path.suffix.lower())
+            if loader is None:
+                return None
+            return loader.from_file(str(mesh_path))
+        return None
+
+    def _capsule(self, link: str) -> list[_Visual]:
+        """A sphere at the link's origin and a rod to its centre of mass and children."""
+        frame = self.model.frames[self.model.getFrameId(link)]
+        joint = frame.parentJoint
+        com = self.model.inertias[joint].lever
+        parts = [_Visual(link, g.Sphere(0.02), np.eye(4), 0x8899AA, 1.0)]
+        for child in range(1, self.model.njoints):
+            if self.model.parents[child] == joint:
+                com = self.model.jointPlacements[child].translation
+        length = float(np.linalg.norm(com))
+        if length > 1e-6:
+            axis = com / length
+            rotation = _rotation_from_y(axis)
+            origin = pin.SE3(rotation, com / 2).homogeneous
+            parts.append(_Visual(link, g.Cylinder(length, 0.012), origin, 0x8899AA, 1.0))
+        return parts
+
+    # ----------------------------------------------------------------- kinematics
+    def link_poses(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """World placement of every drawn link at joint angles ``q``, as 4×4 matrices."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return {link: self.data.oMf[fid].homogeneous.copy()
+                for link, fid in self._frame_ids.items()}
+
+    def joint_frames(self) -> list[np.ndarray]:
+        """World placement of each actuated joint (after the last FK), 4×4."""
+        return [self.data.oMi[j].homogeneous.copy() for j in self._joint_ids]
+
+    def joint_axes(self) -> list[np.ndarray]:
+        """Each actuated joint's rotation axis in its own frame, shape (3,)."""
+        axes = []
+        for j in self._joint_ids:
+            joint = self.model.joints[j].extract()
+            name = joint.shortname()
+            if hasattr(joint, "axis"):
+                axes.append(np.asarray(joint.axis, dtype=float))
+            elif name[-1] in "XYZ":
+                axes.append(np.eye(3)["XYZ".index(name[-1])])
+            else:
+                axes.append(np.array([0.0, 1.0, 0.0]))
+        return axes
+
+    # ----------------------------------------------------------------- drawing
+    def draw(self, vis: meshcat.Visualizer, result: SimulationResult | None = None) -> None:
+        """Create the scene's objects; with ``result``, the circle and the hand's trace too."""
+        root = vis[_ROOT]
+        root.delete()
+        for i, visual in enumerate(self.visuals):
+            material = g.MeshPhongMaterial(color=visual.color, opacity=visual.opacity,
+                                           transparent=visual.opacity < 1.0)
+            node = root["robot"][visual.link][f"visual_{i}"]
+            node.set_object(visual.geometry, material)
+            node.set_transform(visual.origin)
+        for j, axis in enumerate(self.joint_axes()):
+            arrow = root["torque"][f"joint_{j}"]
+            shaft = arrow["shaft"]
+            shaft.set_object(g.Cylinder(1.0, 0.006), g.MeshLambertMaterial(color=0xD62728))
+            shaft.set_transform(pin.SE3(np.eye(3), np.array([0.0, 0.5, 0.0])).homogeneous)
+            arrow.set_transform(self._arrow_pose(np.eye(4), axis, 0.0))
+        if result is not None:
+            self._draw_paths(root, result)
+
+    def _draw_paths(self, root: meshcat.Visualizer, result: SimulationResult) -> None:
+        stride = max(len(result.t) // 2000, 1)
+        desired = result.p_desired[::stride].T.astype(np.float32)
+        actual = result.p_endpoint[::stride].T.astype(np.float32)
+        root["task"]["circle"].set_object(
+            g.Line(g.PointsGeometry(desired), g.LineBasicMaterial(color=0x2CA02C, linewidth=2)))
+        root["task"]["trace"].set_object(
+            g.Line(g.PointsGeometry(actual), g.LineBasicMaterial(color=0xFF7F0E, linewidth=2)))
+        root["task"]["desired_point"].set_object(g.Sphere(0.012),
+                                                 g.MeshLambertMaterial(color=0x2CA02C))
+        root["task"]["hand_point"].set_object(g.Sphere(0.012),
+                                              g.MeshLambertMaterial(color=0xFF7F0E))
+
+    @staticmethod
+    def _arrow_pose(joint_pose: np.ndarray, axis: np.ndarray, torque: float) -> np.ndarray:
+        """Pose of a torque arrow: at the joint, local y along the joint axis, y-scaled."""
+        world_axis = joint_pose[:3, :3] @ axis
+        pose = np.eye(4)
+        pose[:3, :3] = _rotation_from_y(world_axis)
+        pose[:3, 3] = joint_pose[:3, 3]
+        return pose
+
+    def pose_frame(self, target: Any, q: np.ndarray, torque: np.ndarray | None,
+                   desired: np.ndarray | None, hand: np.ndarray | None) -> None:
+        """Set every moving node for one instant, on a visualizer or an animation frame."""
+        root = target[_ROOT]
+        for link, pose in self.link_poses(q).items():
+            root["robot"][link].set_transform(pose)
+        frames = self.joint_frames()
+        for j, axis in enumerate(self.joint_axes()):
+            tau = 0.0 if torque is None or not np.isfinite(torque[j]) else float(torque[j])
+            node = root["torque"][f"joint_{j}"]
+            node.set_transform(self._arrow_pose(frames[j], axis, tau))
+            length = TORQUE_ARROW_M_PER_NM * tau
+            scale = [1.0, length if abs(length) > 1e-6 else 1e-6, 1.0]
+            if hasattr(node, "current_frame"):
+                node.set_property("scale", "vector3", scale)
+            else:
+                node.set_property("scale", scale)
+        for name, point in (("desired_point", desired), ("hand_point", hand)):
+            if point is not None:
+                root["task"][name].set_transform(pin.SE3(np.eye(3), point).homogeneous)
+
+    def animation(self, result: SimulationResult, fps: int = 30) -> Animation:
+        """One meshcat animation of the whole run, ``fps`` frames per simulated second."""
+        animation = Animation(default_framerate=fps)
+        duration = float(result.t[-1] - result.t[0])
+        frames = max(int(duration * fps), 1)
+        for frame in range(frames + 1):
+            t = result.t[0] + frame / fps
+            k = min(int(np.searchsorted(result.t, t)), len(result.t) - 1)
+            with animation.at_frame(_FrameTarget(), frame) as target:
+                self.pose_frame(target, result.theta_link[k], result.assist_torque_ref[k],
+                                result.p_desired[k], result.p_endpoint[k])
+        return animation
+
+
+class _FrameTarget:
+    """Lets :meth:`Animation.at_frame` address paths relative to the meshcat root."""
+
+    path = meshcat.path.Path(("meshcat",))
+
+
+def _rotation_from_y(axis: np.ndarray) -> np.ndarray:
+    """A rotation taking the local y axis onto ``axis`` (unit or not)."""
+    y = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(y[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    x = np.cross(y, helper)
+    x /= np.linalg.norm(x)
+    z = np.cross(x, y)
+    return np.column_stack([x, y, z])
+
+
+def _resolve_mesh(filename: str, urdf_path: Path) -> Path | None:
+    """A mesh path: absolute, relative to the URDF, or package://PKG/… under a folder PKG."""
+    if filename.startswith("file://"):
+        filename = filename[len("file://"):]
+    if filename.startswith("package://"):
+        package, _, rest = filename[len("package://"):].partition("/")
+        for parent in urdf_path.resolve().parents:
+            if parent.name == package and (parent / rest).is_file():
+                return parent / rest
+        return None
+    candidate = Path(filename)
+    if not candidate.is_absolute():
+        candidate = urdf_path.parent / candidate
+    return candidate if candidate.is_file() else None
+
+
+class RecordingWindow:
+    """A meshcat window that records commands instead of sending them, for offline pages."""
+
+    def __init__(self) -> None:
+        self.commands: list[bytes] = []
+
+    def send(self, command: Any) -> None:
+        self.commands.append(umsgpack.packb(command.lower()))
+
+    def html(self) -> str:
+        """A self-contained page: meshcat's viewer script inline, then the recorded scene."""
+        script = (Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js").read_text()
+        calls = "".join(
+            'fetch("data:application/octet-binary;base64,{}")'
+            ".then(r => r.arrayBuffer())"
+            ".then(b => viewer.handle_command_bytearray(new Uint8Array(b)));\n".format(
+                base64.b64encode(c).decode("ascii")) for c in self.commands)
+        return ("<!DOCTYPE html>\n<html><head><meta charset=utf-8><title>sulpes run</title>"
+                "<style>body{margin:0}#meshcat-pane{width:100vw;height:100vh;overflow:hidden}"
+                "</style></head><body><div id=\"meshcat-pane\"></div>\n"
+                f"<script>{script}</script>\n<script>\n"
+                "var viewer = new MeshCat.Viewer(document.getElementById('meshcat-pane'));\n"
+                f"{calls}</script></body></html>\n")
+
+
+def look_at_task(vis: meshcat.Visualizer, result: SimulationResult,
+                 distance: float | None = None) -> None:
+    """Point the default camera at the task, from the side of the arm's plane.
+
+    The camera looks along the normal of the plane that best fits the desired path, from
+    ``distance`` (default three times the path's size, at least 1 m).
+    """
+    points = result.p_desired
+    centre = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centre)
+    normal = vt[-1] if np.linalg.norm(points - centre) > 0 else np.array([0.0, 1.0, 0.0])
+    if normal @ np.array([0.0, -1.0, 0.0]) < 0 and abs(normal[1]) > 1e-9:
+        normal = -normal
+    size = float(np.ptp(points, axis=0).max())
+    distance = distance if distance is not None else max(3.0 * size, 1.0)
+    camera = pin.SE3(np.eye(3), centre).homogeneous
+    vis["/Cameras/default"].set_transform(camera)
+    # The camera's own frame is three.js's y-up frame, rotated +90° about world x.
+    offset = distance * normal
+    vis["/Cameras/default/rotated/<object>"].set_property(
+        "position", [float(offset[0]), float(offset[2]), float(-offset[1])])
+
+
+def _show(vis: meshcat.Visualizer, scene: ArmScene, result: SimulationResult, fps: int) -> None:
+    look_at_task(vis, result)
+    scene.draw(vis, result)
+    scene.pose_frame(vis, result.theta_link[0], result.assist_torque_ref[0],
+                     result.p_desired[0], result.p_endpoint[0])
+    vis.set_animation(scene.animation(result, fps), play=True, repetitions=1)
+
+
+def export_html(robot: Robot, result: SimulationResult, path: str | Path, *, fps: int = 30,
+                overwrite: bool = False) -> Path:
+    """Write the run's animation as one self-contained HTML file that works offline.
+
+    Raises:
+        FileExistsError: ``path`` exists and ``overwrite`` is False.
+    """
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass --force (overwrite=True) to replace it.")
+    window = RecordingWindow()
+    vis = meshcat.Visualizer(window=window)
+    _show(vis, ArmScene(robot), result, fps)
+    path.write_text(window.html())
+    return path
+
+
+def serve(robot: Robot, result: SimulationResult | None = None, *, fps: int = 30
+          ) -> tuple[meshcat.Visualizer, str]:
+    """Start meshcat's local server (127.0.0.1:7000 and up) with the scene; returns (vis, url).
+
+    Raises:
+        OSError: The server cannot start.
+    """
+    vis = meshcat.Visualizer()
+    scene = ArmScene(robot)
+    if result is not None:
+        _show(vis, scene, result, fps)
+    else:
+        scene.draw(vis)
+    return vis, vis.url()
+
+
+class LiveView:
+    """Follows a running simulation in meshcat, updating every ``every`` samples.
+
+    Use it as the ``observer`` of :func:`sulpes.simulate.simulate`: it receives copies of the
+    true state and has no way back into the loop.
+    """
+
+    def __init__(self, robot: Robot, vis: meshcat.Visualizer, every: int = 100) -> None:
+        self.scene = ArmScene(robot)
+        self.vis = vis
+        self.every = max(int(every), 1)
+        self.scene.draw(vis)
+
+    def __call__(self, sample: int, state: Any) -> None:
+        if sample % self.every == 0:
+            self.scene.pose_frame(self.vis, state.theta_link, None, None, None)
