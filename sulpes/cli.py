@@ -72,7 +72,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     label = f"{config.urdf.stem} case {config.scenario.case} {config.controller}"
     bar = _progress_bar(label) if _show_progress(args) else None
     observer = _live_viewer(config) if args.viz else None
-    output = execute(config, args.out, force=args.force, progress=bar, observer=observer)
+    try:
+        output = execute(config, args.out, force=args.force, progress=bar, observer=observer)
+    finally:
+        if observer is not None:
+            observer.close()
     m = output.metrics["controllers"][config.controller]
     print(f"{label}: {config.scenario.duration:g} s simulated in {m['wall_time_s']:.1f} s; "
           f"MAE z1 {m['motor_error_mae']}, max funnel ratio {m['max_funnel_ratio']}, "
@@ -81,7 +85,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _live_viewer(config: RunConfig) -> Callable[[int, Any], None] | None:
+def _live_viewer(config: RunConfig) -> Any:
     """A live meshcat view for ``--viz``, or None (with a warning) when meshcat cannot start."""
     try:
         from viz import LiveView, serve
@@ -123,7 +127,9 @@ def _cmd_animate(args: argparse.Namespace) -> int:
             time.sleep(3600)
     except KeyboardInterrupt:
         pass
-    viewer.close()
+    from viz import close_viewer
+
+    close_viewer(viewer)
     return 0
 
 

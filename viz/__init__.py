@@ -5,9 +5,10 @@ from viz.meshcat_view import (
     ArmScene,
     LiveView,
     RecordingWindow,
+    close_viewer,
     export_html,
     serve,
 )
 
-__all__ = ["ArmScene", "LiveView", "RecordingWindow", "export_html", "serve",
+__all__ = ["ArmScene", "LiveView", "RecordingWindow", "close_viewer", "export_html", "serve",
            "TORQUE_ARROW_M_PER_NM"]

@@ -37,7 +37,7 @@ from sulpes.robot import Robot
 from sulpes.simulate import SimulationResult
 
 __all__ = ["ArmScene", "RecordingWindow", "export_html", "serve", "LiveView", "look_at_task",
-           "TORQUE_ARROW_M_PER_NM"]
+           "close_viewer", "TORQUE_ARROW_M_PER_NM"]
 
 TORQUE_ARROW_M_PER_NM = 0.01
 """Arrow length per N·m of assistive torque [m]."""
@@ -370,6 +370,18 @@ def serve(robot: Robot, result: SimulationResult | None = None, *, fps: int = 30
     return vis, vis.url()
 
 
+def close_viewer(vis: meshcat.Visualizer) -> None:
+    """Stop the meshcat server a :func:`serve` call started (meshcat 0.3 lacks a working
+    ``close``)."""
+    process = getattr(vis.window, "server_proc", None)
+    if process is not None and process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(timeout=5)
+        except Exception:  # the server ignored SIGTERM; do not leave it behind
+            process.kill()
+
+
 class LiveView:
     """Follows a running simulation in meshcat, updating every ``every`` samples.
 
@@ -386,3 +398,7 @@ class LiveView:
     def __call__(self, sample: int, state: Any) -> None:
         if sample % self.every == 0:
             self.scene.pose_frame(self.vis, state.theta_link, None, None, None)
+
+    def close(self) -> None:
+        """Stop the viewer's server (if this view started one)."""
+        close_viewer(self.vis)

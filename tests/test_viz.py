@@ -1,0 +1,123 @@
+"""meshcat views: the offline page, the live server, a real browser, and no effect on results."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import meshcat
+import numpy as np
+import pytest
+
+from sulpes.cli import main
+from sulpes.scenarios import case1, run_scenario
+from sulpes.simulate import SimulationResult
+from viz import ArmScene, LiveView, RecordingWindow, close_viewer, export_html, serve
+from viz.meshcat_view import look_at_task
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.fixture(scope="module")
+def short_run(arm):
+    return run_scenario(arm, case1(duration=0.3), "pd")
+
+
+def test_scene_uses_the_urdf_visuals(arm):
+    scene = ArmScene(arm)
+    assert {"base_link", "upper_arm", "forearm", "hand"} <= set(scene.links)
+    poses = scene.link_poses(np.array([0.0, np.pi / 2]))
+    np.testing.assert_allclose(poses["hand"][:3, 3], [0.3, 0, 0.3], atol=1e-12)
+
+
+def test_export_is_self_contained_and_not_overwritten(arm, short_run, tmp_path):
+    page = export_html(arm, short_run, tmp_path / "run.html")
+    text = page.read_text()
+    assert "MeshCat.Viewer" in text and "data:application/octet-binary;base64," in text
+    assert "http://" not in text.split("<script>")[0]  # nothing fetched from a network
+    assert text.count("handle_command_bytearray") > 20
+    with pytest.raises(FileExistsError):
+        export_html(arm, short_run, page)
+
+
+def test_viewer_never_changes_results(arm):
+    scenario = case1(duration=0.05)
+    plain = run_scenario(arm, scenario, "uppac")
+    window = RecordingWindow()
+    viewed = run_scenario(arm, scenario, "uppac",
+                          observer=LiveView(arm, meshcat.Visualizer(window=window), every=10))
+    assert len(window.commands) > 50  # the view really was driven
+    for name in ("theta_link", "theta_motor", "motor_torque", "spring_torque"):
+        assert np.array_equal(getattr(plain, name), getattr(viewed, name)), name
+
+
+def test_live_run_log_is_bit_identical_and_headless_fallback(tmp_path, monkeypatch, capsys):
+    args = ["run", "--controller", "pd", "--duration", "0.02", "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "plain")]) == 0
+    assert main([*args, "--out", str(tmp_path / "live"), "--viz"]) == 0
+    a = SimulationResult.load(tmp_path / "plain" / "result.npz")
+    b = SimulationResult.load(tmp_path / "live" / "result.npz")
+    assert np.array_equal(a.theta_link, b.theta_link) and np.array_equal(a.motor_torque,
+                                                                          b.motor_torque)
+
+    import viz
+
+    def broken(*_args, **_kwargs):
+        raise OSError("no free port")
+
+    monkeypatch.setattr(viz, "serve", broken)
+    assert main([*args, "--out", str(tmp_path / "headless"), "--viz"]) == 0
+    assert "running headless" in capsys.readouterr().err
+    c = SimulationResult.load(tmp_path / "headless" / "result.npz")
+    assert np.array_equal(a.theta_link, c.theta_link)
+
+
+def _screenshot(target: str, out: Path, profile: Path) -> np.ndarray:
+    from PIL import Image
+
+    done = subprocess.run(
+        [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu",
+         "--disable-background-networking", "--no-first-run", "--disable-component-update",
+         "--disable-sync", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
+         f"--user-data-dir={profile}", "--window-size=800,600", "--virtual-time-budget=4000",
+         f"--screenshot={out}", target],
+        capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 0 and out.exists(), done.stderr[-2000:]
+    return np.asarray(Image.open(out).convert("RGB"), dtype=float)
+
+
+def _skin_pixels(image: np.ndarray) -> int:
+    # The arm's links are skin-coloured (0.93, 0.76, 0.62); the empty scene has none of it.
+    r, g, b = image[..., 0], image[..., 1], image[..., 2]
+    return int(np.count_nonzero((r > 170) & (g > 120) & (b > 80) & (r > b + 40) & (g > b + 15)))
+
+
+@pytest.fixture()
+def chromium():
+    if CHROMIUM is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is required in CI (.ci/run installs it)")
+        pytest.skip("chromium is not installed (apt-get install chromium)")
+    return CHROMIUM
+
+
+def test_browser_draws_the_arm_offline_and_live(arm, short_run, tmp_path, chromium):
+    empty = RecordingWindow()
+    look_at_task(meshcat.Visualizer(window=empty), short_run)
+    (tmp_path / "empty.html").write_text(empty.html())
+    page = export_html(arm, short_run, tmp_path / "run.html")
+    blank = _screenshot((tmp_path / "empty.html").as_uri(), tmp_path / "empty.png",
+                        tmp_path / "profile1")
+    drawn = _screenshot(page.as_uri(), tmp_path / "run.png", tmp_path / "profile2")
+    assert _skin_pixels(blank) == 0
+    assert _skin_pixels(drawn) > 500
+    assert np.mean(np.abs(drawn - blank)) > 0.5
+
+    vis, url = serve(arm, short_run)
+    try:
+        live = _screenshot(url, tmp_path / "live.png", tmp_path / "profile3")
+    finally:
+        close_viewer(vis)
+    assert _skin_pixels(live) > 500
