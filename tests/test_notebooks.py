@@ -23,7 +23,9 @@ def test_notebook_executes(path: Path, monkeypatch):
                    resources={"metadata": {"path": str(ROOT)}}).execute()
     outputs = [o for cell in notebook.cells if cell.cell_type == "code" for o in cell.outputs]
     assert not [o for o in outputs if o.output_type == "error"]
-    assert any(o.output_type == "display_data" for o in outputs)
+    rich = [o for o in outputs if o.output_type in ("display_data", "execute_result")
+            and ({"image/png", "text/html", "text/markdown"} & set(o.get("data", {})))]
+    assert rich, "the notebook shows no figure, page or report"
 
 
 def test_there_are_notebooks():

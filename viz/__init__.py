@@ -5,10 +5,23 @@ from viz.meshcat_view import (
     ArmScene,
     LiveView,
     RecordingWindow,
+    animation_html,
     close_viewer,
     export_html,
+    look_at_task,
+    notebook_view,
     serve,
 )
 
-__all__ = ["ArmScene", "LiveView", "RecordingWindow", "close_viewer", "export_html", "serve",
-           "TORQUE_ARROW_M_PER_NM"]
+__all__ = [
+    "ArmScene",
+    "LiveView",
+    "RecordingWindow",
+    "animation_html",
+    "close_viewer",
+    "export_html",
+    "look_at_task",
+    "notebook_view",
+    "serve",
+    "TORQUE_ARROW_M_PER_NM",
+]

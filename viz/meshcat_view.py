@@ -37,7 +37,7 @@ from sulpes.robot import Robot
 from sulpes.simulate import SimulationResult
 
 __all__ = ["ArmScene", "RecordingWindow", "export_html", "serve", "LiveView", "look_at_task",
-           "close_viewer", "TORQUE_ARROW_M_PER_NM"]
+           "close_viewer", "animation_html", "notebook_view", "TORQUE_ARROW_M_PER_NM"]
 
 TORQUE_ARROW_M_PER_NM = 0.01
 """Arrow length per N·m of assistive torque [m]."""
@@ -337,6 +337,25 @@ def _show(vis: meshcat.Visualizer, scene: ArmScene, result: SimulationResult, fp
     vis.set_animation(scene.animation(result, fps), play=True, repetitions=1)
 
 
+def animation_html(robot: Robot, result: SimulationResult, *, fps: int = 30) -> str:
+    """The run's animation as one self-contained HTML page (a string)."""
+    window = RecordingWindow()
+    _show(meshcat.Visualizer(window=window), ArmScene(robot), result, fps)
+    return window.html()
+
+
+def notebook_view(robot: Robot, result: SimulationResult, *, fps: int = 30,
+                  height: int = 420) -> Any:
+    """The animation for a Jupyter cell (an iframe with the offline page inline)."""
+    from html import escape
+
+    from IPython.display import HTML
+
+    page = escape(animation_html(robot, result, fps=fps), quote=True)
+    return HTML(f'<iframe srcdoc="{page}" style="width:100%;height:{height}px;border:none">'
+                "</iframe>")
+
+
 def export_html(robot: Robot, result: SimulationResult, path: str | Path, *, fps: int = 30,
                 overwrite: bool = False) -> Path:
     """Write the run's animation as one self-contained HTML file that works offline.
@@ -347,10 +366,7 @@ def export_html(robot: Robot, result: SimulationResult, path: str | Path, *, fps
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass --force (overwrite=True) to replace it.")
-    window = RecordingWindow()
-    vis = meshcat.Visualizer(window=window)
-    _show(vis, ArmScene(robot), result, fps)
-    path.write_text(window.html())
+    path.write_text(animation_html(robot, result, fps=fps))
     return path
 
 
