@@ -182,6 +182,49 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_faults(args: argparse.Namespace) -> int:
+    from sulpes.robot import load_robot, shipped_urdf
+    from sulpes.safety.campaign import (
+        campaign_table,
+        critical_duration,
+        delay_margin,
+        fault_cases,
+        run_campaign,
+        write_campaign,
+    )
+    from sulpes.scenarios import PAPER_CONTROLLERS
+
+    out = Path(args.out)
+    if (out / "faults.md").exists() and not args.force:
+        raise SulpesError(f"{out / 'faults.md'} exists; choose another --out or pass --force.")
+    controllers = [args.controller] if args.controller else list(PAPER_CONTROLLERS)
+    robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
+    cases = fault_cases(after=args.after)
+    if args.only:
+        cases = [c for c in cases if c.name in set(args.only.split(","))]
+    show = _show_progress(args)
+    outcomes = run_campaign(robot, controllers, cases=cases,
+                            progress=(lambda label: print(f"  {label}", file=sys.stderr))
+                            if show else None)
+    extras: dict[str, Any] = {}
+    if not args.skip_margins:
+        for controller in controllers:
+            extras[f"{controller} critical freeze [s]"] = critical_duration(robot, "freeze",
+                                                                             controller)
+            extras[f"{controller} critical dropout [s]"] = critical_duration(robot, "dropout",
+                                                                              controller)
+            margin, verdicts = delay_margin(robot, controller)
+            extras[f"{controller} delay margin [s]"] = margin
+            extras[f"{controller} delays tried"] = {f"{d * 1e3:g} ms": ok
+                                                    for d, ok in verdicts.items()}
+    write_campaign(out, outcomes, extras, force=args.force)
+    print(campaign_table(outcomes))
+    for key, value in extras.items():
+        print(f"{key}: {value}")
+    print(f"wrote {out / 'faults.md'} and {out / 'faults.json'}")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="sulpes", description="Model-driven control of SEA exoskeletons.")
@@ -223,6 +266,17 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--force", action="store_true", help="overwrite existing outputs")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
     rep.set_defaults(func=_cmd_reproduce)
+    flt = sub.add_parser("faults", help="the fault campaign of FAULTS.md: invariants, stops")
+    flt.add_argument("--controller", help="one of uppac, nnsmc, blftc (default: all three)")
+    flt.add_argument("--out", default="runs/faults", help="output folder (default runs/faults)")
+    flt.add_argument("--after", type=float, default=2.0,
+                     help="seconds simulated after each fault's start (default 2)")
+    flt.add_argument("--only", help="comma-separated case names to run")
+    flt.add_argument("--skip-margins", action="store_true",
+                     help="skip the critical-duration and delay-margin searches")
+    flt.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    flt.add_argument("--quiet", action="store_true", help="no progress lines")
+    flt.set_defaults(func=_cmd_faults)
     return parser
 
 

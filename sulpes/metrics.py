@@ -4,7 +4,8 @@ For a signal e sampled at the control period over the run: MAE = mean |e|, STD =
 standard deviation, and u̇ by first difference.  Each metric is per joint (or per in-plane axis of
 the end point) and is computed over the full run and again over the "steady" window t > 2 s.
 
-``saturated_samples`` counts the samples where the drive clipped the command.
+``saturated_samples`` counts the samples where the applied torque differs from the controller's
+command: the drive's saturation, or a supervisor's limits.
 
 The constraint ratios measure every controller against UPPAC's own constraint definitions — the
 funnel (13)–(14) on z_1 and the lens (~50) on θ̇_m — so the baselines' violations show:
@@ -71,7 +72,8 @@ def signals_for_metrics(result: SimulationResult, scenario: Scenario) -> dict[st
         "torque_error": tau_r_true - result.spring_torque,
         "endpoint_error": result.endpoint_error @ plane.T,
         "u": result.motor_torque,
-        "saturated": result.motor_torque_cmd != result.motor_torque,
+        "saturated": np.isfinite(result.motor_torque_cmd)
+        & (result.motor_torque_cmd != result.motor_torque),
         "funnel_ratio": funnel.ratio(result.t, z1),
         "velocity_ratio": lens.ratio(z1, result.dtheta_motor),
         "guard_events": np.zeros(len(result.t)) if guards is None else np.asarray(guards),

@@ -234,6 +234,10 @@ class SeaPlant:
         self.t = t + h
         return tau
 
+    def last_applied(self) -> np.ndarray:
+        """The torque applied over the last step (zero before the first) [N·m]."""
+        return self._applied.copy()
+
     # ----------------------------------------------------------------- sensors
     def measure(self) -> Measurement:
         """Read the encoders, the spring torque (with noise, if configured) and the drive's

@@ -138,6 +138,7 @@ def run_scenario(
     trajectory: JointTrajectory | None = None,
     progress: Callable[[float], None] | None = None,
     observer: Callable[[int, PlantState], None] | None = None,
+    **safety: Any,
 ) -> SimulationResult:
     """Run one controller through the scenario, from the droop-equilibrium start of SPEC §11.
 
@@ -149,6 +150,8 @@ def run_scenario(
             controllers: the IK is the same for all).
         progress: Progress callback, see :func:`~sulpes.simulate.simulate`.
         observer: Sample observer (a live viewer), see :func:`~sulpes.simulate.simulate`.
+        **safety: ``supervisor``, ``faults`` and ``supervisor_resets`` for
+            :func:`~sulpes.simulate.simulate`.
     """
     if isinstance(controller, str):
         controller = make_controller(scenario, controller, robot.nq)
@@ -160,7 +163,7 @@ def run_scenario(
     return simulate(robot, controller, task=scenario.task, patient=scenario.patient,
                     duration=scenario.duration, plant_dt=scenario.dt, initial_state=initial,
                     noise=scenario.noise, seed=scenario.seed, trajectory=trajectory,
-                    progress=progress, observer=observer,
+                    progress=progress, observer=observer, **safety,
                     metadata={"scenario": {"case": scenario.case,
                                            "description": scenario.description,
                                            "initial_offset": np.asarray(

@@ -12,7 +12,7 @@ import json
 import math
 import platform
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
 from pathlib import Path
@@ -60,7 +60,8 @@ class SimulationResult:
     dtheta_motor: np.ndarray
     """True θ̇_m [rad/s]."""
     meas_theta_link: np.ndarray
-    """Measured θ_l [rad]."""
+    """Measured θ_l [rad], as the controller received it (after any sensor fault and the
+    supervisor's plausibility check)."""
     meas_dtheta_link: np.ndarray
     """Measured θ̇_l [rad/s]."""
     meas_theta_motor: np.ndarray
@@ -199,6 +200,9 @@ def simulate(
     trajectory: JointTrajectory | None = None,
     progress: Callable[[float], None] | None = None,
     observer: Callable[[int, PlantState], None] | None = None,
+    supervisor: Any = None,
+    faults: Any = None,
+    supervisor_resets: Sequence[float] = (),
     metadata: dict[str, Any] | None = None,
 ) -> SimulationResult:
     """Simulate the SEA arm with the patient in the loop, tracking the circle.
@@ -221,6 +225,13 @@ def simulate(
         progress: Called with the fraction done, about a hundred times per run.
         observer: Called as ``observer(i, state)`` with each sample's true state (a copy), e.g.
             by a live viewer.  It only watches: nothing it does reaches the loop.
+        supervisor: A :class:`~sulpes.safety.Supervisor` between controller and drive: it
+            checks each measurement and shapes each command.  Its events go into the result's
+            metadata.  ``None`` sends the controller's command straight to the drive.
+        faults: A :class:`~sulpes.safety.FaultInjector` acting on sensors, timing, drive and
+            links.
+        supervisor_resets: Times [s] at which an operator resets the supervisor (the only way
+            out of a protective stop).
         metadata: Extra entries for the result's metadata (e.g. the scenario's name).
 
     Raises:
@@ -254,7 +265,13 @@ def simulate(
     if initial_state is None:
         initial_state = droop_equilibrium(robot, trajectory.reference(0))
     load = PatientLoad(patient, trajectory, plant_dt)
-    plant = SeaPlant(robot, initial_state, plant_dt, link_torque=load, noise=noise, seed=seed)
+    link_torque: Callable[[float, np.ndarray, np.ndarray], np.ndarray] = load
+    if faults is not None and faults.has_link_torque:
+        def link_torque(t: float, theta: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
+            return load(t, theta, dtheta) + faults.link_torque(t, theta, dtheta)
+    plant = SeaPlant(robot, initial_state, plant_dt, link_torque=link_torque, noise=noise,
+                     seed=seed)
+    resets = sorted(float(r) for r in supervisor_resets)
 
     n = robot.nq
     log = {name: np.full((samples, n), np.nan) for name in _SIGNALS
@@ -268,16 +285,34 @@ def simulate(
         state = plant.true_state()
         measurement = plant.measure()
         reference = trajectory.reference(j)
-        command = controller.step(measurement, reference, period)
-        applied = plant.saturate(np.asarray(command.motor_torque, dtype=float))
+        seen = measurement if faults is None else faults.corrupt(measurement)
+        if supervisor is not None:
+            while resets and resets[0] <= seen.t + 1e-12:
+                supervisor.reset(resets.pop(0))
+            seen = supervisor.check(seen, period)
+        runs = faults is None or faults.controller_runs(measurement.t)
+        command = controller.step(seen, reference, period) if runs else None
+        wanted = None if command is None else np.asarray(command.motor_torque, dtype=float)
+        if supervisor is not None:
+            drive = supervisor.command(measurement.t, period, wanted, seen)
+        else:
+            drive = wanted if wanted is not None else plant.last_applied()
+        if faults is not None:
+            drive = faults.actuate(measurement.t, drive)
+        applied = plant.saturate(np.asarray(drive, dtype=float))
         for _ in range(substeps):
-            plant.step(command.motor_torque)
-        _log_sample(log, i, state, measurement, reference, command, applied,
+            plant.step(drive)
+        _log_sample(log, i, state, seen, reference, command, wanted, applied,
                     load(measurement.t, state.theta_link, state.dtheta_link))
-        for key, value in command.diagnostics.items():
-            if key not in diagnostics:
-                diagnostics[key] = np.full((samples, *np.shape(value)), np.nan)
-            diagnostics[key][i] = value
+        if command is not None:
+            for key, value in command.diagnostics.items():
+                if key not in diagnostics:
+                    diagnostics[key] = np.full((samples, *np.shape(value)), np.nan)
+                diagnostics[key][i] = value
+        if supervisor is not None:
+            if "supervisor_state" not in diagnostics:
+                diagnostics["supervisor_state"] = np.zeros(samples)
+            diagnostics["supervisor_state"][i] = supervisor.state
         if observer is not None:
             observer(i, state)
         if progress is not None and (i % report_every == 0 or i == samples - 1):
@@ -307,6 +342,8 @@ def simulate(
         "control_period_s": period,
         "initial_state": jsonable(dataclasses.asdict(initial_state)),
         "wall_time_s": wall_time,
+        "events": [e.as_dict() for e in supervisor.events] if supervisor is not None else [],
+        "faults": [f.as_dict() for f in faults.faults] if faults is not None else [],
         **(metadata or {}),
     }
     return SimulationResult(t=t, p_desired=task.position(t), p_endpoint=p_endpoint,
@@ -314,7 +351,7 @@ def simulate(
 
 
 def _log_sample(log: dict[str, np.ndarray], i: int, state: PlantState, measurement: Any,
-                reference: Any, command: Any, applied: np.ndarray,
+                reference: Any, command: Any, wanted: np.ndarray | None, applied: np.ndarray,
                 patient_torque: np.ndarray) -> None:
     log["theta_link"][i] = state.theta_link
     log["dtheta_link"][i] = state.dtheta_link
@@ -328,8 +365,9 @@ def _log_sample(log: dict[str, np.ndarray], i: int, state: PlantState, measureme
     log["theta_d"][i] = reference.theta
     log["dtheta_d"][i] = reference.dtheta
     log["ddtheta_d"][i] = reference.ddtheta
-    log["motor_torque_cmd"][i] = command.motor_torque
+    if wanted is not None:
+        log["motor_torque_cmd"][i] = wanted
     log["motor_torque"][i] = applied
-    if command.assist_torque_ref is not None:
+    if command is not None and command.assist_torque_ref is not None:
         log["assist_torque_ref"][i] = command.assist_torque_ref
     log["patient_torque"][i] = patient_torque

@@ -1,0 +1,28 @@
+"""Safety as tested properties: supervisor, fault injector, invariants and the campaign."""
+
+from sulpes.safety.faults import FAULT_KINDS, SENSOR_CHANNELS, Fault, FaultInjector, perturbed_robot
+from sulpes.safety.invariants import InvariantReport, check_invariants
+from sulpes.safety.supervisor import (
+    NORMAL,
+    STOPPED,
+    STOPPING,
+    SafetyEvent,
+    Supervisor,
+    SupervisorParams,
+)
+
+__all__ = [
+    "FAULT_KINDS",
+    "SENSOR_CHANNELS",
+    "Fault",
+    "FaultInjector",
+    "perturbed_robot",
+    "InvariantReport",
+    "check_invariants",
+    "NORMAL",
+    "STOPPING",
+    "STOPPED",
+    "SafetyEvent",
+    "Supervisor",
+    "SupervisorParams",
+]
