@@ -265,13 +265,15 @@ def load_robot(
     path = Path(path)
     root = _parse_xml(path)
     sidecar = _read_sidecar(Path(sea)) if sea is not None else _Sidecar()
+    movable = [j.get("name", "") for j in root.findall("joint")
+               if j.get("type") not in _IGNORED_JOINTS]
+    unknown_joints = [name for name in sidecar.limits if name not in movable]
+    if unknown_joints:
+        raise JointNotFoundError(sidecar.path, f"joints.{unknown_joints[0]}", unknown_joints[0],
+                                 movable)
     joints = _check_joints(path, root, sidecar)
     _check_links(path, root)
     declared = _read_sea_drives(path, root, [j.name for j in joints])
-    unknown_joints = [name for name in sidecar.drives if name not in {j.name for j in joints}]
-    if unknown_joints:
-        raise JointNotFoundError(sidecar.path, "joints", unknown_joints[0],
-                                 [j.name for j in joints])
     declared.update(sidecar.drives)
     if drives:
         unknown = [name for name in drives if name not in {j.name for j in joints}]

@@ -138,6 +138,7 @@ def run_scenario(
     trajectory: JointTrajectory | None = None,
     progress: Callable[[float], None] | None = None,
     observer: Callable[[int, PlantState], None] | None = None,
+    initial_state: PlantState | None = None,
     **safety: Any,
 ) -> SimulationResult:
     """Run one controller through the scenario, from the droop-equilibrium start of SPEC §11.
@@ -150,6 +151,7 @@ def run_scenario(
             controllers: the IK is the same for all).
         progress: Progress callback, see :func:`~sulpes.simulate.simulate`.
         observer: Sample observer (a live viewer), see :func:`~sulpes.simulate.simulate`.
+        initial_state: The true start; default the droop equilibrium of ``robot``.
         **safety: ``supervisor``, ``faults`` and ``supervisor_resets`` for
             :func:`~sulpes.simulate.simulate`.
     """
@@ -157,9 +159,10 @@ def run_scenario(
         controller = make_controller(scenario, controller, robot.nq)
     if trajectory is None:
         trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
-    initial = droop_equilibrium(robot, trajectory.reference(0),
-                                impedance_stiffness=scenario.admittance.impedance_stiffness,
-                                offset=np.asarray(scenario.initial_offset, dtype=float))
+    initial = initial_state if initial_state is not None else droop_equilibrium(
+        robot, trajectory.reference(0),
+        impedance_stiffness=scenario.admittance.impedance_stiffness,
+        offset=np.asarray(scenario.initial_offset, dtype=float))
     return simulate(robot, controller, task=scenario.task, patient=scenario.patient,
                     duration=scenario.duration, plant_dt=scenario.dt, initial_state=initial,
                     noise=scenario.noise, seed=scenario.seed, trajectory=trajectory,

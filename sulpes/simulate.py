@@ -230,8 +230,8 @@ def simulate(
             metadata.  ``None`` sends the controller's command straight to the drive.
         faults: A :class:`~sulpes.safety.FaultInjector` acting on sensors, timing, drive and
             links.
-        supervisor_resets: Times [s] at which an operator resets the supervisor (the only way
-            out of a protective stop).
+        supervisor_resets: Times [s] at which an operator restarts: the supervisor and the
+            controller are reset (the only way out of a protective stop).
         metadata: Extra entries for the result's metadata (e.g. the scenario's name).
 
     Raises:
@@ -288,7 +288,9 @@ def simulate(
         seen = measurement if faults is None else faults.corrupt(measurement)
         if supervisor is not None:
             while resets and resets[0] <= seen.t + 1e-12:
+                # An operator's restart: the supervisor and the controller start afresh.
                 supervisor.reset(resets.pop(0))
+                controller.reset()
             seen = supervisor.check(seen, period)
         runs = faults is None or faults.controller_runs(measurement.t)
         command = controller.step(seen, reference, period) if runs else None

@@ -66,7 +66,7 @@ class FaultCase:
     """False for a case FAULTS.md only asks to report (its verdict is "report")."""
     criterion: str = ""
     """The row's own check: ``recover_0.2``, ``no_step_on_resume``, ``ramp_in``,
-    ``weights_finite``, ``no_burst``, ``funnel`` or empty."""
+    ``weights_finite``, ``bounded``, ``no_burst``, ``funnel``, ``stable`` or empty."""
 
     @property
     def fault_end(self) -> float:
@@ -148,10 +148,10 @@ def fault_cases(start: float = 1.0, after: float = 2.0) -> list[FaultCase]:
                   criterion="weights_finite"),
         FaultCase("bias", "bias: +0.05 rad step (motor encoder)",
                   (Fault("bias", s, 0.0, "theta_motor", 0, 0.05),), run,
-                  criterion="weights_finite"),
+                  criterion="bounded"),
         FaultCase("drift", "drift: 0.01 rad/s ramp (motor encoder)",
                   (Fault("drift", s, 0.0, "theta_motor", 0, 0.01),), run,
-                  criterion="weights_finite"),
+                  criterion="bounded"),
         FaultCase("noise_10x", "noise: 10× the nominal measurement noise", duration=run,
                   noise=SensorNoise(angle_std=1e-3 / 3, clip=1e-3)),
         FaultCase("delay_1ms", "delay: 1 ms on measurements (reported)",
@@ -183,7 +183,7 @@ def fault_cases(start: float = 1.0, after: float = 2.0) -> list[FaultCase]:
         FaultCase("overspeed", "over-speed: a spasm drives the joint past its speed limit; "
                   f"an operator resets at {s + after / 2:g} s",
                   (Fault("link_torque", s, 0.1, joint=1, magnitude=40.0),), run,
-                  expect_stop=True, expected_invariants=("I1", "I2", "I3", "I5"),
+                  expect_stop=True, expected_invariants=("I1", "I2", "I5"),
                   resets=(s + after / 2,), criterion="ramp_in"),
         FaultCase("startup_error", "start-up: initial error of 1 rad; the assist ramps in",
                   duration=run, initial_offset=(1.0, 0.0), expect_stop=None,
@@ -210,6 +210,7 @@ def simulate_case(robot: Robot, case: FaultCase, controller: str, *, seed: int =
     params = dataclasses.replace(params, ramp_in_at_start=case.ramp_in_at_start)
     supervisor = Supervisor(params, robot.nq)
     injector = FaultInjector(case.faults, robot.nq, scenario.dt, seed=seed)
+    # The device starts holding the real (possibly mismatched) arm in its droop equilibrium.
     result = run_scenario(plant_robot, scenario, controller, supervisor=supervisor,
                           faults=injector, supervisor_resets=case.resets)
     return result, supervisor, scenario
@@ -270,9 +271,14 @@ def _criterion(case: FaultCase, result: SimulationResult, supervisor: Supervisor
     drive = result.motor_torque
     if case.criterion == "recover_0.2":
         return recovery is not None and recovery <= 0.2
+    weights_finite = all(np.all(np.isfinite(v)) for k, v in result.diagnostics.items()
+                         if k.startswith(("zeta", "weights", "F_hat")))
     if case.criterion == "weights_finite":
-        return all(np.all(np.isfinite(v[np.isfinite(result.t)])) for k, v in
-                   result.diagnostics.items() if k.startswith(("zeta", "weights", "F_hat")))
+        return weights_finite
+    if case.criterion == "bounded":
+        # Bounded error and no run-away adaptation: the barrier must hold (no guard) and the
+        # adaptive weights stay finite.
+        return weights_finite and guards == 0 and not stop
     if case.criterion == "no_step_on_resume":
         step = np.max(np.abs(np.diff(drive, axis=0)))
         return bool(step <= np.max(supervisor.rate) * H * (1 + 1e-9))
@@ -282,17 +288,19 @@ def _criterion(case: FaultCase, result: SimulationResult, supervisor: Supervisor
         return not stop and guards == 0 and max_funnel is not None and max_funnel < 1
     if case.criterion == "ramp_in":
         reset = case.resets[0]
-        before = (t > reset - 0.5) & (t < reset)
+        before = (t > reset - 0.1) & (t < reset)
         after = t >= reset
         held_zero = bool(np.all(drive[before] == 0))
-        rise = np.max(np.abs(np.diff(drive[after], axis=0))) / H if np.sum(after) > 1 else 0.0
-        return held_zero and bool(rise <= np.max(supervisor.ramp_rate) * (1 + 1e-6))
+        # After the reset the assist stays inside the ramp-in envelope |τ| ≤ rate·(t − reset).
+        envelope = supervisor.ramp_rate * (t[after] - reset + H)[:, None] * (1 + 1e-9)
+        return held_zero and bool(np.all(np.abs(drive[after]) <= envelope + 1e-12))
     if case.criterion == "no_burst":
         release = case.fault_end
         window = (t >= release) & (t < release + 0.5)
         during = (t >= case.faults[0].start) & (t < release)
-        return bool(np.max(np.abs(result.spring_torque[window])) <=
-                    np.max(np.abs(result.spring_torque[during])) * 1.05 + 1e-9)
+        # A wound-up controller would burst the command when the patient lets go.
+        return bool(np.max(np.abs(drive[window])) <= np.max(np.abs(drive[during])) * 1.05
+                    + 1e-9)
     return None
 
 

@@ -188,8 +188,7 @@ class FaultInjector:
                 out[j] += fault.magnitude
             elif fault.kind == "resist":
                 anchor = self._locked.setdefault(index, float(theta[j]))
-                out[j] += fault.magnitude * (anchor - theta[j]) - 0.05 * fault.magnitude \
-                    * dtheta[j]
+                out[j] += fault.magnitude * (anchor - theta[j])
         return out
 
     @property

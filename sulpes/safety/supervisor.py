@@ -15,9 +15,10 @@ Each control period it
    held), the torque is saturated at the drive's limit and its rate of change is limited; a
    missed controller cycle makes the drive-side watchdog ramp the torque towards zero, and
    ``watchdog_stop_cycles`` missed cycles in a row stop;
-4. runs the protective stop: the motor torque ramps to zero at ``stop_ramp_rate``, is held
-   there, and standstill is monitored.  Restart is never automatic: :meth:`Supervisor.reset`
-   must be called, and the assist then ramps in from zero at ``ramp_in_rate``.
+4. runs the protective stop: the motor torque drops to the spring torque the patient feels and
+   then ramps to zero at ``stop_ramp_rate``, is held there, and standstill is monitored.
+   Restart is never automatic: :meth:`Supervisor.reset` must be called, and the assist then
+   ramps in from zero at ``ramp_in_rate``.
 
 Every limit is a parameter with units; :meth:`SupervisorParams.for_robot` takes the torque,
 range and speed limits from the robot's URDF.  Every event is recorded with its time, joint and
@@ -175,6 +176,7 @@ class Supervisor:
         self._last_spring: np.ndarray | None = None
         self._envelope: np.ndarray | None = None if not ramp_in else np.zeros(self.n)
         self._stop_reason = ""
+        self._stop_started = False
         self._standstill_reported = False
 
     def reset(self, t: float) -> None:
@@ -361,6 +363,13 @@ class Supervisor:
                                                f"command {torque.tolist()} rejected; held"))
                 torque = np.where(np.isfinite(torque), torque, last)
             target, step = torque, self.rate * dt
+        if self.state == STOPPING and not self._stop_started:
+            # Start the ramp from the torque the patient feels (the spring's), not from what the
+            # controller last asked for: the assist is continuous, the motor stops pushing.
+            self._stop_started = True
+            spring = np.asarray(measurement.spring_torque, dtype=float)
+            last = np.where(np.isfinite(spring), np.clip(spring, -self.torque_limit,
+                                                         self.torque_limit), 0.0)
         if self.state != NORMAL:
             target, step = np.zeros(self.n), self.stop_rate * dt
         out = last + np.clip(target - last, -step, step)

@@ -1,0 +1,123 @@
+"""One test per run-time row of FAULTS.md (UPPAC, short runs), determinism, and bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sulpes.cli import main
+from sulpes.config import parse_config
+from sulpes.controllers import Uppac, UppacParams
+from sulpes.errors import ConfigError, JointNotFoundError
+from sulpes.robot import load_robot
+from sulpes.safety import Fault, FaultInjector
+from sulpes.safety.campaign import fault_cases, reference_band, run_case, simulate_case
+from tests.conftest import ROOT
+
+CASES = {c.name: c for c in fault_cases(start=0.3, after=0.7)}
+
+# Rows where this reconstruction of UPPAC does not meet FAULTS.md's expectation: measured, not
+# hidden.  strict=True makes the test fail the day they start to pass.
+KNOWN_FAILURES = {
+    "noise_10x": "UPPAC amplifies encoder noise by ≈ c₂K_a/B_s (SPEC pitfall 6): at 10× the "
+                 "nominal noise the spring-torque rate passes its 500 N·m/s bound and the "
+                 "supervisor stops",
+    "delay_2ms": "UPPAC's loop has a lightly damped ~330 Hz mode (SPEC §12): a 2 ms measurement "
+                 "delay destabilises it",
+    "bias": "a 0.05 rad encoder bias is 50× the funnel's final width (1e-3 rad): the measured "
+            "z₁ leaves the funnel for good and the barrier's guard fires from then on",
+    "stiffness_minus_30": "the admittance (7) builds θ_r with the nominal K_s, B_s: a −30 % "
+                          "spring starts z₁ ≈ 0.1 rad off, ten times the funnel",
+    "stiffness_plus_30": "the admittance (7) builds θ_r with the nominal K_s, B_s: a +30 % "
+                         "spring starts z₁ ≈ 0.06 rad off, six times the funnel",
+    "motor_inertia_minus_50": "β = 1/(αJ_m) reaches 2 at the shoulder and 2.5 at the elbow: "
+                              "the TDE loop is unstable, as SPEC §6 predicts (J_m > 1/(2α))",
+}
+
+
+@pytest.fixture(scope="module")
+def band(arm):
+    return reference_band(arm, "uppac")
+
+
+@pytest.mark.parametrize("name", [n for n, c in CASES.items() if c.expected])
+def test_fault_row(arm, band, name):
+    if name in KNOWN_FAILURES:
+        pytest.xfail(KNOWN_FAILURES[name])
+    outcome = run_case(arm, CASES[name], "uppac", band)
+    assert outcome.passed, (outcome.invariants, outcome.stop, outcome.criterion,
+                            outcome.criterion_ok, outcome.events[:5])
+
+
+@pytest.mark.parametrize("name", sorted(KNOWN_FAILURES))
+def test_known_failures_still_fail(arm, band, name):
+    outcome = run_case(arm, CASES[name], "uppac", band)
+    assert not outcome.passed
+
+
+def test_mass_mismatch_keeps_uppac_in_its_funnel(arm, band):
+    for name in ("mass_minus_50", "mass_plus_50"):
+        outcome = run_case(arm, CASES[name], "uppac", band)
+        assert outcome.max_funnel_ratio is not None and outcome.max_funnel_ratio < 1
+        assert not outcome.stop and outcome.guard_events == 0
+
+
+def test_same_seed_same_log_different_seed_different(arm):
+    case = CASES["spike_train"]
+    a, _, _ = simulate_case(arm, case, "uppac", seed=1)
+    b, _, _ = simulate_case(arm, case, "uppac", seed=1)
+    c, _, _ = simulate_case(arm, case, "uppac", seed=2)
+    assert np.array_equal(a.motor_torque, b.motor_torque)
+    assert np.array_equal(a.meas_theta_motor, b.meas_theta_motor)
+    assert not np.array_equal(a.meas_theta_motor, c.meas_theta_motor)
+    assert a.metadata["events"] == b.metadata["events"]
+
+
+def test_events_are_in_the_run_output(arm):
+    result, _, _ = simulate_case(arm, CASES["dropout_ten"], "uppac")
+    kinds = [e["kind"] for e in result.metadata["events"]]
+    assert "dropout" in kinds and "stop" in kinds
+    stop = next(e for e in result.metadata["events"] if e["kind"] == "stop")
+    assert stop["t"] >= 0.3 and "dropout" in stop["reason"]
+    assert result.metadata["faults"][0]["kind"] == "dropout"
+
+
+def test_bad_fault_definitions():
+    with pytest.raises(ConfigError, match="unknown fault"):
+        Fault("gremlin")
+    with pytest.raises(ConfigError, match="unknown channel"):
+        Fault("spike", channel="theta_elbow")
+    with pytest.raises(ConfigError, match="fault.joint"):
+        FaultInjector([Fault("spike", joint=5)], 2, 1e-4)
+
+
+def test_wrong_number_of_joints_for_the_controller():
+    with pytest.raises(ConfigError, match=r"needs one entry per joint \(3\)"):
+        Uppac(UppacParams(), 3)
+
+
+def test_misspelt_joint_in_a_sidecar_lists_the_real_ones(tmp_path):
+    import example_robot_data
+
+    sub = "double_pendulum_description/urdf/double_pendulum.urdf"
+    path = f"{example_robot_data.getModelPath(sub)}/{sub}"
+    sidecar = tmp_path / "sea.toml"
+    sidecar.write_text((ROOT / "urdf" / "double_pendulum.sea.toml").read_text()
+                       .replace("[joints.joint2]", "[joints.joint_2]"))
+    with pytest.raises(JointNotFoundError, match=r"'joint_2' does not exist.*joint1, joint2"):
+        load_robot(path, sea=sidecar)
+
+
+def test_config_with_nan_is_rejected():
+    with pytest.raises(ConfigError, match=r"run.duration: must be finite"):
+        parse_config({"run": {"duration": float("nan")}})
+
+
+def test_faults_cli_writes_a_table_and_never_overwrites(tmp_path, capsys):
+    args = ["faults", "--controller", "uppac", "--only", "dropout_one", "--after", "0.3",
+            "--skip-margins", "--out", str(tmp_path), "--quiet"]
+    assert main(args) == 0
+    text = (tmp_path / "faults.md").read_text()
+    assert "| dropout_one | uppac |" in text and "**pass**" in text
+    assert main(args) == 2
+    assert "--force" in capsys.readouterr().err

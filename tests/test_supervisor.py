@@ -1,0 +1,175 @@
+"""The supervisor on hand-made measurements: every check, the stop, and the explicit reset."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sulpes.errors import ConfigError
+from sulpes.safety import NORMAL, STOPPED, STOPPING, Supervisor, SupervisorParams
+from sulpes.signals import Measurement
+
+H = 1e-4
+
+
+def params(**overrides):
+    return SupervisorParams(torque_limit=(200.0, 150.0), position_lower=(-2.0, 0.0),
+                            position_upper=(1.5, 2.7), velocity_limit=(3.0, 3.0), **overrides)
+
+
+def sample(t, theta_m=(-0.5, 1.5), dtheta_m=(0.1, 0.1), theta_l=(-0.6, 1.4),
+           dtheta_l=(0.1, 0.1), spring=(8.0, 1.0)):
+    arr = lambda x: np.array(x, dtype=float)  # noqa: E731
+    return Measurement(t, arr(theta_m), arr(dtheta_m), arr(theta_l), arr(dtheta_l), arr(spring))
+
+
+def stream(sup, steps, start=0.0, **kwargs):
+    """Feed a smooth trajectory: positions advance with the velocities."""
+    out = []
+    for k in range(steps):
+        t = start + k * H
+        theta_m = np.array(kwargs.get("theta_m", (-0.5, 1.5))) + 0.1 * t
+        theta_l = np.array(kwargs.get("theta_l", (-0.6, 1.4))) + 0.1 * t
+        m = sample(t, theta_m, (0.1, 0.1), theta_l, (0.1, 0.1), kwargs.get("spring", (8.0, 1.0)))
+        out.append(sup.check(m, H))
+    return out
+
+
+def test_command_is_saturated_rate_limited_and_never_non_finite():
+    sup = Supervisor(params(torque_rate_limit=1e4), 2)
+    m = sup.check(sample(0.0), H)
+    first = sup.command(0.0, H, np.array([9.0, 1.0]), m)
+    np.testing.assert_allclose(first, [9.0, 1.0])           # within 1 N·m of the spring's 8, 1
+    big = sup.command(H, H, np.array([1e6, -1e6]), m)
+    np.testing.assert_allclose(big, [10.0, 0.0])           # 1e4 N·m/s × 1e-4 s = 1 N·m
+    held = sup.command(2 * H, H, np.array([math.nan, math.inf]), m)
+    np.testing.assert_allclose(held, big)
+    assert [e.kind for e in sup.events] == ["nonfinite_command"]
+    sup2 = Supervisor(params(), 2)
+    m2 = sup2.check(sample(0.0), H)
+    np.testing.assert_allclose(sup2.command(0.0, H, np.array([1e6, -1e6]), m2), [108.0, -99.0])
+    for k in range(1, 5):
+        out = sup2.command(k * H, H, np.array([1e6, -1e6]), m2)
+    np.testing.assert_allclose(out, [200.0, -150.0])
+
+
+def test_spike_is_rejected_and_held():
+    sup = Supervisor(params(), 2)
+    stream(sup, 10)
+    t = 10 * H
+    spiky = sample(t, theta_m=(-0.5 + 0.1 * t + 0.5, 1.5 + 0.1 * t), theta_l=(-0.6 + 0.1 * t,
+                                                                                1.4 + 0.1 * t))
+    out = sup.check(spiky, H)
+    assert abs(out.theta_motor[0] - (-0.5 + 0.1 * t)) < 1e-6
+    assert sup.events[-1].kind == "spike" and sup.events[-1].joint == 0
+    assert not sup.stopped
+
+
+def test_a_small_step_is_reacquired_a_large_one_stops():
+    sup = Supervisor(params(), 2)
+    stream(sup, 10)
+    for k in range(10, 16):
+        t = k * H
+        out = sup.check(sample(t, theta_m=(-0.5 + 0.1 * t + 0.06, 1.5 + 0.1 * t),
+                               theta_l=(-0.6 + 0.1 * t, 1.4 + 0.1 * t)), H)
+    assert "reacquire" in [e.kind for e in sup.events] and not sup.stopped
+    assert abs(out.theta_motor[0] - (-0.5 + 0.1 * t + 0.06)) < 1e-9
+    stuck = Supervisor(params(), 2)
+    stream(stuck, 10)
+    for k in range(10, 20):
+        stuck.check(sample(k * H, theta_m=(0.0, 1.5 + 0.1 * k * H)), H)
+    assert stuck.stopped
+
+
+def test_dropouts_hold_then_stop():
+    sup = Supervisor(params(), 2)
+    stream(sup, 10)
+    out = sup.check(sample(10 * H, theta_m=(math.nan, 1.5)), H)
+    assert np.all(np.isfinite(out.theta_motor)) and not sup.stopped
+    for k in range(11, 17):
+        sup.check(sample(k * H, theta_m=(math.nan, 1.5)), H)
+    assert sup.stopped
+    assert any(e.kind == "stop" and "bad samples in a row" in sup.events[i - 1].reason
+               for i, e in enumerate(sup.events))
+
+
+def test_frozen_encoder_is_detected_only_when_long():
+    sup = Supervisor(params(), 2)
+    stream(sup, 10)
+    frozen = sample(10 * H)
+    for k in range(10, 10 + 200):  # 20 ms
+        sup.check(Measurement(k * H, frozen.theta_motor, frozen.dtheta_motor,
+                              np.array([-0.6, 1.4]) + 0.1 * k * H, frozen.dtheta_link,
+                              frozen.spring_torque), H)
+    assert not sup.stopped
+    for k in range(210, 210 + 400):  # 60 ms in all
+        sup.check(Measurement(k * H, frozen.theta_motor, frozen.dtheta_motor,
+                              np.array([-0.6, 1.4]) + 0.1 * k * H, frozen.dtheta_link,
+                              frozen.spring_torque), H)
+    assert sup.stopped and any(e.kind == "frozen" for e in sup.events)
+
+
+@pytest.mark.parametrize(("kwargs", "kind"), [
+    ({"dtheta_l": (4.0, 0.1)}, "overspeed"),
+    ({"theta_l": (-2.2, 1.4)}, "range"),
+])
+def test_monitors_stop(kwargs, kind):
+    sup = Supervisor(params(), 2)
+    sup.check(sample(0.0, **kwargs), H)
+    assert sup.stopped and sup.events[0].kind == kind
+
+
+def test_spring_torque_rate_stops():
+    sup = Supervisor(params(spring_torque_rate_limit=100.0), 2)
+    for k in range(6):
+        sup.check(sample(k * H, spring=(8.0 + 0.05 * k, 1.0)), H)  # 500 N·m/s
+    assert sup.stopped and any(e.kind == "spring_rate" for e in sup.events)
+
+
+def test_stop_ramps_to_zero_holds_and_needs_an_explicit_reset():
+    sup = Supervisor(params(stop_ramp_rate=50.0, ramp_in_rate=50.0), 2)
+    m = sup.check(sample(0.0), H)
+    sup.command(0.0, H, np.array([8.0, 1.0]), m)
+    sup.check(sample(H, dtheta_l=(5.0, 0.1)), H)  # over-speed
+    assert sup.state == STOPPING
+    torques = [sup.command(k * H, H, np.array([8.0, 1.0]), m) for k in range(2, 3000)]
+    steps = np.abs(np.diff(np.array(torques), axis=0))
+    assert np.max(steps) <= 50.0 * H + 1e-12      # ramps at the stop rate
+    assert sup.state == STOPPED and np.all(torques[-1] == 0.0)
+    assert np.all(torques[-1] == 0)                # held: no automatic restart
+    sup.reset(0.3)
+    assert sup.state == NORMAL
+    m = sup.check(sample(0.3), H)
+    ramp = [sup.command(0.3 + k * H, H, np.array([8.0, 1.0]), m) for k in range(1, 2000)]
+    assert np.max(np.abs(np.diff(np.array(ramp), axis=0))) <= 50.0 * H + 1e-12
+    assert ramp[0][0] <= 50.0 * 2 * H and np.allclose(ramp[-1], [8.0, 1.0])
+    assert [e.kind for e in sup.events].count("reset") == 1
+
+
+def test_watchdog_ramps_down_and_stops_after_twenty_missed_cycles():
+    sup = Supervisor(params(), 2)
+    m = sup.check(sample(0.0), H)
+    sup.command(0.0, H, np.array([8.0, 1.0]), m)
+    out = [sup.command(k * H, H, None, m) for k in range(1, 4)]
+    assert np.all(out[-1] < np.array([8.0, 1.0])) and not sup.stopped
+    for k in range(4, 30):
+        sup.command(k * H, H, None, m)
+    assert sup.stopped and any(e.kind == "watchdog" for e in sup.events)
+
+
+@pytest.mark.parametrize(("overrides", "key"), [
+    ({"max_hold_samples": 0}, "max_hold_samples"),
+    ({"freeze_time": -1.0}, "freeze_time"),
+    ({"torque_rate_limit": 0.0}, "torque_rate_limit"),
+])
+def test_bad_supervisor_parameters(overrides, key):
+    with pytest.raises(ConfigError, match=key):
+        Supervisor(params(**overrides), 2)
+
+
+def test_limits_come_from_the_urdf(arm):
+    p = SupervisorParams.for_robot(arm)
+    assert p.torque_limit == (200.0, 150.0) and p.velocity_limit == (3.0, 3.0)
+    assert p.position_lower == (-2.0, 0.0)
