@@ -1,0 +1,116 @@
+"""Speed figures of sulpes, each beside a baseline measured in the same run.
+
+    python benchmarks/bench.py                 # (a) controller latency, (b) closed loop vs ABA
+    python benchmarks/bench.py --reproduce     # also (c): the wall time of reproduce --case all
+    python benchmarks/bench.py --steps 20000 --duration 2   # a quicker look
+
+(a) Controller step latency p50/p99/p99.9 for UPPAC, NN-SMC and BLFTC over warm steps on case-1
+    measurements, beside the cost of one empty Python call (the floor of any step).
+(b) The closed-loop real-time factor of case 1 (UPPAC, h = 1e-4 s, RK4), beside the floor
+    measured in the same run: the 4 ``pin.aba`` calls per step that RK4 needs, alone.
+(c) The wall time of ``sulpes reproduce --case all`` (optional: several minutes).
+
+Figures are printed, never asserted: this machine is shared and noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from sulpes.robot import load_robot, shipped_urdf
+from sulpes.scenarios import case1, make_controller, plant_times, run_scenario
+from sulpes.task import solve_joint_trajectory
+
+
+def controller_latency(steps: int) -> None:
+    robot = load_robot(shipped_urdf())
+    scenario = case1(duration=0.2)
+    trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
+    log = run_scenario(robot, scenario, "pd", trajectory=trajectory)
+    from sulpes.signals import Measurement
+
+    samples = [Measurement(float(log.t[k]), log.theta_motor[k], log.dtheta_motor[k],
+                           log.theta_link[k], log.dtheta_link[k], log.spring_torque[k],
+                           log.motor_torque[k]) for k in range(len(log.t))]
+    references = [trajectory.reference(k) for k in range(len(log.t))]
+
+    def empty(m: object, r: object, dt: float) -> None:
+        return None
+
+    print(f"(a) controller step latency, {steps} warm steps [µs]")
+    print(f"    {'controller':10s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s}")
+    for name in ("empty call", "uppac", "nnsmc", "blftc"):
+        step = empty if name == "empty call" else make_controller(scenario, name, robot.nq).step
+        times = np.empty(steps)
+        count = len(samples)
+        for k in range(min(1000, steps)):  # warm-up
+            step(samples[k % count], references[k % count], 1e-4)
+        clock = time.perf_counter_ns
+        for k in range(steps):
+            m, r = samples[k % count], references[k % count]
+            start = clock()
+            step(m, r, 1e-4)
+            times[k] = clock() - start
+        p50, p99, p999 = np.percentile(times, [50, 99, 99.9]) / 1e3
+        print(f"    {name:10s} {p50:8.1f} {p99:8.1f} {p999:8.1f}")
+    print("    targets (issue 6): p50 <= 5 µs, p99 <= 20 µs")
+
+
+def closed_loop(duration: float) -> None:
+    robot = load_robot(shipped_urdf())
+    scenario = case1(duration=duration)
+    started = time.perf_counter()
+    trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
+    ik = time.perf_counter() - started
+    result = run_scenario(robot, scenario, "uppac", trajectory=trajectory)
+    loop = result.metadata["wall_time_s"]
+    steps = len(result.t)
+    model, data = robot.model, robot.model.createData()
+    q, v, tau = result.theta_link[0], result.dtheta_link[0], result.spring_torque[0]
+    started = time.perf_counter()
+    for _ in range(steps):
+        for _ in range(4):
+            pin.aba(model, data, q, v, tau)
+    floor = time.perf_counter() - started
+    print(f"(b) closed loop, case 1, UPPAC, {duration:g} s at h = 1e-4 ({steps} steps)")
+    print(f"    reference IK (knots + Hermite):  {ik:8.2f} s")
+    print(f"    simulation loop:                 {loop:8.2f} s   "
+          f"real-time factor {duration / loop:6.2f}×   {1e6 * loop / steps:6.1f} µs/step")
+    print(f"    floor, 4 pin.aba per step alone: {floor:8.2f} s   "
+          f"real-time factor {duration / floor:6.2f}×   {1e6 * floor / steps:6.1f} µs/step")
+    print(f"    loop / floor = {loop / floor:.1f}   (targets: >= 10× real time, <= 3× the floor)")
+
+
+def reproduce_wall_time() -> None:
+    with tempfile.TemporaryDirectory() as folder:
+        started = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "sulpes.cli", "reproduce", "--case", "all",
+                        "--out", str(Path(folder) / "out"), "--quiet"], check=True,
+                       stdout=subprocess.DEVNULL)
+        print(f"(c) sulpes reproduce --case all: {time.perf_counter() - started:.1f} s "
+              "(target <= 30 s)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=100_000, help="controller steps for (a)")
+    parser.add_argument("--duration", type=float, default=20.0, help="simulated time for (b)")
+    parser.add_argument("--reproduce", action="store_true", help="also run (c)")
+    args = parser.parse_args()
+    print(f"python {sys.version.split()[0]}, pinocchio {pin.__version__}, numpy {np.__version__}")
+    controller_latency(args.steps)
+    closed_loop(args.duration)
+    if args.reproduce:
+        reproduce_wall_time()
+
+
+if __name__ == "__main__":
+    main()
