@@ -6,9 +6,11 @@
 
 (a) Controller step latency p50/p99/p99.9 for UPPAC, NN-SMC and BLFTC over warm steps on case-1
     measurements, beside the cost of one empty Python call (the floor of any step).
-(b) The closed-loop real-time factor of case 1 (UPPAC, h = 1e-4 s, RK4), beside the floor
-    measured in the same run: the 4 ``pin.aba`` calls per step that RK4 needs, alone.
-(c) The wall time of ``sulpes reproduce --case all`` (optional: several minutes).
+(b) The closed-loop real-time factor of case 1 (UPPAC, h = 1e-4 s, RK4), on the readable and
+    on the fast path, beside the floor measured in the same run: the 4 ``pin.aba`` calls per
+    step that RK4 needs, alone.
+(c) The wall time of ``sulpes reproduce --case all`` (optional).
+(d) Sweep throughput in runs per second: one worker against the process pool (all cores).
 
 Figures are printed, never asserted: this machine is shared and noisy.
 """
@@ -73,6 +75,10 @@ def closed_loop(duration: float) -> None:
     result = run_scenario(robot, scenario, "uppac", trajectory=trajectory)
     loop = result.metadata["wall_time_s"]
     steps = len(result.t)
+    from sulpes.fast import run_fast
+
+    run_fast(robot, case1(duration=0.01), "uppac")  # compile (or load the cache) first
+    fast = run_fast(robot, scenario, "uppac", trajectory).metadata["wall_time_s"]
     model, data = robot.model, robot.model.createData()
     q, v, tau = result.theta_link[0], result.dtheta_link[0], result.spring_torque[0]
     started = time.perf_counter()
@@ -82,11 +88,35 @@ def closed_loop(duration: float) -> None:
     floor = time.perf_counter() - started
     print(f"(b) closed loop, case 1, UPPAC, {duration:g} s at h = 1e-4 ({steps} steps)")
     print(f"    reference IK (knots + Hermite):  {ik:8.2f} s")
-    print(f"    simulation loop:                 {loop:8.2f} s   "
+    print(f"    readable loop:                   {loop:8.2f} s   "
           f"real-time factor {duration / loop:6.2f}×   {1e6 * loop / steps:6.1f} µs/step")
+    print(f"    fast loop:                       {fast:8.2f} s   "
+          f"real-time factor {duration / fast:6.2f}×   {1e6 * fast / steps:6.1f} µs/step")
     print(f"    floor, 4 pin.aba per step alone: {floor:8.2f} s   "
           f"real-time factor {duration / floor:6.2f}×   {1e6 * floor / steps:6.1f} µs/step")
-    print(f"    loop / floor = {loop / floor:.1f}   (targets: >= 10× real time, <= 3× the floor)")
+    print(f"    readable / floor = {loop / floor:.1f}, fast / floor = {fast / floor:.1f}   "
+          "(targets: >= 10× real time, <= 3× the floor)")
+
+
+def sweep_throughput(runs: int, duration: float) -> None:
+    import os
+
+    from sulpes.sweep import SweepSpec, run_sweep
+
+    spec = SweepSpec(base={}, base_dir=Path("."), mode="grid", duration=duration,
+                     parameters={"uppac.c2": list(np.linspace(300.0, 800.0, runs))})
+    rates = {}
+    for label, workers in (("serial (1 worker)", 1), (f"pool ({os.cpu_count()} workers)",
+                                                      os.cpu_count())):
+        with tempfile.TemporaryDirectory() as folder:
+            started = time.perf_counter()
+            run_sweep(spec, folder, workers=workers)
+            rates[label] = runs / (time.perf_counter() - started)
+    print(f"(d) sweep of {runs} runs of {duration:g} s (UPPAC, case 1)")
+    for label, rate in rates.items():
+        print(f"    {label:22s} {rate:6.2f} runs/s")
+    values = list(rates.values())
+    print(f"    pool / serial = {values[1] / values[0]:.2f}")
 
 
 def reproduce_wall_time() -> None:
@@ -104,12 +134,15 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100_000, help="controller steps for (a)")
     parser.add_argument("--duration", type=float, default=20.0, help="simulated time for (b)")
     parser.add_argument("--reproduce", action="store_true", help="also run (c)")
+    parser.add_argument("--sweep-runs", type=int, default=8, help="runs in (d); 0 skips it")
     args = parser.parse_args()
     print(f"python {sys.version.split()[0]}, pinocchio {pin.__version__}, numpy {np.__version__}")
     controller_latency(args.steps)
     closed_loop(args.duration)
     if args.reproduce:
         reproduce_wall_time()
+    if args.sweep_runs:
+        sweep_throughput(args.sweep_runs, 1.0)
 
 
 if __name__ == "__main__":

@@ -170,7 +170,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     for case, folder in folders.items():
         output = reproduce_case(case, folder, duration=args.duration, force=args.force,
                                 save_runs=args.save_runs,
-                                progress=progress(case) if show else None)
+                                progress=progress(case) if show else None,
+                                fast=False if args.readable else None)
         lines = (folder / "report.md").read_text().splitlines()
         verdict = next((line for line in lines if line.startswith("**")), "")
         print(f"case {case}: {verdict.strip('*')} -> {folder / 'report.md'}")
@@ -225,6 +226,26 @@ def _cmd_faults(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from sulpes.sweep import load_sweep, run_sweep, with_duration
+
+    spec = with_duration(load_sweep(args.config), args.duration)
+    show = _show_progress(args)
+
+    def progress(done: int, total: int) -> None:
+        if show:
+            _progress_bar(f"sweep {total} runs")(done / total)
+
+    started = time.perf_counter()
+    rows = run_sweep(spec, args.out, backend=args.backend, workers=args.workers,
+                     resume=args.resume, force=args.force, progress=progress)
+    elapsed = time.perf_counter() - started
+    failed = sum(1 for r in rows if r.get("status") != "ok")
+    print(f"{len(rows)} runs ({failed} failed) in {elapsed:.1f} s with {args.backend}; "
+          f"wrote {Path(args.out) / 'sweep.csv'}, sweep.json and sweep.png")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="sulpes", description="Model-driven control of SEA exoskeletons.")
@@ -263,9 +284,23 @@ def _parser() -> argparse.ArgumentParser:
                      help="output folder (default runs/reproduce)")
     rep.add_argument("--duration", type=float, help="simulated time [s] (default: the case's)")
     rep.add_argument("--save-runs", action="store_true", help="also keep each run's full log")
+    rep.add_argument("--readable", action="store_true",
+                     help="use the readable (uncompiled) path instead of the fast one")
     rep.add_argument("--force", action="store_true", help="overwrite existing outputs")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
     rep.set_defaults(func=_cmd_reproduce)
+    swp = sub.add_parser("sweep", help="a grid or random search over run-config keys")
+    swp.add_argument("--config", required=True, help="sweep file (TOML, see configs/)")
+    swp.add_argument("--out", default="runs/sweep", help="output folder (default runs/sweep)")
+    swp.add_argument("--backend", choices=("pool", "ray"), default="pool",
+                     help="local process pool (default) or Ray")
+    swp.add_argument("--workers", type=int, help="processes (default: one per core)")
+    swp.add_argument("--duration", type=float, help="simulated time of every run [s]")
+    swp.add_argument("--resume", action="store_true", help="continue an interrupted sweep")
+    swp.add_argument("--force", action="store_true", help="start afresh over an old sweep")
+    swp.add_argument("--quiet", action="store_true", help="no progress bar")
+    swp.set_defaults(func=_cmd_sweep)
+
     flt = sub.add_parser("faults", help="the fault campaign of FAULTS.md: invariants, stops")
     flt.add_argument("--controller", help="one of uppac, nnsmc, blftc (default: all three)")
     flt.add_argument("--out", default="runs/faults", help="output folder (default runs/faults)")

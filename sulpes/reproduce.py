@@ -69,6 +69,7 @@ def reproduce_case(
     save_runs: bool = False,
     figures: bool = True,
     progress: Callable[[str, float], None] | None = None,
+    fast: bool | None = None,
 ) -> CaseOutput:
     """Run the paper's case ``case`` for each controller and write its outputs to ``out``.
 
@@ -81,7 +82,9 @@ def reproduce_case(
         force: Overwrite existing outputs.
         save_runs: Also save each controller's full log as ``<name>.npz``.
         figures: Write the PNG figures.
-        progress: ``(controller, fraction)`` callback.
+        progress: ``(controller, fraction)`` callback (readable path only).
+        fast: Use the compiled fast path (:mod:`sulpes.fast`, equal to the readable path to
+            rounding) for the paper's controllers; default: when numba is installed.
 
     Raises:
         ResultFileError: An output exists and ``force`` is False.
@@ -94,9 +97,18 @@ def reproduce_case(
     trajectory = solve_joint_trajectory(robot, run_def.task, plant_times(run_def))
     results: dict[str, SimulationResult] = {}
     per_controller: dict[str, dict[str, Any]] = {}
+    from sulpes.fast import FAST_CONTROLLERS, numba_available, run_fast
+
+    use_fast = numba_available() if fast is None else fast
     for name in controllers:
         callback = None if progress is None else (lambda f, n=name: progress(n, f))
-        result = run_scenario(robot, run_def, name, trajectory=trajectory, progress=callback)
+        if use_fast and name in FAST_CONTROLLERS:
+            result = run_fast(robot, run_def, name, trajectory)
+            if callback is not None:
+                callback(1.0)
+        else:
+            result = run_scenario(robot, run_def, name, trajectory=trajectory,
+                                  progress=callback)
         results[name] = result
         per_controller[name] = compute_metrics(result, run_def)
         if save_runs:
