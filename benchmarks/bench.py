@@ -48,9 +48,18 @@ def controller_latency(steps: int) -> None:
         return None
 
     print(f"(a) controller step latency, {steps} warm steps [µs]")
-    print(f"    {'controller':10s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s}")
-    for name in ("empty call", "uppac", "nnsmc", "blftc"):
-        step = empty if name == "empty call" else make_controller(scenario, name, robot.nq).step
+    print(f"    {'controller':14s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s}")
+    from sulpes.fast import FastController
+
+    names = ["empty call", "uppac", "nnsmc", "blftc", "uppac fast", "nnsmc fast", "blftc fast"]
+    for name in names:
+        base = name.split()[0]
+        if name == "empty call":
+            step = empty
+        elif name.endswith("fast"):
+            step = FastController(make_controller(scenario, base, robot.nq), 1e-4).step
+        else:
+            step = make_controller(scenario, base, robot.nq).step
         times = np.empty(steps)
         count = len(samples)
         for k in range(min(1000, steps)):  # warm-up
@@ -62,7 +71,7 @@ def controller_latency(steps: int) -> None:
             step(m, r, 1e-4)
             times[k] = clock() - start
         p50, p99, p999 = np.percentile(times, [50, 99, 99.9]) / 1e3
-        print(f"    {name:10s} {p50:8.1f} {p99:8.1f} {p999:8.1f}")
+        print(f"    {name:14s} {p50:8.1f} {p99:8.1f} {p999:8.1f}")
     print("    targets (issue 6): p50 <= 5 µs, p99 <= 20 µs")
 
 

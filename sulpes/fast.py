@@ -27,10 +27,11 @@ from sulpes.errors import ConfigError, SulpesError
 from sulpes.plant import SeaPlant, droop_equilibrium
 from sulpes.robot import Robot
 from sulpes.scenarios import Scenario, make_controller, plant_times
+from sulpes.signals import Command, Measurement, Reference
 from sulpes.simulate import SimulationResult, versions
 from sulpes.task import JointTrajectory, solve_joint_trajectory
 
-__all__ = ["FAST_CONTROLLERS", "run_fast", "numba_available"]
+__all__ = ["FAST_CONTROLLERS", "FastController", "run_fast", "numba_available"]
 
 FAST_CONTROLLERS = ("uppac", "nnsmc", "blftc")
 
@@ -567,3 +568,48 @@ def run_fast(robot: Robot, scenario: Scenario, controller: str,
     p_endpoint = np.array([robot.end_effector_position(q) for q in log_dict["theta_link"]])
     return SimulationResult(t=t, p_desired=scenario.task.position(t), p_endpoint=p_endpoint,
                             diagnostics=diagnostics, metadata=metadata, **log_dict)
+
+
+class FastController(Controller):
+    """A paper controller, compiled: the :class:`~sulpes.controllers.Controller` interface and
+    the numbers of its readable twin (to rounding), at a few microseconds per step.
+
+    Args:
+        controller: The readable controller (:class:`~sulpes.controllers.Uppac`,
+            :class:`~sulpes.controllers.NnSmc` or :class:`~sulpes.controllers.Blftc`) whose
+            parameters it takes.
+        dt: The control period it will be stepped at [s] (fixed: the kernels precompute it).
+    """
+
+    def __init__(self, controller: Controller, dt: float) -> None:
+        _require_numba()
+        self.readable = controller
+        self.name = controller.name
+        self.params = getattr(controller, "params", None)
+        self.dt = float(dt)
+        self.reset()
+
+    def reset(self) -> None:
+        self._step = _FastStep(self.readable, self.dt)
+        n = self._step.n
+        self._meas = np.empty((5, n))
+        self._t0: float | None = None
+
+    def step(self, measurement: Measurement, reference: Reference, dt: float) -> Command:
+        if abs(dt - self.dt) > 1e-15 * max(dt, 1.0):
+            raise ConfigError("dt", dt, f"this compiled controller runs at {self.dt:g} s")
+        if self._t0 is None:
+            self._t0 = measurement.t
+        meas = self._meas
+        meas[0], meas[1] = measurement.theta_link, measurement.dtheta_link
+        meas[2], meas[3] = measurement.theta_motor, measurement.dtheta_motor
+        meas[4] = measurement.spring_torque
+        # Without drive feedback the kernel's own previous command stands in (as readable).
+        applied = measurement.applied_torque if measurement.applied_torque is not None \
+            else self._step.u.copy()
+        u = self._step(measurement.t - self._t0, meas, reference.theta, reference.dtheta,
+                       np.asarray(applied, dtype=float))
+        diag = self._step.diag
+        return Command(motor_torque=u.copy(), assist_torque_ref=diag[-1].copy(),
+                       diagnostics={name: diag[k].copy()
+                                    for k, name in enumerate(self._step.diag_names)})

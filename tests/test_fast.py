@@ -54,3 +54,24 @@ def test_fast_path_rejects_what_it_does_not_run(arm):
 
     with pytest.raises(ConfigError, match="fast path runs"):
         run_fast(arm, case1(duration=0.01), "pd")
+
+
+@pytest.mark.parametrize("name", FAST_CONTROLLERS)
+def test_fast_controller_object_matches_the_readable_one(arm, name):
+    from sulpes.fast import FastController
+    from sulpes.scenarios import make_controller
+
+    scenario = case1(duration=0.05)
+    log = run_scenario(arm, scenario, "pd")
+    readable = make_controller(scenario, name, 2)
+    fast = FastController(make_controller(scenario, name, 2), 1e-4)
+    from sulpes.signals import Measurement, Reference
+
+    for k in range(len(log.t)):
+        m = Measurement(float(log.t[k]), log.theta_motor[k], log.dtheta_motor[k],
+                        log.theta_link[k], log.dtheta_link[k], log.spring_torque[k],
+                        log.motor_torque[k - 1] if k else np.zeros(2))
+        r = Reference(float(log.t[k]), log.theta_d[k], log.dtheta_d[k], log.ddtheta_d[k])
+        a, b = readable.step(m, r, 1e-4), fast.step(m, r, 1e-4)
+        np.testing.assert_allclose(b.motor_torque, a.motor_torque, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(b.assist_torque_ref, a.assist_torque_ref, rtol=1e-12)
