@@ -40,19 +40,16 @@ def band(arm):
     return reference_band(arm, "uppac")
 
 
-@pytest.mark.parametrize("name", [n for n, c in CASES.items() if c.expected])
+ROWS = [pytest.param(name, marks=pytest.mark.xfail(strict=True, raises=AssertionError,
+                                                  reason=KNOWN_FAILURES[name]))
+        if name in KNOWN_FAILURES else name for name, case in CASES.items() if case.expected]
+
+
+@pytest.mark.parametrize("name", ROWS)
 def test_fault_row(arm, band, name):
-    if name in KNOWN_FAILURES:
-        pytest.xfail(KNOWN_FAILURES[name])
     outcome = run_case(arm, CASES[name], "uppac", band)
     assert outcome.passed, (outcome.invariants, outcome.stop, outcome.criterion,
                             outcome.criterion_ok, outcome.events[:5])
-
-
-@pytest.mark.parametrize("name", sorted(KNOWN_FAILURES))
-def test_known_failures_still_fail(arm, band, name):
-    outcome = run_case(arm, CASES[name], "uppac", band)
-    assert not outcome.passed
 
 
 def test_mass_mismatch_keeps_uppac_in_its_funnel(arm, band):
