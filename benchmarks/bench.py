@@ -51,13 +51,15 @@ def controller_latency(steps: int) -> None:
     print(f"    {'controller':14s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s}")
     from sulpes.fast import FastController
 
-    names = ["empty call", "uppac", "nnsmc", "blftc", "uppac fast", "nnsmc fast", "blftc fast"]
+    names = ["empty call", "uppac", "nnsmc", "blftc", "uppac fast", "nnsmc fast", "blftc fast",
+             "uppac fast -d", "nnsmc fast -d", "blftc fast -d"]
     for name in names:
         base = name.split()[0]
         if name == "empty call":
             step = empty
-        elif name.endswith("fast"):
-            step = FastController(make_controller(scenario, base, robot.nq), 1e-4).step
+        elif "fast" in name:
+            step = FastController(make_controller(scenario, base, robot.nq), 1e-4,
+                                  diagnostics=not name.endswith("-d")).step
         else:
             step = make_controller(scenario, base, robot.nq).step
         times = np.empty(steps)
@@ -72,6 +74,7 @@ def controller_latency(steps: int) -> None:
             times[k] = clock() - start
         p50, p99, p999 = np.percentile(times, [50, 99, 99.9]) / 1e3
         print(f"    {name:14s} {p50:8.1f} {p99:8.1f} {p999:8.1f}")
+    print("    (fast: FastController.step; -d: without returning diagnostics)")
     print("    targets (issue 6): p50 <= 5 µs, p99 <= 20 µs")
 
 

@@ -579,14 +579,17 @@ class FastController(Controller):
             :class:`~sulpes.controllers.NnSmc` or :class:`~sulpes.controllers.Blftc`) whose
             parameters it takes.
         dt: The control period it will be stepped at [s] (fixed: the kernels precompute it).
+        diagnostics: Return the internal signals (θ_r, z₁, …) with each command; the metrics
+            need them, a hardware loop need not pay for them.
     """
 
-    def __init__(self, controller: Controller, dt: float) -> None:
+    def __init__(self, controller: Controller, dt: float, *, diagnostics: bool = True) -> None:
         _require_numba()
         self.readable = controller
         self.name = controller.name
         self.params = getattr(controller, "params", None)
         self.dt = float(dt)
+        self.diagnostics = diagnostics
         self.reset()
 
     def reset(self) -> None:
@@ -605,11 +608,16 @@ class FastController(Controller):
         meas[2], meas[3] = measurement.theta_motor, measurement.dtheta_motor
         meas[4] = measurement.spring_torque
         # Without drive feedback the kernel's own previous command stands in (as readable).
-        applied = measurement.applied_torque if measurement.applied_torque is not None \
-            else self._step.u.copy()
+        applied = measurement.applied_torque
+        if applied is None:
+            applied = self._step.u.copy()
+        elif applied.dtype != np.float64:
+            applied = applied.astype(np.float64)
         u = self._step(measurement.t - self._t0, meas, reference.theta, reference.dtheta,
-                       np.asarray(applied, dtype=float))
+                       applied)
         diag = self._step.diag
+        if not self.diagnostics:
+            return Command(motor_torque=u.copy(), assist_torque_ref=diag[-1].copy())
         return Command(motor_torque=u.copy(), assist_torque_ref=diag[-1].copy(),
                        diagnostics={name: diag[k].copy()
                                     for k, name in enumerate(self._step.diag_names)})
