@@ -37,7 +37,8 @@ from sulpes.robot import Robot, load_robot, shipped_urdf
 from sulpes.scenarios import CONTROLLERS, Scenario, scenario
 from sulpes.task import CircleTask
 
-__all__ = ["RunConfig", "load_config", "parse_config", "resolved_config", "to_toml"]
+__all__ = ["RunConfig", "load_config", "parse_config", "read_toml", "resolved_config",
+           "to_toml"]
 
 _TOP_LEVEL = ("robot", "run", "ik", "task", "patient", "noise", "admittance", *CONTROLLERS)
 _PLAUSIBLE = {
@@ -94,13 +95,21 @@ def load_config(path: str | Path) -> RunConfig:
             message names the file and the key.
     """
     path = Path(path)
+    return parse_config(read_toml(path), base=path.parent, source=path)
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file as a dict.
+
+    Raises:
+        ConfigError: The file cannot be read or is not TOML (the message names the file).
+    """
     try:
-        document = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except OSError as err:
         raise ConfigError(str(path), str(path), f"cannot be read: {err.strerror}") from err
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(str(path), str(path), f"not valid TOML: {err}") from err
-    return parse_config(document, base=path.parent, source=path)
 
 
 def _fail(source: Path | None, key: str, value: Any, problem: str, fix: str = "") -> ConfigError:

@@ -77,6 +77,16 @@ def outer(tau_r, theta_l, dtheta_l, theta_d, dtheta_d, k_a, b_a, k_s, b_s, decay
     st[0] = 1.0
 
 @_jit
+def reference(theta_l, dtheta_l, theta_d, dtheta_d, k_a, b_a, k_s, b_s, decay, ost, dt):
+    # The outer loop's τ_r and motor reference θ_r, θ̇_r, θ̈_r, as new arrays.
+    n = theta_l.shape[0]
+    tau_r, yd, dyd, ddyd = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    outer(tau_r, theta_l, dtheta_l, theta_d, dtheta_d, k_a, b_a, k_s, b_s, decay, ost, dt,
+          yd, dyd, ddyd)
+    return tau_r, yd, dyd, ddyd
+
+
+@_jit
 def rbf(x, scales, centers, width_sq, q):
     nodes, d = centers.shape
     for j in range(nodes):
@@ -92,12 +102,8 @@ def uppac(t, y, dy, theta_l, dtheta_l, theta_d, dtheta_d, applied, use_feedback,
           rbf1_s, rbf1_c, rbf1_w, rbf2_s, rbf2_c, rbf2_w, u, diag):
     # p rows: alpha, c1, c2, lambda1, lambda2, leak1, leak2; p[7, 0]: young, p[7, 1]: eps
     n = y.shape[0]
-    tau_r = np.empty(n)
-    yd = np.empty(n)
-    dyd = np.empty(n)
-    ddyd = np.empty(n)
-    outer(tau_r, theta_l, dtheta_l, theta_d, dtheta_d, k_a, b_a, k_s, b_s, decay, ost, dt,
-          yd, dyd, ddyd)
+    tau_r, yd, dyd, ddyd = reference(theta_l, dtheta_l, theta_d, dtheta_d, k_a, b_a, k_s, b_s,
+                                     decay, ost, dt)
     young = p[7, 0] != 0.0
     eps = p[7, 1]
     nodes = zeta1.shape[1]
@@ -190,12 +196,8 @@ def nnsmc(y, dy, theta_l, dtheta_l, theta_d, dtheta_d, dt, p, ff_mode, ff_gain, 
           k_a, b_a, k_s, b_s, decay, ost, weights, rbf_s, rbf_c, rbf_w, u, diag):
     # p rows: alpha, r1, r2, r3
     n = y.shape[0]
-    tau_r = np.empty(n)
-    yd = np.empty(n)
-    dyd = np.empty(n)
-    ddyd = np.empty(n)
-    outer(tau_r, theta_l, dtheta_l, theta_d, dtheta_d, k_a, b_a, k_s, b_s, decay, ost, dt,
-          yd, dyd, ddyd)
+    tau_r, yd, dyd, ddyd = reference(theta_l, dtheta_l, theta_d, dtheta_d, k_a, b_a, k_s, b_s,
+                                     decay, ost, dt)
     nodes = weights.shape[1]
     x = np.empty(5)
     q = np.empty(nodes)
@@ -229,12 +231,8 @@ def blftc(y, dy, theta_l, dtheta_l, theta_d, dtheta_d, applied, use_feedback, dt
           guards, u, diag):
     # p rows: alpha, bound, k1, k2
     n = y.shape[0]
-    tau_r = np.empty(n)
-    yd = np.empty(n)
-    dyd = np.empty(n)
-    ddyd = np.empty(n)
-    outer(tau_r, theta_l, dtheta_l, theta_d, dtheta_d, k_a, b_a, k_s, b_s, decay, ost, dt,
-          yd, dyd, ddyd)
+    tau_r, yd, dyd, ddyd = reference(theta_l, dtheta_l, theta_d, dtheta_d, k_a, b_a, k_s, b_s,
+                                     decay, ost, dt)
     has_prev = tde[0] != 0.0
     for i in range(n):
         e1_raw = y[i] - yd[i]

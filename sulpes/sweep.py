@@ -39,7 +39,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomllib
 
 from sulpes.errors import ConfigError, ResultFileError
 
@@ -75,13 +74,10 @@ def load_sweep(path: str | Path) -> SweepSpec:
         ConfigError: Unknown keys, wrong types, an empty grid, bad ranges; the message names
             the file and the key.
     """
+    from sulpes.config import read_toml
+
     path = Path(path)
-    try:
-        document = tomllib.loads(path.read_text())
-    except OSError as err:
-        raise ConfigError(str(path), str(path), f"cannot be read: {err.strerror}") from err
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(str(path), str(path), f"not valid TOML: {err}") from err
+    document = read_toml(path)
     where = f"{path}: sweep"
     if set(document) != {"sweep"}:
         raise ConfigError(f"{path}", sorted(document), "a sweep file has one [sweep] table")
@@ -95,10 +91,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
     base_dir = path.parent
     if "base" in table:
         base_path = (path.parent / table["base"]).resolve()
-        try:
-            base = tomllib.loads(base_path.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as err:
-            raise ConfigError(f"{where}.base", str(base_path), f"cannot be read: {err}") from err
+        base = read_toml(base_path)
         base_dir = base_path.parent
     mode = table.get("mode", "grid")
     if mode not in ("grid", "random"):
