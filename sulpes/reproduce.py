@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
+import os
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -70,6 +73,7 @@ def reproduce_case(
     figures: bool = True,
     progress: Callable[[str, float], None] | None = None,
     fast: bool | None = None,
+    workers: int | None = None,
 ) -> CaseOutput:
     """Run the paper's case ``case`` for each controller and write its outputs to ``out``.
 
@@ -85,6 +89,8 @@ def reproduce_case(
         progress: ``(controller, fraction)`` callback (readable path only).
         fast: Use the compiled fast path (:mod:`sulpes.fast`, equal to the readable path to
             rounding) for the paper's controllers; default: when numba is installed.
+        workers: Processes that run the controllers side by side (fast path, Linux fork);
+            default one per core, at most one per controller.
 
     Raises:
         ResultFileError: An output exists and ``force`` is False.
@@ -100,19 +106,34 @@ def reproduce_case(
     from sulpes.fast import FAST_CONTROLLERS, numba_available, run_fast
 
     use_fast = numba_available() if fast is None else fast
+    fast_names = [n for n in controllers if use_fast and n in FAST_CONTROLLERS]
+    count = min(workers or os.cpu_count() or 1, len(fast_names))
+    if count > 1 and "fork" in multiprocessing.get_all_start_methods():
+        # Forked workers inherit the robot and the reference; only names and results travel.
+        _SHARED.update(robot=robot, scenario=run_def, trajectory=trajectory)
+        context = multiprocessing.get_context("fork")
+        try:
+            with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
+                results.update(zip(fast_names, pool.map(_run_shared, fast_names),
+                                   strict=True))
+        finally:
+            _SHARED.clear()
     for name in controllers:
         callback = None if progress is None else (lambda f, n=name: progress(n, f))
-        if use_fast and name in FAST_CONTROLLERS:
+        if name in results:
+            result = results[name]
+        elif use_fast and name in FAST_CONTROLLERS:
             result = run_fast(robot, run_def, name, trajectory)
-            if callback is not None:
-                callback(1.0)
         else:
             result = run_scenario(robot, run_def, name, trajectory=trajectory,
                                   progress=callback)
+        if callback is not None:
+            callback(1.0)
         results[name] = result
         per_controller[name] = compute_metrics(result, run_def)
         if save_runs:
             result.save(folder / f"{name}.npz", overwrite=force)
+    results = {name: results[name] for name in controllers}
     document = metrics_document(run_def, per_controller)
     write_metrics(folder / "metrics.json", document)
     claims = case_claims(case, document)
@@ -121,6 +142,16 @@ def reproduce_case(
     names = write_figures(folder, case, results, run_def) if figures else []
     (folder / "report.md").write_text(render_report(case, run_def, document, claims, names))
     return CaseOutput(case, folder, document, results, names)
+
+
+_SHARED: dict[str, Any] = {}
+"""What forked workers of :func:`reproduce_case` inherit (set just before the fork)."""
+
+
+def _run_shared(name: str) -> SimulationResult:
+    from sulpes.fast import run_fast
+
+    return run_fast(_SHARED["robot"], _SHARED["scenario"], name, _SHARED["trajectory"])
 
 
 def total_wall_time(outputs: Sequence[CaseOutput]) -> float:
