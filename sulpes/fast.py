@@ -87,6 +87,40 @@ def reference(theta_l, dtheta_l, theta_d, dtheta_d, k_a, b_a, k_s, b_s, decay, o
 
 
 @_jit
+def tde_estimate(tde, i, dy, applied, use_feedback, alpha, dt):
+    # F̂ of (10) for joint i; tde = [has previous, ẏ_{k-1} (n), u_{k-1} (n)].  Returns
+    # (F̂, u_{k-1}); the drive's report replaces u_{k-1} when feedback is on.
+    n = (tde.shape[0] - 1) // 2
+    has_prev = tde[0] != 0.0
+    if use_feedback and has_prev:
+        tde[1 + n + i] = applied
+    prev_v = tde[1 + i] if has_prev else dy
+    u_prev = tde[1 + n + i] if has_prev else 0.0
+    return (dy - prev_v) / dt - alpha * u_prev, u_prev
+
+
+@_jit
+def tde_commit(tde, dy, u):
+    # Remember ẏ_k and u_k for the next sample.
+    n = dy.shape[0]
+    for i in range(n):
+        tde[1 + i] = dy[i]
+        tde[1 + n + i] = u[i]
+    tde[0] = 1.0
+
+
+@_jit
+def feedforward(mode, gain, state, i, ddyd):
+    # The baselines' ÿ_d feed-forward: none (0), raw (1) or first-order low-pass (2).
+    if mode == 0:
+        return 0.0
+    if mode == 1:
+        return ddyd
+    state[i] = state[i] + gain * (ddyd - state[i])
+    return state[i]
+
+
+@_jit
 def rbf(x, scales, centers, width_sq, q):
     nodes, d = centers.shape
     for j in range(nodes):
@@ -111,7 +145,6 @@ def uppac(t, y, dy, theta_l, dtheta_l, theta_d, dtheta_d, applied, use_feedback,
     x2 = np.empty(17)
     q1 = np.empty(nodes)
     q2 = np.empty(nodes)
-    has_prev = tde[0] != 0.0
     for i in range(n):
         l0, lf, u0, uf, kl, ku = fun[0, i], fun[1, i], fun[2, i], fun[3, i], fun[4, i], \
             fun[5, i]
@@ -158,11 +191,7 @@ def uppac(t, y, dy, theta_l, dtheta_l, theta_d, dtheta_d, applied, use_feedback,
         z2 = dy_g - a_g
         k2 = (mu + mu) ** 2 / ((mu + dy_g) * (mu - dy_g))
         b2 = (mu - dy_g) / (mu + mu) * dmu - (mu + dy_g) / (mu + mu) * dmu
-        if use_feedback and has_prev:
-            tde[1 + n + i] = applied[i]
-        prev_v = tde[1 + i] if has_prev else dy[i]
-        u_prev = tde[1 + n + i] if has_prev else 0.0
-        f_hat = (dy[i] - prev_v) / dt - p[0, i] * u_prev
+        f_hat, u_prev = tde_estimate(tde, i, dy[i], applied[i], use_feedback, p[0, i], dt)
         vals = (y[i], dy[i], yd[i], dyd[i], ddyd[i], lower, dlower, ddlower, upper, dupper,
                 ddupper, mu, dmu, mu, dmu, nn1, u_prev)
         for m in range(17):
@@ -186,10 +215,7 @@ def uppac(t, y, dy, theta_l, dtheta_l, theta_d, dtheta_d, applied, use_feedback,
         diag[4, i], diag[5, i], diag[6, i], diag[7, i] = z2, a, mu, lower
         diag[8, i], diag[9, i], diag[10, i], diag[11, i] = upper, k1, k2, f_hat
         diag[12, i], diag[13, i], diag[14, i] = s1, s2, tau_r[i]
-    for i in range(n):
-        tde[1 + i] = dy[i]
-        tde[1 + n + i] = u[i]
-    tde[0] = 1.0
+    tde_commit(tde, dy, u)
 
 @_jit
 def nnsmc(y, dy, theta_l, dtheta_l, theta_d, dtheta_d, dt, p, ff_mode, ff_gain, ff_state,
@@ -210,13 +236,7 @@ def nnsmc(y, dy, theta_l, dtheta_l, theta_d, dtheta_d, dt, p, ff_mode, ff_gain, 
         nn = 0.0
         for j in range(nodes):
             nn += weights[i, j] * q[j]
-        if ff_mode == 0:
-            ff = 0.0
-        elif ff_mode == 1:
-            ff = ddyd[i]
-        else:
-            ff_state[i] = ff_state[i] + ff_gain * (ddyd[i] - ff_state[i])
-            ff = ff_state[i]
+        ff = feedforward(ff_mode, ff_gain, ff_state, i, ddyd[i])
         u[i] = (ff - p[1, i] * de - p[2, i] * s - nn) / p[0, i]
         total = 0.0
         for j in range(nodes):
@@ -233,7 +253,6 @@ def blftc(y, dy, theta_l, dtheta_l, theta_d, dtheta_d, applied, use_feedback, dt
     n = y.shape[0]
     tau_r, yd, dyd, ddyd = reference(theta_l, dtheta_l, theta_d, dtheta_d, k_a, b_a, k_s, b_s,
                                      decay, ost, dt)
-    has_prev = tde[0] != 0.0
     for i in range(n):
         e1_raw = y[i] - yd[i]
         limit = (1 - eps) * p[1, i]
@@ -242,28 +261,15 @@ def blftc(y, dy, theta_l, dtheta_l, theta_d, dtheta_d, applied, use_feedback, dt
             guards[0] += 1
         alpha1 = dyd[i] - p[2, i] * e1
         e2 = dy[i] - alpha1
-        if use_feedback and has_prev:
-            tde[1 + n + i] = applied[i]
-        prev_v = tde[1 + i] if has_prev else dy[i]
-        u_prev = tde[1 + n + i] if has_prev else 0.0
-        f_hat = (dy[i] - prev_v) / dt - p[0, i] * u_prev
+        f_hat = tde_estimate(tde, i, dy[i], applied[i], use_feedback, p[0, i], dt)[0]
         v = -f_hat - p[3, i] * e2 - e1 / (p[1, i] ** 2 - e1 * e1)
         if alpha1_dot:
-            if ff_mode == 0:
-                ff = 0.0
-            elif ff_mode == 1:
-                ff = ddyd[i]
-            else:
-                ff_state[i] = ff_state[i] + ff_gain * (ddyd[i] - ff_state[i])
-                ff = ff_state[i]
+            ff = feedforward(ff_mode, ff_gain, ff_state, i, ddyd[i])
             v = v + ff - p[2, i] * (dy[i] - dyd[i])
         u[i] = v / p[0, i]
         diag[0, i], diag[1, i], diag[2, i], diag[3, i] = yd[i], dyd[i], ddyd[i], e1_raw
         diag[4, i], diag[5, i], diag[6, i] = e2, f_hat, tau_r[i]
-    for i in range(n):
-        tde[1 + i] = dy[i]
-        tde[1 + n + i] = u[i]
-    tde[0] = 1.0
+    tde_commit(tde, dy, u)
 
 @_jit
 def measure(i, w, draws, k_s, b_s, log, meas, accel, h, tau):
