@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -24,11 +25,11 @@ import pinocchio as pin
 from sulpes.controllers import Blftc, NnSmc, Uppac
 from sulpes.controllers.base import Controller
 from sulpes.errors import ConfigError, SulpesError
-from sulpes.plant import SeaPlant, droop_equilibrium
+from sulpes.plant import PlantState, SeaPlant, droop_equilibrium
 from sulpes.robot import Robot
 from sulpes.scenarios import Scenario, make_controller, plant_times
 from sulpes.signals import Command, Measurement, Reference
-from sulpes.simulate import SimulationResult, versions
+from sulpes.simulate import SimulationResult, run_metadata
 from sulpes.task import JointTrajectory, solve_joint_trajectory
 
 __all__ = ["FAST_CONTROLLERS", "FastController", "run_fast", "numba_available"]
@@ -457,8 +458,12 @@ class _FastStep:
 
 
 def run_fast(robot: Robot, scenario: Scenario, controller: str,
-             trajectory: JointTrajectory | None = None) -> SimulationResult:
+             trajectory: JointTrajectory | None = None, *,
+             observer: Callable[[int, PlantState], None] | None = None) -> SimulationResult:
     """The fast path of :func:`~sulpes.scenarios.run_scenario` (same result to rounding).
+
+    ``observer`` (a live viewer) is called with a copy of each sample's true state, as in
+    :func:`~sulpes.simulate.simulate`; it cannot change the run.
 
     Raises:
         SulpesError: numba is not installed.
@@ -534,6 +539,8 @@ def run_fast(robot: Robot, scenario: Scenario, controller: str,
     for i in range(samples):
         j = 2 * i
         measure(i, work, draws, k_s, b_s, log, meas, accel, h, tau)
+        if observer is not None:
+            observer(i, PlantState.from_vector(work[0]))
         applied, tau = tau, spare  # the torque applied over the last step is the feedback
         spare = applied
         if step.name == "uppac":
@@ -563,12 +570,13 @@ def run_fast(robot: Robot, scenario: Scenario, controller: str,
     diag_arrays = {name: diag_log[k] for k, name in enumerate(step.diag_names)}
     diagnostics: dict[str, np.ndarray] = dict(diag_arrays)
     diagnostics["guard_events"] = guard_log
-    metadata = {"versions": versions(), "controller": {"name": controller,
-                                                        "parameters": ctrl.parameters()},
-                "seed": scenario.seed, "duration_s": scenario.duration, "plant_dt_s": h,
-                "control_period_s": h, "wall_time_s": wall, "fast_path": True,
-                "robot": {"path": str(robot.path), "name": robot.name}, "events": [],
-                "faults": []}
+    metadata = run_metadata(
+        robot, ctrl, task=scenario.task, patient=scenario.patient, noise=scenario.noise,
+        seed=scenario.seed, duration=scenario.duration, plant_dt=h, control_period=h,
+        initial_state=state, wall_time=wall,
+        extra={"fast_path": True,
+               "scenario": {"case": scenario.case, "description": scenario.description,
+                            "initial_offset": np.asarray(scenario.initial_offset).tolist()}})
     p_endpoint = np.array([robot.end_effector_position(q) for q in log_dict["theta_link"]])
     return SimulationResult(t=t, p_desired=scenario.task.position(t), p_endpoint=p_endpoint,
                             diagnostics=diagnostics, metadata=metadata, **log_dict)

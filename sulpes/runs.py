@@ -1,8 +1,10 @@
 """One configured run, start to finish: robot, reference, simulation, and its output folder.
 
-``sulpes run`` calls :func:`execute`.  The folder gets ``config.toml`` (the complete, resolved
-configuration: run it again to reproduce the run bit for bit), ``metrics.json`` and the log
-``result.npz``.  Nothing is overwritten unless ``force`` is set.
+``sulpes run`` calls :func:`execute`; the paper's controllers run on the compiled fast path
+(:mod:`sulpes.fast`, equal to the readable path to rounding) when numba is installed.  The
+folder gets ``config.toml`` (the complete, resolved configuration: run it again to reproduce
+the run bit for bit), ``metrics.json`` and the log ``result.npz``.  Nothing is overwritten
+unless ``force`` is set.
 """
 
 from __future__ import annotations
@@ -67,8 +69,15 @@ def execute(config: RunConfig, out: str | Path, *, force: bool = False,
     trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario),
                                         posture=_array(config.posture),
                                         posture_weights=_array(config.posture_weights))
-    result = run_scenario(robot, scenario, config.controller, trajectory=trajectory,
-                          progress=progress, observer=observer)
+    from sulpes.fast import FAST_CONTROLLERS, numba_available, run_fast
+
+    if numba_available() and config.controller in FAST_CONTROLLERS:
+        result = run_fast(robot, scenario, config.controller, trajectory, observer=observer)
+        if progress is not None:
+            progress(1.0)
+    else:
+        result = run_scenario(robot, scenario, config.controller, trajectory=trajectory,
+                              progress=progress, observer=observer)
     result.metadata["config"] = document
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.toml").write_text(to_toml(document))

@@ -326,7 +326,26 @@ def simulate(
         robot.spring_stiffness * (log["theta_motor"] - log["theta_link"])
         + robot.spring_damping * (log["dtheta_motor"] - log["dtheta_link"]))
     p_endpoint = np.array([robot.end_effector_position(q) for q in log["theta_link"]])
-    meta = {
+    meta = run_metadata(robot, controller, task=task, patient=patient, noise=noise, seed=seed,
+                        duration=duration, plant_dt=plant_dt, control_period=period,
+                        initial_state=initial_state, wall_time=wall_time,
+                        events=[e.as_dict() for e in supervisor.events]
+                        if supervisor is not None else [],
+                        faults=[f.as_dict() for f in faults.faults] if faults is not None
+                        else [], extra=metadata)
+    return SimulationResult(t=t, p_desired=task.position(t), p_endpoint=p_endpoint,
+                            diagnostics=diagnostics, metadata=meta, **log)
+
+
+def run_metadata(robot: Robot, controller: Controller, *, task: CircleTask, patient: Patient,
+                 noise: SensorNoise | None, seed: int, duration: float, plant_dt: float,
+                 control_period: float, initial_state: PlantState, wall_time: float,
+                 events: list[dict[str, Any]] | None = None,
+                 faults: list[dict[str, Any]] | None = None,
+                 extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The metadata of a run: versions, robot, controller and its parameters, task, patient,
+    noise, seed, timing, initial state, wall time, safety events and faults."""
+    return {
         "versions": versions(),
         "robot": {"path": str(robot.path), "name": robot.name,
                   "joint_names": list(robot.joint_names),
@@ -341,15 +360,13 @@ def simulate(
         "seed": seed,
         "duration_s": duration,
         "plant_dt_s": plant_dt,
-        "control_period_s": period,
+        "control_period_s": control_period,
         "initial_state": jsonable(dataclasses.asdict(initial_state)),
         "wall_time_s": wall_time,
-        "events": [e.as_dict() for e in supervisor.events] if supervisor is not None else [],
-        "faults": [f.as_dict() for f in faults.faults] if faults is not None else [],
-        **(metadata or {}),
+        "events": events or [],
+        "faults": faults or [],
+        **(extra or {}),
     }
-    return SimulationResult(t=t, p_desired=task.position(t), p_endpoint=p_endpoint,
-                            diagnostics=diagnostics, metadata=meta, **log)
 
 
 def _log_sample(log: dict[str, np.ndarray], i: int, state: PlantState, measurement: Any,

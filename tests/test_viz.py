@@ -121,3 +121,16 @@ def test_browser_draws_the_arm_offline_and_live(arm, short_run, tmp_path, chromi
     finally:
         close_viewer(vis)
     assert _skin_pixels(live) > 500
+
+
+def test_viewer_never_changes_fast_path_results(arm):
+    from sulpes.fast import run_fast
+
+    scenario = case1(duration=0.05)
+    plain = run_fast(arm, scenario, "uppac")
+    window = RecordingWindow()
+    viewed = run_fast(arm, scenario, "uppac",
+                      observer=LiveView(arm, meshcat.Visualizer(window=window), every=10))
+    assert len(window.commands) > 50
+    for name in ("theta_link", "theta_motor", "motor_torque", "spring_torque"):
+        assert np.array_equal(getattr(plain, name), getattr(viewed, name)), name
