@@ -385,6 +385,12 @@ _NNSMC_DIAG = ("theta_r", "dtheta_r", "ddtheta_r", "z1", "s", "weights_sum")
 _BLFTC_DIAG = ("theta_r", "dtheta_r", "ddtheta_r", "z1", "e2", "F_hat")
 
 
+def _feedforward_code(params: Any, dt: float) -> tuple[float, float]:
+    """A baseline's ÿ_d feed-forward as the kernels take it: (mode index, low-pass gain)."""
+    return (float(("none", "raw", "lowpass").index(params.feedforward)),
+            1.0 - math.exp(-dt / params.feedforward_time_constant))
+
+
 class _FastStep:
     """One compiled controller with its buffers, packed into few arrays (numba's call cost
     grows with the number of arguments): ``__call__`` computes u for one sample."""
@@ -424,9 +430,7 @@ class _FastStep:
             c2 = controller
             self.diag_names = _NNSMC_DIAG
             p = np.vstack([c2.alpha, c2.r1, c2.r2, c2.r3])
-            ff = np.array([("none", "raw", "lowpass").index(c2.params.feedforward),
-                           1.0 - math.exp(-dt / c2.params.feedforward_time_constant),
-                           c2.rbf.width_squared])
+            ff = np.array([*_feedforward_code(c2.params, dt), c2.rbf.width_squared])
             self.guards = np.zeros(1, dtype=np.int64)
             self.args = (dt, p, ff, np.zeros(n), op, ost, np.zeros((n, c2.params.rbf_nodes)),
                          np.vstack([c2.rbf.scales, c2.rbf.centers]))
@@ -434,9 +438,8 @@ class _FastStep:
             c3 = controller
             self.diag_names = _BLFTC_DIAG
             p = np.vstack([c3.alpha, c3.bound, c3.k1, c3.k2])
-            ff = np.array([("none", "raw", "lowpass").index(c3.params.feedforward),
-                           1.0 - math.exp(-dt / c3.params.feedforward_time_constant),
-                           c3.params.guard_margin, 1.0 if c3.params.drive_feedback else 0.0,
+            ff = np.array([*_feedforward_code(c3.params, dt), c3.params.guard_margin,
+                           1.0 if c3.params.drive_feedback else 0.0,
                            1.0 if c3.params.alpha1_dot else 0.0])
             self.guards = np.zeros(1, dtype=np.int64)
             self.args = (dt, p, ff, np.zeros(n), op, ost, np.zeros(1 + 2 * n), self.guards)

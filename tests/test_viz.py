@@ -42,12 +42,19 @@ def test_export_is_self_contained_and_not_overwritten(arm, short_run, tmp_path):
         export_html(arm, short_run, page)
 
 
-def test_viewer_never_changes_results(arm):
+@pytest.mark.parametrize("path", ["readable", "fast"])
+def test_viewer_never_changes_results(arm, path):
+    from sulpes.fast import run_fast
+
+    def run(**kwargs):
+        if path == "fast":
+            return run_fast(arm, scenario, "uppac", **kwargs)
+        return run_scenario(arm, scenario, "uppac", **kwargs)
+
     scenario = case1(duration=0.05)
-    plain = run_scenario(arm, scenario, "uppac")
+    plain = run()
     window = RecordingWindow()
-    viewed = run_scenario(arm, scenario, "uppac",
-                          observer=LiveView(arm, meshcat.Visualizer(window=window), every=10))
+    viewed = run(observer=LiveView(arm, meshcat.Visualizer(window=window), every=10))
     assert len(window.commands) > 50  # the view really was driven
     for name in ("theta_link", "theta_motor", "motor_torque", "spring_torque"):
         assert np.array_equal(getattr(plain, name), getattr(viewed, name)), name
@@ -121,16 +128,3 @@ def test_browser_draws_the_arm_offline_and_live(arm, short_run, tmp_path, chromi
     finally:
         close_viewer(vis)
     assert _skin_pixels(live) > 500
-
-
-def test_viewer_never_changes_fast_path_results(arm):
-    from sulpes.fast import run_fast
-
-    scenario = case1(duration=0.05)
-    plain = run_fast(arm, scenario, "uppac")
-    window = RecordingWindow()
-    viewed = run_fast(arm, scenario, "uppac",
-                      observer=LiveView(arm, meshcat.Visualizer(window=window), every=10))
-    assert len(window.commands) > 50
-    for name in ("theta_link", "theta_motor", "motor_torque", "spring_torque"):
-        assert np.array_equal(getattr(plain, name), getattr(viewed, name)), name
