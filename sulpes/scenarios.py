@@ -61,7 +61,13 @@ class Scenario:
     duration: float
     """Simulated time [s] (SPEC §2: 20 s for case 1, 25 s for case 2) [ASSUMED]."""
     dt: float = 1e-4
-    """Plant step and control period h [s] (SPEC §12) [ASSUMED]."""
+    """Plant step h [s] (SPEC §12) [ASSUMED]; also the control period unless
+    ``control_period`` is given."""
+    control_period: float | None = None
+    """Controller period [s], a whole multiple of ``dt``; ``None`` runs the controller at every
+    plant step (the paper's 10 kHz loop, SPEC §12)."""
+    measurement_delay: float = 0.0
+    """Transport delay of every measurement [s], a whole multiple of ``dt`` (0: none)."""
     task: CircleTask = field(default_factory=CircleTask)
     patient: Patient = field(default_factory=Patient)
     noise: SensorNoise | None = None
