@@ -169,8 +169,17 @@ def run_scenario(
         robot, trajectory.reference(0),
         impedance_stiffness=scenario.admittance.impedance_stiffness,
         offset=np.asarray(scenario.initial_offset, dtype=float))
+    if scenario.measurement_delay > 0:
+        from sulpes.safety.faults import Fault, FaultInjector
+
+        delay = Fault(kind="delay", start=0.0, duration=scenario.duration,
+                      magnitude=scenario.measurement_delay)
+        given = safety.get("faults")
+        safety["faults"] = FaultInjector([delay, *(given.faults if given else [])], robot.nq,
+                                         scenario.dt, seed=scenario.seed)
     return simulate(robot, controller, task=scenario.task, patient=scenario.patient,
-                    duration=scenario.duration, plant_dt=scenario.dt, initial_state=initial,
+                    duration=scenario.duration, plant_dt=scenario.dt,
+                    control_period=scenario.control_period, initial_state=initial,
                     noise=scenario.noise, seed=scenario.seed, trajectory=trajectory,
                     progress=progress, observer=observer, **safety,
                     metadata={"scenario": {"case": scenario.case,

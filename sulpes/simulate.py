@@ -311,6 +311,9 @@ def simulate(
                 if key not in diagnostics:
                     diagnostics[key] = np.full((samples, *np.shape(value)), np.nan)
                 diagnostics[key][i] = value
+        if "drive_command" not in diagnostics:
+            diagnostics["drive_command"] = np.full((samples, n), np.nan)
+        diagnostics["drive_command"][i] = drive
         if supervisor is not None:
             if "supervisor_state" not in diagnostics:
                 diagnostics["supervisor_state"] = np.zeros(samples)
