@@ -88,7 +88,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _live_viewer(config: RunConfig) -> Any:
     """A live meshcat view for ``--viz``, or None (with a warning) when meshcat cannot start."""
     try:
-        from viz import LiveView, serve
+        from sulpes.viz import LiveView, serve
 
         robot = config.load_robot()
         vis, url = serve(robot)
@@ -111,7 +111,7 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     ee = robot_meta.get("end_effector", {})
     robot = load_robot(robot_meta["path"], sea=config.get("sea"),
                        end_effector=ee.get("frame"), end_effector_offset=ee.get("offset"))
-    from viz import export_html, serve
+    from sulpes.viz import export_html, serve
 
     if args.html:
         try:
@@ -127,7 +127,7 @@ def _cmd_animate(args: argparse.Namespace) -> int:
             time.sleep(3600)
     except KeyboardInterrupt:
         pass
-    from viz import close_viewer
+    from sulpes.viz import close_viewer
 
     close_viewer(viewer)
     return 0

@@ -14,8 +14,8 @@ import pytest
 from sulpes.cli import main
 from sulpes.scenarios import case1, run_scenario
 from sulpes.simulate import SimulationResult
-from viz import ArmScene, LiveView, RecordingWindow, close_viewer, export_html, serve
-from viz.meshcat_view import look_at_task
+from sulpes.viz import ArmScene, LiveView, RecordingWindow, close_viewer, export_html, serve
+from sulpes.viz.meshcat_view import look_at_task
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
@@ -69,7 +69,7 @@ def test_live_run_log_is_bit_identical_and_headless_fallback(tmp_path, monkeypat
     assert np.array_equal(a.theta_link, b.theta_link) and np.array_equal(a.motor_torque,
                                                                           b.motor_torque)
 
-    import viz
+    import sulpes.viz as viz
 
     def broken(*_args, **_kwargs):
         raise OSError("no free port")

@@ -1,6 +1,6 @@
 """Visualisation of sulpes runs in meshcat (reads results; the core never needs it)."""
 
-from viz.meshcat_view import (
+from .meshcat_view import (
     TORQUE_ARROW_M_PER_NM,
     ArmScene,
     LiveView,

@@ -23,7 +23,7 @@ import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import meshcat
 import meshcat.geometry as g
@@ -34,7 +34,9 @@ import yourdfpy
 from meshcat.animation import Animation
 
 from sulpes.robot import Robot
-from sulpes.simulate import SimulationResult
+
+if TYPE_CHECKING:
+    from sulpes import SimulationResult
 
 __all__ = ["ArmScene", "RecordingWindow", "export_html", "serve", "LiveView", "look_at_task",
            "close_viewer", "animation_html", "notebook_view", "TORQUE_ARROW_M_PER_NM"]
