@@ -33,7 +33,8 @@ from sulpes.patient import (
     case2_activity,
 )
 from sulpes.plant import SensorNoise
-from sulpes.robot import Robot, load_robot, shipped_urdf
+from sulpes.resources import shipped_urdf
+from sulpes.robot import Robot, load_robot
 from sulpes.scenarios import CONTROLLERS, Scenario, scenario
 from sulpes.task import CircleTask
 
@@ -220,19 +221,11 @@ def _robot_paths(table: Mapping[str, Any], base: Path, source: Path | None
 
 
 def _example_robot_data_urdf(name: str, source: Path | None) -> Path:
-    """The URDF of an example-robot-data robot, e.g. ``double_pendulum``."""
-    try:
-        import example_robot_data
-    except ImportError as err:
-        raise _fail(source, "robot.example_robot_data", name, "example-robot-data is not "
-                    "installed", "pip install example-robot-data-loaders") from err
-    subpath = f"{name}_description/urdf/{name}.urdf"
-    try:
-        folder = Path(example_robot_data.getModelPath(subpath))
-    except OSError as err:
-        raise _fail(source, "robot.example_robot_data", name, "no such robot in "
-                    "example-robot-data") from err
-    return (folder / subpath).resolve()
+    """The URDF that example-robot-data's loader ``name`` loads (e.g. ``ur5``, ``panda``)."""
+    from sulpes.resources import example_robot_data_urdf
+
+    key = "robot.example_robot_data"
+    return example_robot_data_urdf(name, key=f"{source}: {key}" if source is not None else key)
 
 
 _INFINITY_ALLOWED = {"noise.clip"}

@@ -24,6 +24,7 @@ __all__ = [
     "TimeStepError",
     "UrdfError",
     "UrdfParseError",
+    "UrdfWarning",
     "WorkspaceError",
 ]
 
@@ -127,3 +128,29 @@ class TimeStepError(ConfigError):
 
 class ResultFileError(SulpesError, OSError):
     """A saved result cannot be read, or would overwrite an existing file."""
+
+
+class UrdfWarning(UserWarning):
+    """A doubtful value in a robot description that does not stop loading (e.g. a welded link's
+    inertia that fails the triangle inequality while the body it is merged into is valid)."""
+
+
+class HardwareError(SulpesError, RuntimeError):
+    """A drive or the real-time loop cannot go on (sulpes.hw): the message says why and what
+    to check.  The drive has been quick-stopped before this is raised."""
+
+
+class DriveTimeoutError(HardwareError, TimeoutError):
+    """A drive did not answer within its deadline (its process data did not arrive).
+
+    Attributes:
+        waited: How long the read waited [s].
+    """
+
+    def __init__(self, message: str, waited: float) -> None:
+        self.waited = float(waited)
+        super().__init__(message)
+
+
+class MissingExtraError(SulpesError, ImportError):
+    """An optional dependency is not installed; the message gives the ``pip install``."""

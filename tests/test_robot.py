@@ -102,18 +102,19 @@ def test_jacobian_and_its_derivative_match_finite_differences(arm):
     [
         ('<mass value="3.0"/>', '<mass value="nan"/>', UrdfError,
          r"link\[upper_arm\]/inertial/mass/@value: must be finite \(got 'nan'\)"),
-        ('<mass value="3.0"/>', '<mass value="-3.0"/>', UrdfError, r"mass must be > 0 .*'-3.0'"),
-        ('<mass value="3.0"/>', '<mass value="0"/>', UrdfError, r"mass must be > 0"),
+        ('<mass value="3.0"/>', '<mass value="-3.0"/>', UrdfError, r"mass must be >= 0 .*'-3.0'"),
+        ('<mass value="3.0"/>', '<mass value="0"/>', UrdfError,
+         r"joint\[shoulder\]: the body this joint moves \(links upper_arm.*not physical: zero mass"),
         ('<mass value="1.2"/>', '<mass value="heavy"/>', UrdfError,
          r"link\[forearm\]/inertial/mass/@value: not a number \(got 'heavy'\)"),
         ('iyy="0.0225"', 'iyy="-0.0225"', UrdfError,
-         r"link\[upper_arm\]/inertial/inertia: not a physically valid inertia"),
+         r"joint\[shoulder\]: the body .*not positive semi-definite"),
         ('izz="0.009"', 'izz="0.05"', UrdfError, r"triangle inequality"),
         ('lower="0.0" upper="2.7"', 'lower="2.7" upper="0.0"', UrdfError,
          r"joint\[elbow\]/limit: the limits are inverted"),
         ('effort="150" velocity="3.0"', 'effort="150" velocity="0"', UrdfError,
          r"joint\[elbow\]/limit/@velocity: the speed limit must be > 0"),
-        ('type="revolute">\n    <parent link="upper_arm"/>', 'type="continuous">\n    <parent link="upper_arm"/>',
+        ('type="revolute">\n    <parent link="upper_arm"/>', 'type="floating">\n    <parent link="upper_arm"/>',
          UrdfError, r"joint\[elbow\]/@type: unsupported joint type"),
         ('stiffness="30" damping="2" torque_limit="150"', 'stiffness="0" damping="2" torque_limit="150"',
          SeaDriveError, r"sulpes:sea\[elbow\]/@stiffness: must be > 0 \(got '0'\)"),
@@ -167,3 +168,170 @@ def test_drives_can_be_supplied_for_a_plain_urdf(arm, arm_text, write_urdf):
     path = write_urdf(arm_text[:start] + arm_text[end:])
     robot = load_robot(path, drives={d.joint: d for d in arm.drives})
     np.testing.assert_array_equal(robot.spring_stiffness, arm.spring_stiffness)
+
+
+# ----------------------------------------------------------------------------- foreign URDFs
+def _drives(names, **values):
+    from sulpes.robot import SeaDrive
+
+    numbers = {"motor_inertia": 1.0, "motor_damping": 0.5, "stiffness": 30.0, "damping": 2.0,
+               "torque_limit": 200.0, **values}
+    return {n: SeaDrive(joint=n, **numbers) for n in names}
+
+
+def _erd(name):
+    from sulpes.resources import example_robot_data_urdf
+
+    return example_robot_data_urdf(name)
+
+
+UR5_JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
+              "wrist_2_joint", "wrist_3_joint")
+PANDA_ARM = tuple(f"panda_joint{i}" for i in range(1, 8))
+
+
+def test_zero_mass_links_load_as_pinocchio_loads_them():
+    # UR5's ee_link and world frames have mass 0: accepted, and the bodies are Pinocchio's.
+    path = _erd("ur5")
+    assert 'name="ee_link"' in path.read_text()
+    robot = load_robot(path, drives=_drives(UR5_JOINTS), end_effector="ee_link")
+    reference = pin.buildModelFromUrdf(str(path))
+    assert robot.joint_names == UR5_JOINTS
+    for j in range(1, reference.njoints):
+        assert robot.model.inertias[j].isApprox(reference.inertias[j])
+
+
+def test_massless_tip_on_the_arm_is_accepted(arm_text, write_urdf):
+    tip = ('<link name="tip"><inertial><mass value="0"/><inertia ixx="0" iyy="0" izz="0" ixy="0"'
+           ' ixz="0" iyz="0"/></inertial></link><joint name="tip_joint" type="fixed"><parent '
+           'link="forearm"/><child link="tip"/></joint></robot>')
+    robot = load_robot(write_urdf(arm_text.replace("</robot>", tip)))
+    assert robot.nq == 2 and "tip" in robot.frame_names()
+
+
+def test_doubtful_welded_link_is_a_warning_that_names_it(arm_text, write_urdf):
+    from sulpes.errors import UrdfWarning
+
+    # A sensor welded to the forearm whose own inertia breaks the triangle inequality; the
+    # forearm body it is merged into stays physical.
+    sensor = ('<link name="depth_camera"><inertial><mass value="0.01"/><inertia ixx="1e-7" '
+              'iyy="1e-7" izz="1e-5" ixy="0" ixz="0" iyz="0"/></inertial></link><joint '
+              'name="camera_joint" type="fixed"><parent link="forearm"/><child '
+              'link="depth_camera"/></joint></robot>')
+    with pytest.warns(UrdfWarning, match=r"link\[depth_camera\]/inertial: .*triangle inequality"):
+        robot = load_robot(write_urdf(arm_text.replace("</robot>", sensor)))
+    assert robot.nq == 2
+
+
+def test_joint_that_moves_no_mass_is_named(arm_text, write_urdf):
+    text = arm_text.replace('<mass value="1.2"/>', '<mass value="0"/>')
+    start = text.index("<inertia", text.index('<mass value="0"/>'))
+    end = text.index("/>", start) + 2
+    text = text[:start] + text[end:]
+    with pytest.raises(UrdfError, match=r"singular at every posture tried: joints elbow move no mass"):
+        load_robot(write_urdf(text))
+
+
+def test_continuous_joint_becomes_an_unbounded_revolute_joint(arm_text, write_urdf):
+    old = 'type="revolute">\n    <parent link="upper_arm"/>'
+    text = arm_text.replace(old, 'type="continuous">\n    <parent link="upper_arm"/>')
+    robot = load_robot(write_urdf(text))
+    assert robot.model.nq == robot.model.nv == 2
+    assert robot.position_lower[1] == -np.inf and robot.position_upper[1] == np.inf
+    assert robot.model.lowerPositionLimit[1] == -np.inf
+    assert robot.velocity_limit[1] == 3.0  # the continuous joint's <limit velocity>
+    q = np.array([0.3, 4.0])  # beyond 2π/2: one angle, any value
+    np.testing.assert_allclose(robot.end_effector_position(q),
+                               robot.end_effector_position(q - [0, 2 * np.pi]), atol=1e-12)
+
+
+def test_kinova_with_continuous_joints_loads():
+    path = _erd("kinova")
+    names = [f"j2s6s200_joint_{i}" for i in range(1, 7)]
+    robot = load_robot(path, drives=_drives(names), end_effector="j2s6s200_end_effector")
+    assert robot.model.nq == robot.model.nv == 6
+    assert np.isinf(robot.position_lower[0])
+
+
+# ----------------------------------------------------------------------------- package:// URIs
+def test_package_uris_search_user_dirs_then_example_robot_data_then_ros(tmp_path, monkeypatch):
+    from sulpes.resources import example_robot_data_root, resolve_uri
+
+    uri = "package://ur_description/meshes/ur5/visual/base.dae"
+    shipped = resolve_uri(uri)
+    assert shipped == example_robot_data_root() / "ur_description/meshes/ur5/visual/base.dae"
+    mine = tmp_path / "mine" / "ur_description" / "meshes" / "ur5" / "visual" / "base.dae"
+    mine.parent.mkdir(parents=True)
+    mine.write_text("mesh")
+    assert resolve_uri(uri, package_dirs=[tmp_path / "mine"]) == mine
+    ros = tmp_path / "ros" / "my_robot"
+    (ros / "meshes").mkdir(parents=True)
+    (ros / "meshes" / "arm.stl").write_text("mesh")
+    assert resolve_uri("package://my_robot/meshes/arm.stl") is None
+    monkeypatch.setenv("ROS_PACKAGE_PATH", f"/nonexistent:{ros}")
+    assert resolve_uri("package://my_robot/meshes/arm.stl") == ros / "meshes" / "arm.stl"
+    monkeypatch.setenv("ROS_PACKAGE_PATH", str(tmp_path / "ros"))
+    assert resolve_uri("package://my_robot/meshes/arm.stl") == ros / "meshes" / "arm.stl"
+
+
+def test_robot_resolves_its_meshes_through_the_sidecar_dirs(tmp_path):
+    sidecar = tmp_path / "ur5.sea.toml"
+    (tmp_path / "pkgs" / "ur_description" / "meshes").mkdir(parents=True)
+    (tmp_path / "pkgs" / "ur_description" / "meshes" / "x.stl").write_text("mesh")
+    sidecar.write_text('package_dirs = ["pkgs"]\n[end_effector]\nframe = "ee_link"\n')
+    robot = load_robot(_erd("ur5"), sea=sidecar, drives=_drives(UR5_JOINTS))
+    assert robot.package_dirs == ((tmp_path / "pkgs").resolve(),)
+    assert robot.resolve_uri("package://ur_description/meshes/x.stl") == \
+        tmp_path / "pkgs" / "ur_description" / "meshes" / "x.stl"
+    assert robot.resolve_uri("package://ur_description/meshes/ur5/visual/base.dae") is not None
+
+
+# ----------------------------------------------------------------------------- [locked]
+def test_locked_table_freezes_joints_with_build_reduced_model(tmp_path):
+    sidecar = tmp_path / "ur5.sea.toml"
+    sidecar.write_text('[end_effector]\nframe = "ee_link"\n[locked]\nshoulder_pan_joint = 0.0\n'
+                       'wrist_1_joint = -1.5708\nwrist_2_joint = 0.0\nwrist_3_joint = 0.0\n')
+    full = load_robot(_erd("ur5"), drives=_drives(UR5_JOINTS), end_effector="ee_link")
+    robot = load_robot(_erd("ur5"), sea=sidecar, drives=_drives(UR5_JOINTS))
+    assert robot.joint_names == ("shoulder_lift_joint", "elbow_joint")
+    assert robot.locked["wrist_1_joint"] == -1.5708
+    q = np.array([-0.7, 1.2])
+    np.testing.assert_allclose(robot.end_effector_position(q),
+                               full.end_effector_position([0.0, *q, -1.5708, 0.0, 0.0]),
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize("actuated", [2, 3, 4, 5, 6, 7])
+def test_seven_joint_arm_with_two_to_seven_actuated(actuated):
+    moving = PANDA_ARM[:actuated]
+    rest = {"panda_joint4": -1.5, "panda_finger_joint1": 0.02, "panda_finger_joint2": 0.02}
+    locked = {name: rest.get(name, 0.0) for name in (*PANDA_ARM[actuated:], *rest)
+              if name not in moving}
+    robot = load_robot(_erd("panda"), drives=_drives(moving), end_effector="panda_hand",
+                       locked=locked)
+    assert robot.joint_names == moving and robot.nq == actuated
+    assert robot.mass_matrix(np.zeros(actuated)).shape == (actuated, actuated)
+
+
+def test_missing_drive_points_to_the_sidecar_joint_table_and_locked(tmp_path):
+    sidecar = tmp_path / "panda.sea.toml"
+    sidecar.write_text('[end_effector]\nframe = "panda_hand"\n[locked]\npanda_joint1 = 0.0\n')
+    with pytest.raises(SeaDriveError) as info:
+        load_robot(_erd("panda"), sea=sidecar, drives=_drives(PANDA_ARM[1:]))
+    message = str(info.value)
+    assert "joint[panda_finger_joint1]: this actuated joint has no SEA drive" in message
+    assert "[joints.panda_finger_joint1]" in message and "[locked]" in message
+    assert str(sidecar) in message
+
+
+def test_bad_locked_entries(tmp_path):
+    sidecar = tmp_path / "bad.sea.toml"
+    sidecar.write_text('[end_effector]\nframe = "ee_link"\n[locked]\nwrist_9_joint = 0.0\n')
+    with pytest.raises(JointNotFoundError, match=r"locked.wrist_9_joint.*wrist_3_joint"):
+        load_robot(_erd("ur5"), sea=sidecar, drives=_drives(UR5_JOINTS))
+    sidecar.write_text('[end_effector]\nframe = "ee_link"\n[locked]\nelbow_joint = 4.0\n')
+    with pytest.raises(UrdfError, match=r"locked.elbow_joint: outside the joint's range"):
+        load_robot(_erd("ur5"), sea=sidecar, drives=_drives(UR5_JOINTS))
+    sidecar.write_text('[end_effector]\nframe = "ee_link"\n[locked]\nelbow_joint = "up"\n')
+    with pytest.raises(SeaDriveError, match=r"locked.elbow_joint: must be a finite number"):
+        load_robot(_erd("ur5"), sea=sidecar, drives=_drives(UR5_JOINTS))

@@ -1,0 +1,1 @@
+"""Run configs shipped with sulpes (installed as the package data ``sulpes.configs``)."""

@@ -1,0 +1,1 @@
+"""Robot descriptions shipped with sulpes (installed as the package data ``sulpes.urdf``)."""
