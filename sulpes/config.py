@@ -36,7 +36,7 @@ from sulpes.plant import SensorNoise
 from sulpes.resources import shipped_urdf
 from sulpes.robot import Robot, load_robot
 from sulpes.scenarios import CONTROLLERS, Scenario, scenario
-from sulpes.task import CircleTask
+from sulpes.tasks import TASK_KINDS, SampledPathTask, plane_axes
 
 __all__ = ["RunConfig", "load_config", "parse_config", "read_toml", "resolved_config",
            "to_toml"]
@@ -148,7 +148,7 @@ def parse_config(document: Mapping[str, Any], *, base: Path = Path("."),
     if "initial_offset" in run:
         changes["initial_offset"] = _numbers(run["initial_offset"], "run.initial_offset", source)
     if "task" in document:
-        changes["task"] = _dataclass(CircleTask, document["task"], "task", source, sc.task)
+        changes["task"] = _task(document["task"], base, source, sc.task)
     if "patient" in document:
         changes["patient"] = _patient(document["patient"], source, sc.patient)
     if "noise" in document:
@@ -325,6 +325,61 @@ def _dataclass(cls: type, table: Any, prefix: str, source: Path | None, default:
                     err.value, str(err)) from err
     except (TypeError, ValueError) as err:
         raise _fail(source, prefix, table, str(err)) from err
+
+
+def _task(table: Any, base: Path, source: Path | None, default: Any) -> Any:
+    """The [task] table (see docs/tasks.md): ``kind`` picks the class in ``TASK_KINDS``
+    (default: the case's circle); ``normal`` (with an optional ``axis_u``) gives a planar task's
+    axes; a path's ``csv`` is relative to the config, its ``times`` and ``points`` are lists;
+    every other key is a field of the class, checked like any table."""
+    if not isinstance(table, dict):
+        raise _fail(source, "task", table, "must be a table", "Write [task].")
+    fields = dict(table)
+    kind = fields.pop("kind", getattr(default, "kind", "circle"))
+    if not isinstance(kind, str) or kind not in TASK_KINDS:
+        raise _fail(source, "task.kind", kind, "unknown task kind",
+                    f"Known: {', '.join(TASK_KINDS)}.")
+    cls = TASK_KINDS[kind]
+    special: dict[str, Any] = {}
+    try:
+        if "normal" in fields:
+            if "axis_u" not in {f.name for f in dataclasses.fields(cls)}:
+                raise _fail(source, "task.normal", fields["normal"],
+                            f"not a key of a {kind} task")
+            if "axis_v" in fields:
+                raise _fail(source, "task.normal", fields["normal"], "give either normal "
+                            "(with an optional axis_u) or axis_u and axis_v")
+            normal = _numbers(fields.pop("normal"), "task.normal", source)
+            axis_u = _numbers(fields.pop("axis_u"), "task.axis_u", source) \
+                if "axis_u" in fields else None
+            special["axis_u"], special["axis_v"] = plane_axes(normal, axis_u)
+        if cls is SampledPathTask:
+            if "csv" in fields:
+                csv = fields.pop("csv")
+                if not isinstance(csv, str):
+                    raise _fail(source, "task.csv", csv, "must be a path string")
+                special["csv"] = str((base / csv).resolve()) if csv else ""
+            if "times" in fields:
+                times = fields.pop("times")
+                if not isinstance(times, list):
+                    raise _fail(source, "task.times", times, "must be a list of times [s]")
+                special["times"] = tuple(_scalar(v, float, f"task.times[{i}]", source)
+                                         for i, v in enumerate(times))
+            if "points" in fields:
+                points = fields.pop("points")
+                if not isinstance(points, list) or not all(isinstance(p, list) for p in points):
+                    raise _fail(source, "task.points", points, "must be a list of [x, y, z]")
+                special["points"] = tuple(_numbers(p, f"task.points[{i}]", source)
+                                          for i, p in enumerate(points))
+        start = dataclasses.replace(default, **special) if isinstance(default, cls) \
+            else cls(**special)
+    except ConfigError as err:
+        if source is None or str(err).startswith(str(source)):
+            raise
+        wrapped = ConfigError(f"{source}: {err.key}", err.value, "")
+        wrapped.args = (f"{source}: {err}",)
+        raise wrapped from err
+    return _dataclass(cls, fields, "task", source, start)
 
 
 def _patient(table: Any, source: Path | None, default: Patient) -> Patient:

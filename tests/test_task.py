@@ -87,7 +87,7 @@ def test_circle_outside_the_arm_plane_is_rejected(arm):
 
 def test_shifted_plane_is_out_of_plane(arm):
     task = CircleTask(center=(0.35, 0.1, 0.0))  # arm plane is y = 0
-    with pytest.raises(WorkspaceError, match=r"does not move in the circle's plane"):
+    with pytest.raises(WorkspaceError, match=r"leaves the arm.s plane of motion.*offset d = 0\.000000000 m.*0\.100000 m away"):
         solve_joint_trajectory(arm, task, np.arange(0.0, 1.0, 1e-2))
 
 
