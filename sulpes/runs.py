@@ -1,31 +1,41 @@
 """One configured run, start to finish: robot, reference, simulation, and its output folder.
 
-``sulpes run`` calls :func:`execute`; the paper's controllers run on the compiled fast path
-(:mod:`sulpes.fast`, equal to the readable path to rounding) when numba is installed.  The
-folder gets ``config.toml`` (the complete, resolved configuration: run it again to reproduce
-the run bit for bit), ``metrics.json`` and the log ``result.npz``.  Nothing is overwritten
-unless ``force`` is set.
+``sulpes run`` calls :func:`execute`, which runs the one simulation loop
+(:func:`sulpes.simulate`).  The folder gets ``config.toml`` (the complete, resolved
+configuration: run it again to reproduce the run bit for bit), ``metrics.json`` and the log
+``result.npz``.  Nothing is overwritten unless ``force`` is set.
+
+Outputs are atomic: every file is first written in a hidden temporary folder (or file) next
+to its target, then renamed into place (:func:`staging_folder`, :func:`atomic_write_text`), so
+an interrupted command leaves either the old outputs or the new ones, never a half-written file
+that reads as a result.  Left-overs of a killed process are hidden (``.<name>.partial-*``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import os
+import shutil
+import signal
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from sulpes import SimulationResult
 from sulpes.config import RunConfig, resolved_config, to_toml
 from sulpes.errors import ResultFileError
 from sulpes.metrics import compute_metrics
 from sulpes.reproduce import metrics_document, write_metrics
 from sulpes.robot import Robot
 from sulpes.scenarios import plant_times, run_scenario
-from sulpes.simulate import SimulationResult
 from sulpes.task import solve_joint_trajectory
 
-__all__ = ["RunOutput", "RUN_FILES", "execute"]
+__all__ = ["RunOutput", "RUN_FILES", "execute", "atomic_write_text", "atomic_write_bytes",
+           "staging_folder", "uninterrupted"]
 
 RUN_FILES = ("config.toml", "metrics.json", "result.npz")
 """What a run folder holds."""
@@ -69,23 +79,95 @@ def execute(config: RunConfig, out: str | Path, *, force: bool = False,
     trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario),
                                         posture=_array(config.posture),
                                         posture_weights=_array(config.posture_weights))
-    from sulpes.fast import FAST_CONTROLLERS, numba_available, run_fast
-
-    if numba_available() and config.controller in FAST_CONTROLLERS:
-        result = run_fast(robot, scenario, config.controller, trajectory, observer=observer)
-        if progress is not None:
-            progress(1.0)
-    else:
-        result = run_scenario(robot, scenario, config.controller, trajectory=trajectory,
-                              progress=progress, observer=observer)
+    result = run_scenario(robot, scenario, config.controller, trajectory=trajectory,
+                          progress=progress, observer=observer)
     result.metadata["config"] = document
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "config.toml").write_text(to_toml(document))
-    result.save(folder / "result.npz", overwrite=True)
     metrics = metrics_document(scenario, {config.controller: compute_metrics(result, scenario)})
-    write_metrics(folder / "metrics.json", metrics)
+    # The log first, the config last: a folder with config.toml holds a complete run.
+    with staging_folder(folder, order=("result.npz", "metrics.json", "config.toml")) as stage:
+        result.save(stage / "result.npz", overwrite=True)
+        write_metrics(stage / "metrics.json", metrics)
+        (stage / "config.toml").write_text(to_toml(document))
     return RunOutput(folder, robot, result, metrics)
 
 
 def _array(values: tuple[float, ...] | None) -> np.ndarray | None:
     return None if values is None else np.asarray(values, dtype=float)
+
+
+@contextlib.contextmanager
+def uninterrupted() -> Iterator[None]:
+    """Hold back SIGINT (Ctrl-C) for the few renames that commit an output (main thread, POSIX;
+    elsewhere a no-op).  A Ctrl-C pressed meanwhile is delivered when the block ends."""
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not \
+            threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _temporary_name(target: Path, kind: str) -> Path:
+    return target.with_name(f".{target.name}.{kind}-{os.getpid()}-{threading.get_ident()}")
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to a temporary file next to ``path``, flush it to disk, rename it into
+    place; on any error (a Ctrl-C included) the temporary file is removed and ``path`` is
+    untouched."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _temporary_name(path, "partial")
+    try:
+        with tmp.open("wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        with uninterrupted():
+            os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """:func:`atomic_write_bytes` for UTF-8 text."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+@contextlib.contextmanager
+def staging_folder(target: str | Path, *, order: Sequence[str] = ()) -> Iterator[Path]:
+    """A hidden temporary folder next to ``target`` to write outputs into.
+
+    When the block ends normally, its files are renamed into ``target``: the whole folder at
+    once if ``target`` does not exist yet, else file by file (each rename atomic; ``order``
+    first, in that order, the rest before them), with Ctrl-C held back meanwhile.  When the
+    block raises (a Ctrl-C included), the temporary folder is removed and ``target`` is left
+    as it was.
+    """
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    stage = _temporary_name(target, "partial")
+    if stage.exists():  # left by an earlier process with our pid
+        shutil.rmtree(stage)
+    stage.mkdir()  # (not mkdtemp: the folder gets the user's usual permissions)
+    try:
+        yield stage
+        with uninterrupted():
+            if not target.exists():
+                os.rename(stage, target)
+                return
+            names = sorted(p.name for p in stage.iterdir())
+            first = [n for n in names if n not in order]
+            for name in [*first, *[n for n in order if n in names]]:
+                destination = target / name
+                if destination.is_dir() and not destination.is_symlink():
+                    shutil.rmtree(destination)
+                os.replace(stage / name, destination)
+    finally:
+        if stage.exists():
+            shutil.rmtree(stage, ignore_errors=True)

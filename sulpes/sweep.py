@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import hashlib
 import itertools
 import json
 import math
@@ -45,6 +46,8 @@ from sulpes.errors import ConfigError, ResultFileError
 __all__ = ["SweepSpec", "load_sweep", "expand", "run_one", "run_sweep", "SUMMARY_COLUMNS"]
 
 MISMATCH_KEYS = ("mass_scale", "stiffness_scale", "motor_inertia_scale")
+MAX_RUNS = 100_000
+"""The most runs a sweep may expand to."""
 SUMMARY_COLUMNS = ("run", "status", "error", "wall_time_s", "sum_motor_error_mae",
                    "max_funnel_ratio", "max_velocity_ratio", "guard_events",
                    "sum_endpoint_error_mae", "sum_input_std", "motor_error_mae",
@@ -65,21 +68,40 @@ class SweepSpec:
     seed: int = 0
     duration: float | None = None
     source: Path | None = None
+    sha256: str = ""
+    """SHA-256 of the sweep file's bytes (and of its base config's); ``--resume`` refuses a
+    folder started from a different one."""
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and validate a sweep file.
 
     Raises:
-        ConfigError: Unknown keys, wrong types, an empty grid, bad ranges; the message names
-            the file and the key.
+        ConfigError: Unreadable or non-TOML file, unknown keys, wrong types, an empty grid,
+            bad ranges; the message names the file and the key.
     """
+    import tomllib
+
     from sulpes.config import read_toml
 
     path = Path(path)
-    document = read_toml(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as err:
+        raise ConfigError(str(path), str(path), f"cannot be read: {err.strerror}") from err
+    try:
+        document = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise ConfigError(str(path), str(path), f"not UTF-8 text ({err.reason} at byte "
+                          f"{err.start})") from err
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(str(path), str(path), f"not valid TOML: {err}") from err
     where = f"{path}: sweep"
-    if set(document) != {"sweep"}:
+    if set(document) != {"sweep"} or not isinstance(document["sweep"], dict):
         raise ConfigError(f"{path}", sorted(document), "a sweep file has one [sweep] table")
     table = document["sweep"]
     known = {"base", "mode", "samples", "seed", "duration", "parameters"}
@@ -89,8 +111,14 @@ def load_sweep(path: str | Path) -> SweepSpec:
                           f"Known: {', '.join(sorted(known))}.")
     base: dict[str, Any] = {}
     base_dir = path.parent
+    base_path: Path | None = None
     if "base" in table:
+        if not isinstance(table["base"], str) or not table["base"]:
+            raise ConfigError(f"{where}.base", table["base"],
+                              "must be the path of a run config (a string)")
         base_path = (path.parent / table["base"]).resolve()
+        if not base_path.is_file():
+            raise ConfigError(f"{where}.base", table["base"], f"{base_path} is not a file")
         base = read_toml(base_path)
         base_dir = base_path.parent
     mode = table.get("mode", "grid")
@@ -100,31 +128,63 @@ def load_sweep(path: str | Path) -> SweepSpec:
     if not isinstance(parameters, dict) or not parameters:
         raise ConfigError(f"{where}.parameters", parameters, "needs at least one key to vary")
     for key, values in parameters.items():
-        if mode == "grid" and (not isinstance(values, list) or not values):
+        if not key or any(not part for part in key.split(".")):
             raise ConfigError(f"{where}.parameters.{key}", values,
-                              "a grid needs a non-empty list of values")
+                              "a key is a dotted path such as 'uppac.c1'")
+        if mode == "grid":
+            if not isinstance(values, list) or not values:
+                raise ConfigError(f"{where}.parameters.{key}", values,
+                                  "a grid needs a non-empty list of values")
+            for value in values:
+                if isinstance(value, float) and not math.isfinite(value):
+                    raise ConfigError(f"{where}.parameters.{key}", value, "must be finite")
         if mode == "random":
             if not isinstance(values, dict) or set(values) - {"low", "high", "log"} or \
                     not {"low", "high"} <= set(values):
                 raise ConfigError(f"{where}.parameters.{key}", values,
                                   "random search needs {low = …, high = …, log = false}")
             low, high = values["low"], values["high"]
-            if not (math.isfinite(low) and math.isfinite(high) and low < high):
-                raise ConfigError(f"{where}.parameters.{key}", values, "needs low < high")
+            if not (_number(low) and _number(high) and math.isfinite(low)
+                    and math.isfinite(high) and low < high):
+                raise ConfigError(f"{where}.parameters.{key}", values,
+                                  "needs finite numbers low < high")
+            if not isinstance(values.get("log", False), bool):
+                raise ConfigError(f"{where}.parameters.{key}.log", values["log"],
+                                  "must be true or false")
             if values.get("log") and low <= 0:
                 raise ConfigError(f"{where}.parameters.{key}", values, "log needs low > 0")
-        if key.startswith("mismatch.") and key.split(".", 1)[1] not in MISMATCH_KEYS:
-            raise ConfigError(f"{where}.parameters.{key}", values,
-                              f"mismatch keys: {', '.join(MISMATCH_KEYS)}")
+        if key.startswith("mismatch."):
+            if key.split(".", 1)[1] not in MISMATCH_KEYS:
+                raise ConfigError(f"{where}.parameters.{key}", values,
+                                  f"mismatch keys: {', '.join(MISMATCH_KEYS)}")
+            if mode == "grid" and not all(_number(v) and math.isfinite(v) and v > 0
+                                          for v in values):
+                raise ConfigError(f"{where}.parameters.{key}", values,
+                                  "a mismatch scale is a finite number > 0")
     samples = table.get("samples", 0)
-    if mode == "random" and (not isinstance(samples, int) or samples < 1):
-        raise ConfigError(f"{where}.samples", samples, "random search needs samples >= 1")
+    if mode == "random" and (not isinstance(samples, int) or isinstance(samples, bool)
+                             or not 1 <= samples <= MAX_RUNS):
+        raise ConfigError(f"{where}.samples", samples,
+                          f"random search needs 1 <= samples <= {MAX_RUNS}")
+    seed = table.get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**63:
+        raise ConfigError(f"{where}.seed", seed, "must be a whole number >= 0")
     duration = table.get("duration")
-    if duration is not None and not (isinstance(duration, (int, float)) and duration > 0):
-        raise ConfigError(f"{where}.duration", duration, "must be a positive number")
+    if duration is not None and not (_number(duration) and math.isfinite(duration)
+                                     and duration > 0):
+        raise ConfigError(f"{where}.duration", duration, "must be a finite number > 0")
+    if mode == "grid":
+        count = math.prod(len(v) for v in parameters.values())
+        if count > MAX_RUNS:
+            raise ConfigError(f"{where}.parameters", count,
+                              f"the grid has more than {MAX_RUNS} runs")
+    digest = hashlib.sha256(raw)
+    if base_path is not None:
+        digest.update(base_path.read_bytes())
     return SweepSpec(base=base, base_dir=base_dir, mode=mode, parameters=dict(parameters),
-                     samples=samples, seed=int(table.get("seed", 0)),
-                     duration=None if duration is None else float(duration), source=path)
+                     samples=samples, seed=seed,
+                     duration=None if duration is None else float(duration), source=path,
+                     sha256=digest.hexdigest())
 
 
 def expand(spec: SweepSpec) -> list[dict[str, Any]]:
@@ -180,12 +240,7 @@ def run_one(base: Mapping[str, Any], base_dir: str, values: Mapping[str, Any],
         nominal = config.load_robot()
         scenario = config.scenario_for(nominal)
         plant = perturbed_robot(nominal, **mismatch) if mismatch else nominal
-        from sulpes.fast import FAST_CONTROLLERS, numba_available, run_fast
-
-        if numba_available() and config.controller in FAST_CONTROLLERS and config.posture is None:
-            result = run_fast(plant, scenario, config.controller)
-        else:
-            result = run_scenario(plant, scenario, config.controller)
+        result = run_scenario(plant, scenario, config.controller)
         m = compute_metrics(result, scenario)
         return {
             "status": "ok", "error": "", "wall_time_s": time.perf_counter() - started,
@@ -209,9 +264,110 @@ def _max(values: Sequence[float | None]) -> float:
     return math.inf if len(finite) < len(values) else float(max(finite))
 
 
-def _read_rows(path: Path) -> list[dict[str, str]]:
-    with path.open(newline="") as handle:
-        return list(csv.DictReader(handle))
+SOURCE_FILE = "sweep.source.json"
+"""Records which sweep file a folder's ``sweep.csv`` was started from (its SHA-256)."""
+
+_INT_COLUMNS = ("run", "guard_events")
+_FLOAT_COLUMNS = ("wall_time_s", "sum_motor_error_mae", "max_funnel_ratio",
+                  "max_velocity_ratio", "sum_endpoint_error_mae", "sum_input_std")
+_LIST_COLUMNS = ("motor_error_mae", "endpoint_error_mae")
+
+
+def _csv_cells(row: Mapping[str, Any]) -> dict[str, str]:
+    """A row as the strings ``sweep.csv`` holds (None → empty)."""
+    def cell(v: Any) -> str:
+        if v is None:
+            return ""
+        if isinstance(v, str):
+            return v.replace("\r", " ").replace("\n", " ")  # one physical line per row
+        return repr(v) if isinstance(v, float) else str(v)
+
+    return {k: cell(v) for k, v in row.items()}
+
+
+def _typed_row(cells: Mapping[str, str], point: Mapping[str, Any]) -> dict[str, Any]:
+    """One row with consistent types, the same for a fresh run and a resumed one: ``run`` and
+    ``guard_events`` int, the summary figures float, the per-joint figures lists, the
+    parameters as the sweep file gives them; ``None`` where a value is missing (a failed run)
+    or not finite."""
+    out: dict[str, Any] = {"run": int(cells["run"]), **dict(point)}
+    out["status"] = cells.get("status", "")
+    out["error"] = cells.get("error", "")
+    for key in _FLOAT_COLUMNS:
+        text = cells.get(key, "")
+        value = float(text) if text else None
+        out[key] = value if value is not None and math.isfinite(value) else None
+    text = cells.get("guard_events", "")
+    out["guard_events"] = int(float(text)) if text else None
+    for key in _LIST_COLUMNS:
+        text = cells.get(key, "")
+        out[key] = [v if v is None or math.isfinite(v) else None for v in json.loads(text)] \
+            if text else None
+    return out
+
+
+def _read_rows(path: Path, columns: Sequence[str], count: int) -> tuple[dict[int, dict[str, str]],
+                                                                        int]:
+    """The complete rows of ``sweep.csv`` by run index, and how many torn or malformed rows
+    were dropped.  The file is rewritten (atomically) without them, so that appending goes on
+    from a clean line."""
+    from sulpes.runs import atomic_write_text
+
+    data = path.read_bytes()
+    text = data.decode("utf-8", errors="replace")
+    lines = text.split("\n")
+    torn = 0
+    if lines and lines[-1] != "":
+        torn = 1  # the last line was cut short by an interruption
+    reader = csv.reader(lines[:-1])
+    try:
+        header = next(reader)
+    except StopIteration:
+        header = []
+    if header != list(columns):
+        raise ResultFileError(f"{path}: its columns {header} are not this sweep's "
+                              f"{list(columns)}; pass --force to start afresh.")
+    rows: dict[int, dict[str, str]] = {}
+    for cells in reader:
+        ok = len(cells) == len(columns)
+        if ok:
+            row = dict(zip(columns, cells, strict=True))
+            try:
+                index = int(row["run"])
+                _typed_row(row, {})
+            except (ValueError, TypeError):
+                ok = False
+            else:
+                ok = 0 <= index < count and row["status"] in ("ok", "error")
+        if not ok:
+            torn += 1
+            continue
+        rows[index] = row
+    if torn:
+        body = [_csv_line({c: c for c in columns}, columns)] + \
+            [_csv_line(rows[i], columns) for i in sorted(rows)]
+        atomic_write_text(path, "\n".join(body) + "\n")
+    return rows, torn
+
+
+def _csv_line(row: Mapping[str, str], columns: Sequence[str]) -> str:
+    import io
+
+    buffer = io.StringIO()
+    csv.writer(buffer, lineterminator="").writerow([row.get(c, "") for c in columns])
+    return buffer.getvalue()
+
+
+def _ignore_sigint() -> None:
+    """Pool workers leave Ctrl-C to the parent, which stops the sweep cleanly."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _source_record(spec: SweepSpec, count: int) -> dict[str, Any]:
+    return {"format": "sulpes-sweep-1", "sweep_file": str(spec.source),
+            "sha256": spec.sha256, "duration": spec.duration, "runs": count}
 
 
 def run_sweep(spec: SweepSpec, out: str | Path, *, backend: str = "pool",
@@ -219,56 +375,96 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, backend: str = "pool",
               progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
     """Run every point of ``spec``; write ``sweep.csv``, ``sweep.json`` and ``sweep.png``.
 
+    ``sweep.csv`` grows a row per finished run (so an interrupted sweep can resume); the
+    folder's ``sweep.source.json`` records the SHA-256 of the sweep file it was started from;
+    ``sweep.json`` and ``sweep.png`` are written at the end, each to a temporary file renamed
+    into place, so they exist only for a finished sweep.
+
     Args:
         spec: The sweep.
         out: Output folder.
         backend: ``"pool"`` (local processes, one per core by default) or ``"ray"``.
         workers: Pool size (``pool`` only).
-        resume: Skip the runs ``sweep.csv`` already holds.
+        resume: Skip the runs ``sweep.csv`` already holds; a torn or malformed row (an
+            interrupted write) is dropped and its run done again.
         force: Start afresh over an existing ``sweep.csv``.
 
     Raises:
-        ResultFileError: ``sweep.csv`` exists and neither ``resume`` nor ``force`` is set.
+        ResultFileError: ``sweep.csv`` exists and neither ``resume`` nor ``force`` is set; or
+            ``resume`` is set and the folder was started from a different sweep file (or
+            duration), or holds no record of its sweep file.
         ConfigError: Unknown backend, or Ray is not installed.
     """
+    from sulpes.runs import atomic_write_bytes, atomic_write_text
+
+    if backend not in ("pool", "ray"):
+        raise ConfigError("backend", backend, "must be 'pool' or 'ray'")
     folder = Path(out)
     table = folder / "sweep.csv"
+    source = folder / SOURCE_FILE
     points = expand(spec)
     columns = [*SUMMARY_COLUMNS[:2], *spec.parameters, *SUMMARY_COLUMNS[2:]]
-    done: dict[int, dict[str, Any]] = {}
+    record_now = _source_record(spec, len(points))
+    done: dict[int, dict[str, str]] = {}
     if table.exists():
         if force:
             table.unlink()
         elif resume:
-            done = {int(row["run"]): row for row in _read_rows(table)}
+            try:
+                recorded = json.loads(source.read_text())
+            except (OSError, ValueError) as err:
+                raise ResultFileError(f"{source} is missing or unreadable, so {table} cannot "
+                                      "be matched to a sweep file; pass --force to start "
+                                      "afresh.") from err
+            recorded = recorded if isinstance(recorded, dict) else {}
+            if recorded.get("sha256") != spec.sha256 or \
+                    recorded.get("duration") != spec.duration:
+                raise ResultFileError(
+                    f"{table} was started from {recorded.get('sweep_file', '?')} (sha256 "
+                    f"{str(recorded.get('sha256', '?'))[:12]}…, duration "
+                    f"{recorded.get('duration', '?')}), not from {spec.source} (sha256 "
+                    f"{spec.sha256[:12]}…, duration {spec.duration}); resume it with that "
+                    "file, or pass --force or another --out.")
+            done, _ = _read_rows(table, columns, len(points))
         else:
             raise ResultFileError(f"{table} exists; pass --resume to continue it or --force "
                                   "to start afresh.")
     folder.mkdir(parents=True, exist_ok=True)
+    for stale in (folder / "sweep.json", folder / "sweep.png"):
+        stale.unlink(missing_ok=True)  # they would describe another, finished state
+    if not table.exists():
+        atomic_write_text(source, json.dumps(record_now, indent=2) + "\n")
+        atomic_write_text(table, _csv_line({c: c for c in columns}, columns) + "\n")
     todo = [(i, p) for i, p in enumerate(points) if i not in done]
-    new = not table.exists()
     with table.open("a", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
-        if new:
-            writer.writeheader()
+        writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore",
+                                lineterminator="\n")
         base_dir = str(spec.base_dir)
 
         def record(index: int, summary: dict[str, Any]) -> None:
-            row = {"run": index, **points[index], **summary}
-            writer.writerow(row)
+            cells = _csv_cells({"run": index, **points[index], **summary})
+            writer.writerow(cells)
             handle.flush()
-            done[index] = row
+            done[index] = cells
             if progress is not None:
                 progress(len(done), len(points))
 
         if backend == "pool":
             count = workers or os.cpu_count() or 1
-            with ProcessPoolExecutor(max_workers=count) as pool:
+            pool = ProcessPoolExecutor(max_workers=count, initializer=_ignore_sigint)
+            try:
                 futures = {pool.submit(run_one, spec.base, base_dir, p, spec.duration): i
                            for i, p in todo}
                 for future in as_completed(futures):
                     record(futures[future], future.result())
-        elif backend == "ray":
+            except BaseException:
+                # A Ctrl-C: stop at once, the finished rows are kept for --resume.
+                pool.shutdown(wait=False, cancel_futures=True)
+                for process in list(getattr(pool, "_processes", {}).values()):
+                    process.terminate()
+                raise
+            pool.shutdown()
+        else:
             try:
                 import ray
             except ImportError as err:
@@ -289,17 +485,20 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, backend: str = "pool",
             finally:
                 if started_here:
                     ray.shutdown()
-        else:
-            raise ConfigError("backend", backend, "must be 'pool' or 'ray'")
-    rows = [done[i] for i in sorted(done)]
-    (folder / "sweep.json").write_text(json.dumps(
-        {"parameters": spec.parameters, "mode": spec.mode, "rows": rows}, indent=2,
-        default=str) + "\n")
-    _plot(folder / "sweep.png", rows, list(spec.parameters))
+    rows = [_typed_row(done[i], points[i]) for i in sorted(done)]
+    document = {"format": "sulpes-sweep-1", "sweep_file": str(spec.source),
+                "sha256": spec.sha256, "parameters": spec.parameters, "mode": spec.mode,
+                "rows": rows}
+    atomic_write_bytes(folder / "sweep.png", _plot_png(rows, list(spec.parameters)))
+    atomic_write_text(folder / "sweep.json", json.dumps(document, indent=2,
+                                                        allow_nan=False) + "\n")
     return rows
 
 
-def _plot(path: Path, rows: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> None:
+def _plot_png(rows: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> bytes:
+    """The sweep figure as PNG bytes."""
+    import io
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -308,8 +507,10 @@ def _plot(path: Path, rows: Sequence[Mapping[str, Any]], keys: Sequence[str]) ->
     ok = [r for r in rows if r.get("status") == "ok"]
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.4), squeeze=False)
     for ax, key in zip(axes[0], keys, strict=True):
-        x = [float(r[key]) for r in ok]
-        y = [float(r["sum_motor_error_mae"]) for r in ok]
+        pairs = [(r[key], r["sum_motor_error_mae"]) for r in ok
+                 if isinstance(r[key], (int, float)) and r["sum_motor_error_mae"] is not None]
+        x = [float(a) for a, _ in pairs]
+        y = [float(b) for _, b in pairs]
         ax.scatter(x, y, s=18)
         ax.set_xlabel(key)
         ax.set_ylabel("Σ MAE z₁ [rad]")
@@ -318,8 +519,10 @@ def _plot(path: Path, rows: Sequence[Mapping[str, Any]], keys: Sequence[str]) ->
     failed = len(rows) - len(ok)
     fig.suptitle(f"{len(ok)} runs" + (f", {failed} failed" if failed else ""))
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=100)
     plt.close(fig)
+    return buffer.getvalue()
 
 
 def with_duration(spec: SweepSpec, duration: float | None) -> SweepSpec:

@@ -18,7 +18,7 @@ Each control period it
 4. runs the protective stop: the motor torque drops to the spring torque the patient feels and
    then ramps to zero at ``stop_ramp_rate``, is held there, and standstill is monitored.
    Restart is never automatic: :meth:`Supervisor.reset` must be called, and the assist then
-   ramps in from zero at ``ramp_in_rate``.
+   ramps in at ``ramp_in_rate`` from the torque the drive held (zero after a stop).
 
 Every limit is a parameter with units; :meth:`SupervisorParams.for_robot` takes the torque,
 range and speed limits from the robot's URDF.  Every event is recorded with its time, joint and
@@ -89,8 +89,10 @@ class SupervisorParams:
     standstill_speed: float = 0.05
     """Motor speed below which a stopped drive is at standstill [rad/s]."""
     ramp_in_at_start: bool = False
-    """Ramp the assist in from zero at the start, as after a reset (a device switched on with
-    the arm not yet in its equilibrium); False starts from the torque the spring holds."""
+    """Ramp the assist in at the start, as after a reset (a device switched on with the arm not
+    yet where the task wants it): the command leaves the torque the spring holds at no more
+    than ``ramp_in_rate``.  False lets the controller's first command through (rate-limited
+    only by ``torque_rate_limit``)."""
 
     @classmethod
     def for_robot(cls, robot: Any, **overrides: Any) -> SupervisorParams:
@@ -162,6 +164,7 @@ class Supervisor:
             raise ConfigError("supervisor.position_lower", self.lower.tolist(),
                               "must be below position_upper")
         self.events: list[SafetyEvent] = []
+        self._held: np.ndarray | None = None
         self._start_fresh(ramp_in=params.ramp_in_at_start)
 
     # ----------------------------------------------------------------- state
@@ -175,13 +178,17 @@ class Supervisor:
         self._rate_violations = np.zeros(self.n, dtype=int)
         self._last_spring: np.ndarray | None = None
         self._envelope: np.ndarray | None = None if not ramp_in else np.zeros(self.n)
+        """Half-width of the ramp-in window about ``_center`` [N·m]; None: no ramp-in."""
+        self._center: np.ndarray | None = None
         self._stop_reason = ""
         self._stop_started = False
         self._standstill_reported = False
 
     def reset(self, t: float) -> None:
-        """Explicit restart after a protective stop: the assist ramps in from zero."""
+        """Explicit restart after a protective stop: the assist ramps in from the torque the
+        drive held (zero after a completed stop)."""
         self.events.append(SafetyEvent(t, "reset", None, "explicit reset; assist ramps in"))
+        self._held = None if self._last_command is None else self._last_command.copy()
         self._start_fresh(ramp_in=True)
 
     @property
@@ -341,11 +348,15 @@ class Supervisor:
             measurement: The checked measurement of this period.
         """
         if self._last_command is None:
-            # The drive already holds the spring's torque: start from it, not from zero.
+            # The drive already holds a torque: after a reset the one it held (zero after a
+            # stop), at the start the spring's.  Start from it, never with a step.
             start = np.asarray(measurement.spring_torque, dtype=float)
-            self._last_command = np.where(np.isfinite(start), start, 0.0)
+            start = np.clip(np.where(np.isfinite(start), start, 0.0), -self.torque_limit,
+                            self.torque_limit)
+            self._last_command = start if self._held is None else self._held
+            self._held = None
             if self._envelope is not None:
-                self._last_command = np.zeros(self.n)
+                self._center = self._last_command.copy()
         last = self._last_command
         if torque is None:
             self._missed += 1
@@ -374,12 +385,16 @@ class Supervisor:
             target, step = np.zeros(self.n), self.stop_rate * dt
         out = last + np.clip(target - last, -step, step)
         limit = self.torque_limit
-        if self._envelope is not None:
-            self._envelope = np.minimum(self._envelope + self.ramp_rate * dt, limit)
-            limit = self._envelope
-            if np.all(self._envelope >= self.torque_limit):
+        low, high = -limit, limit
+        if self._envelope is not None and self._center is not None:
+            # Ramp-in: the command leaves the torque the drive held at no more than
+            # ramp_in_rate, |τ − τ_held| ≤ ramp_in_rate·(t − t_start + dt).
+            self._envelope = self._envelope + self.ramp_rate * dt
+            low = np.maximum(low, self._center - self._envelope)
+            high = np.minimum(high, self._center + self._envelope)
+            if np.all(self._envelope >= 2 * self.torque_limit):
                 self._envelope = None
-        out = np.clip(out, -limit, limit)
+        out = np.clip(out, low, high)
         if self.state == STOPPING and np.all(out == 0):
             self.state = STOPPED
             self.events.append(SafetyEvent(t, "stopped", None, "assist at zero; holding"))
