@@ -265,6 +265,11 @@ def solve_joint_trajectory(
     knot_index = np.arange(0, len(times), stride)
     if knot_index[-1] != len(times) - 1:
         knot_index = np.append(knot_index, len(times) - 1)
+    breaks = task.breakpoints(float(times[0]), float(times[-1]))
+    if len(breaks):  # knots on both sides of each jerk jump: interpolate only smooth spans
+        around = np.searchsorted(times, breaks)
+        knot_index = np.unique(np.clip(np.concatenate([knot_index, around - 1, around]), 0,
+                                       len(times) - 1))
     try:
         knots = _solve_every_sample(robot, task, times[knot_index], seed=seed, **options)
     except WorkspaceError as err:
@@ -377,6 +382,9 @@ class _TaskIk:
         self.max_iterations = max_iterations
         self.redundancy = n - m
         self.redundant = self.redundancy > 0
+        self._minors = np.array([[c for c in range(n) if c != i] for i in range(n)])
+        self._signs = np.array([(-1.0) ** i for i in range(n)])
+        self._cached: tuple[np.ndarray, np.ndarray] | None = None
         mid = 0.5 * (robot.position_lower + robot.position_upper)
         self.posture = mid if posture is None else np.asarray(posture, dtype=float)
         self.weights = np.ones(n) if posture_weights is None else \
@@ -400,10 +408,8 @@ class _TaskIk:
         if self.redundancy == 1:
             if len(jac) == 2:
                 null = np.cross(jac[0], jac[1])
-            else:
-                columns = range(jac.shape[1])
-                null = np.array([(-1) ** i * np.linalg.det(jac[:, [c for c in columns if c != i]])
-                                 for i in columns])
+            else:  # cofactors: z_i = (−1)^i det(BJ without column i), one batched det
+                null = self._signs * np.linalg.det(np.transpose(jac[:, self._minors], (1, 0, 2)))
             return np.array([null @ gradient])
         projected = jac.T @ np.linalg.solve(jac @ jac.T, jac @ gradient)
         return gradient - projected
@@ -415,8 +421,13 @@ class _TaskIk:
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """A = ∂F/∂q of the (augmented) system, shape (m + rows of g, n)."""
+        if self._cached is not None and np.array_equal(self._cached[0], q):
+            return self._cached[1]
         jac = self.task_jacobian(q)
-        return np.vstack([jac, self._posture_gradient(q)]) if self.redundant else jac
+        if self.redundant:
+            jac = np.vstack([jac, self._posture_gradient(q)])
+        self._cached = (np.array(q, dtype=float), jac)
+        return jac
 
     def _solve_linear(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         if a.shape[0] == a.shape[1]:

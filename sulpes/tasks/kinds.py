@@ -14,7 +14,8 @@ The kinds (``kind`` is the ``[task] kind`` key of a run config):
 * ``reach`` (:class:`ReachTask`): minimum-jerk point-to-point reaching, out and back, with dwell
   times at both ends (the classic rehabilitation exercise).
 * ``path`` (:class:`SampledPathTask`): a sampled hand path (a CSV file or arrays of t, x, y, z),
-  resampled by a clamped cubic spline, so P_d is C² and starts and ends at rest.
+  resampled by a cubic spline through every sample that starts and ends at rest (zero
+  velocity and acceleration), so P_d is C² everywhere.
 
 Each task also names a plane (``plane``: rows u, v; ``normal`` = u × v; ``origin``, a point of
 it): the plane the task lies in when it is planar, else the plane that best fits it.  Metrics
@@ -156,6 +157,11 @@ class Task(abc.ABC):
     def planar(self) -> bool:
         """Whether every point of the task lies in :attr:`plane` through :attr:`origin`."""
         return True
+
+    def breakpoints(self, start: float, stop: float) -> np.ndarray:
+        """Times in [start, stop] [s] where the jerk of P_d jumps (P_d is C² but not C³
+        there); the IK puts knots on both sides of each.  None for smooth tasks."""
+        return np.empty(0)
 
     def samples(self, count: int = 400) -> np.ndarray:
         """``count`` points of one cycle, shape (count, 3) [m] (for views and checks)."""
@@ -387,6 +393,15 @@ class ReachTask(Task):
         sigma = p_out - p_back
         return sigma, (v_out - v_back) / m, (a_out - a_back) / m**2
 
+    def breakpoints(self, start: float, stop: float) -> np.ndarray:
+        """Where each movement starts and ends."""
+        c, m = self.cycle, self.move_time
+        phases = np.array([self.dwell_start, self.dwell_start + m,
+                           self.dwell_start + m + self.dwell_goal, c])
+        first, last = math.floor(max(start, 0.0) / c), math.ceil(max(stop, 0.0) / c)
+        times = (np.arange(first, last + 1)[:, None] * c + phases).ravel()
+        return np.unique(times[(times >= start) & (times <= stop)])
+
     def _along(self, value: np.ndarray, offset: bool) -> np.ndarray:
         a = np.asarray(self.start, dtype=float)
         out = np.multiply.outer(value, np.asarray(self.goal, dtype=float) - a)
@@ -461,41 +476,57 @@ def read_path_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return data[:, 0], data[:, 1:]
 
 
-def _clamped_spline(t: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Second derivatives M (N, 3) of the cubic spline through (t, y) with y'(ends) = 0."""
-    h = np.diff(t)
+def _rest_spline(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cubic spline through (t, y) that starts and ends at rest: y' = y'' = 0 at both ends.
+
+    Two free knots (halfway into the first and the last interval, a third of the way for two
+    samples) give the two extra conditions; their values are y_end + h² M/6, which keeps the
+    system tridiagonal in the second derivatives M.
+
+    Returns:
+        knots (K,), values (K, 3), second derivatives M (K, 3), with K = N + 2.
+    """
     n = len(t)
-    slopes = np.diff(y, axis=0) / h[:, None]
-    lower = np.zeros(n)
-    diag = np.zeros(n)
-    upper = np.zeros(n)
-    rhs = np.zeros_like(y)
-    diag[0], upper[0], rhs[0] = 2 * h[0], h[0], 6 * slopes[0]
-    diag[-1], lower[-1], rhs[-1] = 2 * h[-1], h[-1], -6 * slopes[-1]
-    lower[1:-1], diag[1:-1], upper[1:-1] = h[:-1], 2 * (h[:-1] + h[1:]), h[1:]
-    rhs[1:-1] = 6 * (slopes[1:] - slopes[:-1])
-    # Thomas algorithm (the system is strictly diagonally dominant).
-    c = np.zeros(n)
-    d = np.zeros_like(y)
-    c[0], d[0] = upper[0] / diag[0], rhs[0] / diag[0]
-    for i in range(1, n):
-        denominator = diag[i] - lower[i] * c[i - 1]
-        c[i] = upper[i] / denominator
-        d[i] = (rhs[i] - lower[i] * d[i - 1]) / denominator
-    m = np.zeros_like(y)
-    m[-1] = d[-1]
-    for i in range(n - 2, -1, -1):
-        m[i] = d[i] - c[i] * m[i + 1]
-    return m
+    first = t[0] + (t[1] - t[0]) * (0.5 if n > 2 else 1 / 3)
+    last = t[-1] - (t[-1] - t[-2]) * (0.5 if n > 2 else 1 / 3)
+    knots = np.concatenate([[t[0], first], t[1:-1], [last, t[-1]]])
+    c = np.concatenate([y[:1], y[:1], y[1:-1], y[-1:], y[-1:]])  # values: c + d·M
+    d = np.zeros(len(knots))
+    d[1] = (first - t[0]) ** 2 / 6
+    d[-2] = (t[-1] - last) ** 2 / 6
+    h = np.diff(knots)
+    size = len(knots)
+    lower, diag, upper = np.zeros(size), np.ones(size), np.zeros(size)
+    rhs = np.zeros((size, y.shape[1]))  # rows 0 and K−1: M = 0 (no acceleration at the ends)
+    k = np.arange(1, size - 1)
+    hl, hr = h[k - 1], h[k]
+    lower[k] = hl - 6 * d[k - 1] / hl
+    diag[k] = 2 * (hl + hr) + 6 * d[k] * (1 / hr + 1 / hl)
+    upper[k] = hr - 6 * d[k + 1] / hr
+    rhs[k] = 6 * ((c[k + 1] - c[k]) / hr[:, None] - (c[k] - c[k - 1]) / hl[:, None])
+    # Thomas algorithm (diagonally dominant rows).
+    cp = np.zeros(size)
+    dp = np.zeros_like(rhs)
+    cp[0], dp[0] = upper[0] / diag[0], rhs[0] / diag[0]
+    for i in range(1, size):
+        denominator = diag[i] - lower[i] * cp[i - 1]
+        cp[i] = upper[i] / denominator
+        dp[i] = (rhs[i] - lower[i] * dp[i - 1]) / denominator
+    m = np.zeros_like(rhs)
+    m[-1] = dp[-1]
+    for i in range(size - 2, -1, -1):
+        m[i] = dp[i] - cp[i] * m[i + 1]
+    return knots, c + d[:, None] * m, m
 
 
 @dataclass(frozen=True)
 class SampledPathTask(Task):
-    """A sampled hand path, resampled smoothly: the clamped cubic spline through the samples.
+    """A sampled hand path, resampled smoothly: a cubic spline through the samples.
 
     The spline passes through every sample, is C² (continuous acceleration), and has zero
-    velocity at the first and last sample; before the first sample time the hand rests at the
-    first point, after the last at the last point.  Give either ``csv`` (a file of rows
+    velocity and acceleration at the first and last sample (:func:`_rest_spline`); before the
+    first sample time the hand rests at the first point, after the last at the last point, so
+    P_d is C² for all t.  Give either ``csv`` (a file of rows
     ``t, x, y, z``, see :func:`read_path_csv`) or ``times`` and ``points``.
     """
 
@@ -510,6 +541,8 @@ class SampledPathTask(Task):
     if TYPE_CHECKING:  # set in __post_init__, not fields (asdict gives the description only)
         _t: np.ndarray
         _p: np.ndarray
+        _knots: np.ndarray
+        _values: np.ndarray
         _m: np.ndarray
 
     def __post_init__(self) -> None:
@@ -536,9 +569,10 @@ class SampledPathTask(Task):
             k = int(np.argmax(steps <= 0)) + 1
             raise ConfigError(where, float(t[k]), f"sample times must increase strictly "
                               f"(sample {k + 1} at {t[k]:g} s follows {t[k - 1]:g} s)")
-        object.__setattr__(self, "_t", t)
-        object.__setattr__(self, "_p", p)
-        object.__setattr__(self, "_m", _clamped_spline(t, p))
+        knots, values, second = _rest_spline(t, p)
+        for name, value in (("_t", t), ("_p", p), ("_knots", knots), ("_values", values),
+                            ("_m", second)):
+            object.__setattr__(self, name, value)
 
     @classmethod
     def from_arrays(cls, times: Any, points: Any) -> SampledPathTask:
@@ -558,7 +592,7 @@ class SampledPathTask(Task):
         return self._p
 
     def _spline(self, t: float | np.ndarray, order: int) -> np.ndarray:
-        knots, y, m = self._t, self._p, self._m
+        knots, y, m = self._knots, self._values, self._m
         t = np.asarray(t, dtype=float)
         scalar = t.ndim == 0
         tt = np.atleast_1d(t)
@@ -579,6 +613,10 @@ class SampledPathTask(Task):
             out = m0 * a / h + m1 * b / h
             out = np.where(inside[:, None], out, 0.0)
         return out[0] if scalar else out
+
+    def breakpoints(self, start: float, stop: float) -> np.ndarray:
+        """The spline's knots (the sample times, and one free knot near each end)."""
+        return self._knots[(self._knots >= start) & (self._knots <= stop)]
 
     def position(self, t: float | np.ndarray) -> np.ndarray:
         return self._spline(t, 0)
