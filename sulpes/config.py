@@ -69,33 +69,61 @@ class RunConfig:
     spring_from_robot: tuple[bool, bool] = (True, True)
     """Whether the outer loop's nominal K_s, B_s are to be taken from the robot's drives."""
     raw: Mapping[str, Any] = field(default_factory=dict)
+    gains: str = "auto"
+    """``[run] gains``: "auto" scales the gains a config does not give from the model for any
+    robot but the shipped arm (:mod:`sulpes.gains`), "scaled" always, "paper" never."""
+    given: frozenset[str] = frozenset()
+    """Dotted keys the config gives (``patient.stiffness``, ``uppac.funnel.upper_final``, ...);
+    the gain rule never changes them."""
 
     def load_robot(self) -> Robot:
         """Load the configured robot (URDF plus sidecar)."""
         return load_robot(self.urdf, sea=self.sea)
 
     def scenario_for(self, robot: Robot) -> Scenario:
-        """The scenario, with the outer loop's nominal spring taken from the robot's drives
-        unless the config set it (the controller is *given* these numbers; it never reads the
-        robot)."""
-        adm = self.scenario.admittance
+        """The scenario for ``robot``: per-joint values sized for its joints, the gains the
+        config does not give scaled from its model (see ``gains``), and the outer loop's
+        nominal spring taken from the robot's drives unless the config set it (the controller
+        is *given* these numbers; it never reads the robot)."""
+        from sulpes import gains as rule
+
+        sc = self.scenario
+        if self.gains == "scaled" or (self.gains == "auto" and not rule.is_shipped_arm(robot)):
+            q0 = rule.start_posture(robot, sc, posture=_array(self.posture),
+                                    posture_weights=_array(self.posture_weights))
+            sc = rule.scale_scenario(sc, robot, rule.joint_inertia_ratio(robot, q0), self.given)
+        else:
+            sc = rule.extend_per_joint(sc, robot.nq, self.given)
+        adm = sc.admittance
         k_s, b_s = self.spring_from_robot
         adm = dataclasses.replace(
             adm,
             spring_stiffness=tuple(robot.spring_stiffness.tolist()) if k_s
             else adm.spring_stiffness,
             spring_damping=tuple(robot.spring_damping.tolist()) if b_s else adm.spring_damping)
-        return dataclasses.replace(self.scenario, admittance=adm)
+        return dataclasses.replace(sc, admittance=adm)
 
 
 def load_config(path: str | Path) -> RunConfig:
     """Read and validate a run config file.
+
+    A bare file name (``double_pendulum.toml``) that is not a file in the current folder names
+    a config shipped with sulpes.
 
     Raises:
         ConfigError: The file cannot be read, is not TOML, or a key or value is invalid; the
             message names the file and the key.
     """
     path = Path(path)
+    if not path.exists() and len(path.parts) == 1 and path.suffix == ".toml":
+        # A bare name that is no file here names a shipped config (configs/ in the source).
+        from sulpes.resources import shipped_config
+
+        try:
+            path = shipped_config(path.name)
+        except FileNotFoundError as err:
+            raise ConfigError(str(path), str(path), "no such file here, and no shipped config "
+                              "of that name", str(err).partition("; ")[2]) from err
     return parse_config(read_toml(path), base=path.parent, source=path)
 
 
@@ -130,7 +158,7 @@ def parse_config(document: Mapping[str, Any], *, base: Path = Path("."),
             raise _fail(source, key, value, "must be a table", f"Write [{key}].")
     robot = _robot_paths(document.get("robot", {}), base, source)
     run = dict(document.get("run", {}))
-    run_keys = {"case", "controller", "duration", "dt", "seed", "initial_offset"}
+    run_keys = {"case", "controller", "duration", "dt", "seed", "initial_offset", "gains"}
     _no_unknown(run, run_keys, "run", source)
     case = run.get("case", 1)
     if case not in (1, 2) or isinstance(case, bool):
@@ -140,6 +168,11 @@ def parse_config(document: Mapping[str, Any], *, base: Path = Path("."),
     if controller not in CONTROLLERS:
         raise _fail(source, "run.controller", controller,
                     f"unknown controller; available: {', '.join(CONTROLLERS)}")
+    gains = run.get("gains", "auto")
+    if gains not in _GAIN_MODES:
+        raise _fail(source, "run.gains", gains, f"must be one of {', '.join(_GAIN_MODES)}",
+                    "\"auto\" scales the gains not given from the model for any robot but the "
+                    "shipped arm (sulpes.gains), \"scaled\" always, \"paper\" never.")
     sc = scenario(case)
     changes: dict[str, Any] = {}
     for key, kind in (("duration", float), ("dt", float), ("seed", int)):
@@ -184,7 +217,31 @@ def parse_config(document: Mapping[str, Any], *, base: Path = Path("."),
         urdf=robot[0], sea=robot[1], controller=controller, scenario=built,
         posture=posture, posture_weights=weights, source=source,
         spring_from_robot=("spring_stiffness" not in adm_table, "spring_damping" not in adm_table),
-        raw=dict(document))
+        raw=dict(document), gains=gains, given=_given_keys(document))
+
+
+_GAIN_MODES = ("auto", "scaled", "paper")
+
+
+def _given_keys(document: Mapping[str, Any]) -> frozenset[str]:
+    """The dotted keys of the gain-carrying tables a config gives."""
+    keys = {"initial_offset"} if "initial_offset" in document.get("run", {}) else set()
+
+    def walk(prefix: str, table: Mapping[str, Any]) -> None:
+        for key, value in table.items():
+            if isinstance(value, dict):
+                walk(f"{prefix}.{key}", value)
+            else:
+                keys.add(f"{prefix}.{key}")
+
+    for name in ("patient", "admittance", *CONTROLLERS):
+        if isinstance(document.get(name), dict):
+            walk(name, document[name])
+    return frozenset(keys)
+
+
+def _array(values: tuple[float, ...] | None) -> np.ndarray | None:
+    return None if values is None else np.asarray(values, dtype=float)
 
 
 def _no_unknown(table: Mapping[str, Any], known: set[str], prefix: str,
@@ -432,7 +489,8 @@ def resolved_config(config: RunConfig, robot: Robot) -> dict[str, Any]:
     sc = config.scenario_for(robot)
     doc: dict[str, Any] = {
         "robot": {"urdf": str(config.urdf.resolve())},
-        "run": {"case": sc.case, "controller": config.controller, "duration": sc.duration,
+        "run": {"case": sc.case, "controller": config.controller, "gains": config.gains,
+                "duration": sc.duration,
                 "dt": sc.dt, "seed": sc.seed, "initial_offset": _plain(sc.initial_offset)},
         "task": _plain(dataclasses.asdict(sc.task)),
         "patient": _patient_table(sc.patient),
