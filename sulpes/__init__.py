@@ -33,8 +33,8 @@ _EXPORTS = {
     "Measurement": "sulpes.signals",
     "Reference": "sulpes.signals",
     "Command": "sulpes.signals",
-    "SimulationResult": "sulpes.simulate",
-    "simulate": "sulpes.simulate",
+    "SimulationResult": "sulpes.result",
+    "simulate": "sulpes.loop",
 }
 
 __all__ = [*_EXPORTS, "__version__"]
@@ -51,7 +51,8 @@ if TYPE_CHECKING:
     from sulpes.plant import PlantState, SeaPlant, SensorNoise, droop_equilibrium, max_stable_step
     from sulpes.robot import SULPES_NAMESPACE, Robot, SeaDrive, load_robot
     from sulpes.signals import Command, Measurement, Reference
-    from sulpes.simulate import SimulationResult, simulate
+    from sulpes.loop import simulate
+    from sulpes.result import SimulationResult
     from sulpes.task import CircleTask, JointTrajectory, solve_joint_trajectory
 
 

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from sulpes.errors import ConfigError, ResultFileError
-from sulpes.simulate import SimulationResult
+from sulpes.result import SimulationResult
 
 __all__ = ["compare_runs", "comparison_table"]
 

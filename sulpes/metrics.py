@@ -32,7 +32,7 @@ from sulpes.controllers import Funnel, Lens
 from sulpes.controllers.base import per_joint
 from sulpes.errors import ConfigError
 from sulpes.scenarios import Scenario
-from sulpes.simulate import SimulationResult
+from sulpes.result import SimulationResult
 
 __all__ = ["STEADY_AFTER_S", "METRIC_KEYS", "compute_metrics", "signals_for_metrics"]
 

@@ -18,8 +18,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sulpes.errors import ConfigError
+from sulpes.jit import njit
 
 __all__ = [
+    "patient_law",
     "ConstantActivity",
     "Patient",
     "PiecewiseLinearActivity",
@@ -27,6 +29,15 @@ __all__ = [
     "case2_activity",
     "case2_tremor",
 ]
+
+
+@njit
+def patient_law(activity, stiffness, damping, theta_d, dtheta_d, theta, dtheta, tremor):  # type: ignore[no-untyped-def]
+    """Eq. (5): τ_p = k_p [K_p (θ_d − θ_l) + B_p (θ̇_d − θ̇_l)] + τ_tremor [N·m].
+
+    Compiled; the simulation loop calls it per joint at every RK4 stage, :meth:`Patient.torque`
+    on whole arrays."""
+    return activity * (stiffness * (theta_d - theta) + damping * (dtheta_d - dtheta)) + tremor
 
 
 @dataclass(frozen=True)
@@ -143,7 +154,7 @@ class Patient:
     def torque(self, t: float, theta: np.ndarray, dtheta: np.ndarray,
                theta_d: np.ndarray, dtheta_d: np.ndarray) -> np.ndarray:
         """τ_p at time ``t`` from the true link state, shape (n,) [N·m]."""
-        tau = self.activity(t) * (self._k * (theta_d - theta) + self._b * (dtheta_d - dtheta))
-        if self.tremor is not None:
-            tau = tau + self.tremor(t)
-        return tau
+        tremor = np.zeros(self.n) if self.tremor is None else np.asarray(self.tremor(t), float)
+        return patient_law(float(self.activity(t)), self._k, self._b,  # type: ignore[no-any-return]
+                           np.asarray(theta_d, float), np.asarray(dtheta_d, float),
+                           np.asarray(theta, float), np.asarray(dtheta, float), tremor)

@@ -21,10 +21,14 @@ import numpy as np
 import pinocchio as pin
 
 from sulpes.errors import ConfigError, SulpesError, TimeStepError
+from sulpes.jit import njit
+from sulpes.patient import patient_law
 from sulpes.robot import Robot
 from sulpes.signals import Measurement, Reference
 
 __all__ = [
+    "WORK_ROWS",
+    "rk4_stage",
     "NonFiniteCommandError",
     "PlantState",
     "SeaPlant",
@@ -38,6 +42,80 @@ LinkTorque = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
 _RK4_STABILITY = 2.5
 """Largest h·|λ| allowed for RK4; its stability region reaches 2.78 on the real axis."""
+
+
+# Rows of the plant's work array (one column per joint; R runs of an n-joint arm are R·n columns).
+(X_QL, X_VL, X_QM, X_VM) = range(4)
+"""The true state θ_l, θ̇_l, θ_m, θ̇_m."""
+K_ROW = 4
+"""RK4's k_1 … k_4, four rows each, from row 4."""
+XS_ROW = 20
+"""The stage state (θ_l, θ̇_l, θ_m, θ̇_m at which the next ``pin.aba`` is evaluated), rows 20–23."""
+TAU_LINK, TAU_M, C_KS, C_BS, C_BM, C_JM, C_LIMIT, C_KP, C_BP = range(24, 33)
+"""The stage's link torque τ_s + τ_p (+ τ_ext), the applied τ_m, then the constants K_s, B_s,
+B_m, J_m, torque limit, and the patient's K_p, B_p."""
+WORK_ROWS = 33
+PATIENT_ROWS = 5
+"""Rows of the patient grid ``pat``, each on the half-step grid: θ_d, θ̇_d, τ_tremor, k_p, θ̈_d."""
+
+
+@njit
+def rk4_stage(s, h, w, accel, pat, j):  # type: ignore[no-untyped-def]
+    """The bookkeeping of one RK4 stage of SPEC eqs. (1)–(3), around Pinocchio's ABA.
+
+    ``s`` = 0 prepares stage 1 at the state; ``s`` = 1–3 stores the link acceleration
+    ``accel`` of stage ``s`` (from ``pin.aba`` at the stage state) and prepares stage ``s``+1;
+    ``s`` = 4 stores the last acceleration and advances the state by ``h`` [s].  Preparing a
+    stage writes its state (rows 20–23), its link torque τ_s + τ_p (row 24, the patient (5) at
+    half-step ``j`` of ``pat``) and the rest of its derivative (motor side, eq. 2).
+    ``pat`` has shape (5, half steps, c); column ``col`` of ``w`` reads column ``col % c``.
+    """
+    m = w.shape[1]
+    c = pat.shape[2]
+    if s > 0:
+        for col in range(m):
+            w[K_ROW + 4 * (s - 1) + 1, col] = accel[col]
+    if s == 4:
+        sixth = h / 6.0
+        for r in range(4):
+            for col in range(m):
+                w[r, col] += sixth * (w[K_ROW + r, col] + 2.0 * w[K_ROW + 4 + r, col]
+                                      + 2.0 * w[K_ROW + 8 + r, col] + w[K_ROW + 12 + r, col])
+        return
+    coef = 0.0 if s == 0 else (0.5 if s < 3 else 1.0)
+    for col in range(m):
+        for r in range(4):
+            w[XS_ROW + r, col] = w[r, col] + (coef * h * w[K_ROW + 4 * (s - 1) + r, col]
+                                              if s > 0 else 0.0)
+        ql, vl = w[XS_ROW, col], w[XS_ROW + 1, col]
+        qm, vm = w[XS_ROW + 2, col], w[XS_ROW + 3, col]
+        tau_s = w[C_KS, col] * (qm - ql) + w[C_BS, col] * (vm - vl)
+        pc = col % c
+        w[TAU_LINK, col] = tau_s + patient_law(pat[3, j, pc], w[C_KP, col], w[C_BP, col],
+                                               pat[0, j, pc], pat[1, j, pc], ql, vl,
+                                               pat[2, j, pc])
+        k = K_ROW + 4 * s
+        w[k, col] = vl
+        w[k + 2, col] = vm
+        w[k + 3, col] = (w[TAU_M, col] - w[C_BM, col] * vm - tau_s) / w[C_JM, col]
+
+
+def plant_work(robot: Robot, state: PlantState, runs: int = 1,
+               patient_stiffness: np.ndarray | None = None,
+               patient_damping: np.ndarray | None = None) -> np.ndarray:
+    """The work array of :func:`rk4_stage` for ``runs`` copies of ``robot`` starting at
+    ``state`` (columns run-major: run r, joint j is column r·n + j)."""
+    n = robot.nq
+    w = np.zeros((WORK_ROWS, runs * n))
+    w[0:4] = np.tile(state.as_vector().reshape(4, n), runs)
+    zeros = np.zeros(n)
+    for row, values in ((C_KS, robot.spring_stiffness), (C_BS, robot.spring_damping),
+                        (C_BM, robot.motor_damping), (C_JM, robot.motor_inertia),
+                        (C_LIMIT, robot.torque_limit),
+                        (C_KP, zeros if patient_stiffness is None else patient_stiffness),
+                        (C_BP, zeros if patient_damping is None else patient_damping)):
+        w[row] = np.tile(np.asarray(values, dtype=float), runs)
+    return w
 
 
 class NonFiniteCommandError(SulpesError, ValueError):
@@ -174,8 +252,24 @@ class SeaPlant:
         self._noise = noise if noise is not None and noise.enabled else None
         self._rng = np.random.default_rng(seed)
         self._n = n
-        self._ql, self._vl, self._qm, self._vm = np.split(x0.copy(), 4)
-        self._applied = np.zeros(n)
+        self._work = plant_work(robot, initial_state)
+        self._no_patient = np.zeros((PATIENT_ROWS, 1, n))
+
+    @property
+    def _ql(self) -> np.ndarray:
+        return self._work[X_QL]
+
+    @property
+    def _vl(self) -> np.ndarray:
+        return self._work[X_VL]
+
+    @property
+    def _qm(self) -> np.ndarray:
+        return self._work[X_QM]
+
+    @property
+    def _vm(self) -> np.ndarray:
+        return self._work[X_VM]
 
     # ----------------------------------------------------------------- dynamics
     def spring_torque(self) -> np.ndarray:
@@ -186,18 +280,9 @@ class SeaPlant:
         """τ_m clipped to the drive's torque limits, shape (n,) [N·m]."""
         return np.clip(motor_torque, -self._limit, self._limit)
 
-    def _derivative(self, t: float, ql: np.ndarray, vl: np.ndarray, qm: np.ndarray,
-                    vm: np.ndarray, tau_m: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        tau_s = self._k * (qm - ql) + self._b * (vm - vl)
-        tau_link = tau_s if self._link_torque is None else tau_s + self._link_torque(t, ql, vl)
-        # pin.aba returns a view of data.ddq, which the next call overwrites.
-        al = pin.aba(self._model, self._data, ql, vl, tau_link).copy()
-        am = (tau_m - self._bm * vm - tau_s) / self._jm
-        return vl, al, vm, am
-
     def step(self, motor_torque: np.ndarray) -> np.ndarray:
-        """Advance one plant step with τ_m held constant (zero-order hold).
+        """Advance one plant step with τ_m held constant (zero-order hold), by the same
+        :func:`rk4_stage` kernel as the simulation loop.
 
         Args:
             motor_torque: Commanded τ_m, shape (n,) [N·m]; saturated at the torque limit.
@@ -215,34 +300,29 @@ class SeaPlant:
             raise NonFiniteCommandError(
                 f"Motor torque command {tau.tolist()} at t = {self.t:.6f} s is not finite; the "
                 "plant refuses it. Check the controller (or put a supervisor in front of it).")
-        tau = self.saturate(tau)
-        self._applied = tau
-        h, t = self.dt, self.t
-        ql, vl, qm, vm = self._ql, self._vl, self._qm, self._vm
-        k1 = self._derivative(t, ql, vl, qm, vm, tau)
-        k2 = self._derivative(t + 0.5 * h, ql + 0.5 * h * k1[0], vl + 0.5 * h * k1[1],
-                              qm + 0.5 * h * k1[2], vm + 0.5 * h * k1[3], tau)
-        k3 = self._derivative(t + 0.5 * h, ql + 0.5 * h * k2[0], vl + 0.5 * h * k2[1],
-                              qm + 0.5 * h * k2[2], vm + 0.5 * h * k2[3], tau)
-        k4 = self._derivative(t + h, ql + h * k3[0], vl + h * k3[1], qm + h * k3[2],
-                              vm + h * k3[3], tau)
-        w = h / 6.0
-        self._ql = ql + w * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-        self._vl = vl + w * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-        self._qm = qm + w * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-        self._vm = vm + w * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+        w, h, t, pat = self._work, self.dt, self.t, self._no_patient
+        w[TAU_M] = self.saturate(tau)
+        q, v, tau_link = w[XS_ROW], w[XS_ROW + 1], w[TAU_LINK]
+        accel = w[TAU_M]  # unused by stage 0
+        for stage, offset in ((0, 0.0), (1, 0.5), (2, 0.5), (3, 1.0)):
+            rk4_stage(stage, h, w, accel, pat, 0)
+            if self._link_torque is not None:
+                tau_link += self._link_torque(t + offset * h, q, v)
+            accel = pin.aba(self._model, self._data, q, v, tau_link)
+        rk4_stage(4, h, w, accel, pat, 0)
         self.t = t + h
-        return tau
+        return w[TAU_M].copy()
 
     def last_applied(self) -> np.ndarray:
         """The torque applied over the last step (zero before the first) [N·m]."""
-        return self._applied.copy()
+        return self._work[TAU_M].copy()
 
     # ----------------------------------------------------------------- sensors
     def measure(self) -> Measurement:
         """Read the encoders, the spring torque (with noise, if configured) and the drive's
         applied-torque feedback (exact: it is the drive's own setpoint after saturation)."""
-        ql, vl, qm, vm = self._ql, self._vl, self._qm, self._vm
+        ql, vl, qm, vm = (self._ql.copy(), self._vl.copy(), self._qm.copy(),
+                          self._vm.copy())
         if self._noise is not None:
             ql, qm = ql + self._draw(), qm + self._draw()
             if self._noise.on_velocity:
@@ -250,7 +330,7 @@ class SeaPlant:
         tau_s = self._k * (qm - ql) + self._b * (vm - vl)
         return Measurement(t=self.t, theta_motor=qm.copy(), dtheta_motor=vm.copy(),
                            theta_link=ql.copy(), dtheta_link=vl.copy(), spring_torque=tau_s,
-                           applied_torque=self._applied.copy())
+                           applied_torque=self.last_applied())
 
     def _draw(self) -> np.ndarray:
         assert self._noise is not None  # internal invariant, not user input

@@ -25,7 +25,7 @@ import numpy as np
 
 from sulpes.metrics import STEADY_AFTER_S, signals_for_metrics
 from sulpes.scenarios import Scenario
-from sulpes.simulate import SimulationResult
+from sulpes.result import SimulationResult
 
 __all__ = [
     "Claim",

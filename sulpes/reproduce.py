@@ -22,7 +22,7 @@ from sulpes.metrics import compute_metrics
 from sulpes.report import case2_claims, case_claims, render_report, write_figures
 from sulpes.robot import Robot, load_robot, shipped_urdf
 from sulpes.scenarios import PAPER_CONTROLLERS, Scenario, plant_times, run_scenario, scenario
-from sulpes.simulate import SimulationResult
+from sulpes.result import SimulationResult
 from sulpes.task import solve_joint_trajectory
 
 __all__ = ["CaseOutput", "reproduce_case", "metrics_document", "write_metrics"]
@@ -72,7 +72,6 @@ def reproduce_case(
     save_runs: bool = False,
     figures: bool = True,
     progress: Callable[[str, float], None] | None = None,
-    fast: bool | None = None,
     workers: int | None = None,
 ) -> CaseOutput:
     """Run the paper's case ``case`` for each controller and write its outputs to ``out``.
@@ -86,11 +85,10 @@ def reproduce_case(
         force: Overwrite existing outputs.
         save_runs: Also save each controller's full log as ``<name>.npz``.
         figures: Write the PNG figures.
-        progress: ``(controller, fraction)`` callback (readable path only).
-        fast: Use the compiled fast path (:mod:`sulpes.fast`, equal to the readable path to
-            rounding) for the paper's controllers; default: when numba is installed.
-        workers: Processes that run the controllers side by side (fast path, Linux fork);
-            default one per core, at most one per controller.
+        progress: ``(controller, fraction)`` callback (only when the controllers run in this
+            process, ``workers=1``).
+        workers: Processes that run the controllers side by side (Linux fork); default one
+            per core, at most one per controller; results do not depend on it.
 
     Raises:
         ResultFileError: An output exists and ``force`` is False.
@@ -103,27 +101,21 @@ def reproduce_case(
     trajectory = solve_joint_trajectory(robot, run_def.task, plant_times(run_def))
     results: dict[str, SimulationResult] = {}
     per_controller: dict[str, dict[str, Any]] = {}
-    from sulpes.fast import FAST_CONTROLLERS, numba_available, run_fast
-
-    use_fast = numba_available() if fast is None else fast
-    fast_names = [n for n in controllers if use_fast and n in FAST_CONTROLLERS]
-    count = min(workers or os.cpu_count() or 1, len(fast_names))
+    names = list(controllers)
+    count = min(workers or os.cpu_count() or 1, len(names))
     if count > 1 and "fork" in multiprocessing.get_all_start_methods():
         # Forked workers inherit the robot and the reference; only names and results travel.
         _SHARED.update(robot=robot, scenario=run_def, trajectory=trajectory)
         context = multiprocessing.get_context("fork")
         try:
             with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
-                results.update(zip(fast_names, pool.map(_run_shared, fast_names),
-                                   strict=True))
+                results.update(zip(names, pool.map(_run_shared, names), strict=True))
         finally:
             _SHARED.clear()
     for name in controllers:
         callback = None if progress is None else (lambda f, n=name: progress(n, f))
         if name in results:
             result = results[name]
-        elif use_fast and name in FAST_CONTROLLERS:
-            result = run_fast(robot, run_def, name, trajectory)
         else:
             result = run_scenario(robot, run_def, name, trajectory=trajectory,
                                   progress=callback)
@@ -149,9 +141,8 @@ _SHARED: dict[str, Any] = {}
 
 
 def _run_shared(name: str) -> SimulationResult:
-    from sulpes.fast import run_fast
-
-    return run_fast(_SHARED["robot"], _SHARED["scenario"], name, _SHARED["trajectory"])
+    return run_scenario(_SHARED["robot"], _SHARED["scenario"], name,
+                        trajectory=_SHARED["trajectory"])
 
 
 def total_wall_time(outputs: Sequence[CaseOutput]) -> float:

@@ -31,7 +31,8 @@ from sulpes.errors import ConfigError
 from sulpes.patient import ConstantActivity, Patient, case2_activity, case2_tremor
 from sulpes.plant import PlantState, SensorNoise, droop_equilibrium
 from sulpes.robot import Robot
-from sulpes.simulate import SimulationResult, simulate
+from sulpes.loop import simulate
+from sulpes.result import SimulationResult
 from sulpes.task import CircleTask, JointTrajectory, solve_joint_trajectory
 
 __all__ = [
@@ -155,11 +156,11 @@ def run_scenario(
         controller: A controller name of :data:`CONTROLLERS`, or a controller object.
         trajectory: The scenario's joint reference, if already solved (reuse it across
             controllers: the IK is the same for all).
-        progress: Progress callback, see :func:`~sulpes.simulate.simulate`.
-        observer: Sample observer (a live viewer), see :func:`~sulpes.simulate.simulate`.
+        progress: Progress callback, see :func:`~sulpes.simulate`.
+        observer: Sample observer (a live viewer), see :func:`~sulpes.simulate`.
         initial_state: The true start; default the droop equilibrium of ``robot``.
-        **safety: ``supervisor``, ``faults`` and ``supervisor_resets`` for
-            :func:`~sulpes.simulate.simulate`.
+        **safety: ``supervisor``, ``faults``, ``supervisor_resets`` and ``log_every`` for
+            :func:`~sulpes.simulate`.
     """
     if isinstance(controller, str):
         controller = make_controller(scenario, controller, robot.nq)
@@ -169,17 +170,10 @@ def run_scenario(
         robot, trajectory.reference(0),
         impedance_stiffness=scenario.admittance.impedance_stiffness,
         offset=np.asarray(scenario.initial_offset, dtype=float))
-    if scenario.measurement_delay > 0:
-        from sulpes.safety.faults import Fault, FaultInjector
-
-        delay = Fault(kind="delay", start=0.0, duration=scenario.duration,
-                      magnitude=scenario.measurement_delay)
-        given = safety.get("faults")
-        safety["faults"] = FaultInjector([delay, *(given.faults if given else [])], robot.nq,
-                                         scenario.dt, seed=scenario.seed)
     return simulate(robot, controller, task=scenario.task, patient=scenario.patient,
                     duration=scenario.duration, plant_dt=scenario.dt,
-                    control_period=scenario.control_period, initial_state=initial,
+                    control_period=scenario.control_period,
+                    measurement_delay=scenario.measurement_delay, initial_state=initial,
                     noise=scenario.noise, seed=scenario.seed, trajectory=trajectory,
                     progress=progress, observer=observer, **safety,
                     metadata={"scenario": {"case": scenario.case,

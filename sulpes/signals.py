@@ -10,7 +10,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Command", "Measurement", "Reference"]
+__all__ = ["Command", "IO_ROWS", "IO_SIGNALS", "Measurement", "Reference"]
+
+IO_SIGNALS = ("theta_link", "dtheta_link", "theta_motor", "dtheta_motor", "spring_torque",
+              "theta_d", "dtheta_d", "ddtheta_d", "applied_torque", "motor_torque",
+              "assist_torque_ref")
+"""Rows of a controller's I/O array (see :meth:`~sulpes.controllers.Controller.compute`): the
+measurement, the reference, the drive's applied-torque report (NaN when it gives none), then
+what the controller writes, τ_m and τ_r.  The controller's diagnostics follow, one row each."""
+IO_ROWS = len(IO_SIGNALS)
+"""Number of rows before the diagnostics."""
+(THETA_L, DTHETA_L, THETA_M, DTHETA_M, TAU_S, THETA_D, DTHETA_D, DDTHETA_D, APPLIED, MOTOR_TORQUE,
+ ASSIST_TORQUE) = range(IO_ROWS)
 
 
 @dataclass(frozen=True)

@@ -13,11 +13,11 @@ import numpy as np
 from sulpes.controllers import MotorPD, MotorPDParams
 from sulpes.plant import SeaPlant
 from sulpes.robot import Robot
-from sulpes.simulate import simulate
+from sulpes.loop import simulate
 from tests.conftest import ROOT
 
 FORBIDDEN_TOP = {"pinocchio", "yourdfpy", "meshcat", "example_robot_data", "hppfcl", "coal"}
-ALLOWED_INTERNAL = ("sulpes.signals", "sulpes.errors", "sulpes.controllers")
+ALLOWED_INTERNAL = ("sulpes.signals", "sulpes.errors", "sulpes.controllers", "sulpes.jit")
 
 
 def imports_of(path: Path, package: str) -> set[str]:

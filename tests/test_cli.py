@@ -1,7 +1,7 @@
 from __future__ import annotations
 
 from sulpes.cli import main
-from sulpes.simulate import SimulationResult
+from sulpes.result import SimulationResult
 
 
 def test_run_writes_a_result_and_refuses_to_overwrite(tmp_path, capsys):

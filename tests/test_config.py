@@ -8,7 +8,7 @@ import pytest
 from sulpes.config import load_config, parse_config, resolved_config, to_toml
 from sulpes.errors import ConfigError
 from sulpes.runs import execute
-from sulpes.simulate import SimulationResult
+from sulpes.result import SimulationResult
 from tests.conftest import ROOT
 
 CONFIGS = ROOT / "configs"

@@ -81,7 +81,7 @@ def test_uppac_counts_every_guard():
     assert c.guard_counts["velocity"] == 2
     assert c.guard_events >= 4
     assert np.all(np.isfinite(cmd.motor_torque))
-    assert float(cmd.diagnostics["guard_events"]) == c.guard_events
+    assert float(cmd.diagnostics["guard_events"].sum()) == c.guard_events
     c.reset()
     assert c.guard_events == 0
 

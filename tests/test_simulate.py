@@ -8,7 +8,8 @@ import pytest
 from sulpes.controllers import MotorPD, MotorPDParams
 from sulpes.errors import ConfigError, ResultFileError, TimeStepError
 from sulpes.patient import Patient
-from sulpes.simulate import SimulationResult, simulate
+from sulpes.loop import simulate
+from sulpes.result import SimulationResult
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +39,7 @@ def test_result_round_trip(pd_run, tmp_path):
     back = SimulationResult.load(path)
     np.testing.assert_array_equal(back.theta_link, pd_run.theta_link)
     np.testing.assert_array_equal(back.diagnostics["z1"], pd_run.diagnostics["z1"])
-    assert back.metadata == pd_run.metadata
+    assert back.metadata == {**pd_run.metadata, "storage": "float64"}
     assert back.metadata["seed"] == 3
     assert back.metadata["versions"]["pin"]
     assert back.metadata["controller"]["name"] == "pd"

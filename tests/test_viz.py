@@ -13,7 +13,7 @@ import pytest
 
 from sulpes.cli import main
 from sulpes.scenarios import case1, run_scenario
-from sulpes.simulate import SimulationResult
+from sulpes.result import SimulationResult
 from sulpes.viz import ArmScene, LiveView, RecordingWindow, close_viewer, export_html, serve
 from sulpes.viz.meshcat_view import look_at_task
 
@@ -42,14 +42,12 @@ def test_export_is_self_contained_and_not_overwritten(arm, short_run, tmp_path):
         export_html(arm, short_run, page)
 
 
-@pytest.mark.parametrize("path", ["readable", "fast"])
-def test_viewer_never_changes_results(arm, path):
-    from sulpes.fast import run_fast
-
+@pytest.mark.parametrize("controller", ["uppac", "pd"])
+def test_viewer_never_changes_results(arm, controller):
+    # Without an observer the loop makes one compiled call per sample (sense, law, actuate);
+    # with one it calls them separately around the observer: the numbers must not move.
     def run(**kwargs):
-        if path == "fast":
-            return run_fast(arm, scenario, "uppac", **kwargs)
-        return run_scenario(arm, scenario, "uppac", **kwargs)
+        return run_scenario(arm, scenario, controller, **kwargs)
 
     scenario = case1(duration=0.05)
     plain = run()

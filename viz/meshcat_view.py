@@ -403,7 +403,7 @@ def close_viewer(vis: meshcat.Visualizer) -> None:
 class LiveView:
     """Follows a running simulation in meshcat, updating every ``every`` samples.
 
-    Use it as the ``observer`` of :func:`sulpes.simulate.simulate`: it receives copies of the
+    Use it as the ``observer`` of :func:`sulpes.simulate`: it receives copies of the
     true state and has no way back into the loop.
     """
 

@@ -9,21 +9,68 @@ real hardware.  ``tests/test_architecture.py`` enforces it.
 from __future__ import annotations
 
 import dataclasses
+import math
 from abc import ABC, abstractmethod
 from typing import Any
 
 import numpy as np
 
 from sulpes.errors import ConfigError
-from sulpes.signals import Command, Measurement, Reference
+from sulpes.jit import njit
+from sulpes.signals import (
+    APPLIED,
+    ASSIST_TORQUE,
+    DDTHETA_D,
+    DTHETA_D,
+    DTHETA_L,
+    DTHETA_M,
+    IO_ROWS,
+    MOTOR_TORQUE,
+    TAU_S,
+    THETA_D,
+    THETA_L,
+    THETA_M,
+    Command,
+    Measurement,
+    Reference,
+)
 
-__all__ = ["Controller", "jsonable", "per_joint"]
+__all__ = ["Controller", "KernelController", "jsonable", "per_joint"]
 
 
 class Controller(ABC):
-    """Base class: ``reset()`` then ``step(measurement, reference, dt)`` once per period."""
+    """Base class: ``reset()`` then ``step(measurement, reference, dt)`` once per period.
+
+    A controller written in plain Python implements :meth:`reset` and :meth:`step` and runs in
+    :func:`~sulpes.simulate` as it is.  A compiled one derives from :class:`KernelController`.
+    """
 
     name: str = "controller"
+    diagnostic_names: tuple[str, ...] = ()
+    """Names of the diagnostic rows that :meth:`compute` writes after the I/O rows; a plain
+    controller returns its diagnostics from :meth:`compute` instead."""
+
+    def compute(self, io: np.ndarray, t: float, dt: float) -> dict[str, Any] | None:
+        """One period on the I/O array of the simulation loop (rows :data:`~sulpes.signals.IO_SIGNALS`).
+
+        Reads the measurement and reference rows and writes the ``motor_torque`` and
+        ``assist_torque_ref`` rows.  This default wraps :meth:`step` (so a plain controller
+        needs nothing more) and returns the command's diagnostics; a
+        :class:`KernelController` writes its diagnostics as rows and returns ``None``.
+        """
+        applied = io[APPLIED]
+        measurement = Measurement(
+            t=t, theta_motor=io[THETA_M].copy(), dtheta_motor=io[DTHETA_M].copy(),
+            theta_link=io[THETA_L].copy(), dtheta_link=io[DTHETA_L].copy(),
+            spring_torque=io[TAU_S].copy(),
+            applied_torque=None if np.isnan(applied).all() else applied.copy())
+        reference = Reference(t=t, theta=io[THETA_D].copy(), dtheta=io[DTHETA_D].copy(),
+                              ddtheta=io[DDTHETA_D].copy())
+        command = self.step(measurement, reference, dt)
+        io[MOTOR_TORQUE] = command.motor_torque
+        io[ASSIST_TORQUE] = (math.nan if command.assist_torque_ref is None
+                             else command.assist_torque_ref)
+        return command.diagnostics
 
     @abstractmethod
     def reset(self) -> None:
@@ -83,3 +130,55 @@ def per_joint(key: str, value: Any, n: int | None = None, *, positive: bool = Fa
     if nonnegative and np.any(arr < 0):
         raise ConfigError(key, value, "must be >= 0")
     return np.atleast_1d(arr)
+
+
+@njit
+def _fill_io(io, theta_l, dtheta_l, theta_m, dtheta_m, tau_s, theta_d, dtheta_d, ddtheta_d,  # type: ignore[no-untyped-def]
+             applied):
+    for i in range(io.shape[1]):
+        io[0, i], io[1, i], io[2, i], io[3, i] = theta_l[i], dtheta_l[i], theta_m[i], dtheta_m[i]
+        io[4, i], io[5, i], io[6, i], io[7, i] = tau_s[i], theta_d[i], dtheta_d[i], ddtheta_d[i]
+        io[8, i] = applied[i]
+
+
+class KernelController(Controller):
+    """A controller whose law is a compiled kernel (STYLE §15).
+
+    A subclass validates its parameters, packs its gains and state into the arrays of
+    :attr:`kernel_args` and names its kernel in :attr:`kernel`, with the signature
+    ``kernel(*kernel_args, io, t, dt)``.  The simulation loop calls that kernel directly
+    through :meth:`compute`; :meth:`step` is the same call behind the
+    :class:`~sulpes.signals.Measurement` / :class:`~sulpes.signals.Command` interface.
+
+    Args:
+        n: Number of joints.
+        diagnostics: Return the internal signals with each :meth:`step` command (the metrics
+            need them; a hardware loop need not pay for copying them).
+    """
+
+    kernel: Any
+    kernel_args: tuple[np.ndarray, ...]
+
+    def __init__(self, n: int, *, diagnostics: bool = True) -> None:
+        self.n = n
+        self.diagnostics = diagnostics
+        self._io = np.zeros((IO_ROWS + len(self.diagnostic_names), n))
+        self._no_feedback = np.full(n, math.nan)
+
+    def compute(self, io: np.ndarray, t: float, dt: float) -> None:
+        self.kernel(*self.kernel_args, io, t, dt)
+        return None
+
+    def step(self, measurement: Measurement, reference: Reference, dt: float) -> Command:
+        io = self._io
+        applied = measurement.applied_torque
+        _fill_io(io, measurement.theta_link, measurement.dtheta_link, measurement.theta_motor,
+                 measurement.dtheta_motor, measurement.spring_torque, reference.theta,
+                 reference.dtheta, reference.ddtheta,
+                 self._no_feedback if applied is None else np.asarray(applied, dtype=float))
+        self.kernel(*self.kernel_args, io, measurement.t, dt)
+        if not self.diagnostics:
+            return Command(io[MOTOR_TORQUE].copy(), io[ASSIST_TORQUE].copy())
+        rows = io[IO_ROWS:].copy()
+        return Command(io[MOTOR_TORQUE].copy(), io[ASSIST_TORQUE].copy(),
+                       dict(zip(self.diagnostic_names, rows)))

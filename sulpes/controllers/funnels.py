@@ -9,12 +9,14 @@ SPEC §3::
     (~50) μ_x(z) = μ_a cos(π z / (2 μ_b))        option A, closes at |z| = μ_b
           μ_x(z) = μ_a cos(z / μ_b)              option B, 0.54 μ_a at |z| = μ_b
 
-All functions are pure and work elementwise on per-joint arrays.
+:func:`funnel_at` and :func:`lens_bound` are the laws, per joint and per sample; UPPAC's kernel
+and the classes here (which the metrics use on whole logs) call them.
 """
 
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -22,8 +24,75 @@ import numpy as np
 
 from sulpes.controllers.base import per_joint
 from sulpes.errors import ConfigError
+from sulpes.jit import njit, pack_rows
 
-__all__ = ["FunnelParams", "Funnel", "FunnelSample", "LensParams", "Lens"]
+__all__ = ["FunnelParams", "Funnel", "FunnelGains", "FunnelSample", "LensGains", "LensParams",
+           "Lens", "funnel_at", "funnel_gains", "lens_bound", "lens_gains"]
+
+FunnelGains = namedtuple("FunnelGains", "l0 lf u0 uf kl ku")
+"""μ_zl0, μ_zlf, μ_zu0, μ_zuf [rad] and k_zl, k_zu [1/s], each shape (m,)."""
+LensGains = namedtuple("LensGains", "amplitude scale limit")
+"""μ_a [rad/s], the argument scale [1/rad] (μ_x = μ_a cos(scale·z)) and the guard on |scale·z|."""
+ARGUMENT_LIMIT = 0.49 * math.pi
+"""Largest |scale · z| used (SPEC §8 guard); beyond it the bound is clamped."""
+
+
+@njit
+def funnel_gains(rows):  # type: ignore[no-untyped-def]
+    """The :class:`FunnelGains` view of ``rows`` (shape (6, m))."""
+    return FunnelGains(rows[0], rows[1], rows[2], rows[3], rows[4], rows[5])
+
+
+@njit
+def lens_gains(rows):  # type: ignore[no-untyped-def]
+    """The :class:`LensGains` view of ``rows`` (shape (3, m))."""
+    return LensGains(rows[0], rows[1], rows[2])
+
+
+@njit
+def funnel_at(g, i, t):  # type: ignore[no-untyped-def]
+    """Eqs. (13)–(14) for joint ``i`` at time ``t`` [s] since the start.
+
+    Returns (μ_zl, μ̇_zl, μ̈_zl, μ_zu, μ̇_zu, μ̈_zu) [rad, rad/s, rad/s²].
+    """
+    dl = (g.l0[i] - g.lf[i]) * math.exp(-g.kl[i] * t)
+    du = (g.u0[i] - g.uf[i]) * math.exp(-g.ku[i] * t)
+    return (dl + g.lf[i], -g.kl[i] * dl, g.kl[i] * g.kl[i] * dl,
+            du + g.uf[i], -g.ku[i] * du, g.ku[i] * g.ku[i] * du)
+
+
+@njit
+def lens_bound(g, i, z1):  # type: ignore[no-untyped-def]
+    """μ_x(z_1) of (~50) for joint ``i``, its slope dμ_x/dz, and whether the guard clamped.
+
+    The clamp keeps μ_x > 0, so the barrier functions stay defined; a clamp means the guarantee
+    failed and the caller must count it.
+    """
+    arg = g.scale[i] * z1
+    clamped = abs(arg) > g.limit[i]
+    if clamped:
+        arg = min(max(arg, -g.limit[i]), g.limit[i])
+    return (g.amplitude[i] * math.cos(arg), -g.amplitude[i] * g.scale[i] * math.sin(arg),
+            clamped)
+
+
+@njit
+def _funnel_table(p, t, out):  # type: ignore[no-untyped-def]
+    g = funnel_gains(p)
+    for k in range(t.shape[0]):
+        for i in range(p.shape[1]):
+            b = funnel_at(g, i, t[k])
+            for r in range(6):
+                out[r, k, i] = b[r]
+
+
+@njit
+def _lens_table(p, z, out):  # type: ignore[no-untyped-def]
+    g = lens_gains(p)
+    for k in range(z.shape[0]):
+        for i in range(p.shape[1]):
+            mu, slope, clamped = lens_bound(g, i, z[k, i])
+            out[0, k, i], out[1, k, i], out[2, k, i] = mu, slope, 1.0 if clamped else 0.0
 
 
 @dataclass(frozen=True)
@@ -70,15 +139,17 @@ class Funnel:
         if np.any(self.lf > self.l0) or np.any(self.uf > self.u0):
             raise ConfigError("funnel", params, "a funnel must not widen: final <= initial")
 
+        self.gains = pack_rows(FunnelGains._fields, {
+            "l0": self.l0, "lf": self.lf, "u0": self.u0, "uf": self.uf, "kl": self.kl,
+            "ku": self.ku}, n)
+
     def at(self, t: float | np.ndarray) -> FunnelSample:
         """Bounds at time ``t`` since the start [s]; with an array ``t`` each field is (N, n)."""
-        t = np.asarray(t, dtype=float)[..., None] if np.ndim(t) else float(t)
-        el = np.exp(-self.kl * t)
-        eu = np.exp(-self.ku * t)
-        dl = (self.l0 - self.lf) * el
-        du = (self.u0 - self.uf) * eu
-        return FunnelSample(lower=dl + self.lf, dlower=-self.kl * dl, ddlower=self.kl**2 * dl,
-                            upper=du + self.uf, dupper=-self.ku * du, ddupper=self.ku**2 * du)
+        times = np.atleast_1d(np.asarray(t, dtype=float))
+        out = np.empty((6, times.shape[0], self.gains.shape[1]))
+        _funnel_table(self.gains, times, out)
+        rows = out if np.ndim(t) else out[:, 0]
+        return FunnelSample(*rows)
 
     def ratio(self, t: np.ndarray, z1: np.ndarray) -> np.ndarray:
         """How far into the funnel z_1 is: z_1/μ_zu above zero, −z_1/μ_zl below; ≥ 1 violates."""
@@ -109,19 +180,20 @@ class Lens:
         self.width = per_joint("lens.width", params.width, n, positive=True)
         self.scale = (math.pi / 2 if params.shape == "A" else 1.0) / self.width
         """Argument scale: μ_x = μ_a cos(scale · z)."""
-        self.argument_limit = 0.49 * math.pi
+        self.argument_limit = ARGUMENT_LIMIT
         """Largest |scale · z| used (SPEC §8 guard); beyond it the bound is clamped."""
+        self.gains = pack_rows(LensGains._fields, {
+            "amplitude": self.amplitude, "scale": self.scale, "limit": ARGUMENT_LIMIT}, n)
 
     def bound(self, z1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """μ_x(z_1), dμ_x/dz and a mask of joints whose argument had to be clamped.
-
-        The clamp keeps μ_x > 0, so the barrier functions stay defined; a clamp means the
-        guarantee failed and the caller must count it.
-        """
-        arg = self.scale * z1
-        clamped = np.abs(arg) > self.argument_limit
-        arg = np.clip(arg, -self.argument_limit, self.argument_limit)
-        return self.amplitude * np.cos(arg), -self.amplitude * self.scale * np.sin(arg), clamped
+        """μ_x(z_1), dμ_x/dz and a mask of joints whose argument had to be clamped (see
+        :func:`lens_bound`); ``z1`` shape (n,) or (N, n)."""
+        z = np.asarray(z1, dtype=float)
+        table = np.atleast_2d(z)
+        out = np.empty((3, table.shape[0], table.shape[1]))
+        _lens_table(self.gains, table, out)
+        mu, slope, clamped = (out if z.ndim == 2 else out[:, 0])
+        return mu, slope, clamped.astype(bool)
 
     def true_bound(self, z1: np.ndarray) -> np.ndarray:
         """μ_x(z_1) without the guard, zero where the lens has closed [rad/s].

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sulpes.jit import njit
+
 __all__ = [
     "kernel",
     "v_b1",
@@ -29,8 +31,11 @@ __all__ = [
 _TINY = 1e-12
 
 
-def kernel(x: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """K(x; μ_l, μ_u), defined for −μ_l < x < μ_u; K ≥ 4 and K(0) = (μ_l+μ_u)²/(μ_l μ_u)."""
+@njit
+def kernel(x, lower, upper):  # type: ignore[no-untyped-def]
+    """K(x; μ_l, μ_u), defined for −μ_l < x < μ_u; K ≥ 4 and K(0) = (μ_l+μ_u)²/(μ_l μ_u).
+
+    Compiled; works on floats (inside the laws) and elementwise on arrays."""
     return (lower + upper) ** 2 / ((lower + x) * (upper - x))
 
 
@@ -86,8 +91,8 @@ def phi_psi_x(z2: np.ndarray, a: np.ndarray, lower: np.ndarray, upper: np.ndarra
     return phi, psi_l, psi_u
 
 
-def b_term(x: np.ndarray, lower: np.ndarray, dlower: np.ndarray, upper: np.ndarray,
-           dupper: np.ndarray) -> np.ndarray:
+@njit
+def b_term(x, lower, dlower, upper, dupper):  # type: ignore[no-untyped-def]
     """b = (μ_u − x)/(μ_l+μ_u)·μ̇_l − (μ_l + x)/(μ_l+μ_u)·μ̇_u: b_1 of (20) with x = z_1,
     b_2 of (33) with x = θ̇_m."""
     total = lower + upper

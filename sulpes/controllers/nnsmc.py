@@ -8,23 +8,79 @@ Same outer loop, admittance and plant as UPPAC; no TDE.  With e = y − y_d and 
 ``ff`` is the ÿ_d feed-forward: ``"none"`` (SPEC's recommended form, default), ``"raw"`` (the
 textbook term with a backward-difference ÿ_d; SPEC §9 reports it diverges at h = 1e-4) or
 ``"lowpass"`` (first-order filter, τ_f = 5 ms).
+
+:func:`nnsmc_step` is the law, compiled; :class:`NnSmc` packs the gains and calls it.
 """
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.base import Controller, per_joint
-from sulpes.controllers.feedforward import AccelerationFeedforward, FeedforwardMode
-from sulpes.controllers.outer import AdmittanceParams, ImpedanceAdmittance
-from sulpes.controllers.rbf import GaussianRbf
+from sulpes.controllers.base import KernelController, per_joint
+from sulpes.controllers.feedforward import AccelerationFeedforward, FeedforwardMode, feedforward
+from sulpes.controllers.outer import (
+    AdmittanceParams,
+    ImpedanceAdmittance,
+    outer_gains,
+    outer_law,
+    outer_memory,
+)
+from sulpes.controllers.rbf import GaussianRbf, rbf_features
 from sulpes.errors import ConfigError
-from sulpes.signals import Command, Measurement, Reference
+from sulpes.jit import njit, pack_rows
 
-__all__ = ["NnSmcParams", "NnSmc"]
+__all__ = ["NnSmcParams", "NnSmc", "nnsmc_step"]
+
+NnSmcGains = namedtuple("NnSmcGains", "outer alpha r1 r2 r3 ff_mode ff_time")
+_OWN_GAINS = NnSmcGains._fields[1:]
+NnSmcMemory = namedtuple("NnSmcMemory", "outer ff_state")
+MEMORY_ROWS = 5 + 1
+DIAGNOSTICS = ("theta_r", "dtheta_r", "ddtheta_r", "z1", "s", "weights_sum", "guard_events")
+
+
+@njit
+def nnsmc_gains(p):  # type: ignore[no-untyped-def]
+    """The :class:`NnSmcGains` view of the packed gains ``p`` (shape (10, m))."""
+    return NnSmcGains(outer_gains(p[0:4]), p[4], p[5], p[6], p[7], p[8], p[9])
+
+
+@njit
+def nnsmc_memory(s):  # type: ignore[no-untyped-def]
+    """The :class:`NnSmcMemory` view of the packed state ``s`` (shape (6, m))."""
+    return NnSmcMemory(outer_memory(s[0:5]), s[5])
+
+
+@njit
+def nnsmc_step(p, s, weights, r, io, t, dt):  # type: ignore[no-untyped-def]
+    """SPEC (~51) for every joint (column) of ``io``; ``weights`` Ŵ, shape (m, nodes)."""
+    g, mem = nnsmc_gains(p), nnsmc_memory(s)
+    nodes = weights.shape[1]
+    x, q = np.empty(5), np.empty(nodes)
+    for i in range(io.shape[1]):
+        theta_l, dtheta_l, y, dy = io[0, i], io[1, i], io[2, i], io[3, i]
+        tau_r, yd, dyd, ddyd = outer_law(g.outer, mem.outer, i, theta_l, dtheta_l, y, io[5, i],
+                                         io[6, i], dt)
+        e = y - yd
+        de = dy - dyd
+        sliding = de + g.r1[i] * e
+        x[0], x[1], x[2], x[3], x[4] = y, dy, yd, dyd, ddyd
+        rbf_features(r, x, q)
+        nn = 0.0
+        for j in range(nodes):
+            nn += weights[i, j] * q[j]
+        ff = feedforward(g.ff_mode[i], g.ff_time[i], mem.ff_state, i, ddyd, dt)
+        u = (ff - g.r1[i] * de - g.r2[i] * sliding - nn) / g.alpha[i]
+        total = 0.0
+        for j in range(nodes):
+            weights[i, j] += dt * g.r3[i] * sliding * q[j]
+            total += weights[i, j]
+        io[9, i], io[10, i] = u, tau_r
+        io[11, i], io[12, i], io[13, i], io[14, i] = yd, dyd, ddyd, e
+        io[15, i], io[16, i], io[17, i] = sliding, total, 0.0
 
 
 @dataclass(frozen=True)
@@ -48,16 +104,18 @@ class NnSmcParams:
     x_scales: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 5.0)
 
 
-class NnSmc(Controller):
+class NnSmc(KernelController):
     """Neural-network sliding-mode control on the motor loop."""
 
     name = "nnsmc"
+    diagnostic_names = DIAGNOSTICS
+    kernel = staticmethod(nnsmc_step)
 
-    def __init__(self, params: NnSmcParams, n: int) -> None:
+    def __init__(self, params: NnSmcParams, n: int, *, diagnostics: bool = True) -> None:
+        super().__init__(n, diagnostics=diagnostics)
         self.ff = AccelerationFeedforward("nnsmc.feedforward", params.feedforward,
                                           params.feedforward_time_constant)
         self.params = params
-        self.n = n
         self.outer = ImpedanceAdmittance(params.outer, n)
         self.alpha = per_joint("nnsmc.alpha", params.alpha, n, positive=True)
         self.r1 = per_joint("nnsmc.r1", params.r1, n, positive=True)
@@ -66,31 +124,20 @@ class NnSmc(Controller):
         self.rbf = GaussianRbf(params.x_scales, params.rbf_nodes)
         if self.rbf.dimension != 5:
             raise ConfigError("nnsmc.x_scales", params.x_scales, "X has 5 entries")
+        own = {"alpha": self.alpha, "r1": self.r1, "r2": self.r2, "r3": self.r3,
+               "ff_mode": self.ff.code, "ff_time": params.feedforward_time_constant}
+        self.gains = np.vstack([self.outer.gains, pack_rows(_OWN_GAINS, own, n)])
+        self.memory = np.zeros((MEMORY_ROWS, n))
+        self.weights = np.zeros((n, params.rbf_nodes))
+        """Ŵ, shape (n, nodes)."""
+        self.kernel_args = (self.gains, self.memory, self.weights, self.rbf.packed)
         self.reset()
 
     def reset(self) -> None:
-        self.outer.reset()
-        self.weights = np.zeros((self.n, self.params.rbf_nodes))
-        self.ff.reset()
+        self.memory[:] = 0.0
+        self.weights[:] = 0.0
 
     @property
     def guard_events(self) -> int:
         """NN-SMC has no barrier, hence no guard."""
         return 0
-
-    def step(self, measurement: Measurement, reference: Reference, dt: float) -> Command:
-        out = self.outer.step(measurement, reference, dt)
-        y, dy = measurement.theta_motor, measurement.dtheta_motor
-        e = y - out.theta_r
-        de = dy - out.dtheta_r
-        s = de + self.r1 * e
-        q = self.rbf(np.column_stack([y, dy, out.theta_r, out.dtheta_r, out.ddtheta_r]))
-        nn = np.einsum("ij,ij->i", self.weights, q)
-        ff = self.ff(out.ddtheta_r, dt)
-        u = (ff - self.r1 * de - self.r2 * s - nn) / self.alpha
-        self.weights += dt * self.r3[:, None] * s[:, None] * q
-        return Command(motor_torque=u, assist_torque_ref=out.assist_torque,
-                       diagnostics={"theta_r": out.theta_r, "dtheta_r": out.dtheta_r,
-                                    "ddtheta_r": out.ddtheta_r, "z1": e, "s": s,
-                                    "weights_sum": self.weights.sum(axis=1),
-                                    "guard_events": np.array(0.0)})

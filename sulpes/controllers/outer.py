@@ -11,22 +11,83 @@ The admittance is a first-order ODE, discretised exactly under zero-order hold o
     Δθ_{k+1} = e^{−K_s h/B_s} Δθ_k + (1 − e^{−K_s h/B_s}) K_s⁻¹ τ_r,k
 
 K_s and B_s here are the controller's *nominal* spring parameters, given to it as numbers; the
-plant's true ones may differ.  On the first sample Δθ starts at its equilibrium K_s⁻¹ τ_r and
-θ̈_r at zero (SPEC §11).
+plant's true ones may differ.
+
+**Bumpless start (SPEC §11).**  On the first sample Δθ starts at the deflection that is there,
+θ_m − θ_l as measured, so θ_r(0) = θ_m(0) and z_1(0) = 0 whatever the start: a mismatch between
+τ_r(0) and K_sΔθ(0) only sets a reference-velocity jump (τ_r − K_sΔθ)/B_s, never a position
+error outside the funnel.  θ̈_r starts at zero.
+
+:func:`outer_law` is the law, for one joint and one sample; every controller calls it.
 """
 
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from sulpes.controllers.base import per_joint
+from sulpes.jit import njit, pack_rows
 from sulpes.signals import Measurement, Reference
 
-__all__ = ["AdmittanceParams", "ImpedanceAdmittance", "OuterLoopOutput"]
+__all__ = ["AdmittanceParams", "ImpedanceAdmittance", "OuterGains", "OuterMemory",
+           "OuterLoopOutput", "outer_gains", "outer_law", "outer_memory"]
+
+OuterGains = namedtuple("OuterGains", "k_a b_a k_s b_s")
+"""K_a [N·m/rad], B_a [N·m·s/rad], nominal K_s [N·m/rad] and B_s [N·m·s/rad]; each (m,)."""
+OuterMemory = namedtuple("OuterMemory", "started deflection dtheta_r_prev decay decay_dt")
+"""Per joint: first-sample flag, Δθ [rad], previous θ̇_r [rad/s], e^{−K_s h/B_s} and its h."""
+OUTER_GAIN_ROWS = len(OuterGains._fields)
+OUTER_MEMORY_ROWS = len(OuterMemory._fields)
+
+
+@njit
+def outer_gains(rows):  # type: ignore[no-untyped-def]
+    """The :class:`OuterGains` view of ``rows`` (shape (4, m))."""
+    return OuterGains(rows[0], rows[1], rows[2], rows[3])
+
+
+@njit
+def outer_memory(rows):  # type: ignore[no-untyped-def]
+    """The :class:`OuterMemory` view of ``rows`` (shape (5, m)), mutated in place."""
+    return OuterMemory(rows[0], rows[1], rows[2], rows[3], rows[4])
+
+
+@njit
+def outer_law(g, mem, i, theta_l, dtheta_l, theta_m, theta_d, dtheta_d, dt):  # type: ignore[no-untyped-def]
+    """Eqs. (6)–(8) for joint ``i`` at one sample, from the measured θ_l, θ̇_l, θ_m [rad, rad/s].
+
+    Returns (τ_r [N·m], θ_r [rad], θ̇_r [rad/s], θ̈_r [rad/s²]) and advances Δθ by ``dt`` [s].
+    """
+    tau_r = g.k_a[i] * (theta_d - theta_l) + g.b_a[i] * (dtheta_d - dtheta_l)
+    first = mem.started[i] == 0.0
+    if first:
+        mem.deflection[i] = theta_m - theta_l  # bumpless: θ_r(0) = θ_m(0), SPEC §11
+    if mem.decay_dt[i] != dt:
+        mem.decay[i] = math.exp(-g.k_s[i] * dt / g.b_s[i])
+        mem.decay_dt[i] = dt
+    deflection = mem.deflection[i]
+    theta_r = theta_l + deflection
+    dtheta_r = dtheta_l + (tau_r - g.k_s[i] * deflection) / g.b_s[i]
+    previous = dtheta_r if first else mem.dtheta_r_prev[i]
+    ddtheta_r = (dtheta_r - previous) / dt
+    decay = mem.decay[i]
+    mem.deflection[i] = decay * deflection + (1.0 - decay) * tau_r / g.k_s[i]
+    mem.dtheta_r_prev[i] = dtheta_r
+    mem.started[i] = 1.0
+    return tau_r, theta_r, dtheta_r, ddtheta_r
+
+
+@njit
+def _outer_step(p, s, theta_l, dtheta_l, theta_m, theta_d, dtheta_d, dt, out):  # type: ignore[no-untyped-def]
+    g, mem = outer_gains(p), outer_memory(s)
+    for i in range(theta_l.shape[0]):
+        out[0, i], out[1, i], out[2, i], out[3, i] = outer_law(
+            g, mem, i, theta_l[i], dtheta_l[i], theta_m[i], theta_d[i], dtheta_d[i], dt)
 
 
 @dataclass(frozen=True)
@@ -41,6 +102,18 @@ class AdmittanceParams:
     """Nominal K_s [N·m/rad]."""
     spring_damping: Any = 2.0
     """Nominal B_s [N·m·s/rad], > 0 (the admittance ODE needs it)."""
+
+    def gain_rows(self, n: int) -> np.ndarray:
+        """The :class:`OuterGains` rows for ``n`` joints, checked.
+
+        Raises:
+            ConfigError: A gain has the wrong length or is out of range.
+        """
+        return pack_rows(OuterGains._fields, {
+            "k_a": per_joint("impedance_stiffness", self.impedance_stiffness, n, positive=True),
+            "b_a": per_joint("impedance_damping", self.impedance_damping, n, nonnegative=True),
+            "k_s": per_joint("spring_stiffness", self.spring_stiffness, n, positive=True),
+            "b_s": per_joint("spring_damping", self.spring_damping, n, positive=True)}, n)
 
 
 @dataclass(frozen=True)
@@ -58,39 +131,25 @@ class OuterLoopOutput:
 
 
 class ImpedanceAdmittance:
-    """Impedance law (6) and admittance ODE (7)–(8), per joint."""
+    """Impedance law (6) and admittance ODE (7)–(8) on their own, per joint (an adapter of
+    :func:`outer_law`)."""
 
     def __init__(self, params: AdmittanceParams, n: int) -> None:
         self.params = params
-        self.k_a = per_joint("impedance_stiffness", params.impedance_stiffness, n, positive=True)
-        self.b_a = per_joint("impedance_damping", params.impedance_damping, n, nonnegative=True)
-        self.k_s = per_joint("spring_stiffness", params.spring_stiffness, n, positive=True)
-        self.b_s = per_joint("spring_damping", params.spring_damping, n, positive=True)
         self.n = n
-        self.reset()
+        self.gains = params.gain_rows(n)
+        g = OuterGains(*self.gains)
+        self.k_a, self.b_a, self.k_s, self.b_s = g.k_a, g.b_a, g.k_s, g.b_s
+        self.memory = np.zeros((OUTER_MEMORY_ROWS, n))
+        self._out = np.zeros((4, n))
 
     def reset(self) -> None:
         """Forget Δθ and the previous θ̇_r."""
-        self._deflection: np.ndarray | None = None
-        self._dtheta_r_prev: np.ndarray | None = None
-        self._decay_dt = math.nan
-        self._decay = np.ones(self.n)
+        self.memory[:] = 0.0
 
     def step(self, measurement: Measurement, reference: Reference, dt: float) -> OuterLoopOutput:
         """One sample of (6)–(8); ``dt`` is the control period [s]."""
-        theta_l, dtheta_l = measurement.theta_link, measurement.dtheta_link
-        tau_r = self.k_a * (reference.theta - theta_l) + self.b_a * (reference.dtheta - dtheta_l)
-        if self._deflection is None:
-            self._deflection = tau_r / self.k_s
-        deflection = self._deflection
-        ddeflection = (tau_r - self.k_s * deflection) / self.b_s
-        theta_r = theta_l + deflection
-        dtheta_r = dtheta_l + ddeflection
-        prev = dtheta_r if self._dtheta_r_prev is None else self._dtheta_r_prev
-        ddtheta_r = (dtheta_r - prev) / dt
-        if dt != self._decay_dt:
-            self._decay = np.exp(-self.k_s * dt / self.b_s)
-            self._decay_dt = dt
-        self._deflection = self._decay * deflection + (1.0 - self._decay) * tau_r / self.k_s
-        self._dtheta_r_prev = dtheta_r
-        return OuterLoopOutput(tau_r, theta_r, dtheta_r, ddtheta_r)
+        _outer_step(self.gains, self.memory, measurement.theta_link, measurement.dtheta_link,
+                    measurement.theta_motor, reference.theta, reference.dtheta, dt, self._out)
+        out = self._out.copy()
+        return OuterLoopOutput(out[0], out[1], out[2], out[3])

@@ -11,14 +11,43 @@ side (2) into an inertia the PD can place.  It is not one of the paper's control
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass, field
 from typing import Any
 
-from sulpes.controllers.base import Controller, per_joint
-from sulpes.controllers.outer import AdmittanceParams, ImpedanceAdmittance
-from sulpes.signals import Command, Measurement, Reference
+import numpy as np
 
-__all__ = ["MotorPD", "MotorPDParams"]
+from sulpes.controllers.base import KernelController, per_joint
+from sulpes.controllers.outer import (
+    AdmittanceParams,
+    ImpedanceAdmittance,
+    outer_gains,
+    outer_law,
+    outer_memory,
+)
+from sulpes.jit import njit, pack_rows
+
+__all__ = ["MotorPD", "MotorPDParams", "pd_step"]
+
+PdGains = namedtuple("PdGains", "outer k_p k_d spring_feedforward")
+_OWN_GAINS = PdGains._fields[1:]
+DIAGNOSTICS = ("theta_r", "dtheta_r", "z1")
+
+
+@njit
+def pd_step(p, s, io, t, dt):  # type: ignore[no-untyped-def]
+    """τ_m = τ̂_s + K_p(θ_r − θ_m) + K_d(θ̇_r − θ̇_m) for every joint (column) of ``io``."""
+    g = PdGains(outer_gains(p[0:4]), p[4], p[5], p[6])
+    mem = outer_memory(s)
+    for i in range(io.shape[1]):
+        tau_r, yd, dyd, _ = outer_law(g.outer, mem, i, io[0, i], io[1, i], io[2, i], io[5, i],
+                                      io[6, i], dt)
+        z1 = io[2, i] - yd
+        u = -g.k_p[i] * z1 + g.k_d[i] * (dyd - io[3, i])
+        if g.spring_feedforward[i] != 0.0:
+            u += io[4, i]
+        io[9, i], io[10, i] = u, tau_r
+        io[11, i], io[12, i], io[13, i] = yd, dyd, z1
 
 
 @dataclass(frozen=True)
@@ -35,25 +64,24 @@ class MotorPDParams:
     """Outer-loop gains and nominal SEA."""
 
 
-class MotorPD(Controller):
+class MotorPD(KernelController):
     """PD on the motor angle, tracking the admittance reference θ_r."""
 
     name = "pd"
+    diagnostic_names = DIAGNOSTICS
+    kernel = staticmethod(pd_step)
 
-    def __init__(self, params: MotorPDParams, n: int) -> None:
+    def __init__(self, params: MotorPDParams, n: int, *, diagnostics: bool = True) -> None:
+        super().__init__(n, diagnostics=diagnostics)
         self.params = params
         self.k_p = per_joint("pd.stiffness", params.stiffness, n, nonnegative=True)
         self.k_d = per_joint("pd.damping", params.damping, n, nonnegative=True)
         self.outer = ImpedanceAdmittance(params.outer, n)
+        own = {"k_p": self.k_p, "k_d": self.k_d,
+               "spring_feedforward": float(params.spring_feedforward)}
+        self.gains = np.vstack([self.outer.gains, pack_rows(_OWN_GAINS, own, n)])
+        self.memory = np.zeros((5, n))
+        self.kernel_args = (self.gains, self.memory)
 
     def reset(self) -> None:
-        self.outer.reset()
-
-    def step(self, measurement: Measurement, reference: Reference, dt: float) -> Command:
-        out = self.outer.step(measurement, reference, dt)
-        z1 = measurement.theta_motor - out.theta_r
-        torque = self.k_p * (-z1) + self.k_d * (out.dtheta_r - measurement.dtheta_motor)
-        if self.params.spring_feedforward:
-            torque = torque + measurement.spring_torque
-        return Command(motor_torque=torque, assist_torque_ref=out.assist_torque,
-                       diagnostics={"theta_r": out.theta_r, "dtheta_r": out.dtheta_r, "z1": z1})
+        self.memory[:] = 0.0

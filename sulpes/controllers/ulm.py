@@ -11,44 +11,101 @@ u(t − Δ) must be the torque that actually acted over that interval.  When the
 (:attr:`~sulpes.signals.Measurement.applied_torque`) the estimator uses that feedback; otherwise
 its own previous command.  The two are the same until the drive saturates or a supervisor
 changes the command — and then the commanded value would make F̂ absorb the difference and wind
-up.
+up.  SPEC §11: u_{−1} = 0 and ẏ_{−1} = ẏ_0, so F̂_0 = 0.
+
+:func:`tde_estimate` and :func:`tde_commit` are the law, per joint; UPPAC and BLFTC call them.
 """
 
 from __future__ import annotations
 
+import math
+from collections import namedtuple
+
 import numpy as np
 
-__all__ = ["TimeDelayEstimator"]
+from sulpes.jit import njit
+
+__all__ = ["TdeMemory", "TimeDelayEstimator", "tde_commit", "tde_estimate", "tde_memory"]
+
+TdeMemory = namedtuple("TdeMemory", "started v_prev u_prev")
+"""Per joint: has a previous sample, ẏ_{k−1} [rad/s], u_{k−1} [N·m]."""
+TDE_MEMORY_ROWS = len(TdeMemory._fields)
+
+
+@njit
+def tde_memory(rows):  # type: ignore[no-untyped-def]
+    """The :class:`TdeMemory` view of ``rows`` (shape (3, m)), mutated in place."""
+    return TdeMemory(rows[0], rows[1], rows[2])
+
+
+@njit
+def tde_estimate(mem, i, alpha, dy, applied, use_feedback, dt):  # type: ignore[no-untyped-def]
+    """F̂_k of (10) for joint ``i`` from ẏ_k [rad/s]; returns (F̂, u_{k−1}).
+
+    ``applied`` is the drive's report of u_{k−1} [N·m] (NaN when it gives none); with
+    ``use_feedback`` it replaces the remembered command.
+    """
+    if mem.started[i] == 0.0:
+        return 0.0, 0.0
+    if use_feedback and not math.isnan(applied):
+        mem.u_prev[i] = applied
+    return (dy - mem.v_prev[i]) / dt - alpha * mem.u_prev[i], mem.u_prev[i]
+
+
+@njit
+def tde_commit(mem, i, dy, u):  # type: ignore[no-untyped-def]
+    """Remember ẏ_k [rad/s] and u_k [N·m] of joint ``i`` for the next sample."""
+    mem.v_prev[i] = dy
+    mem.u_prev[i] = u
+    mem.started[i] = 1.0
+
+
+@njit
+def _estimate_all(s, alpha, dy, applied, use_feedback, dt, out):  # type: ignore[no-untyped-def]
+    mem = tde_memory(s)
+    for i in range(dy.shape[0]):
+        out[i] = tde_estimate(mem, i, alpha[i], dy[i], applied[i], use_feedback, dt)[0]
+
+
+@njit
+def _commit_all(s, dy, u):  # type: ignore[no-untyped-def]
+    mem = tde_memory(s)
+    for i in range(dy.shape[0]):
+        tde_commit(mem, i, dy[i], u[i])
 
 
 class TimeDelayEstimator:
-    """One-sample-delay estimate of the lumped term F of the ultra-local model."""
+    """One-sample-delay estimate of the lumped term F of the ultra-local model (an adapter of
+    :func:`tde_estimate` and :func:`tde_commit`, for tests and studies)."""
 
     def __init__(self, alpha: np.ndarray) -> None:
         self.alpha = np.asarray(alpha, dtype=float)
-        self.reset()
+        self.memory = np.zeros((TDE_MEMORY_ROWS, self.alpha.shape[0]))
+        self._applied = np.full(self.alpha.shape[0], math.nan)
 
     def reset(self) -> None:
         """SPEC §11: u_{−1} = 0 and ẏ_{−1} = ẏ_0, so F̂_0 = 0."""
-        self._velocity_prev: np.ndarray | None = None
-        self._input_prev = np.zeros_like(self.alpha)
+        self.memory[:] = 0.0
+        self._applied[:] = math.nan
 
     @property
     def previous_input(self) -> np.ndarray:
         """u_{k−1} [N·m]."""
-        return self._input_prev
+        return self.memory[2].copy()
+
+    def use_feedback(self, applied: np.ndarray | None) -> None:
+        """Use the drive's report of what it applied (if any) as u_{k−1} in the next estimate."""
+        self._applied[:] = math.nan if applied is None else applied
 
     def estimate(self, velocity: np.ndarray, dt: float) -> np.ndarray:
         """F̂_k from the current velocity ẏ_k [rad/s]; call :meth:`commit` with u_k afterwards."""
-        prev = velocity if self._velocity_prev is None else self._velocity_prev
-        return (velocity - prev) / dt - self.alpha * self._input_prev
-
-    def use_feedback(self, applied: np.ndarray | None) -> None:
-        """Replace the remembered u_{k−1} by the drive's report of what it applied, if any."""
-        if applied is not None and self._velocity_prev is not None:
-            self._input_prev = np.asarray(applied, dtype=float)
+        out = np.empty_like(self.alpha)
+        _estimate_all(self.memory, self.alpha, np.asarray(velocity, dtype=float), self._applied,
+                      True, dt, out)
+        return out
 
     def commit(self, velocity: np.ndarray, control: np.ndarray) -> None:
         """Remember ẏ_k and u_k for the next sample."""
-        self._velocity_prev = np.array(velocity, dtype=float)
-        self._input_prev = np.array(control, dtype=float)
+        _commit_all(self.memory, np.asarray(velocity, dtype=float),
+                    np.asarray(control, dtype=float))
+        self._applied[:] = math.nan

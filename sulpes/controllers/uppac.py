@@ -16,25 +16,46 @@ The paper's controller, implemented literally from SPEC §14 (per joint, per sam
 Domain guards (SPEC §8): z_1 is clamped into its funnel, the lens argument to ±0.49π, and ẏ and
 a to ±(1−ε)μ_x.  Every clamp is counted per kind in :attr:`Uppac.guard_counts`: a clamp means
 the barrier's guarantee failed, so a healthy run has none.
+
+:func:`uppac_step` is the law (compiled, per joint, so R runs of an n-joint arm are R·n
+joints); :class:`Uppac` validates the gains, packs them and calls it.
 """
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.base import Controller, per_joint
-from sulpes.controllers.funnels import Funnel, FunnelParams, Lens, LensParams
+from sulpes.controllers.base import KernelController, per_joint
+from sulpes.controllers.funnels import (
+    Funnel,
+    FunnelParams,
+    Lens,
+    LensParams,
+    funnel_at,
+    funnel_gains,
+    lens_bound,
+    lens_gains,
+)
 from sulpes.controllers.iblf import b_term, kernel
-from sulpes.controllers.outer import AdmittanceParams, ImpedanceAdmittance
-from sulpes.controllers.rbf import GaussianRbf
-from sulpes.controllers.ulm import TimeDelayEstimator
+from sulpes.controllers.outer import (
+    OUTER_MEMORY_ROWS,
+    AdmittanceParams,
+    ImpedanceAdmittance,
+    outer_gains,
+    outer_law,
+    outer_memory,
+)
+from sulpes.controllers.rbf import GaussianRbf, rbf_features
+from sulpes.controllers.ulm import TDE_MEMORY_ROWS, tde_commit, tde_estimate, tde_memory
 from sulpes.errors import ConfigError
-from sulpes.signals import Command, Measurement, Reference
+from sulpes.jit import njit, pack_rows
+from sulpes.signals import IO_ROWS
 
-__all__ = ["UppacParams", "Uppac", "X1_SCALES", "X2_SCALES", "GUARD_KINDS"]
+__all__ = ["UppacParams", "Uppac", "X1_SCALES", "X2_SCALES", "GUARD_KINDS", "uppac_step"]
 
 X1_SCALES = (1.0, 1.0, 0.01, 0.05, 0.01, 0.05)
 """SPEC §7.4: scales of X_1 = [y, y_d, μ_zl, μ̇_zl, μ_zu, μ̇_zu]."""
@@ -44,6 +65,129 @@ X2_SCALES = (1.0, 1.0, 1.0, 1.0, 5.0, 0.01, 0.05, 0.2, 0.01, 0.05, 0.2, 1.5, 1.0
 μ̇_xl, μ_xu, μ̇_xu, ζ̂_1ᵀQ_1, u(t−Δ)]."""
 GUARD_KINDS = ("funnel", "lens", "velocity", "virtual_control")
 """Kinds of domain guard (SPEC §8)."""
+DIAGNOSTICS = ("theta_r", "dtheta_r", "ddtheta_r", "z1", "z2", "virtual_control", "mu_x",
+               "mu_zl", "mu_zu", "K1", "K2", "F_hat", "zeta1_sum", "zeta2_sum", "guard_events")
+"""Rows :func:`uppac_step` writes after the I/O rows (``guard_events``: cumulative, per joint)."""
+
+UppacGains = namedtuple("UppacGains", "outer funnel lens alpha c1 c2 lambda1 lambda2 leakage1 "
+                                      "leakage2 young eps feedback")
+"""The outer loop's, the funnel's and the lens's gains, then UPPAC's own rows (flags as 0/1)."""
+_OWN_GAINS = UppacGains._fields[3:]
+UppacMemory = namedtuple("UppacMemory", "outer tde t0 guards")
+"""The outer loop's and the TDE's memory, the start time [s], guard counts (4, m)."""
+_T0_ROW = OUTER_MEMORY_ROWS + TDE_MEMORY_ROWS
+MEMORY_ROWS = _T0_ROW + 1 + len(GUARD_KINDS)
+
+
+@njit
+def uppac_gains(p):  # type: ignore[no-untyped-def]
+    """The :class:`UppacGains` view of the packed gains ``p`` (shape (23, m))."""
+    return UppacGains(outer_gains(p[0:4]), funnel_gains(p[4:10]), lens_gains(p[10:13]), p[13],
+                      p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22])
+
+
+@njit
+def uppac_memory(s):  # type: ignore[no-untyped-def]
+    """The :class:`UppacMemory` view of the packed state ``s`` (shape (13, m))."""
+    return UppacMemory(outer_memory(s[0:5]), tde_memory(s[5:8]), s[8], s[9:13])
+
+
+@njit
+def uppac_step(p, s, zeta, r1, r2, io, t, dt):  # type: ignore[no-untyped-def]
+    """SPEC §14, steps 1–12, for every joint (column) of ``io`` at time ``t`` [s], period ``dt``.
+
+    ``p``/``s``: packed gains and state (:func:`uppac_gains`, :func:`uppac_memory`); ``zeta``:
+    NN weights ζ̂_1, ζ̂_2, shape (2, m, nodes); ``r1``/``r2``: the RBF layouts of X_1 and X_2.
+    Reads the measurement rows of ``io`` and writes τ_m, τ_r and :data:`DIAGNOSTICS`.
+    """
+    g, mem = uppac_gains(p), uppac_memory(s)
+    nodes = zeta.shape[2]
+    x1, q1 = np.empty(6), np.empty(nodes)
+    x2, q2 = np.empty(17), np.empty(nodes)
+    for i in range(io.shape[1]):
+        theta_l, dtheta_l, y, dy = io[0, i], io[1, i], io[2, i], io[3, i]
+        eps = g.eps[i]
+        if mem.outer.started[i] == 0.0:
+            mem.t0[i] = t
+        tk = t - mem.t0[i]
+
+        # 1–2: outer loop, motor reference y_d = θ_r (6)–(8).
+        tau_r, yd, dyd, ddyd = outer_law(g.outer, mem.outer, i, theta_l, dtheta_l, y, io[5, i],
+                                         io[6, i], dt)
+
+        # 3: motor error and its funnel (12)–(14); guard z_1 strictly inside.
+        lower, dlower, ddlower, upper, dupper, ddupper = funnel_at(g.funnel, i, tk)
+        z1_raw = y - yd
+        z1 = min(max(z1_raw, -(1.0 - eps) * lower), (1.0 - eps) * upper)
+        if z1 != z1_raw:
+            mem.guards[0, i] += 1.0
+
+        # 4–5: step 1, virtual control (24).
+        k1 = kernel(z1, lower, upper)
+        b1 = b_term(z1, lower, dlower, upper, dupper)
+        x1[0], x1[1], x1[2], x1[3], x1[4], x1[5] = y, yd, lower, dlower, upper, dupper
+        rbf_features(r1, x1, q1)
+        nn1 = 0.0
+        for j in range(nodes):
+            nn1 += zeta[0, i, j] * q1[j]
+        a = dyd - b1 - g.c1[i] * z1 - nn1
+        if g.young[i] != 0.0:
+            a -= 0.5 * z1 * k1
+
+        # 6: complex velocity constraint (~50); guard ẏ and a strictly inside (−μ_x, μ_x).
+        mu_x, dmu_dz, lens_clamped = lens_bound(g.lens, i, z1)
+        if lens_clamped:
+            mem.guards[1, i] += 1.0
+        dmu_x = dmu_dz * (dy - dyd)
+        limit = (1.0 - eps) * mu_x
+        dy_g = min(max(dy, -limit), limit)
+        a_g = min(max(a, -limit), limit)
+        if dy_g != dy:
+            mem.guards[2, i] += 1.0
+        if a_g != a:
+            mem.guards[3, i] += 1.0
+
+        # 7: step 2 quantities (27), (33), symmetric bounds μ_xl = μ_xu = μ_x.
+        z2 = dy_g - a_g
+        k2 = kernel(dy_g, mu_x, mu_x)
+        b2 = b_term(dy_g, mu_x, dmu_x, mu_x, dmu_x)
+
+        # 8: time-delay estimate of F (10), with the drive's applied-torque feedback.
+        f_hat, u_prev = tde_estimate(mem.tde, i, g.alpha[i], dy, io[8, i], g.feedback[i] != 0.0,
+                                     dt)
+
+        # 9–10: NN-2 and the control law (38).
+        x2[0], x2[1], x2[2], x2[3], x2[4] = y, dy, yd, dyd, ddyd
+        x2[5], x2[6], x2[7], x2[8], x2[9], x2[10] = lower, dlower, ddlower, upper, dupper, ddupper
+        x2[11], x2[12], x2[13], x2[14], x2[15], x2[16] = mu_x, dmu_x, mu_x, dmu_x, nn1, u_prev
+        rbf_features(r2, x2, q2)
+        nn2 = 0.0
+        for j in range(nodes):
+            nn2 += zeta[1, i, j] * q2[j]
+        v = -f_hat - b2 - g.c2[i] * z2 - nn2 - z1 * k1 / k2
+        if g.young[i] != 0.0:
+            v -= 0.5 * z2 * k2
+        u = v / g.alpha[i]
+
+        # 11: adaptive laws (42)–(43), forward Euler.
+        sum1 = 0.0
+        sum2 = 0.0
+        for j in range(nodes):
+            zeta[0, i, j] += dt * g.lambda1[i] * (z1 * k1 * q1[j] - g.leakage1[i] * zeta[0, i, j])
+            zeta[1, i, j] += dt * g.lambda2[i] * (z2 * k2 * q2[j] - g.leakage2[i] * zeta[1, i, j])
+            sum1 += zeta[0, i, j]
+            sum2 += zeta[1, i, j]
+
+        # 12: remember u and ẏ for the TDE.
+        tde_commit(mem.tde, i, dy, u)
+        io[9, i], io[10, i] = u, tau_r
+        d = 11
+        io[d, i], io[d + 1, i], io[d + 2, i], io[d + 3, i] = yd, dyd, ddyd, z1_raw
+        io[d + 4, i], io[d + 5, i], io[d + 6, i], io[d + 7, i] = z2, a, mu_x, lower
+        io[d + 8, i], io[d + 9, i], io[d + 10, i], io[d + 11, i] = upper, k1, k2, f_hat
+        io[d + 12, i], io[d + 13, i] = sum1, sum2
+        io[d + 14, i] = (mem.guards[0, i] + mem.guards[1, i] + mem.guards[2, i]
+                         + mem.guards[3, i])
 
 
 @dataclass(frozen=True)
@@ -84,24 +228,29 @@ class UppacParams:
     x2_scales: tuple[float, ...] = X2_SCALES
 
 
-class Uppac(Controller):
+class Uppac(KernelController):
     """The paper's UPPAC on motor I/O: sees encoders and spring torque, returns τ_m."""
 
     name = "uppac"
+    diagnostic_names = DIAGNOSTICS
+    kernel = staticmethod(uppac_step)
 
-    def __init__(self, params: UppacParams, n: int) -> None:
+    def __init__(self, params: UppacParams, n: int, *, diagnostics: bool = True) -> None:
+        super().__init__(n, diagnostics=diagnostics)
         self.params = params
-        self.n = n
         self.outer = ImpedanceAdmittance(params.outer, n)
         self.funnel = Funnel(params.funnel, n)
         self.lens = Lens(params.lens, n)
-        self.alpha = per_joint("uppac.alpha", params.alpha, n, positive=True)
-        self.c1 = per_joint("uppac.c1", params.c1, n, positive=True)
-        self.c2 = per_joint("uppac.c2", params.c2, n, positive=True)
-        self.lambda1 = per_joint("uppac.lambda1", params.lambda1, n, nonnegative=True)
-        self.lambda2 = per_joint("uppac.lambda2", params.lambda2, n, nonnegative=True)
-        self.leakage1 = per_joint("uppac.leakage1", params.leakage1, n, nonnegative=True)
-        self.leakage2 = per_joint("uppac.leakage2", params.leakage2, n, nonnegative=True)
+        own = {
+            "alpha": per_joint("uppac.alpha", params.alpha, n, positive=True),
+            "c1": per_joint("uppac.c1", params.c1, n, positive=True),
+            "c2": per_joint("uppac.c2", params.c2, n, positive=True),
+            "lambda1": per_joint("uppac.lambda1", params.lambda1, n, nonnegative=True),
+            "lambda2": per_joint("uppac.lambda2", params.lambda2, n, nonnegative=True),
+            "leakage1": per_joint("uppac.leakage1", params.leakage1, n, nonnegative=True),
+            "leakage2": per_joint("uppac.leakage2", params.leakage2, n, nonnegative=True),
+            "young": float(params.young_terms), "eps": params.guard_margin,
+            "feedback": float(params.drive_feedback)}
         if not 0 < params.guard_margin < 0.5:
             raise ConfigError("uppac.guard_margin", params.guard_margin, "must lie in (0, 0.5)")
         if np.any(np.asarray(self.lens.width) > self.funnel.l0) or np.any(
@@ -114,100 +263,38 @@ class Uppac(Controller):
             raise ConfigError("uppac.x1_scales/x2_scales",
                               (len(params.x1_scales), len(params.x2_scales)),
                               "X_1 has 6 entries and X_2 has 17 (SPEC §7.2–7.3)")
-        self.tde = TimeDelayEstimator(self.alpha)
+        for key in ("alpha", "c1", "c2", "lambda1", "lambda2", "leakage1", "leakage2"):
+            setattr(self, key, own[key])
+        self.gains = np.vstack([self.outer.gains, self.funnel.gains, self.lens.gains,
+                                pack_rows(_OWN_GAINS, own, n)])
+        self.memory = np.zeros((MEMORY_ROWS, n))
+        self.weights = np.zeros((2, n, params.rbf_nodes))
+        """ζ̂_1 and ζ̂_2, shape (2, n, nodes)."""
+        self.kernel_args = (self.gains, self.memory, self.weights, self.rbf1.packed,
+                            self.rbf2.packed)
         self.reset()
 
     def reset(self) -> None:
-        self.outer.reset()
-        self.tde.reset()
-        self.zeta1 = np.zeros((self.n, self.params.rbf_nodes))
-        self.zeta2 = np.zeros((self.n, self.params.rbf_nodes))
-        self.guard_counts = dict.fromkeys(GUARD_KINDS, 0)
-        self._t_start: float | None = None
+        self.memory[:] = 0.0
+        self.weights[:] = 0.0
+
+    @property
+    def zeta1(self) -> np.ndarray:
+        """ζ̂_1, shape (n, nodes)."""
+        return self.weights[0]
+
+    @property
+    def zeta2(self) -> np.ndarray:
+        """ζ̂_2, shape (n, nodes)."""
+        return self.weights[1]
+
+    @property
+    def guard_counts(self) -> dict[str, int]:
+        """Guard activations since :meth:`reset`, per kind (joint-samples)."""
+        counts = self.memory[_T0_ROW + 1:].sum(axis=1)
+        return {kind: int(c) for kind, c in zip(GUARD_KINDS, counts)}
 
     @property
     def guard_events(self) -> int:
         """Total guard activations since :meth:`reset` (joint-samples)."""
         return sum(self.guard_counts.values())
-
-    def _count(self, kind: str, mask: np.ndarray) -> None:
-        self.guard_counts[kind] += int(np.count_nonzero(mask))
-
-    def step(self, measurement: Measurement, reference: Reference, dt: float) -> Command:
-        p, eps = self.params, self.params.guard_margin
-        if self._t_start is None:
-            self._t_start = measurement.t
-        t = measurement.t - self._t_start
-        y, dy = measurement.theta_motor, measurement.dtheta_motor
-
-        # 1–2: outer loop, motor reference y_d = θ_r.
-        out = self.outer.step(measurement, reference, dt)
-        yd, dyd, ddyd = out.theta_r, out.dtheta_r, out.ddtheta_r
-
-        # 3: motor error and its funnel; guard z_1 strictly inside.
-        f = self.funnel.at(t)
-        z1_raw = y - yd
-        z1 = np.clip(z1_raw, -(1 - eps) * f.lower, (1 - eps) * f.upper)
-        self._count("funnel", z1 != z1_raw)
-
-        # 4–5: step 1, virtual control (24).
-        k1 = kernel(z1, f.lower, f.upper)
-        b1 = b_term(z1, f.lower, f.dlower, f.upper, f.dupper)
-        x1 = np.column_stack([y, yd, f.lower, f.dlower, f.upper, f.dupper])
-        q1 = self.rbf1(x1)
-        nn1 = np.einsum("ij,ij->i", self.zeta1, q1)
-        a = dyd - b1 - self.c1 * z1 - nn1
-        if p.young_terms:
-            a = a - 0.5 * z1 * k1
-
-        # 6: complex velocity constraint; guard ẏ and a strictly inside (−μ_x, μ_x).
-        mu_x, dmu_dz, lens_clamped = self.lens.bound(z1)
-        self._count("lens", lens_clamped)
-        dmu_x = dmu_dz * (dy - dyd)
-        limit = (1 - eps) * mu_x
-        dy_g = np.clip(dy, -limit, limit)
-        a_g = np.clip(a, -limit, limit)
-        self._count("velocity", dy_g != dy)
-        self._count("virtual_control", a_g != a)
-
-        # 7: step 2 quantities (symmetric bounds μ_xl = μ_xu = μ_x).
-        z2 = dy_g - a_g
-        k2 = kernel(dy_g, mu_x, mu_x)
-        b2 = b_term(dy_g, mu_x, dmu_x, mu_x, dmu_x)
-
-        # 8: time-delay estimate of F (10), from the raw measured velocity and the torque
-        # that acted over the last period (drive feedback where reported).
-        if self.params.drive_feedback:
-            self.tde.use_feedback(measurement.applied_torque)
-        f_hat = self.tde.estimate(dy, dt)
-
-        # 9–10: NN-2 and the control law (38).
-        u_prev = self.tde.previous_input
-        x2 = np.column_stack([y, dy, yd, dyd, ddyd, f.lower, f.dlower, f.ddlower, f.upper,
-                              f.dupper, f.ddupper, mu_x, dmu_x, mu_x, dmu_x, nn1, u_prev])
-        q2 = self.rbf2(x2)
-        nn2 = np.einsum("ij,ij->i", self.zeta2, q2)
-        v = -f_hat - b2 - self.c2 * z2 - nn2 - z1 * k1 / k2
-        if p.young_terms:
-            v = v - 0.5 * z2 * k2
-        u = v / self.alpha
-
-        # 11: adaptive laws (42)–(43), forward Euler.
-        self.zeta1 += dt * self.lambda1[:, None] * (
-            (z1 * k1)[:, None] * q1 - self.leakage1[:, None] * self.zeta1)
-        self.zeta2 += dt * self.lambda2[:, None] * (
-            (z2 * k2)[:, None] * q2 - self.leakage2[:, None] * self.zeta2)
-
-        # 12: remember u and ẏ for the TDE (the admittance state advanced in step 2).
-        self.tde.commit(dy, u)
-        return Command(
-            motor_torque=u,
-            assist_torque_ref=out.assist_torque,
-            diagnostics={
-                "theta_r": yd, "dtheta_r": dyd, "ddtheta_r": ddyd, "z1": z1_raw, "z2": z2,
-                "virtual_control": a, "mu_x": mu_x, "mu_zl": f.lower, "mu_zu": f.upper,
-                "K1": k1, "K2": k2, "F_hat": f_hat, "zeta1_sum": self.zeta1.sum(axis=1),
-                "zeta2_sum": self.zeta2.sum(axis=1),
-                "guard_events": np.array(float(self.guard_events)),
-            },
-        )

@@ -1,0 +1,542 @@
+"""The simulation loop: plant, patient, task, controller and safety stages wired together, once.
+
+:func:`simulate` runs the loop of SPEC §1 and returns a :class:`~sulpes.result.SimulationResult`.
+There is one loop, for every controller and every entry point (``sulpes run``, ``reproduce``,
+``faults``, sweeps, the soak).  Each control sample it
+
+1. finishes the last RK4 step and senses: the true state is logged, the sensors read it (noise,
+   measurement delay) into the controller's I/O array (:data:`~sulpes.signals.IO_SIGNALS`);
+2. runs the optional stages, in Python: the fault injector's sensor faults, the supervisor's
+   plausibility check, the observer (a live viewer, which only watches);
+3. calls the controller: :meth:`~sulpes.controllers.Controller.compute`, which for a compiled
+   controller is its kernel on the I/O array and for a plain Python one wraps its ``step``;
+4. runs the optional command stages (supervisor shaping, drive faults), saturates, logs, and
+   integrates the plant over the control period with :func:`~sulpes.plant.rk4_stage` around
+   Pinocchio's ABA (the patient (5) evaluated inside the stage at every RK4 stage).
+
+Steps 1 and 4 are compiled kernels; without optional stages a step of the paper's arm costs
+about twice the four ``pin.aba`` calls it needs (``benchmarks/bench.py``).  :mod:`sulpes.batch`
+advances many runs in lockstep through the same kernels.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import platform
+import time
+from collections.abc import Callable, Sequence
+from importlib import metadata as importlib_metadata
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+from numba import njit as _numba_njit
+
+from sulpes.controllers.base import Controller, jsonable
+from sulpes.errors import ConfigError, TimeStepError
+from sulpes.jit import njit
+from sulpes.patient import Patient, patient_law
+from sulpes.plant import (
+    C_BP,
+    C_BS,
+    C_KP,
+    C_KS,
+    C_LIMIT,
+    PATIENT_ROWS,
+    TAU_LINK,
+    TAU_M,
+    XS_ROW,
+    NonFiniteCommandError,
+    PlantState,
+    SeaPlant,
+    SensorNoise,
+    droop_equilibrium,
+    plant_work,
+    rk4_stage,
+)
+from sulpes.result import SimulationResult
+from sulpes.robot import Robot
+from sulpes.signals import (
+    APPLIED,
+    ASSIST_TORQUE,
+    DTHETA_L,
+    DTHETA_M,
+    IO_ROWS,
+    MOTOR_TORQUE,
+    TAU_S,
+    THETA_L,
+    THETA_M,
+    Measurement,
+)
+from sulpes.task import CircleTask, JointTrajectory, solve_joint_trajectory
+
+__all__ = ["LOG_SIGNALS", "NOISE_BLOCK", "patient_grid", "run_metadata", "simulate", "versions"]
+
+LOG_SIGNALS = ("theta_link", "dtheta_link", "theta_motor", "dtheta_motor", "meas_theta_link",
+               "meas_dtheta_link", "meas_theta_motor", "meas_dtheta_motor",
+               "meas_spring_torque", "theta_d", "dtheta_d", "ddtheta_d", "motor_torque_cmd",
+               "motor_torque", "assist_torque_ref", "patient_torque", "drive_command")
+"""Rows of the loop's log array, then one row per controller diagnostic."""
+NOISE_BLOCK = 4096
+"""Samples of sensor noise drawn at a time (the draws equal one draw of the whole run)."""
+
+
+@njit
+def sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel):  # type: ignore[no-untyped-def]
+    """Finish the last RK4 step (if ``i`` > 0), log the true state at log row ``k`` (if
+    ``k`` ≥ 0) and read the sensors into ``io``.
+
+    ``noise[b]`` holds the (4, m) draws of this sample (θ_l, θ_m, θ̇_l, θ̇_m); ``ring`` keeps
+    the last ``ring.shape[0]`` measurements, and the one delivered is ``lag`` samples old (the
+    first one while fewer exist).  The reference is sample ``j`` of the plant grid.
+    """
+    if i > 0:
+        rk4_stage(4, h, w, accel, pat, 0)
+    m = w.shape[1]
+    c = pat.shape[2]
+    slot = i % ring.shape[0]
+    for col in range(m):
+        ql, vl, qm, vm = w[0, col], w[1, col], w[2, col], w[3, col]
+        if k >= 0:
+            log[0, k, col], log[1, k, col], log[2, k, col], log[3, k, col] = ql, vl, qm, vm
+        mql = ql + noise[b, 0, col]
+        mqm = qm + noise[b, 1, col]
+        mvl = vl + noise[b, 2, col]
+        mvm = vm + noise[b, 3, col]
+        ring[slot, 0, col], ring[slot, 1, col] = mql, mvl
+        ring[slot, 2, col], ring[slot, 3, col] = mqm, mvm
+        ring[slot, 4, col] = w[C_KS, col] * (mqm - mql) + w[C_BS, col] * (mvm - mvl)
+    seen = max(i - lag, 0) % ring.shape[0]
+    for col in range(m):
+        for r in range(5):
+            io[r, col] = ring[seen, r, col]
+        pc = col % c
+        io[5, col], io[6, col], io[7, col] = pat[0, 2 * j, pc], pat[1, 2 * j, pc], \
+            pat[4, 2 * j, pc]
+        io[8, col] = w[TAU_M, col]
+
+
+@njit
+def actuate(k, j, w, io, drive, pat, log, h, accel):  # type: ignore[no-untyped-def]
+    """Saturate ``drive`` into the plant, log the sample at row ``k`` (if ≥ 0) and prepare the
+    first RK4 stage.  Returns False (and changes nothing) if ``drive`` is not finite."""
+    m = w.shape[1]
+    for col in range(m):
+        if not math.isfinite(drive[col]):
+            return False
+    c = pat.shape[2]
+    for col in range(m):
+        w[TAU_M, col] = min(max(drive[col], -w[C_LIMIT, col]), w[C_LIMIT, col])
+        if k >= 0:
+            for r in range(5):
+                log[4 + r, k, col] = io[r, col]
+            log[9, k, col], log[10, k, col], log[11, k, col] = io[5, col], io[6, col], io[7, col]
+            log[12, k, col], log[13, k, col] = io[MOTOR_TORQUE, col], w[TAU_M, col]
+            log[14, k, col] = io[ASSIST_TORQUE, col]
+            pc = col % c
+            log[15, k, col] = patient_law(pat[3, 2 * j, pc], w[C_KP, col], w[C_BP, col],
+                                          pat[0, 2 * j, pc], pat[1, 2 * j, pc], w[0, col],
+                                          w[1, col], pat[2, 2 * j, pc])
+            log[16, k, col] = drive[col]
+            for r in range(IO_ROWS, io.shape[0]):
+                log[17 + r - IO_ROWS, k, col] = io[r, col]
+    rk4_stage(0, h, w, accel, pat, 2 * j)
+    return True
+
+
+_TICKS: dict[Any, Any] = {}
+
+
+def fused_tick(kernel: Any, arity: int) -> Any:
+    """``sense``, the controller's kernel and ``actuate`` as one compiled call.
+
+    The loop's steps 1, 3 and 4 without optional stages are ``sense(...)``,
+    ``kernel(*kernel_args, io, t, period)`` and ``actuate(...)``; calling them from Python costs
+    three argument conversions per sample, which on a 2-DOF arm is as much as the law itself.
+    This builds (once per kernel and process, not cached on disk) a compiled function that
+    makes exactly those three calls, so that the compiled loop runs the same kernels with one
+    crossing.  Returns the function ``tick(i, j, b, k, w, pat, noise, ring, lag, io, log, h,
+    accel, t, period, *kernel_args) -> bool``.
+    """
+    key = (kernel, arity)
+    if key not in _TICKS:
+        names = ", ".join(f"a{r}" for r in range(arity))
+        source = (f"def tick(i, j, b, k, w, pat, noise, ring, lag, io, log, h, accel, t, period,"
+                  f" {names}):\n"
+                  f"    sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel)\n"
+                  f"    kernel({names}, io, t, period)\n"
+                  f"    return actuate(k, j, w, io, io[{MOTOR_TORQUE}], pat, log, h, accel)\n")
+        namespace: dict[str, Any] = {"sense": sense, "actuate": actuate, "kernel": kernel}
+        exec(compile(source, f"<sulpes tick for {getattr(kernel, '__name__', kernel)}>", "exec"),
+             namespace)
+        _TICKS[key] = _numba_njit(namespace["tick"])
+    return _TICKS[key]
+
+
+def versions() -> dict[str, str]:
+    """Versions of sulpes and the packages that shape its numbers."""
+    out = {"python": platform.python_version()}
+    for dist in ("sulpes", "pin", "numpy", "numba"):
+        try:
+            out[dist] = importlib_metadata.version(dist)
+        except importlib_metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def whole_multiple(key: str, value: float, step: float) -> int:
+    """``value / step`` as a whole number ≥ 1.
+
+    Raises:
+        TimeStepError: ``value`` is not finite, or not a whole positive multiple of ``step``.
+    """
+    if not math.isfinite(value):
+        raise TimeStepError(key, value, "must be finite")
+    count = round(value / step)
+    if count < 1 or abs(count * step - value) > 1e-9 * max(value, step):
+        raise TimeStepError(key, value, f"must be a whole, positive multiple of the plant step "
+                                        f"{step:g} s")
+    return count
+
+
+def patient_grid(patient: Patient, trajectory: JointTrajectory, plant_dt: float) -> np.ndarray:
+    """The patient's inputs on the half-step grid of RK4, shape (5, 2K − 1, n): θ_d, θ̇_d (cubic
+    Hermite at the midpoints, :meth:`~sulpes.task.JointTrajectory.midpoints`), τ_tremor, k_p and
+    θ̈_d (at the plant steps; the midpoints hold the mean of their neighbours)."""
+    theta_mid, dtheta_mid = trajectory.midpoints()
+    n = trajectory.theta.shape[1]
+    half = 2 * len(trajectory) - 1
+    pat = np.empty((PATIENT_ROWS, half, n))
+    pat[0, 0::2], pat[0, 1::2] = trajectory.theta, theta_mid
+    pat[1, 0::2], pat[1, 1::2] = trajectory.dtheta, dtheta_mid
+    t_half = float(trajectory.t[0]) + 0.5 * plant_dt * np.arange(half)
+    pat[2] = 0.0 if patient.tremor is None else np.array([patient.tremor(float(t))
+                                                          for t in t_half])
+    pat[3] = np.array([patient.activity(float(t)) for t in t_half])[:, None]
+    pat[4, 0::2] = trajectory.ddtheta
+    pat[4, 1::2] = 0.5 * (trajectory.ddtheta[1:] + trajectory.ddtheta[:-1])
+    return pat
+
+
+class NoiseSource:
+    """Sensor noise for one run, drawn in blocks in the order :meth:`SeaPlant.measure` draws
+    it (θ_l, θ_m, then θ̇_l, θ̇_m if on velocities), so a run's noise does not depend on the
+    block size or on the loop that consumes it."""
+
+    def __init__(self, noise: SensorNoise | None, seed: int, n: int) -> None:
+        self.noise = noise if noise is not None and noise.enabled else None
+        self.rng = np.random.default_rng(seed)
+        self.n = n
+
+    def block(self, out: np.ndarray) -> None:
+        """Fill ``out`` (shape (B, 4, n)) with the next B samples of draws."""
+        if self.noise is None:
+            out[:] = 0.0
+            return
+        count = 4 if self.noise.on_velocity else 2
+        draws = self.rng.normal(0.0, self.noise.angle_std, (out.shape[0], count, self.n))
+        out[:, :count] = np.clip(draws, -self.noise.clip, self.noise.clip)
+        out[:, count:] = 0.0
+
+
+def simulate(
+    robot: Robot,
+    controller: Controller,
+    *,
+    task: Any = None,
+    patient: Patient | None = None,
+    duration: float = 20.0,
+    plant_dt: float = 1e-4,
+    control_period: float | None = None,
+    measurement_delay: float = 0.0,
+    initial_state: PlantState | None = None,
+    noise: SensorNoise | None = None,
+    seed: int = 0,
+    trajectory: JointTrajectory | None = None,
+    progress: Callable[[float], None] | None = None,
+    observer: Callable[[int, PlantState], None] | None = None,
+    supervisor: Any = None,
+    faults: Any = None,
+    supervisor_resets: Sequence[float] = (),
+    log_every: int = 1,
+    metadata: dict[str, Any] | None = None,
+) -> SimulationResult:
+    """Simulate the SEA arm with the patient in the loop, tracking the task.
+
+    Args:
+        robot: The plant's robot (the controller never sees it).
+        controller: Any :class:`~sulpes.controllers.Controller`; it is reset first.
+        task: The hand's task (anything with ``position(t)``); default SPEC §2's circle.
+        patient: The patient torque (5); SPEC case-1 defaults (k_p = 0.1, no tremor).
+        duration: Simulated time T [s], a whole number of control periods.
+        plant_dt: RK4 step h [s]; SPEC §12: 1e-4.
+        control_period: Controller period [s], a whole multiple of ``plant_dt``; default
+            ``plant_dt``.
+        measurement_delay: Transport delay of every measurement [s], a whole multiple of the
+            control period (0: none).
+        initial_state: True state at t = 0; default the droop equilibrium of SPEC §11 with
+            K_a = 3000 N·m/rad.
+        noise: Sensor noise; default none.
+        seed: Seed of the sensor noise.
+        trajectory: A precomputed joint reference on the plant grid (from
+            :func:`~sulpes.task.solve_joint_trajectory`), to reuse across runs.
+        progress: Called with the fraction done, about a hundred times per run.
+        observer: Called as ``observer(i, state)`` with each sample's true state (a copy), e.g.
+            by a live viewer.  It only watches: nothing it does reaches the loop.
+        supervisor: A :class:`~sulpes.safety.Supervisor` between controller and drive: it
+            checks each measurement and shapes each command.  Its events go into the result's
+            metadata.
+        faults: A :class:`~sulpes.safety.FaultInjector` acting on sensors, timing, drive and
+            links.
+        supervisor_resets: Times [s] at which an operator restarts: the supervisor and the
+            controller are reset (the only way out of a protective stop).
+        log_every: Log every N-th control sample (the controller still runs at every one).
+        metadata: Extra entries for the result's metadata (e.g. the scenario's name).
+
+    Raises:
+        TimeStepError: A step, period, delay or duration is invalid.
+        ConfigError: The patient or the trajectory does not fit the robot.
+        WorkspaceError: The task leaves the arm's workspace.
+        NonFiniteCommandError: The command reaching the drive is NaN or infinite.
+    """
+    task = task if task is not None else CircleTask()
+    patient = patient if patient is not None else Patient()
+    if not (isinstance(plant_dt, (int, float)) and math.isfinite(plant_dt) and plant_dt > 0):
+        raise TimeStepError("plant_dt", plant_dt, "the plant step must be finite and > 0")
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise TimeStepError("duration", duration, "the duration must be finite and > 0")
+    period = plant_dt if control_period is None else control_period
+    if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
+        raise TimeStepError("control_period", period, "the control period must be finite and > 0")
+    substeps = whole_multiple("control_period", period, plant_dt)
+    samples = whole_multiple("duration", duration, period)
+    lag = 0 if measurement_delay == 0 else whole_multiple("measurement_delay",
+                                                          measurement_delay, period)
+    if isinstance(log_every, bool) or not isinstance(log_every, (int, np.integer)) \
+            or log_every < 1:
+        raise ConfigError("log_every", log_every, "must be a whole number >= 1")
+    if patient.n != robot.nq:
+        raise ConfigError("patient.stiffness", patient.n,
+                          f"the patient has {patient.n} joints, the robot {robot.nq}")
+    times = plant_dt * np.arange(samples * substeps + 1)
+    if trajectory is None:
+        trajectory = solve_joint_trajectory(robot, task, times)
+    elif len(trajectory) != len(times) or not np.allclose(trajectory.t, times, atol=1e-12):
+        raise ConfigError("trajectory", len(trajectory),
+                          f"must be sampled on the plant grid ({len(times)} points, step "
+                          f"{plant_dt:g} s)")
+    if initial_state is None:
+        initial_state = droop_equilibrium(robot, trajectory.reference(0))
+    SeaPlant(robot, initial_state, plant_dt)  # validates the state and the step (RK4 bound)
+
+    n = robot.nq
+    w = plant_work(robot, initial_state, 1, np.asarray(patient.stiffness, dtype=float),
+                   np.asarray(patient.damping, dtype=float))
+    pat = patient_grid(patient, trajectory, plant_dt)
+    source = NoiseSource(noise, seed, n)
+    noise_block = np.zeros((min(NOISE_BLOCK, samples), 4, n))
+    ring = np.zeros((lag + 1, 5, n))
+    diag_names = tuple(controller.diagnostic_names)
+    io = np.zeros((IO_ROWS + len(diag_names), n))
+    logged = (samples + log_every - 1) // log_every
+    log = np.full((len(LOG_SIGNALS) + len(diag_names), logged, n), np.nan)
+    extra_diag: dict[str, np.ndarray] = {}
+    supervisor_state = np.zeros(logged) if supervisor is not None else None
+
+    model, data = robot.model, robot.model.createData()
+    aba = pin.aba
+    q_stage, v_stage, tau_link = w[XS_ROW], w[XS_ROW + 1], w[TAU_LINK]
+    link_fault = faults is not None and faults.has_link_torque
+    python_stages = faults is not None or supervisor is not None
+    resets = sorted(float(r) for r in supervisor_resets)
+    compute = controller.compute
+    kernel = getattr(controller, "kernel", None)
+    tick = None
+    if kernel is not None and not python_stages and observer is None:
+        kernel_args = tuple(controller.kernel_args)  # type: ignore[attr-defined]
+        tick = fused_tick(kernel, len(kernel_args))
+    accel = np.zeros(n)
+    h = float(plant_dt)
+    controller.reset()
+    report_every = max(samples // 100, 1)
+    wall_start = time.perf_counter()
+    for i in range(samples):
+        j = i * substeps
+        t = i * period
+        k = i // log_every if i % log_every == 0 else -1
+        b = i % noise_block.shape[0]
+        if b == 0:
+            source.block(noise_block)
+        if tick is not None:
+            if not tick(i, j, b, k, w, pat, noise_block, ring, lag, io, log, h, accel, t, period,
+                        *kernel_args):
+                _refuse(io[MOTOR_TORQUE], t)
+        else:
+            _tick_with_stages(i, j, b, k, t, period, w, pat, noise_block, ring, lag, io, log, h,
+                              accel, controller, supervisor, faults, resets, observer,
+                              extra_diag, logged, supervisor_state)
+        for sub in range(substeps):
+            jj = 2 * (j + sub)
+            if sub > 0:
+                rk4_stage(4, h, w, accel, pat, 0)
+                rk4_stage(0, h, w, accel, pat, jj)
+            if link_fault:
+                tau_link += faults.link_torque((j + sub) * h, q_stage, v_stage)
+            accel = aba(model, data, q_stage, v_stage, tau_link)
+            rk4_stage(1, h, w, accel, pat, jj + 1)
+            if link_fault:
+                tau_link += faults.link_torque((j + sub + 0.5) * h, q_stage, v_stage)
+            accel = aba(model, data, q_stage, v_stage, tau_link)
+            rk4_stage(2, h, w, accel, pat, jj + 1)
+            if link_fault:
+                tau_link += faults.link_torque((j + sub + 0.5) * h, q_stage, v_stage)
+            accel = aba(model, data, q_stage, v_stage, tau_link)
+            rk4_stage(3, h, w, accel, pat, jj + 2)
+            if link_fault:
+                tau_link += faults.link_torque((j + sub + 1) * h, q_stage, v_stage)
+            accel = aba(model, data, q_stage, v_stage, tau_link)
+        if progress is not None and (i % report_every == 0 or i == samples - 1):
+            progress((i + 1) / samples)
+    rk4_stage(4, h, w, accel, pat, 0)
+    wall_time = time.perf_counter() - wall_start
+
+    signals = {name: log[r] for r, name in enumerate(LOG_SIGNALS)}
+    diagnostics_log = {name: log[len(LOG_SIGNALS) + r] for r, name in enumerate(diag_names)}
+    diagnostics_log.update(extra_diag)
+    diagnostics_log["drive_command"] = signals.pop("drive_command")
+    if "guard_events" in diagnostics_log and diagnostics_log["guard_events"].ndim == 2:
+        diagnostics_log["guard_events"] = diagnostics_log["guard_events"].sum(axis=1)
+    if supervisor_state is not None:
+        diagnostics_log["supervisor_state"] = supervisor_state
+    t_log = (period * np.arange(samples))[::log_every]
+    signals["spring_torque"] = (
+        robot.spring_stiffness * (signals["theta_motor"] - signals["theta_link"])
+        + robot.spring_damping * (signals["dtheta_motor"] - signals["dtheta_link"]))
+    p_endpoint = np.array([robot.end_effector_position(q) for q in signals["theta_link"]])
+    meta = run_metadata(robot, controller, task=task, patient=patient, noise=noise, seed=seed,
+                        duration=duration, plant_dt=plant_dt, control_period=period,
+                        initial_state=initial_state, wall_time=wall_time,
+                        events=[e.as_dict() for e in supervisor.events]
+                        if supervisor is not None else [],
+                        faults=[f.as_dict() for f in faults.faults] if faults is not None
+                        else [],
+                        extra={"measurement_delay_s": measurement_delay,
+                               "log_every": log_every, **(metadata or {})})
+    return SimulationResult(t=t_log, p_desired=task.position(t_log), p_endpoint=p_endpoint,
+                            diagnostics=diagnostics_log, metadata=meta, **signals)
+
+
+def _refuse(drive: np.ndarray, t: float) -> None:
+    raise NonFiniteCommandError(
+        f"Motor torque command {np.asarray(drive).tolist()} at t = {t:.6f} s is not finite; the "
+        "plant refuses it. Check the controller (or put a supervisor in front of it).")
+
+
+def _tick_with_stages(i: int, j: int, b: int, k: int, t: float, period: float, w: np.ndarray,
+                      pat: np.ndarray, noise: np.ndarray, ring: np.ndarray, lag: int,
+                      io: np.ndarray, log: np.ndarray, h: float, accel: np.ndarray,
+                      controller: Controller, supervisor: Any, faults: Any, resets: list[float],
+                      observer: Callable[[int, PlantState], None] | None,
+                      extra_diag: dict[str, np.ndarray], logged: int,
+                      supervisor_state: np.ndarray | None) -> None:
+    """Steps 1–4 of one sample, with the optional Python stages between the kernels."""
+    sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel)
+    if observer is not None:
+        observer(i, PlantState.from_vector(w[0:4].ravel()))
+    if supervisor is not None or faults is not None:
+        drive = _safety_stages(t, period, io, w, controller, supervisor, faults, resets)
+    else:
+        diagnostics = controller.compute(io, t, period)
+        if diagnostics:
+            _log_python_diagnostics(extra_diag, diagnostics, k, logged)
+        drive = io[MOTOR_TORQUE]
+    if supervisor_state is not None and k >= 0:
+        supervisor_state[k] = supervisor.state
+    if not actuate(k, j, w, io, drive, pat, log, h, accel):
+        _refuse(drive, t)
+
+
+def _log_python_diagnostics(store: dict[str, np.ndarray], diagnostics: dict[str, Any], k: int,
+                            logged: int) -> None:
+    """Log a plain controller's diagnostics dict at row ``k``."""
+    if k < 0:
+        return
+    for key, value in diagnostics.items():
+        if key not in store:
+            store[key] = np.full((logged, *np.shape(value)), np.nan)
+        store[key][k] = value
+
+
+def _measurement(t: float, io: np.ndarray) -> Measurement:
+    applied = io[APPLIED]
+    return Measurement(t=t, theta_motor=io[THETA_M].copy(), dtheta_motor=io[DTHETA_M].copy(),
+                       theta_link=io[THETA_L].copy(), dtheta_link=io[DTHETA_L].copy(),
+                       spring_torque=io[TAU_S].copy(), applied_torque=applied.copy())
+
+
+def _safety_stages(t: float, period: float, io: np.ndarray, w: np.ndarray,
+                   controller: Controller, supervisor: Any, faults: Any,
+                   resets: list[float]) -> np.ndarray:
+    """Steps 2–4 of the loop with the fault injector and/or the supervisor in it: corrupt and
+    check the measurement, run the controller (unless a timing fault skips it), shape the
+    command.  Returns what goes to the drive (before saturation)."""
+    true_measurement = _measurement(t, io)
+    seen = true_measurement if faults is None else faults.corrupt(true_measurement)
+    if supervisor is not None:
+        while resets and resets[0] <= t + 1e-12:
+            supervisor.reset(resets.pop(0))  # an operator's restart: both start afresh
+            controller.reset()
+        seen = supervisor.check(seen, period)
+    io[THETA_L], io[DTHETA_L] = seen.theta_link, seen.dtheta_link
+    io[THETA_M], io[DTHETA_M] = seen.theta_motor, seen.dtheta_motor
+    io[TAU_S] = seen.spring_torque
+    io[APPLIED] = math.nan if seen.applied_torque is None else seen.applied_torque
+    runs = faults is None or faults.controller_runs(t)
+    if runs:
+        controller.compute(io, t, period)
+        wanted: np.ndarray | None = io[MOTOR_TORQUE].copy()
+    else:
+        io[MOTOR_TORQUE] = math.nan
+        io[ASSIST_TORQUE] = math.nan
+        wanted = None
+    if supervisor is not None:
+        drive = np.asarray(supervisor.command(t, period, wanted, seen), dtype=float)
+    else:
+        drive = wanted if wanted is not None else w[TAU_M].copy()
+    if faults is not None:
+        drive = np.asarray(faults.actuate(t, drive), dtype=float)
+    return np.ascontiguousarray(drive, dtype=float)
+
+
+def run_metadata(robot: Robot, controller: Controller, *, task: Any, patient: Patient,
+                 noise: SensorNoise | None, seed: int, duration: float, plant_dt: float,
+                 control_period: float, initial_state: PlantState, wall_time: float,
+                 events: list[dict[str, Any]] | None = None,
+                 faults: list[dict[str, Any]] | None = None,
+                 extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The metadata of a run: versions, robot, controller and its parameters, task, patient,
+    noise, seed, timing, initial state, wall time, safety events and faults."""
+    return {
+        "versions": versions(),
+        "robot": {"path": str(robot.path), "name": robot.name,
+                  "joint_names": list(robot.joint_names),
+                  "drives": [dataclasses.asdict(d) for d in robot.drives],
+                  "end_effector": {"frame": robot.end_effector_frame,
+                                   "offset": robot.end_effector_offset.tolist()}},
+        "controller": {"name": controller.name, "parameters": controller.parameters()},
+        "task": jsonable(dataclasses.asdict(task)) if dataclasses.is_dataclass(task)
+        else repr(task),
+        "patient": {"stiffness": list(patient.stiffness), "damping": list(patient.damping),
+                    "activity": repr(patient.activity), "tremor": repr(patient.tremor)},
+        "noise": jsonable(dataclasses.asdict(noise)) if noise is not None else None,
+        "seed": seed,
+        "duration_s": duration,
+        "plant_dt_s": plant_dt,
+        "control_period_s": control_period,
+        "initial_state": jsonable(dataclasses.asdict(initial_state)),
+        "wall_time_s": wall_time,
+        "events": events or [],
+        "faults": faults or [],
+        **(extra or {}),
+    }
