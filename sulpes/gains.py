@@ -148,11 +148,18 @@ def _get(scenario: Scenario, key: str) -> Any:
     return value
 
 
-def _set(obj: Any, key: str, value: Any) -> Any:
-    head, _, rest = key.partition(".")
-    if not rest:
-        return dataclasses.replace(obj, **{head: value})
-    return dataclasses.replace(obj, **{head: _set(getattr(obj, head), rest, value)})
+def _apply(obj: Any, changes: dict[str, Any]) -> Any:
+    """``obj`` with the dotted ``changes`` applied, one ``replace`` per dataclass (so that
+    fields checked together, such as the patient's stiffness and damping, change together)."""
+    direct = {k: v for k, v in changes.items() if "." not in k}
+    nested: dict[str, dict[str, Any]] = {}
+    for key, value in changes.items():
+        head, _, rest = key.partition(".")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+    for head, sub in nested.items():
+        direct[head] = _apply(getattr(obj, head), sub)
+    return dataclasses.replace(obj, **direct) if direct else obj
 
 
 def _per_joint(value: Any, n: int) -> np.ndarray:
@@ -177,13 +184,14 @@ def extend_per_joint(scenario: Scenario, n: int, given: Iterable[str] = ()) -> S
     truncated; scalars stay scalars.
     """
     given = set(given)
+    changes = {}
     for key in PER_JOINT_KEYS:
         if key in given:
             continue
         original = _get(scenario, key)
         if isinstance(original, (tuple, list, np.ndarray)) and len(original) != n:
-            scenario = _set(scenario, key, _value(original, _per_joint(original, n)))
-    return scenario
+            changes[key] = _value(original, _per_joint(original, n))
+    return _apply(scenario, changes)
 
 
 def scale_scenario(scenario: Scenario, robot: Robot, scaling: GainScaling,
@@ -195,13 +203,14 @@ def scale_scenario(scenario: Scenario, robot: Robot, scaling: GainScaling,
     given = set(given)
     n = robot.nq
     scenario = extend_per_joint(scenario, n, given)
+    changes: dict[str, Any] = {}
     for key in SCALED_KEYS:
         if key not in given:
-            scenario = _set(scenario, key, tuple(
-                float(v) for v in _per_joint(_get(scenario, key), n) * scaling.ratio))
+            changes[key] = tuple(float(v) for v in _per_joint(_get(scenario, key), n)
+                                 * scaling.ratio)
     for key in ALPHA_KEYS:
         if key not in given:
             alpha = _per_joint(_get(scenario, key), n)
             value = alpha * scaling.reference_motor_inertia / robot.motor_inertia
-            scenario = _set(scenario, key, tuple(float(v) for v in value))
-    return scenario
+            changes[key] = tuple(float(v) for v in value)
+    return _apply(scenario, changes)

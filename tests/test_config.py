@@ -7,8 +7,8 @@ import pytest
 
 from sulpes.config import load_config, parse_config, resolved_config, to_toml
 from sulpes.errors import ConfigError
-from sulpes.runs import execute
 from sulpes.result import SimulationResult
+from sulpes.runs import execute
 from tests.conftest import ROOT
 
 CONFIGS = ROOT / "configs"
@@ -83,3 +83,120 @@ def test_rerunning_the_written_config_is_bit_identical(tmp_path):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     assert (tmp_path / "a" / "config.toml").read_text() == \
         (tmp_path / "b" / "config.toml").read_text()
+
+
+# ----------------------------------------------------------------------------- robots by name
+def test_example_robot_data_names_come_from_the_loaders():
+    from example_robot_data.robots_loader import ROBOTS
+
+    for name in ("ur5", "panda", "kinova", "iiwa" if "iiwa" in ROBOTS else "ur10"):
+        config = parse_config({"robot": {"example_robot_data": name}})
+        loader = ROBOTS[name]
+        assert config.urdf.name == loader.urdf_filename and config.urdf.is_file()
+
+
+def test_unknown_robot_name_lists_the_known_ones(tmp_path):
+    path = tmp_path / "run.toml"
+    path.write_text("[robot]\nexample_robot_data = 'ur6'\n")
+    with pytest.raises(ConfigError, match=r"robot.example_robot_data: no such robot") as info:
+        load_config(path)
+    message = str(info.value)
+    assert str(path) in message
+    for name in ("ur5", "panda", "kinova", "double_pendulum"):
+        assert f" {name}," in message or f" {name}." in message
+
+
+def test_shipped_config_by_bare_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    config = load_config("double_pendulum.toml")
+    assert config.source is not None and config.source.parent.name == "configs"
+    with pytest.raises(ConfigError, match=r"no shipped config.*double_pendulum.toml"):
+        load_config("double_pendulm.toml")
+
+
+# ----------------------------------------------------------------------------- gains
+def _ur5_config(**run):
+    return parse_config({"robot": {"example_robot_data": "ur5",
+                                   "sea": str(ROOT / "urdf" / "ur5.sea.toml")},
+                         "run": {"case": 1, **run},
+                         "task": {"center": [0.45, 0.19145, 0.35], "radius": 0.15}})
+
+
+def test_gains_for_a_new_robot_follow_the_documented_rule():
+    from sulpes import gains
+    from sulpes.scenarios import case1
+
+    config = _ur5_config()
+    robot = config.load_robot()
+    sc = config.scenario_for(robot)
+    paper = case1()
+    q0 = gains.start_posture(robot, config.scenario)
+    scaling = gains.joint_inertia_ratio(robot, q0)
+    m = np.diag(robot.mass_matrix(q0))
+    np.testing.assert_allclose(scaling.ratio, m / scaling.reference_inertia)
+    assert scaling.reference_joint == (0, 1) and np.all(scaling.ratio > 5)
+    r = scaling.ratio
+    np.testing.assert_allclose(sc.admittance.impedance_stiffness, 3000.0 * r)
+    np.testing.assert_allclose(sc.admittance.impedance_damping, 300.0 * r)
+    np.testing.assert_allclose(sc.patient.stiffness, np.asarray(paper.patient.stiffness) * r)
+    np.testing.assert_allclose(sc.pd.stiffness, 400.0 * r)
+    # β = 1/(α J_m) is the arm's (1 and 1.25); gains in 1/s, funnel and lens are the paper's.
+    for name in ("uppac", "nnsmc", "blftc"):
+        alpha = np.asarray(getattr(sc, name).alpha)
+        np.testing.assert_allclose(1.0 / (alpha * robot.motor_inertia), [1.0, 1.25])
+    assert sc.uppac.c1 == paper.uppac.c1 and sc.uppac.c2 == paper.uppac.c2
+    assert sc.uppac.funnel == paper.uppac.funnel and sc.uppac.lens == paper.uppac.lens
+    assert sc.nnsmc.r1 == paper.nnsmc.r1 and sc.blftc.k2 == paper.blftc.k2
+    np.testing.assert_allclose(sc.admittance.spring_stiffness, robot.spring_stiffness)
+
+
+def test_given_gains_win_and_paper_mode_keeps_the_paper(arm):
+    config = parse_config({"robot": {"example_robot_data": "ur5",
+                                     "sea": str(ROOT / "urdf" / "ur5.sea.toml")},
+                           "task": {"center": [0.45, 0.19145, 0.35], "radius": 0.15},
+                           "admittance": {"impedance_stiffness": [1.0e4, 2.0e4]},
+                           "uppac": {"alpha": 0.5}})
+    robot = config.load_robot()
+    sc = config.scenario_for(robot)
+    assert sc.admittance.impedance_stiffness == (1.0e4, 2.0e4) and sc.uppac.alpha == 0.5
+    assert sc.admittance.impedance_damping != 300.0  # not given: scaled
+    paper = _ur5_config(gains="paper")
+    assert paper.scenario_for(robot).admittance.impedance_stiffness == 3000.0
+    # The shipped arm keeps the paper's gains under "auto".
+    shipped = parse_config({}).scenario_for(arm)
+    assert shipped.admittance.impedance_stiffness == 3000.0 and shipped.uppac.alpha == 1.0
+    with pytest.raises(ConfigError, match=r"run.gains: must be one of auto, scaled, paper"):
+        _ur5_config(gains="tuned")
+
+
+def test_scaled_gains_for_three_joints_match_the_hand_tuned_wrist():
+    # configs/sulpes_arm_3dof.toml was tuned by hand with this rule (wrist ≈ elbow × 0.11).
+    config = parse_config({"robot": {"urdf": str(ROOT / "urdf" / "sulpes_arm_3dof.urdf")},
+                           "ik": {"posture": [-0.25, 1.35, 0.0]}})
+    robot = config.load_robot()
+    sc = config.scenario_for(robot)
+    hand = load_config(CONFIGS / "sulpes_arm_3dof.toml").scenario
+    assert len(sc.patient.stiffness) == 3 and len(sc.uppac.funnel.upper_final) == 3
+    assert sc.uppac.funnel.upper_final == hand.uppac.funnel.upper_final
+    assert sc.uppac.lens == hand.uppac.lens
+    np.testing.assert_allclose(sc.admittance.impedance_stiffness[2],
+                               hand.admittance.impedance_stiffness[2], rtol=0.25)
+    np.testing.assert_allclose(sc.uppac.alpha[2], hand.uppac.alpha[2], rtol=0.25)
+
+
+def test_run_folder_records_the_chosen_gains(tmp_path):
+    import dataclasses
+
+    import tomllib
+
+    config = _ur5_config()
+    config = dataclasses.replace(config, scenario=dataclasses.replace(config.scenario,
+                                                                      duration=0.02))
+    out = execute(config, tmp_path / "ur5")
+    written = tomllib.loads((tmp_path / "ur5" / "config.toml").read_text())
+    sc = config.scenario_for(out.robot)
+    assert written["admittance"]["impedance_stiffness"] == list(
+        sc.admittance.impedance_stiffness)
+    assert written["uppac"]["alpha"] == list(sc.uppac.alpha)
+    again = load_config(tmp_path / "ur5" / "config.toml")
+    assert again.scenario_for(out.robot) == sc

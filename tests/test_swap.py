@@ -69,3 +69,16 @@ def test_help_lists_the_commands(capsys):
     out = capsys.readouterr().out
     for command in ("run", "reproduce", "animate", "compare"):
         assert command in out
+
+
+def test_ur5_as_shipped_with_locked_joints_and_model_scaled_gains(tmp_path):
+    # example-robot-data's UR5 named by its loader, pan and wrist locked by the sidecar, no
+    # gains in the config: case 1 with UPPAC stays inside both constraints, no guard event.
+    out = tmp_path / "ur5"
+    assert main(["run", "--config", str(ROOT / "configs" / "ur5.toml"), "--duration", "1.0",
+                 "--out", str(out), "--quiet"]) == 0
+    m = json.loads((out / "metrics.json").read_text())["controllers"]["uppac"]
+    assert max(m["max_funnel_ratio"]) < 1 and max(m["max_velocity_ratio"]) < 1
+    assert m["guard_events"] == 0
+    written = (out / "config.toml").read_text()
+    assert "ur5_robot.urdf" in written and "impedance_stiffness = [3" in written
