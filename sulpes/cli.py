@@ -208,7 +208,13 @@ def _cmd_faults(args: argparse.Namespace) -> int:
                             progress=(lambda label: print(f"  {label}", file=sys.stderr))
                             if show else None)
     extras: dict[str, Any] = {}
-    if not args.skip_margins:
+    skipped = []
+    if args.only:
+        skipped.append(f"Cases not selected by --only ({len(fault_cases()) - len(cases)} of "
+                       f"{len(fault_cases())}): not run, not listed.")
+    if args.skip_margins:
+        skipped.append("Critical durations and delay margins: skipped (--skip-margins).")
+    else:
         for controller in controllers:
             extras[f"{controller} critical freeze [s]"] = critical_duration(robot, "freeze",
                                                                              controller)
@@ -218,7 +224,7 @@ def _cmd_faults(args: argparse.Namespace) -> int:
             extras[f"{controller} delay margin [s]"] = margin
             extras[f"{controller} delays tried"] = {f"{d * 1e3:g} ms": ok
                                                     for d, ok in verdicts.items()}
-    write_campaign(out, outcomes, extras, force=args.force)
+    write_campaign(out, outcomes, extras, force=args.force, cases=cases, skipped=skipped)
     print(campaign_table(outcomes))
     for key, value in extras.items():
         print(f"{key}: {value}")
@@ -243,6 +249,37 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     failed = sum(1 for r in rows if r.get("status") != "ok")
     print(f"{len(rows)} runs ({failed} failed) in {elapsed:.1f} s with {args.backend}; "
           f"wrote {Path(args.out) / 'sweep.csv'}, sweep.json and sweep.png")
+    return 0
+
+
+def _cmd_soak(args: argparse.Namespace) -> int:
+    from sulpes.robot import load_robot, shipped_urdf
+    from sulpes.scenarios import CONTROLLERS
+    from sulpes.soak import SoakParams, run_soak, write_soak
+
+    out = Path(args.out)
+    if (out / "soak.json").exists() and not args.force:
+        raise SulpesError(f"{out / 'soak.json'} exists; choose another --out or pass --force.")
+    if args.controller not in CONTROLLERS:
+        raise SulpesError(f"unknown controller {args.controller!r}; available: "
+                          f"{', '.join(CONTROLLERS)}")
+    params = SoakParams(duration=args.duration, seed=args.seed, controller=args.controller,
+                        chunk=args.chunk, fault_rate=args.fault_rate)
+    show = _show_progress(args)
+
+    def progress(fraction: float, status: dict[str, Any]) -> None:
+        if show:
+            print(f"  soak {fraction:6.1%}: {status['simulated_s']:.0f} s simulated, "
+                  f"{status['faults']} faults, {status['stops']} stops", file=sys.stderr)
+
+    document = run_soak(load_robot(shipped_urdf("sulpes_arm.urdf")), params, progress=progress)
+    path = write_soak(out, document, force=args.force)
+    held = ", ".join(f"{k} {'held' if v['held'] else 'BROKEN'}"
+                     for k, v in document["invariants"].items())
+    print(f"soak: {document['simulated_s']:.0f} s simulated in {document['wall_time_s']:.0f} s; "
+          f"{sum(document['faults_injected'].values())} faults, {document['stops']} stops, "
+          f"{document['resets']} resets; {held}; log complete: {document['log_complete']}")
+    print(f"wrote {path}")
     return 0
 
 
@@ -312,6 +349,21 @@ def _parser() -> argparse.ArgumentParser:
     flt.add_argument("--force", action="store_true", help="overwrite existing outputs")
     flt.add_argument("--quiet", action="store_true", help="no progress lines")
     flt.set_defaults(func=_cmd_faults)
+
+    soak = sub.add_parser("soak", help="a long run with random faults, the supervisor and "
+                          "operator resets; writes soak.json")
+    soak.add_argument("--duration", type=float, default=3600.0,
+                      help="simulated time [s] (default 3600)")
+    soak.add_argument("--seed", type=int, default=0, help="seed of the fault schedule")
+    soak.add_argument("--controller", default="uppac", help="uppac, nnsmc, blftc or pd")
+    soak.add_argument("--chunk", type=float, default=10.0,
+                      help="simulated seconds held in memory at a time (default 10)")
+    soak.add_argument("--fault-rate", type=float, default=0.05,
+                      help="mean faults per simulated second (default 0.05)")
+    soak.add_argument("--out", default="runs/soak", help="output folder (default runs/soak)")
+    soak.add_argument("--force", action="store_true", help="overwrite an existing soak.json")
+    soak.add_argument("--quiet", action="store_true", help="no progress lines")
+    soak.set_defaults(func=_cmd_soak)
     return parser
 
 
@@ -323,6 +375,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SulpesError as err:
         print(f"sulpes: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # Outputs are written to temporary files and renamed into place, so nothing
+        # half-written is left behind that reads as a result.
+        print(f"\nsulpes: interrupted; no partial {args.command} output was kept",
+              file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -10,7 +10,8 @@ Each control period it
    repeats the same value bit for bit for ``freeze_time`` while the motor is driven is frozen:
    protective stop;
 2. monitors the link range, the link speed and the spring-torque rate (the paper's safety goal,
-   invariant I3), each against its limit, and stops on a violation;
+   invariant I3), each against its limit, and stops on a violation (a joint that an operator's
+   reset finds outside its range is let back in, and stops only if it moves further out);
 3. shapes the command (``command``): non-finite commands are rejected (the last safe command is
    held), the torque is saturated at the drive's limit and its rate of change is limited; a
    missed controller cycle makes the drive-side watchdog ramp the torque towards zero, and
@@ -168,7 +169,7 @@ class Supervisor:
         self._start_fresh(ramp_in=params.ramp_in_at_start)
 
     # ----------------------------------------------------------------- state
-    def _start_fresh(self, ramp_in: bool) -> None:
+    def _start_fresh(self, ramp_in: bool, after_reset: bool = False) -> None:
         self.state = NORMAL
         self._channels = {name: _Channel(bad_run=np.zeros(self.n, dtype=int))
                           for name in ("theta_motor", "theta_link", "dtheta_motor",
@@ -181,6 +182,10 @@ class Supervisor:
         """Half-width of the ramp-in window about ``_center`` [N·m]; None: no ramp-in."""
         self._center: np.ndarray | None = None
         self._stop_reason = ""
+        self._reported: set[tuple[str, int | None]] = set()
+        self._restarted_outside: np.ndarray | None = None if after_reset else \
+            np.zeros(self.n, dtype=bool)
+        """Joints outside the range at the first sample after a reset, not yet back."""
         self._stop_started = False
         self._standstill_reported = False
 
@@ -189,7 +194,7 @@ class Supervisor:
         drive held (zero after a completed stop)."""
         self.events.append(SafetyEvent(t, "reset", None, "explicit reset; assist ramps in"))
         self._held = None if self._last_command is None else self._last_command.copy()
-        self._start_fresh(ramp_in=True)
+        self._start_fresh(ramp_in=True, after_reset=True)
 
     @property
     def stopped(self) -> bool:
@@ -197,6 +202,9 @@ class Supervisor:
         return self.state != NORMAL
 
     def _stop(self, t: float, kind: str, joint: int | None, reason: str) -> None:
+        if self.state != NORMAL and (kind, joint) in self._reported:
+            return  # already stopping for this: once per stop, so the record stays bounded
+        self._reported.add((kind, joint))
         self.events.append(SafetyEvent(t, kind, joint, reason))
         if self.state == NORMAL:
             self.state = STOPPING
@@ -320,7 +328,19 @@ class Supervisor:
     def _monitor(self, t: float, dt: float, theta_l: np.ndarray, dtheta_l: np.ndarray,
                  spring: np.ndarray) -> None:
         margin = self.params.range_margin
-        for j in np.flatnonzero((theta_l < self.lower - margin) | (theta_l > self.upper + margin)):
+        below, above = theta_l < self.lower - margin, theta_l > self.upper + margin
+        # Outside the range a joint stops, except one that a reset found outside (the arm fell,
+        # unassisted, during the stop): the ramping-in assist may lift it back in, and it stops
+        # only if it moves further out (faster than standstill).
+        still = self.params.standstill_speed
+        leaving = (below & (dtheta_l < -still)) | (above & (dtheta_l > still))
+        if self.state == NORMAL and self._restarted_outside is None:
+            self._restarted_outside = below | above
+        outside = below | above
+        returning = self._restarted_outside if self._restarted_outside is not None else \
+            np.zeros(self.n, dtype=bool)
+        self._restarted_outside = returning & outside  # back in range once: normal rules
+        for j in np.flatnonzero(outside & (leaving | ~returning)):
             self._stop(t, "range", int(j), f"link angle {theta_l[j]:.4f} rad outside "
                        f"[{self.lower[j]:g}, {self.upper[j]:g}] ± {margin:g}")
         for j in np.flatnonzero(np.abs(dtheta_l) > self.speed):
