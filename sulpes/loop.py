@@ -71,7 +71,9 @@ from sulpes.signals import (
 )
 from sulpes.task import CircleTask, JointTrajectory, solve_joint_trajectory
 
-__all__ = ["LOG_SIGNALS", "NOISE_BLOCK", "patient_grid", "run_metadata", "simulate", "versions"]
+__all__ = ["LOG_SIGNALS", "NOISE_BLOCK", "Logs", "Run", "Timing", "advance", "assemble",
+           "patient_grid", "prepare_run", "run_metadata", "simulate", "stack_kernel_args",
+           "versions"]
 
 LOG_SIGNALS = ("theta_link", "dtheta_link", "theta_motor", "dtheta_motor", "meas_theta_link",
                "meas_dtheta_link", "meas_theta_motor", "meas_dtheta_motor",
@@ -300,65 +302,219 @@ def simulate(
         WorkspaceError: The task leaves the arm's workspace.
         NonFiniteCommandError: The command reaching the drive is NaN or infinite.
     """
+    timing = Timing.of(duration, plant_dt, control_period, measurement_delay, log_every)
+    run = prepare_run(robot, controller, timing, task=task, patient=patient,
+                      initial_state=initial_state, noise=noise, seed=seed,
+                      trajectory=trajectory, metadata=metadata)
+    logs = advance(robot, [run], timing, progress=progress, observer=observer,
+                   supervisor=supervisor, faults=faults, supervisor_resets=supervisor_resets)
+    return assemble(robot, run, timing, logs, 0, supervisor=supervisor, faults=faults)
+
+
+@dataclasses.dataclass(frozen=True)
+class Timing:
+    """The time grid shared by the runs of one loop (checked)."""
+
+    duration: float
+    plant_dt: float
+    period: float
+    substeps: int
+    """Plant steps per control period."""
+    samples: int
+    """Control samples."""
+    lag: int
+    """Measurement delay in control samples."""
+    log_every: int
+    measurement_delay: float
+
+    @classmethod
+    def of(cls, duration: float, plant_dt: float, control_period: float | None,
+           measurement_delay: float, log_every: int) -> Timing:
+        """Check and build the grid (see :func:`simulate` for the arguments).
+
+        Raises:
+            TimeStepError: A step, period, delay or duration is invalid.
+            ConfigError: ``log_every`` is not a whole number >= 1.
+        """
+        for key, value in (("plant_dt", plant_dt), ("duration", duration)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                    not math.isfinite(value) or value <= 0:
+                raise TimeStepError(key, value, f"the {key.replace('_', ' ')} must be finite "
+                                                "and > 0")
+        period = plant_dt if control_period is None else control_period
+        if isinstance(period, bool) or not isinstance(period, (int, float)) or \
+                not math.isfinite(period) or period <= 0:
+            raise TimeStepError("control_period", period,
+                                "the control period must be finite and > 0")
+        if isinstance(measurement_delay, bool) or not isinstance(measurement_delay, (int, float)) \
+                or not math.isfinite(measurement_delay) or measurement_delay < 0:
+            raise TimeStepError("measurement_delay", measurement_delay,
+                                "the measurement delay must be finite and >= 0")
+        substeps = whole_multiple("control_period", period, plant_dt)
+        samples = whole_multiple("duration", duration, period)
+        lag = 0 if measurement_delay == 0 else whole_multiple("measurement_delay",
+                                                              measurement_delay, period)
+        if isinstance(log_every, bool) or not isinstance(log_every, (int, np.integer)) \
+                or log_every < 1:
+            raise ConfigError("log_every", log_every, "must be a whole number >= 1")
+        return cls(float(duration), float(plant_dt), float(period), substeps, samples, lag,
+                   int(log_every), float(measurement_delay))
+
+    @property
+    def plant_times(self) -> np.ndarray:
+        """The plant grid 0, h, …, T [s]."""
+        return self.plant_dt * np.arange(self.samples * self.substeps + 1)
+
+    @property
+    def logged(self) -> int:
+        """Logged samples."""
+        return (self.samples + self.log_every - 1) // self.log_every
+
+
+@dataclasses.dataclass
+class Run:
+    """One run's inputs, prepared for :func:`advance`."""
+
+    controller: Controller
+    task: Any
+    patient: Patient
+    trajectory: JointTrajectory
+    initial_state: PlantState
+    noise: SensorNoise | None
+    seed: int
+    metadata: dict[str, Any] | None
+
+
+def prepare_run(robot: Robot, controller: Controller, timing: Timing, *, task: Any = None,
+                patient: Patient | None = None, initial_state: PlantState | None = None,
+                noise: SensorNoise | None = None, seed: int = 0,
+                trajectory: JointTrajectory | None = None,
+                metadata: dict[str, Any] | None = None) -> Run:
+    """Check one run's inputs against the robot and the grid, solving its joint reference if
+    none is given (see :func:`simulate` for the arguments and errors)."""
     task = task if task is not None else CircleTask()
     patient = patient if patient is not None else Patient()
-    if not (isinstance(plant_dt, (int, float)) and math.isfinite(plant_dt) and plant_dt > 0):
-        raise TimeStepError("plant_dt", plant_dt, "the plant step must be finite and > 0")
-    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-        raise TimeStepError("duration", duration, "the duration must be finite and > 0")
-    period = plant_dt if control_period is None else control_period
-    if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
-        raise TimeStepError("control_period", period, "the control period must be finite and > 0")
-    substeps = whole_multiple("control_period", period, plant_dt)
-    samples = whole_multiple("duration", duration, period)
-    lag = 0 if measurement_delay == 0 else whole_multiple("measurement_delay",
-                                                          measurement_delay, period)
-    if isinstance(log_every, bool) or not isinstance(log_every, (int, np.integer)) \
-            or log_every < 1:
-        raise ConfigError("log_every", log_every, "must be a whole number >= 1")
     if patient.n != robot.nq:
         raise ConfigError("patient.stiffness", patient.n,
                           f"the patient has {patient.n} joints, the robot {robot.nq}")
-    times = plant_dt * np.arange(samples * substeps + 1)
+    times = timing.plant_times
     if trajectory is None:
         trajectory = solve_joint_trajectory(robot, task, times)
     elif len(trajectory) != len(times) or not np.allclose(trajectory.t, times, atol=1e-12):
         raise ConfigError("trajectory", len(trajectory),
                           f"must be sampled on the plant grid ({len(times)} points, step "
-                          f"{plant_dt:g} s)")
+                          f"{timing.plant_dt:g} s)")
     if initial_state is None:
         initial_state = droop_equilibrium(robot, trajectory.reference(0))
-    SeaPlant(robot, initial_state, plant_dt)  # validates the state and the step (RK4 bound)
+    SeaPlant(robot, initial_state, timing.plant_dt)  # validates the state and the step (RK4)
+    return Run(controller, task, patient, trajectory, initial_state, noise, seed, metadata)
 
+
+@dataclasses.dataclass
+class Logs:
+    """What :func:`advance` logged, for all runs (columns run-major)."""
+
+    log: np.ndarray
+    """Shape (len(LOG_SIGNALS) + diagnostics, logged samples, runs · n)."""
+    diagnostic_names: tuple[str, ...]
+    extra: dict[str, np.ndarray]
+    """A plain controller's diagnostics (single runs only)."""
+    supervisor_state: np.ndarray | None
+    wall_time: float
+
+
+def stack_kernel_args(controllers: Sequence[Controller]) -> tuple[np.ndarray, ...]:
+    """The kernel arguments of several controllers of one class, joined along their joint
+    axes (:attr:`~sulpes.controllers.KernelController.joint_axes`), so one call of the kernel
+    steps every run: R runs of an n-joint arm are R·n joints.
+
+    Raises:
+        ConfigError: The controllers differ in class or in a shared (non-joint) argument.
+    """
+    first = controllers[0]
+    kinds = {type(c) for c in controllers}
+    if len(kinds) != 1:
+        raise ConfigError("controller", sorted(k.__name__ for k in kinds),
+                          "a batch runs one controller class")
+    if len(controllers) == 1:
+        return tuple(first.kernel_args)  # type: ignore[attr-defined]
+    stacked = []
+    for position, axis in enumerate(first.joint_axes):  # type: ignore[attr-defined]
+        parts = [c.kernel_args[position] for c in controllers]  # type: ignore[attr-defined]
+        if axis is None:
+            if any(p.shape != parts[0].shape or not np.array_equal(p, parts[0]) for p in parts):
+                raise ConfigError("controller", first.name,
+                                  f"kernel argument {position} differs between the runs (e.g. "
+                                  "the RBF layout); such runs cannot share a batch")
+            stacked.append(parts[0])
+        else:
+            stacked.append(np.ascontiguousarray(np.concatenate(parts, axis=axis)))
+    return tuple(stacked)
+
+
+def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int = 1,
+            progress: Callable[[float], None] | None = None,
+            observer: Callable[[int, PlantState], None] | None = None, supervisor: Any = None,
+            faults: Any = None, supervisor_resets: Sequence[float] = ()) -> Logs:
+    """The loop itself: advance every run of ``runs`` over the grid, in lockstep.
+
+    One run takes ``pin.aba`` per RK4 stage; several take one ``pin.abaInParallel`` on a
+    ``pin.ModelPool`` per stage, with ``threads`` threads.  The optional stages (observer,
+    supervisor, faults, resets) need a single run.
+    """
+    count = len(runs)
+    if count > 1 and (observer is not None or supervisor is not None or faults is not None):
+        raise ConfigError("batch", count, "observers, supervisors and faults need one run per "
+                                          "loop")
     n = robot.nq
-    w = plant_work(robot, initial_state, 1, np.asarray(patient.stiffness, dtype=float),
-                   np.asarray(patient.damping, dtype=float))
-    pat = patient_grid(patient, trajectory, plant_dt)
-    source = NoiseSource(noise, seed, n)
-    noise_block = np.zeros((min(NOISE_BLOCK, samples), 4, n))
-    ring = np.zeros((lag + 1, 5, n))
-    diag_names = tuple(controller.diagnostic_names)
-    io = np.zeros((IO_ROWS + len(diag_names), n))
-    logged = (samples + log_every - 1) // log_every
-    log = np.full((len(LOG_SIGNALS) + len(diag_names), logged, n), np.nan)
+    m = count * n
+    h, period, substeps, lag = timing.plant_dt, timing.period, timing.substeps, timing.lag
+    samples, log_every, logged = timing.samples, timing.log_every, timing.logged
+    controllers = [r.controller for r in runs]
+    for c in controllers:
+        c.reset()
+    w = np.hstack([plant_work(robot, r.initial_state, 1,
+                              np.asarray(r.patient.stiffness, dtype=float),
+                              np.asarray(r.patient.damping, dtype=float)) for r in runs])
+    shared = all(r.trajectory is runs[0].trajectory and r.patient == runs[0].patient
+                 for r in runs)
+    pat = patient_grid(runs[0].patient, runs[0].trajectory, h) if shared else \
+        np.concatenate([patient_grid(r.patient, r.trajectory, h) for r in runs], axis=2)
+    sources = [NoiseSource(r.noise, r.seed, n) for r in runs]
+    noise_block = np.zeros((min(NOISE_BLOCK, samples), 4, m))
+    run_block = np.zeros((noise_block.shape[0], 4, n))
+    ring = np.zeros((lag + 1, 5, m))
+    first = controllers[0]
+    diag_names = tuple(first.diagnostic_names)
+    io = np.zeros((IO_ROWS + len(diag_names), m))
+    log = np.full((len(LOG_SIGNALS) + len(diag_names), logged, m), np.nan)
     extra_diag: dict[str, np.ndarray] = {}
     supervisor_state = np.zeros(logged) if supervisor is not None else None
 
     model, data = robot.model, robot.model.createData()
     aba = pin.aba
     q_stage, v_stage, tau_link = w[XS_ROW], w[XS_ROW + 1], w[TAU_LINK]
+    pool = None
+    if count > 1:
+        pool = pin.ModelPool(model, threads)
+        # (n, R) column views of the run-major rows, as abaInParallel wants them.
+        q_cols, v_cols, tau_cols = (row.reshape(count, n).T for row in (q_stage, v_stage,
+                                                                       tau_link))
+        accel_runs = np.zeros((count, n))
+        accel_cols = accel_runs.T
+        accel_flat = accel_runs.reshape(m)
     link_fault = faults is not None and faults.has_link_torque
-    python_stages = faults is not None or supervisor is not None
     resets = sorted(float(r) for r in supervisor_resets)
-    compute = controller.compute
-    kernel = getattr(controller, "kernel", None)
+    kernel = getattr(first, "kernel", None)
     tick = None
-    if kernel is not None and not python_stages and observer is None:
-        kernel_args = tuple(controller.kernel_args)  # type: ignore[attr-defined]
+    kernel_args: tuple[np.ndarray, ...] = ()
+    if kernel is not None and supervisor is None and faults is None and observer is None:
+        kernel_args = stack_kernel_args(controllers)
         tick = fused_tick(kernel, len(kernel_args))
-    accel = np.zeros(n)
-    h = float(plant_dt)
-    controller.reset()
+    elif count > 1:
+        raise ConfigError("controller", first.name, "a batch needs compiled controllers "
+                                                    "(KernelController)")
+    accel = np.zeros(m)
     report_every = max(samples // 100, 1)
     wall_start = time.perf_counter()
     for i in range(samples):
@@ -367,64 +523,71 @@ def simulate(
         k = i // log_every if i % log_every == 0 else -1
         b = i % noise_block.shape[0]
         if b == 0:
-            source.block(noise_block)
+            for r, source in enumerate(sources):
+                source.block(run_block)
+                noise_block[:, :, r * n:(r + 1) * n] = run_block
         if tick is not None:
             if not tick(i, j, b, k, w, pat, noise_block, ring, lag, io, log, h, accel, t, period,
                         *kernel_args):
                 _refuse(io[MOTOR_TORQUE], t)
         else:
             _tick_with_stages(i, j, b, k, t, period, w, pat, noise_block, ring, lag, io, log, h,
-                              accel, controller, supervisor, faults, resets, observer,
+                              accel, first, supervisor, faults, resets, observer,
                               extra_diag, logged, supervisor_state)
         for sub in range(substeps):
             jj = 2 * (j + sub)
             if sub > 0:
                 rk4_stage(4, h, w, accel, pat, 0)
                 rk4_stage(0, h, w, accel, pat, jj)
-            if link_fault:
-                tau_link += faults.link_torque((j + sub) * h, q_stage, v_stage)
-            accel = aba(model, data, q_stage, v_stage, tau_link)
-            rk4_stage(1, h, w, accel, pat, jj + 1)
-            if link_fault:
-                tau_link += faults.link_torque((j + sub + 0.5) * h, q_stage, v_stage)
-            accel = aba(model, data, q_stage, v_stage, tau_link)
-            rk4_stage(2, h, w, accel, pat, jj + 1)
-            if link_fault:
-                tau_link += faults.link_torque((j + sub + 0.5) * h, q_stage, v_stage)
-            accel = aba(model, data, q_stage, v_stage, tau_link)
-            rk4_stage(3, h, w, accel, pat, jj + 2)
-            if link_fault:
-                tau_link += faults.link_torque((j + sub + 1) * h, q_stage, v_stage)
-            accel = aba(model, data, q_stage, v_stage, tau_link)
+            for stage, index, offset in ((1, jj + 1, 0.0), (2, jj + 1, 0.5), (3, jj + 2, 0.5),
+                                         (4, 0, 1.0)):
+                if link_fault:
+                    tau_link += faults.link_torque((j + sub + offset) * h, q_stage, v_stage)
+                if pool is None:
+                    accel = aba(model, data, q_stage, v_stage, tau_link)
+                else:
+                    pin.abaInParallel(threads, pool, q_cols, v_cols, tau_cols, accel_cols)
+                    accel = accel_flat
+                if stage < 4:
+                    rk4_stage(stage, h, w, accel, pat, index)
         if progress is not None and (i % report_every == 0 or i == samples - 1):
             progress((i + 1) / samples)
     rk4_stage(4, h, w, accel, pat, 0)
-    wall_time = time.perf_counter() - wall_start
+    return Logs(log, diag_names, extra_diag, supervisor_state, time.perf_counter() - wall_start)
 
-    signals = {name: log[r] for r, name in enumerate(LOG_SIGNALS)}
-    diagnostics_log = {name: log[len(LOG_SIGNALS) + r] for r, name in enumerate(diag_names)}
-    diagnostics_log.update(extra_diag)
-    diagnostics_log["drive_command"] = signals.pop("drive_command")
-    if "guard_events" in diagnostics_log and diagnostics_log["guard_events"].ndim == 2:
-        diagnostics_log["guard_events"] = diagnostics_log["guard_events"].sum(axis=1)
-    if supervisor_state is not None:
-        diagnostics_log["supervisor_state"] = supervisor_state
-    t_log = (period * np.arange(samples))[::log_every]
+
+def assemble(robot: Robot, run: Run, timing: Timing, logs: Logs, index: int, *,
+             supervisor: Any = None, faults: Any = None) -> SimulationResult:
+    """Run ``index`` of ``logs`` as a :class:`~sulpes.result.SimulationResult`."""
+    n = robot.nq
+    columns = slice(index * n, (index + 1) * n)
+    log = logs.log[:, :, columns]
+    signals = {name: log[r].copy() for r, name in enumerate(LOG_SIGNALS)}
+    diagnostics = {name: log[len(LOG_SIGNALS) + r].copy()
+                   for r, name in enumerate(logs.diagnostic_names)}
+    diagnostics.update(logs.extra)
+    diagnostics["drive_command"] = signals.pop("drive_command")
+    if "guard_events" in diagnostics and diagnostics["guard_events"].ndim == 2:
+        diagnostics["guard_events"] = diagnostics["guard_events"].sum(axis=1)
+    if logs.supervisor_state is not None:
+        diagnostics["supervisor_state"] = logs.supervisor_state
+    t_log = (timing.period * np.arange(timing.samples))[::timing.log_every]
     signals["spring_torque"] = (
         robot.spring_stiffness * (signals["theta_motor"] - signals["theta_link"])
         + robot.spring_damping * (signals["dtheta_motor"] - signals["dtheta_link"]))
     p_endpoint = np.array([robot.end_effector_position(q) for q in signals["theta_link"]])
-    meta = run_metadata(robot, controller, task=task, patient=patient, noise=noise, seed=seed,
-                        duration=duration, plant_dt=plant_dt, control_period=period,
-                        initial_state=initial_state, wall_time=wall_time,
+    meta = run_metadata(robot, run.controller, task=run.task, patient=run.patient,
+                        noise=run.noise, seed=run.seed, duration=timing.duration,
+                        plant_dt=timing.plant_dt, control_period=timing.period,
+                        initial_state=run.initial_state, wall_time=logs.wall_time,
                         events=[e.as_dict() for e in supervisor.events]
                         if supervisor is not None else [],
                         faults=[f.as_dict() for f in faults.faults] if faults is not None
                         else [],
-                        extra={"measurement_delay_s": measurement_delay,
-                               "log_every": log_every, **(metadata or {})})
-    return SimulationResult(t=t_log, p_desired=task.position(t_log), p_endpoint=p_endpoint,
-                            diagnostics=diagnostics_log, metadata=meta, **signals)
+                        extra={"measurement_delay_s": timing.measurement_delay,
+                               "log_every": timing.log_every, **(run.metadata or {})})
+    return SimulationResult(t=t_log, p_desired=run.task.position(t_log), p_endpoint=p_endpoint,
+                            diagnostics=diagnostics, metadata=meta, **signals)
 
 
 def _refuse(drive: np.ndarray, t: float) -> None:

@@ -158,6 +158,9 @@ class KernelController(Controller):
 
     kernel: Any
     kernel_args: tuple[np.ndarray, ...]
+    joint_axes: tuple[int | None, ...]
+    """For each of :attr:`kernel_args`, its joint axis, or ``None`` for an argument the joints
+    share; :func:`sulpes.loop.stack_kernel_args` joins the runs of a batch along these."""
 
     def __init__(self, n: int, *, diagnostics: bool = True) -> None:
         self.n = n

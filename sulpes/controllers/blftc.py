@@ -110,6 +110,7 @@ class Blftc(KernelController):
     name = "blftc"
     diagnostic_names = DIAGNOSTICS
     kernel = staticmethod(blftc_step)
+    joint_axes = (1, 1)
 
     def __init__(self, params: BlftcParams, n: int, *, diagnostics: bool = True) -> None:
         super().__init__(n, diagnostics=diagnostics)

@@ -110,6 +110,7 @@ class NnSmc(KernelController):
     name = "nnsmc"
     diagnostic_names = DIAGNOSTICS
     kernel = staticmethod(nnsmc_step)
+    joint_axes = (1, 1, 0, None)
 
     def __init__(self, params: NnSmcParams, n: int, *, diagnostics: bool = True) -> None:
         super().__init__(n, diagnostics=diagnostics)

@@ -70,6 +70,7 @@ class MotorPD(KernelController):
     name = "pd"
     diagnostic_names = DIAGNOSTICS
     kernel = staticmethod(pd_step)
+    joint_axes = (1, 1)
 
     def __init__(self, params: MotorPDParams, n: int, *, diagnostics: bool = True) -> None:
         super().__init__(n, diagnostics=diagnostics)

@@ -234,6 +234,7 @@ class Uppac(KernelController):
     name = "uppac"
     diagnostic_names = DIAGNOSTICS
     kernel = staticmethod(uppac_step)
+    joint_axes = (1, 1, 1, None, None)
 
     def __init__(self, params: UppacParams, n: int, *, diagnostics: bool = True) -> None:
         super().__init__(n, diagnostics=diagnostics)
