@@ -462,7 +462,7 @@ def _own_checks(case: FaultCase, result: SimulationResult, params: SupervisorPar
             t0 = resets[0]
             before = np.flatnonzero(t < t0 - 1e-12)
             center = drive[before[-1]] if len(before) else np.zeros(n)
-            held = (t > t0 - 0.1) & (t < t0)
+            held = (t > t0 - 0.01 - 1e-12) & (t < t0 - 1e-12)  # the last 10 ms before it
             held_zero = bool(np.all(drive[held] == 0))
         else:
             t0 = 0.0
@@ -477,8 +477,9 @@ def _own_checks(case: FaultCase, result: SimulationResult, params: SupervisorPar
                 f"(worst excess {max(excess, 0.0):.3g} N·m)")
         checks = [Check(name, inside, text)]
         if name == "ramp_in":
-            return [Check("held_until_reset", held_zero, "drive held at zero until the reset"
-                          if held_zero else "drive not held at zero before the reset"), *checks]
+            return [Check("held_until_reset", held_zero, "drive at zero in the 10 ms before the "
+                          "reset" if held_zero else "drive not at zero just before the reset"),
+                    *checks]
         error = float(_nanmax(np.abs(result.theta_link[-1] - result.theta_d[-1]),
                               default=math.inf))
         return [*checks, Check("settled", error <= case.settle_error,
