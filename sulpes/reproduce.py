@@ -94,8 +94,7 @@ def reproduce_case(
         ResultFileError: An output exists and ``force`` is False.
     """
     folder = Path(out)
-    _check_free(folder, force, OUTPUT_FILES)
-    folder.mkdir(parents=True, exist_ok=True)
+    _check_free(folder, force, [*OUTPUT_FILES, *(f"{n}.npz" for n in controllers if save_runs)])
     robot = robot if robot is not None else load_robot(shipped_urdf("sulpes_arm.urdf"))
     run_def = scenario(case, duration)
     trajectory = solve_joint_trajectory(robot, run_def.task, plant_times(run_def))
@@ -123,16 +122,22 @@ def reproduce_case(
             callback(1.0)
         results[name] = result
         per_controller[name] = compute_metrics(result, run_def)
-        if save_runs:
-            result.save(folder / f"{name}.npz", overwrite=force)
     results = {name: results[name] for name in controllers}
     document = metrics_document(run_def, per_controller)
-    write_metrics(folder / "metrics.json", document)
     claims = case_claims(case, document)
     if case == 2 and "uppac" in results:
         claims += case2_claims(results["uppac"], run_def)
-    names = write_figures(folder, case, results, run_def) if figures else []
-    (folder / "report.md").write_text(render_report(case, run_def, document, claims, names))
+    # Every output goes into a temporary folder next to ``folder`` and is then renamed into
+    # place (metrics.json and report.md last): an interrupted reproduce leaves no partial case.
+    from sulpes.runs import staging_folder
+
+    with staging_folder(folder, order=("metrics.json", "report.md")) as stage:
+        if save_runs:
+            for name, result in results.items():
+                result.save(stage / f"{name}.npz", overwrite=True)
+        write_metrics(stage / "metrics.json", document)
+        names = write_figures(stage, case, results, run_def) if figures else []
+        (stage / "report.md").write_text(render_report(case, run_def, document, claims, names))
     return CaseOutput(case, folder, document, results, names)
 
 
