@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -335,3 +337,18 @@ def test_bad_locked_entries(tmp_path):
     sidecar.write_text('[end_effector]\nframe = "ee_link"\n[locked]\nelbow_joint = "up"\n')
     with pytest.raises(SeaDriveError, match=r"locked.elbow_joint: must be a finite number"):
         load_robot(_erd("ur5"), sea=sidecar, drives=_drives(UR5_JOINTS))
+
+
+@pytest.mark.parametrize(("name", "welded"), [("b1", "trunk|base|imu"), ("anymal_c", "camera")])
+def test_placeholder_and_welded_inertias_load_with_a_warning(name, welded):
+    # b1's base (1e-6 entries) and ANYmal's depth cameras (triangle inequality) are welded links:
+    # Pinocchio merges them into valid bodies, so they warn and the robot loads.
+    from sulpes.errors import UrdfWarning
+
+    path = _erd(name)
+    model = pin.buildModelFromUrdf(str(path))
+    bodies = [f.name for f in model.frames if f.type == pin.FrameType.BODY]
+    with pytest.warns(UrdfWarning) as caught:
+        robot = load_robot(path, drives=_drives(model.names[1:]), end_effector=bodies[-1])
+    assert robot.nq == model.nv == 12
+    assert any(re.search(rf"link\[[^\]]*({welded})[^\]]*\]", str(w.message)) for w in caught)
