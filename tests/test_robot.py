@@ -352,3 +352,13 @@ def test_placeholder_and_welded_inertias_load_with_a_warning(name, welded):
         robot = load_robot(path, drives=_drives(model.names[1:]), end_effector=bodies[-1])
     assert robot.nq == model.nv == 12
     assert any(re.search(rf"link\[[^\]]*({welded})[^\]]*\]", str(w.message)) for w in caught)
+
+
+def test_shipped_panda_sidecar_moves_four_joints():
+    from tests.conftest import ROOT
+
+    robot = load_robot(_erd("panda"), sea=ROOT / "urdf" / "panda.sea.toml")
+    assert robot.joint_names == ("panda_joint1", "panda_joint2", "panda_joint4", "panda_joint6")
+    assert set(robot.locked) == {"panda_joint3", "panda_joint5", "panda_joint7",
+                                 "panda_finger_joint1", "panda_finger_joint2"}
+    np.testing.assert_array_equal(robot.torque_limit, robot.effort_limit)
