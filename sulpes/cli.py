@@ -71,9 +71,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     config = _run_config(args)
     label = f"{config.urdf.stem} case {config.scenario.case} {config.controller}"
     bar = _progress_bar(label) if _show_progress(args) else None
-    observer = _live_viewer(config) if args.viz else None
+    observer = _live_viewer(config, args.host) if args.viz else None
     try:
-        output = execute(config, args.out, force=args.force, progress=bar, observer=observer)
+        output = execute(config, args.out, force=args.force, progress=bar, observer=observer,
+                         log_every=args.log_every, compact=args.compact)
     finally:
         if observer is not None:
             observer.close()
@@ -85,13 +86,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _live_viewer(config: RunConfig) -> Any:
+def _live_viewer(config: RunConfig, host: str = "127.0.0.1") -> Any:
     """A live meshcat view for ``--viz``, or None (with a warning) when meshcat cannot start."""
     try:
         from sulpes.viz import LiveView, serve
 
         robot = config.load_robot()
-        vis, url = serve(robot)
+        vis, url = serve(robot, host=host)
         print(f"meshcat: {url}", flush=True)
         return LiveView(robot, vis, every=100)
     except Exception as err:  # any viewer failure must leave the run headless, not stop it
@@ -102,7 +103,7 @@ def _live_viewer(config: RunConfig) -> Any:
 
 def _cmd_animate(args: argparse.Namespace) -> int:
     from sulpes.robot import load_robot
-    from sulpes.simulate import SimulationResult
+    from sulpes.result import SimulationResult
 
     folder = Path(args.run_dir)
     result = SimulationResult.load(folder / "result.npz" if folder.is_dir() else folder)
@@ -120,7 +121,7 @@ def _cmd_animate(args: argparse.Namespace) -> int:
             raise SulpesError(str(err)) from err
         print(f"wrote {path} (self-contained; open it in a browser, offline)")
         return 0
-    viewer, url = serve(robot, result, fps=args.fps)
+    viewer, url = serve(robot, result, fps=args.fps, host=args.host)
     print(f"meshcat: {url}  (press Ctrl-C to stop)", flush=True)
     try:
         while not args.no_wait:
@@ -170,8 +171,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     for case, folder in folders.items():
         output = reproduce_case(case, folder, duration=args.duration, force=args.force,
                                 save_runs=args.save_runs,
-                                progress=progress(case) if show else None,
-                                fast=False if args.readable else None)
+                                progress=progress(case) if show else None)
         lines = (folder / "report.md").read_text().splitlines()
         verdict = next((line for line in lines if line.startswith("**")), "")
         print(f"case {case}: {verdict.strip('*')} -> {folder / 'report.md'}")
@@ -297,6 +297,13 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, help="simulated time [s] (default: the case's)")
     run.add_argument("--out", required=True, help="output folder")
     run.add_argument("--viz", action="store_true", help="follow the run live in meshcat")
+    run.add_argument("--log-every", type=int, default=10, metavar="N",
+                     help="keep every N-th sample in result.npz (default 10: 1 kHz; 1 keeps "
+                          "all; metrics.json always uses every sample)")
+    run.add_argument("--compact", action="store_true",
+                     help="store result.npz as float32, compressed")
+    run.add_argument("--host", default="127.0.0.1",
+                     help="address the viewer listens on (default 127.0.0.1: this machine only)")
     run.add_argument("--force", action="store_true", help="overwrite existing outputs")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
@@ -305,6 +312,8 @@ def _parser() -> argparse.ArgumentParser:
     anim.add_argument("run_dir", help="a run folder (with result.npz) or a result .npz file")
     anim.add_argument("--html", help="write a self-contained offline HTML page instead")
     anim.add_argument("--fps", type=int, default=30, help="animation frames per second")
+    anim.add_argument("--host", default="127.0.0.1",
+                      help="address the viewer listens on (default 127.0.0.1: this machine only)")
     anim.add_argument("--force", action="store_true", help="overwrite the HTML file")
     anim.add_argument("--no-wait", action="store_true", help=argparse.SUPPRESS)
     anim.set_defaults(func=_cmd_animate)
@@ -321,8 +330,6 @@ def _parser() -> argparse.ArgumentParser:
                      help="output folder (default runs/reproduce)")
     rep.add_argument("--duration", type=float, help="simulated time [s] (default: the case's)")
     rep.add_argument("--save-runs", action="store_true", help="also keep each run's full log")
-    rep.add_argument("--readable", action="store_true",
-                     help="use the readable (uncompiled) path instead of the fast one")
     rep.add_argument("--force", action="store_true", help="overwrite existing outputs")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
     rep.set_defaults(func=_cmd_reproduce)
@@ -364,7 +371,70 @@ def _parser() -> argparse.ArgumentParser:
     soak.add_argument("--force", action="store_true", help="overwrite an existing soak.json")
     soak.add_argument("--quiet", action="store_true", help="no progress lines")
     soak.set_defaults(func=_cmd_soak)
+    _add_hw_parser(sub)
     return parser
+
+
+# --- sulpes hw: the hardware seam and the real-time loop (sulpes/hw/, docs/hardware.md) ---
+def _cmd_hw_run(args: argparse.Namespace) -> int:
+    from sulpes.config import resolved_config
+    from sulpes.hw.run import hw_run
+    from sulpes.scenarios import make_controller
+
+    config = _run_config(args)
+    robot = config.load_robot()
+    scenario = config.scenario_for(robot)
+    controller = make_controller(scenario, config.controller, robot.nq)
+    output = hw_run(robot, scenario, controller, args.out, backend=args.backend,
+                    rate_hz=args.rate, duration=args.duration, plant_dt=args.plant_dt,
+                    supervisor=not args.no_supervisor, realtime=args.realtime,
+                    interface=args.interface, channel=args.channel, actuation=args.actuation,
+                    force=args.force, miss_limit=args.miss_limit,
+                    watchdog_periods=args.watchdog_periods,
+                    config_document=resolved_config(config, robot))
+    t = output.timing
+    print(f"{args.backend} at {args.rate:g} Hz, {config.controller}: {t['status']} "
+          f"({t['reason'] or 'all cycles'}); {t['cycles']} cycles, {t['missed']} missed; "
+          f"latency p50/p99/max {t['latency_us']['p50']}/{t['latency_us']['p99']}/"
+          f"{t['latency_us']['max']} µs")
+    print(f"wrote {output.folder}/config.toml, metrics.json, result.npz, timing.json and "
+          "timing.png")
+    return 0 if t["status"] == "completed" else 1
+
+
+def _add_hw_parser(sub: Any) -> None:
+    hw = sub.add_parser("hw", help="run a controller in real time against a drive")
+    hw_sub = hw.add_subparsers(dest="hw_command", required=True)
+    run = hw_sub.add_parser("run", help="the real-time loop against the sim or canopen backend")
+    run.add_argument("--backend", choices=("sim", "canopen"), required=True)
+    run.add_argument("--controller", required=True, help="uppac, nnsmc, blftc or pd")
+    run.add_argument("--rate", type=float, required=True, help="control rate [Hz]")
+    run.add_argument("--duration", type=float, required=True, help="run length [s]")
+    run.add_argument("--out", required=True, help="output folder")
+    run.add_argument("--config", help="TOML run config (robot, case, gains)")
+    run.add_argument("--urdf", help="robot description (default: the shipped arm)")
+    run.add_argument("--sea", help="SEA sidecar TOML")
+    run.add_argument("--case", type=int, choices=(1, 2), help="paper case (default 1)")
+    run.add_argument("--plant-dt", type=float, default=5e-4,
+                     help="plant step of the sim backend and the emulator [s] (default 5e-4)")
+    run.add_argument("--no-supervisor", action="store_true",
+                     help="send the controller's torque to the drive without the supervisor")
+    run.add_argument("--realtime", type=int, default=0, metavar="PRIORITY",
+                     help="SCHED_FIFO priority 1-99 for the loop (default 0: normal)")
+    run.add_argument("--interface", default="virtual",
+                     help="python-can interface (virtual: the drive emulator; socketcan: "
+                          "real drives)")
+    run.add_argument("--channel", help="CAN channel (default: a fresh virtual channel)")
+    run.add_argument("--actuation", choices=("sync", "receipt"), default="sync",
+                     help="RPDO actuation: at the next SYNC (default) or on receipt")
+    run.add_argument("--miss-limit", type=int, default=3,
+                     help="missed deadlines in a row that stop (default 3)")
+    run.add_argument("--watchdog-periods", type=int, default=3,
+                     help="drive watchdog: periods without a target that fault (default 3)")
+    run.add_argument("--force", action="store_true", help="overwrite an existing run folder")
+    run.add_argument("--quiet", action="store_true", help=argparse.SUPPRESS)
+    run.set_defaults(func=_cmd_hw_run)
+# --- end of sulpes hw ---
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -38,6 +38,7 @@ from sulpes.errors import ConfigError, TimeStepError
 from sulpes.jit import njit
 from sulpes.patient import Patient, patient_law
 from sulpes.plant import (
+    ABA_CONVENTION,
     C_BP,
     C_BS,
     C_KP,
@@ -441,14 +442,15 @@ def stack_kernel_args(controllers: Sequence[Controller]) -> tuple[np.ndarray, ..
     stacked = []
     for position, axis in enumerate(first.joint_axes):  # type: ignore[attr-defined]
         parts = [c.kernel_args[position] for c in controllers]  # type: ignore[attr-defined]
-        if axis is None:
-            if any(p.shape != parts[0].shape or not np.array_equal(p, parts[0]) for p in parts):
-                raise ConfigError("controller", first.name,
-                                  f"kernel argument {position} differs between the runs (e.g. "
-                                  "the RBF layout); such runs cannot share a batch")
-            stacked.append(parts[0])
-        else:
-            stacked.append(np.ascontiguousarray(np.concatenate(parts, axis=axis)))
+        shapes = {tuple(np.delete(p.shape, axis)) if axis is not None else p.shape
+                  for p in parts}
+        if len(shapes) != 1 or (axis is None and not all(np.array_equal(p, parts[0])
+                                                          for p in parts)):
+            raise ConfigError("controller", first.name,
+                              f"kernel argument {position} differs between the runs (e.g. "
+                              "the RBF layout); such runs cannot share a batch")
+        stacked.append(parts[0] if axis is None
+                       else np.ascontiguousarray(np.concatenate(parts, axis=axis)))
     return tuple(stacked)
 
 
@@ -492,7 +494,9 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int =
     supervisor_state = np.zeros(logged) if supervisor is not None else None
 
     model, data = robot.model, robot.model.createData()
-    aba = pin.aba
+    # Pinocchio's ABA in the WORLD convention, the one abaInParallel uses, so that a run gives
+    # the same numbers alone and in a batch.
+    aba, world = pin.aba, ABA_CONVENTION
     q_stage, v_stage, tau_link = w[XS_ROW], w[XS_ROW + 1], w[TAU_LINK]
     pool = None
     if count > 1:
@@ -544,7 +548,7 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int =
                 if link_fault:
                     tau_link += faults.link_torque((j + sub + offset) * h, q_stage, v_stage)
                 if pool is None:
-                    accel = aba(model, data, q_stage, v_stage, tau_link)
+                    accel = aba(model, data, q_stage, v_stage, tau_link, world)
                 else:
                     pin.abaInParallel(threads, pool, q_cols, v_cols, tau_cols, accel_cols)
                     accel = accel_flat

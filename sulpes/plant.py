@@ -55,6 +55,9 @@ TAU_LINK, TAU_M, C_KS, C_BS, C_BM, C_JM, C_LIMIT, C_KP, C_BP = range(24, 33)
 """The stage's link torque τ_s + τ_p (+ τ_ext), the applied τ_m, then the constants K_s, B_s,
 B_m, J_m, torque limit, and the patient's K_p, B_p."""
 WORK_ROWS = 33
+ABA_CONVENTION = pin.Convention.WORLD
+"""The convention of every ``pin.aba`` call: the one ``pin.abaInParallel`` uses, so a run alone
+and in a batch give the same numbers."""
 PATIENT_ROWS = 5
 """Rows of the patient grid ``pat``, each on the half-step grid: θ_d, θ̇_d, τ_tremor, k_p, θ̈_d."""
 
@@ -308,7 +311,7 @@ class SeaPlant:
             rk4_stage(stage, h, w, accel, pat, 0)
             if self._link_torque is not None:
                 tau_link += self._link_torque(t + offset * h, q, v)
-            accel = pin.aba(self._model, self._data, q, v, tau_link)
+            accel = pin.aba(self._model, self._data, q, v, tau_link, ABA_CONVENTION)
         rk4_stage(4, h, w, accel, pat, 0)
         self.t = t + h
         return w[TAU_M].copy()

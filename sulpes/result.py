@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from sulpes.errors import ResultFileError
+from sulpes.errors import ConfigError, ResultFileError
 
 __all__ = ["SIGNALS", "SimulationResult"]
 
@@ -98,10 +98,10 @@ class SimulationResult:
         """Every ``every``-th sample (the first one included), as a new result.
 
         Raises:
-            ResultFileError: ``every`` is not a positive whole number.
+            ConfigError: ``every`` is not a positive whole number.
         """
         if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
-            raise ResultFileError(f"log_every must be a whole number >= 1 (got {every!r}).")
+            raise ConfigError("log_every", every, "must be a whole number >= 1")
         if every == 1:
             return self
         meta = dict(self.metadata)

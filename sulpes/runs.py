@@ -51,15 +51,24 @@ class RunOutput:
     metrics: dict[str, Any]
 
 
+LOG_EVERY = 10
+"""Default decimation of ``result.npz``: every 10th control sample (1 kHz on the paper's 10 kHz
+loop), so a 20 s run's file stays near 12 MB.  ``metrics.json`` is always computed from every
+sample, before decimation."""
+
+
 def execute(config: RunConfig, out: str | Path, *, force: bool = False,
             progress: Callable[[float], None] | None = None,
-            observer: Callable[[int, Any], None] | None = None) -> RunOutput:
+            observer: Callable[[int, Any], None] | None = None,
+            log_every: int = LOG_EVERY, compact: bool = False) -> RunOutput:
     """Run ``config`` and write its folder.
 
     Args:
         config: The run.
         out: Output folder.
         force: Overwrite an existing run folder.
+        log_every: Keep every N-th sample in ``result.npz`` (1 keeps all).
+        compact: Store ``result.npz`` as float32, compressed.
         progress: Progress callback (fraction done).
         observer: Called as ``observer(sample, plant_state)`` during the run, e.g. a live
             viewer; it sees the true state but cannot change anything.
@@ -85,7 +94,7 @@ def execute(config: RunConfig, out: str | Path, *, force: bool = False,
     metrics = metrics_document(scenario, {config.controller: compute_metrics(result, scenario)})
     # The log first, the config last: a folder with config.toml holds a complete run.
     with staging_folder(folder, order=("result.npz", "metrics.json", "config.toml")) as stage:
-        result.save(stage / "result.npz", overwrite=True)
+        result.save(stage / "result.npz", overwrite=True, log_every=log_every, compact=compact)
         write_metrics(stage / "metrics.json", metrics)
         (stage / "config.toml").write_text(to_toml(document))
     return RunOutput(folder, robot, result, metrics)
