@@ -1,0 +1,342 @@
+"""The drive side of CiA 402: the power-state machine, the torque output, the watchdog.
+
+One :class:`DriveLogic` is the firmware of a drive with ``n`` axes: it holds each axis's
+CiA 402 state, the latched and the active target torque, and computes the torque the motor
+actually produces at any time ``t``.  The simulated drive (:mod:`sulpes.hw.sim`) and the CANopen
+drive emulator (:mod:`sulpes.hw.emulator`) both run it, so they stop the same way.
+
+States, controlword commands and statusword patterns are CiA 402's (IEC 61800-7-201)::
+
+    SWITCH_ON_DISABLED --shutdown--> READY_TO_SWITCH_ON --switch on--> SWITCHED_ON
+        --enable operation--> OPERATION_ENABLED --quick stop--> QUICK_STOP_ACTIVE
+        --(torque ramped to 0)--> SWITCH_ON_DISABLED
+    any energised state --fault--> FAULT_REACTION_ACTIVE --(ramped to 0)--> FAULT
+        --fault reset (bit 7 rising)--> SWITCH_ON_DISABLED
+
+Only OPERATION_ENABLED produces the commanded torque.  QUICK_STOP_ACTIVE and
+FAULT_REACTION_ACTIVE ramp the torque from its value at the stop to zero at the torque slope
+(object 0x6087; quick stop option code 0x605A = 2, fault reaction option code 0x605E = 2); every
+other state has the power stage off (zero torque).  The drive watchdog raises a fault when no
+target has arrived for ``watchdog_periods`` communication periods (0x2001 × 0x1006).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from sulpes.controllers.base import per_joint
+from sulpes.errors import ConfigError
+
+__all__ = [
+    "State",
+    "STATUSWORD",
+    "CW_SHUTDOWN",
+    "CW_SWITCH_ON",
+    "CW_ENABLE_OPERATION",
+    "CW_DISABLE_VOLTAGE",
+    "CW_QUICK_STOP",
+    "CW_FAULT_RESET",
+    "MODE_CST",
+    "DriveParams",
+    "DriveEvent",
+    "DriveLogic",
+    "state_from_statusword",
+]
+
+MODE_CST = 10
+"""Modes of operation (0x6060) value of cyclic synchronous torque mode."""
+
+CW_SHUTDOWN = 0x0006
+CW_SWITCH_ON = 0x0007
+CW_ENABLE_OPERATION = 0x000F
+CW_DISABLE_VOLTAGE = 0x0000
+CW_QUICK_STOP = 0x0002
+CW_FAULT_RESET = 0x0080
+
+
+class State(enum.IntEnum):
+    """CiA 402 power states."""
+
+    NOT_READY_TO_SWITCH_ON = 0
+    SWITCH_ON_DISABLED = 1
+    READY_TO_SWITCH_ON = 2
+    SWITCHED_ON = 3
+    OPERATION_ENABLED = 4
+    QUICK_STOP_ACTIVE = 5
+    FAULT_REACTION_ACTIVE = 6
+    FAULT = 7
+
+
+STATUSWORD = {
+    State.NOT_READY_TO_SWITCH_ON: 0x0000,
+    State.SWITCH_ON_DISABLED: 0x0040,
+    State.READY_TO_SWITCH_ON: 0x0021,
+    State.SWITCHED_ON: 0x0023,
+    State.OPERATION_ENABLED: 0x0027,
+    State.QUICK_STOP_ACTIVE: 0x0007,
+    State.FAULT_REACTION_ACTIVE: 0x000F,
+    State.FAULT: 0x0008,
+}
+"""Statusword (0x6041) bits 0-6 of each state (CiA 402 table "state coding")."""
+
+_MASKS = ((0x4F, State.NOT_READY_TO_SWITCH_ON), (0x4F, State.SWITCH_ON_DISABLED),
+          (0x6F, State.READY_TO_SWITCH_ON), (0x6F, State.SWITCHED_ON),
+          (0x6F, State.OPERATION_ENABLED), (0x6F, State.QUICK_STOP_ACTIVE),
+          (0x4F, State.FAULT_REACTION_ACTIVE), (0x4F, State.FAULT))
+
+_ENERGISED = (State.SWITCHED_ON, State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE,
+              State.READY_TO_SWITCH_ON)
+_RAMPING = (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE)
+
+
+def state_from_statusword(statusword: int) -> State:
+    """The CiA 402 state a statusword reports.
+
+    Raises:
+        ConfigError: The bits match no state.
+    """
+    for mask, state in _MASKS:
+        if statusword & mask == STATUSWORD[state]:
+            return state
+    raise ConfigError("statusword", hex(statusword), "matches no CiA 402 state")
+
+
+@dataclass(frozen=True)
+class DriveParams:
+    """What the drive firmware needs to know; per axis where it matters."""
+
+    torque_limit: tuple[float, ...]
+    """|τ_m| limit of each axis (0x6072) [N·m]; from the robot's URDF."""
+    torque_slope: float = 500.0
+    """Quick-stop and fault-reaction ramp (0x6087) [N·m/s]: a torque of τ reaches zero in
+    |τ|/slope seconds [ASSUMED: 40 ms from 20 N·m]."""
+    watchdog_periods: int = 3
+    """Missing targets, in communication periods, that raise the watchdog fault (0x2001)."""
+
+    def __post_init__(self) -> None:
+        per_joint("drive.torque_limit", self.torque_limit, positive=True)
+        if not (math.isfinite(self.torque_slope) and self.torque_slope > 0):
+            raise ConfigError("drive.torque_slope", self.torque_slope, "must be finite and > 0")
+        if isinstance(self.watchdog_periods, bool) or not isinstance(self.watchdog_periods,
+                                                                     int) \
+                or not 1 <= self.watchdog_periods <= 255:
+            raise ConfigError("drive.watchdog_periods", self.watchdog_periods,
+                              "must be a whole number in 1 … 255 (object 0x2001)")
+
+    def worst_stop_time(self) -> float:
+        """Longest ramp from the torque limit to zero [s]."""
+        return float(max(self.torque_limit)) / self.torque_slope
+
+
+@dataclass(frozen=True)
+class DriveEvent:
+    """One state change of one axis."""
+
+    t: float
+    """Drive time [s]."""
+    axis: int
+    before: str
+    after: str
+    reason: str
+
+    def as_dict(self) -> dict[str, object]:
+        return {"t": self.t, "axis": self.axis, "before": self.before, "after": self.after,
+                "reason": self.reason}
+
+
+class DriveLogic:
+    """CiA 402 firmware of an ``n``-axis drive; thread-safe (its methods take one lock).
+
+    Times ``t`` are the drive's own clock [s]; the caller keeps it monotonic.
+    """
+
+    def __init__(self, params: DriveParams, n: int) -> None:
+        self.params = params
+        self.n = n
+        self.limit = per_joint("drive.torque_limit", params.torque_limit, n, positive=True)
+        self.period = math.inf
+        """Communication cycle period (0x1006) [s]; the watchdog is off until it is set."""
+        self.lock = threading.RLock()
+        self.states = [State.SWITCH_ON_DISABLED] * n
+        self.events: list[DriveEvent] = []
+        self._pending = np.zeros(n)
+        self._active = np.zeros(n)
+        self._last_target = -math.inf
+        self._ramp_from = np.zeros(n)
+        self._ramp_start = np.zeros(n)
+        self._last_cw = [0] * n
+        self.targets_received = 0
+
+    # ----------------------------------------------------------------- state machine
+    def _go(self, axis: int, state: State, t: float, reason: str) -> None:
+        before = self.states[axis]
+        if before == state:
+            return
+        if state in _RAMPING:
+            self._ramp_from[axis] = self._output(axis, t)
+            self._ramp_start[axis] = t
+        if state == State.OPERATION_ENABLED:
+            self._active[axis] = 0.0
+            self._pending[axis] = 0.0
+        self.states[axis] = state
+        self.events.append(DriveEvent(t, axis, before.name, state.name, reason))
+
+    def controlword(self, axis: int, cw: int, t: float) -> None:
+        """Apply a controlword (0x6040) written to ``axis`` at time ``t``."""
+        with self.lock:
+            self._ramps(t)
+            state = self.states[axis]
+            rising_reset = bool(cw & 0x80) and not self._last_cw[axis] & 0x80
+            self._last_cw[axis] = cw
+            shutdown = cw & 0x87 == 0x06
+            switch_on = cw & 0x8F == 0x07
+            enable = cw & 0x8F == 0x0F
+            disable_voltage = cw & 0x82 == 0x00
+            quick_stop = cw & 0x86 == 0x02
+            if state == State.FAULT:
+                if rising_reset:
+                    self._go(axis, State.SWITCH_ON_DISABLED, t, "fault reset (15)")
+            elif state == State.SWITCH_ON_DISABLED:
+                if shutdown:
+                    self._go(axis, State.READY_TO_SWITCH_ON, t, "shutdown (2)")
+            elif state == State.READY_TO_SWITCH_ON:
+                if switch_on:
+                    self._go(axis, State.SWITCHED_ON, t, "switch on (3)")
+                elif enable:
+                    self._go(axis, State.SWITCHED_ON, t, "switch on (3)")
+                    self._go(axis, State.OPERATION_ENABLED, t, "enable operation (4)")
+                elif disable_voltage or quick_stop:
+                    self._go(axis, State.SWITCH_ON_DISABLED, t, "disable voltage (7)")
+            elif state == State.SWITCHED_ON:
+                if enable:
+                    self._go(axis, State.OPERATION_ENABLED, t, "enable operation (4)")
+                elif shutdown:
+                    self._go(axis, State.READY_TO_SWITCH_ON, t, "shutdown (6)")
+                elif disable_voltage or quick_stop:
+                    self._go(axis, State.SWITCH_ON_DISABLED, t, "disable voltage (10)")
+            elif state == State.OPERATION_ENABLED:
+                if quick_stop:
+                    self._go(axis, State.QUICK_STOP_ACTIVE, t, "quick stop (11)")
+                elif disable_voltage:
+                    self._go(axis, State.SWITCH_ON_DISABLED, t, "disable voltage (9)")
+                elif shutdown:
+                    self._go(axis, State.READY_TO_SWITCH_ON, t, "shutdown (8)")
+                elif switch_on:
+                    self._go(axis, State.SWITCHED_ON, t, "disable operation (5)")
+            elif state == State.QUICK_STOP_ACTIVE and disable_voltage:
+                self._go(axis, State.SWITCH_ON_DISABLED, t, "disable voltage (12)")
+
+    def quick_stop(self, t: float, reason: str = "quick stop") -> None:
+        """Quick stop every axis that is operating (as controlword 0x0002 would)."""
+        with self.lock:
+            self._ramps(t)
+            for axis, state in enumerate(self.states):
+                if state == State.OPERATION_ENABLED:
+                    self._go(axis, State.QUICK_STOP_ACTIVE, t, reason)
+                elif state in (State.READY_TO_SWITCH_ON, State.SWITCHED_ON):
+                    self._go(axis, State.SWITCH_ON_DISABLED, t, reason)
+
+    def fault(self, t: float, reason: str) -> None:
+        """A fault on every energised axis: ramp to zero, then FAULT."""
+        with self.lock:
+            self._ramps(t)
+            for axis, state in enumerate(self.states):
+                if state in (*_ENERGISED,):
+                    self._go(axis, State.FAULT_REACTION_ACTIVE, t, reason)
+
+    # ----------------------------------------------------------------- targets
+    def set_target(self, axis: int, torque: float, t: float, *, actuate: bool) -> None:
+        """Latch a target torque (0x6071) [N·m]; ``actuate`` applies it at once, else at
+        the next :meth:`sync` (a synchronous RPDO, CiA 301)."""
+        with self.lock:
+            value = float(torque) if math.isfinite(torque) else 0.0
+            self._pending[axis] = value
+            if actuate:
+                self._active[axis] = value
+            self._last_target = t
+            self.targets_received += 1
+
+    def sync(self, t: float) -> None:
+        """A SYNC: latched targets become active."""
+        with self.lock:
+            self._active[:] = self._pending
+
+    def watchdog(self, t: float) -> bool:
+        """Raise the watchdog fault if targets stopped; returns whether it fired now."""
+        with self.lock:
+            limit = self.params.watchdog_periods * self.period
+            operating = any(s == State.OPERATION_ENABLED for s in self.states)
+            if operating and t - self._last_target > limit:
+                self.fault(t, f"watchdog: no target for {t - self._last_target:.4f} s "
+                              f"(> {self.params.watchdog_periods} periods)")
+                return True
+            return False
+
+    def arm_watchdog(self, t: float) -> None:
+        """Start the watchdog's count at ``t`` (on entering the cyclic exchange)."""
+        with self.lock:
+            self._last_target = t
+
+    # ----------------------------------------------------------------- output
+    def _output(self, axis: int, t: float) -> float:
+        state = self.states[axis]
+        if state == State.OPERATION_ENABLED:
+            return float(np.clip(self._active[axis], -self.limit[axis], self.limit[axis]))
+        if state in _RAMPING:
+            start = self._ramp_from[axis]
+            elapsed = max(t - self._ramp_start[axis], 0.0)
+            left = abs(start) - self.params.torque_slope * elapsed
+            return math.copysign(max(left, 0.0), start)
+        return 0.0
+
+    def _ramps(self, t: float) -> None:
+        """Finish the ramps that have reached zero by ``t``."""
+        for axis, state in enumerate(self.states):
+            if state in _RAMPING and self._output(axis, t) == 0.0:
+                end = self._ramp_start[axis] + abs(self._ramp_from[axis]) / \
+                    self.params.torque_slope
+                if state == State.QUICK_STOP_ACTIVE:
+                    self._go(axis, State.SWITCH_ON_DISABLED, end, "quick stop done (12)")
+                else:
+                    self._go(axis, State.FAULT, end, "fault reaction done (14)")
+
+    def torque(self, t: float, out: np.ndarray | None = None) -> np.ndarray:
+        """The motor torque produced at time ``t`` [N·m], shape (n,); finishes ramps."""
+        with self.lock:
+            self._ramps(t)
+            result = np.empty(self.n) if out is None else out
+            for axis in range(self.n):
+                result[axis] = self._output(axis, t)
+            return result
+
+    def statusword(self, axis: int) -> int:
+        with self.lock:
+            return STATUSWORD[self.states[axis]]
+
+    @property
+    def operating(self) -> bool:
+        """Every axis in OPERATION_ENABLED."""
+        return all(s == State.OPERATION_ENABLED for s in self.states)
+
+    @property
+    def safe(self) -> bool:
+        """No axis can produce torque: every power stage is off (no axis energised or
+        ramping)."""
+        return all(s in (State.SWITCH_ON_DISABLED, State.FAULT, State.NOT_READY_TO_SWITCH_ON)
+                   for s in self.states)
+
+    def safe_since(self) -> float | None:
+        """Drive time at which the last axis reached a state without torque, or None."""
+        with self.lock:
+            if not self.safe:
+                return None
+            times = []
+            for axis in range(self.n):
+                last = [e.t for e in self.events if e.axis == axis]
+                times.append(last[-1] if last else 0.0)
+            return max(times)

@@ -1,0 +1,289 @@
+"""``sulpes hw run``: one controller through the real-time loop, and its run folder.
+
+The folder is like ``sulpes run``'s: ``config.toml`` (the resolved configuration plus an
+``[hw]`` table), ``metrics.json`` (the paper's metrics over the cycles that ran, and the timing
+summary), the log ``result.npz`` (a :class:`~sulpes.SimulationResult` of what the drive
+reported, with the timing per cycle in its diagnostics), ``timing.json`` and ``timing.png``.
+
+On hardware there is no ground truth: the log's "true" signals are the drive's measurements.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sulpes.controllers.base import Controller
+from sulpes.errors import ConfigError, ResultFileError
+from sulpes.hw.cia402 import DriveParams
+from sulpes.hw.drive import Drive
+from sulpes.hw.runtime import LoopParams, LoopRun, RealTimeLoop, timing_summary
+from sulpes.robot import Robot
+from sulpes.scenarios import Scenario
+from sulpes.task import JointTrajectory, solve_joint_trajectory
+
+__all__ = ["BACKENDS", "HW_FILES", "HwRunOutput", "hw_run", "loop_result", "write_timing"]
+
+BACKENDS = ("sim", "canopen")
+HW_FILES = ("config.toml", "metrics.json", "result.npz", "timing.json", "timing.png")
+_MARGIN_S = 1.0
+"""Reference beyond the run's end [s]: the plant may be stepped past it while stopping."""
+
+
+@dataclass
+class HwRunOutput:
+    folder: Path
+    run: LoopRun
+    timing: dict[str, Any]
+    metrics: dict[str, Any]
+
+
+def reference_for(robot: Robot, scenario: Scenario, duration: float, plant_dt: float
+                  ) -> JointTrajectory:
+    """The joint reference on the plant grid, from 0 to ``duration`` + 1 s."""
+    steps = round((duration + _MARGIN_S) / plant_dt)
+    return solve_joint_trajectory(robot, scenario.task, plant_dt * np.arange(steps + 1))
+
+
+def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | Path, *,
+           backend: str, rate_hz: float, duration: float, plant_dt: float = 5e-4,
+           supervisor: bool = True, realtime: int = 0, interface: str = "virtual",
+           channel: str | None = None, actuation: str = "sync", force: bool = False,
+           miss_limit: int = 3, watchdog_periods: int = 3,
+           config_document: dict[str, Any] | None = None) -> HwRunOutput:
+    """Run ``controller`` against the backend in real time and write the run folder.
+
+    Args:
+        robot, scenario: The plant (sim backend, emulator) and the reference.
+        controller: The controller object (built by ``make_controller``).
+        out: Output folder.
+        backend: ``sim`` or ``canopen``.
+        rate_hz: Control rate [Hz].
+        duration: Run length [s].
+        plant_dt: Plant step of the sim backend and the emulator [s].
+        supervisor: Put the safety supervisor between controller and drive.
+        realtime: SCHED_FIFO priority of the loop (0: normal scheduler).
+        interface: python-can interface of the canopen backend; ``virtual`` starts the drive
+            emulator on that bus, anything else talks to real drives.
+        channel: Bus channel (default: a fresh virtual channel name).
+        actuation: RPDO actuation of the canopen backend (``sync`` or ``receipt``).
+        force: Overwrite an existing run folder.
+        miss_limit: Missed deadlines in a row that make a protective stop.
+        watchdog_periods: The drive watchdog's periods (sim backend and emulator).
+        config_document: The resolved run configuration for ``config.toml``.
+
+    Raises:
+        ResultFileError: The folder holds a run and ``force`` is False (checked before the
+            run starts).
+        ConfigError: Unknown backend, bad rate or duration.
+    """
+    if backend not in BACKENDS:
+        raise ConfigError("hw.backend", backend, f"unknown; available: {', '.join(BACKENDS)}")
+    folder = Path(out)
+    taken = [folder / name for name in HW_FILES if (folder / name).exists()]
+    if taken and not force:
+        raise ResultFileError(f"{taken[0]} exists; choose another --out or pass --force.")
+    params = LoopParams(rate_hz=rate_hz, duration=duration, realtime=realtime,
+                        miss_limit=miss_limit)
+    scenario = dataclasses.replace(scenario, duration=duration)
+    trajectory = reference_for(robot, scenario, duration, plant_dt)
+    drive_params = DriveParams(torque_limit=tuple(robot.torque_limit.tolist()),
+                               watchdog_periods=watchdog_periods)
+    sup = None
+    if supervisor:
+        from sulpes.safety import Supervisor, SupervisorParams
+
+        sup = Supervisor(SupervisorParams.for_robot(robot), robot.nq)
+    emulator: Any = None
+    drive: Drive
+    if backend == "sim":
+        from sulpes.hw.sim import SimDrive
+
+        drive = SimDrive(robot, scenario, trajectory, plant_dt=plant_dt, params=drive_params)
+    else:
+        from sulpes.hw.canopen_drive import CanopenDrive
+
+        channel = channel or f"sulpes-{uuid.uuid4().hex[:8]}"
+        if interface == "virtual":
+            from sulpes.hw.emulator import DriveEmulator
+
+            emulator = DriveEmulator(robot, scenario, trajectory, channel=channel,
+                                     interface=interface, plant_dt=plant_dt,
+                                     params=drive_params).start()
+        drive = CanopenDrive(robot.nq, channel=channel, interface=interface,
+                             actuation=actuation)
+    started = time.perf_counter()
+    try:
+        run = RealTimeLoop(drive, controller, trajectory, params, supervisor=sup).run()
+    finally:
+        if emulator is not None:
+            emulator.stop()
+    wall = time.perf_counter() - started
+    drive_events = _drive_events(drive, emulator)
+    timing = timing_summary(run)
+    timing["backend"] = backend
+    timing["load_average"] = _load_average()
+    result = loop_result(robot, scenario, controller, run, wall_time=wall, extra={
+        "hw": {"backend": backend, "drive": drive.describe(), "timing": _no_histogram(timing),
+               "loop_events": run.events, "drive_events": drive_events,
+               "supervisor_events": [e.as_dict() for e in sup.events] if sup else []}})
+    metrics = _metrics(result, scenario, controller, timing)
+    folder.mkdir(parents=True, exist_ok=True)
+    document = dict(config_document or {})
+    document["hw"] = {"backend": backend, "rate_hz": rate_hz, "duration": duration,
+                      "plant_dt": plant_dt, "supervisor": supervisor, "realtime": realtime,
+                      "interface": interface, "actuation": actuation,
+                      "miss_limit": params.miss_limit, "hang_periods": params.hang_periods,
+                      "torque_slope": drive_params.torque_slope,
+                      "watchdog_periods": drive_params.watchdog_periods}
+    from sulpes.config import to_toml
+
+    (folder / "config.toml").write_text(to_toml(document))
+    result.save(folder / "result.npz", overwrite=True)
+    (folder / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
+    write_timing(folder, run, timing)
+    return HwRunOutput(folder, run, timing, metrics)
+
+
+def _no_histogram(timing: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in timing.items() if k != "histogram"}
+
+
+def _load_average() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in __import__("os").getloadavg()]
+    except (OSError, AttributeError):
+        return None
+
+
+def _drive_events(drive: Drive, emulator: Any) -> list[dict[str, Any]]:
+    logic = getattr(emulator, "logic", None) or getattr(drive, "logic", None)
+    return [] if logic is None else [e.as_dict() for e in logic.events]
+
+
+def _metrics(result: Any, scenario: Scenario, controller: Controller,
+             timing: dict[str, Any]) -> dict[str, Any]:
+    from sulpes.metrics import compute_metrics
+
+    doc: dict[str, Any] = {"case": scenario.case, "duration_s": scenario.duration,
+                           "timing": _no_histogram(timing)}
+    try:
+        doc["controllers"] = {controller.name: compute_metrics(result, scenario)}
+    except (ConfigError, ValueError, IndexError) as err:
+        doc["controllers"] = {controller.name: None}
+        doc["metrics_error"] = str(err)
+    return json.loads(json.dumps(doc, default=_json_default), parse_constant=lambda _: None)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    raise TypeError(type(value).__name__)
+
+
+def loop_result(robot: Robot, scenario: Scenario, controller: Controller, run: LoopRun, *,
+                wall_time: float, extra: dict[str, Any] | None = None) -> Any:
+    """The run as a :class:`~sulpes.SimulationResult` over the cycles where the controller
+    ran: the drive's measurements stand in for the true state; the timing of every cycle is in
+    ``diagnostics`` (``latency_us``, ``jitter_us``, ``missed``, ``drive_command``)."""
+    from sulpes import SimulationResult
+    from sulpes.controllers.base import jsonable
+
+    rows = np.nonzero(run.ran)[0]
+    m = run.measurement
+    n = robot.nq
+    t = run.deadline[rows]
+    nan = np.full((len(rows), n), np.nan)
+    limit = robot.torque_limit
+    p_endpoint = np.array([robot.end_effector_position(q) for q in m["theta_link"][rows]]) \
+        if len(rows) else np.zeros((0, 3))
+    diagnostics = {k: v[rows] for k, v in run.diagnostics.items()}
+    diagnostics["drive_command"] = run.drive_command[rows]
+    diagnostics["latency_us"] = run.latency[rows] * 1e6
+    diagnostics["jitter_us"] = run.jitter[rows] * 1e6
+    diagnostics["missed"] = run.missed[rows].astype(float)
+    metadata = {
+        "controller": {"name": controller.name, "parameters": controller.parameters()},
+        "robot": {"path": str(robot.path), "name": robot.name,
+                  "joint_names": list(robot.joint_names),
+                  "end_effector": {"frame": robot.end_effector_frame,
+                                   "offset": robot.end_effector_offset.tolist()}},
+        "scenario": {"case": scenario.case, "description": scenario.description},
+        "task": jsonable(dataclasses.asdict(scenario.task)),
+        "duration_s": scenario.duration,
+        "control_period_s": run.params.period,
+        "wall_time_s": wall_time,
+        "status": run.status,
+        "reason": run.reason,
+        **(extra or {}),
+    }
+    return SimulationResult(
+        t=t, theta_link=m["theta_link"][rows], dtheta_link=m["dtheta_link"][rows],
+        theta_motor=m["theta_motor"][rows], dtheta_motor=m["dtheta_motor"][rows],
+        meas_theta_link=m["theta_link"][rows], meas_dtheta_link=m["dtheta_link"][rows],
+        meas_theta_motor=m["theta_motor"][rows], meas_dtheta_motor=m["dtheta_motor"][rows],
+        meas_spring_torque=m["spring_torque"][rows], spring_torque=m["spring_torque"][rows],
+        theta_d=run.reference["theta"][rows], dtheta_d=run.reference["dtheta"][rows],
+        ddtheta_d=run.reference["ddtheta"][rows], motor_torque_cmd=run.command[rows],
+        motor_torque=np.clip(run.drive_command[rows], -limit, limit),
+        assist_torque_ref=nan.copy(), patient_torque=nan.copy(),
+        p_desired=scenario.task.position(t), p_endpoint=p_endpoint,
+        diagnostics=diagnostics, metadata=json.loads(json.dumps(metadata,
+                                                                default=_json_default)))
+
+
+def write_timing(folder: Path, run: LoopRun, timing: dict[str, Any]) -> None:
+    """``timing.json`` and ``timing.png`` (latency and jitter histograms and time series)."""
+    (folder / "timing.json").write_text(json.dumps(timing, indent=2, allow_nan=False) + "\n")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    count = run.cycles_run
+    t = run.deadline[:count]
+    latency = run.latency[:count] * 1e6
+    jitter = run.jitter[:count] * 1e6
+    period_us = run.params.period * 1e6
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5))
+    for col, (name, values) in enumerate((("read→write latency", latency),
+                                          ("wake-up jitter", jitter))):
+        finite = values[np.isfinite(values)]
+        ax = axes[0, col]
+        if finite.size:
+            ax.hist(finite, bins=60, log=True, color="C0" if col == 0 else "C1")
+        ax.axvline(period_us, color="k", ls="--", lw=0.8, label="period")
+        ax.set_xlabel(f"{name} [µs]")
+        ax.set_ylabel("cycles")
+        ax.legend(loc="upper right")
+        ax = axes[1, col]
+        ax.plot(t, values, ".", ms=1.5, color="C0" if col == 0 else "C1")
+        missed = run.missed[:count]
+        if np.any(missed):
+            ax.plot(t[missed], np.full(int(np.sum(missed)), period_us), "rx", ms=4,
+                    label=f"missed ({int(np.sum(missed))})")
+            ax.legend(loc="upper right")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(f"{name} [µs]")
+    lat, jit = timing["latency_us"], timing["jitter_us"]
+
+    def fmt(v: float | None) -> str:
+        return "–" if v is None else f"{v:.0f}"
+
+    fig.suptitle(f"{timing.get('backend', '')} at {run.params.rate_hz:g} Hz: {count} cycles, "
+                 f"{timing['missed']} missed; latency p50/p99/max {fmt(lat['p50'])}/"
+                 f"{fmt(lat['p99'])}/{fmt(lat['max'])} µs; jitter p99 {fmt(jit['p99'])} µs "
+                 f"({run.scheduler}, load {timing.get('load_average')})", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(folder / "timing.png", dpi=110)
+    plt.close(fig)

@@ -1,0 +1,489 @@
+"""The real-time loop: a :class:`~sulpes.controllers.Controller` (and optionally the safety
+supervisor) against a :class:`~sulpes.hw.drive.Drive` at a fixed period.
+
+Each cycle k has the absolute deadline ``t0 + k·T``.  The loop sleeps until ``spin`` before it,
+then spins on the clock to it, reads the drive, runs the supervisor's check, the controller and
+the supervisor's command shaping, and writes the torque.  It records into arrays allocated
+before the first cycle: the wake-up jitter (wake − deadline), the read→write latency (wake to
+write returned), and whether the cycle missed its deadline.
+
+Missed-deadline policy (stated, tested):
+
+* a cycle whose command is not written before the next deadline is a **miss**; so is a cycle
+  whose read timed out (the drive's data did not come: the last command is written again) and
+  a cycle the loop skipped because a whole period had already passed when it woke (the drive
+  keeps the last command);
+* the last command is held and the miss counted; ``miss_limit`` misses in a row make a
+  **protective stop**: quick stop, and the run ends with status ``protective_stop``.
+
+Ctrl-C (``KeyboardInterrupt``), an exception in the controller or the drive, an operator's
+:meth:`RealTimeLoop.request_stop`, or a controller that hangs (a watchdog thread sees no cycle
+complete for ``hang_periods`` periods) all end in ``drive.quick_stop()``; ``drive.close()``
+always runs, and the drive is never left energised.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sulpes.controllers.base import Controller
+from sulpes.errors import ConfigError, DriveTimeoutError
+from sulpes.hw.drive import Drive
+from sulpes.signals import Measurement, Reference
+from sulpes.task import JointTrajectory
+
+__all__ = ["LoopParams", "LoopRun", "RealTimeLoop", "timing_summary", "STATUSES"]
+
+STATUSES = ("completed", "protective_stop", "operator_stop", "interrupted", "controller_hang",
+            "error", "drive_fault")
+"""How a run can end."""
+
+
+@dataclass(frozen=True)
+class LoopParams:
+    """Timing of the loop."""
+
+    rate_hz: float
+    """Control rate 1/T [Hz]."""
+    duration: float
+    """Run length [s]; cycles = round(duration · rate)."""
+    miss_limit: int = 3
+    """Missed deadlines in a row that make a protective stop (N of the policy); 3 matches the
+    drive watchdog's 3 periods, so the loop stops before the drive has to."""
+    spin: float = 150e-6
+    """Busy-wait before each deadline [s]: the OS sleep overshoots by tens of µs."""
+    hang_periods: int = 10
+    """Periods without a completed cycle after which the loop's watchdog thread quick-stops
+    the drive (a hung controller).  The drive's own watchdog (3 periods) acts first; this one
+    is the loop's second line, and it is longer so that a scheduler stall of a few ms on a
+    shared machine is not taken for a hang."""
+    hang_check: float = 2e-3
+    """How often the watchdog thread looks [s] (it adds to the detection time)."""
+    start_delay: float = 5e-3
+    """Time from enabling the drive to the first deadline [s]."""
+    switch_interval: float = 1e-4
+    """The interpreter's thread switch interval during the run [s] (``sys.setswitchinterval``;
+    Python's default is 5 ms): how long a thread that has data (a CAN frame, the watchdog) may
+    wait for another that holds the GIL."""
+    realtime: int = 0
+    """SCHED_FIFO priority (1-99) for the loop's threads (and the drive's, which are started
+    after it is set); 0 keeps the normal scheduler.  Needs root or CAP_SYS_NICE; where it is
+    refused the run goes on and ``timing.json`` says so."""
+
+    def __post_init__(self) -> None:
+        for key in ("rate_hz", "duration"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"hw.{key}", value, "must be finite and > 0")
+        if self.rate_hz > 20000:
+            raise ConfigError("hw.rate_hz", self.rate_hz, "above 20 kHz is not plausible for "
+                              "a Python loop", "Use at most 20000 Hz.")
+        for key in ("miss_limit", "hang_periods"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"hw.{key}", value, "must be a whole number >= 1")
+        if isinstance(self.realtime, bool) or not isinstance(self.realtime, int) \
+                or not 0 <= self.realtime <= 99:
+            raise ConfigError("hw.realtime", self.realtime, "must be a whole number in 0 … 99")
+        if not (math.isfinite(self.switch_interval) and self.switch_interval > 0):
+            raise ConfigError("hw.switch_interval", self.switch_interval,
+                              "must be finite and > 0")
+        for key in ("spin", "hang_check", "start_delay"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"hw.{key}", value, "must be finite and >= 0")
+
+    @property
+    def period(self) -> float:
+        """T [s]."""
+        return 1.0 / self.rate_hz
+
+    @property
+    def cycles(self) -> int:
+        return max(round(self.duration * self.rate_hz), 1)
+
+    def hang_detection_time(self) -> float:
+        """Worst time from a controller hanging to the watchdog's quick stop [s]: the hang
+        limit, one check interval, and one interpreter switch interval (the watchdog thread
+        needs the GIL)."""
+        return self.hang_periods * self.period + self.hang_check + self.switch_interval
+
+
+@dataclass
+class LoopRun:
+    """What a run recorded; per-cycle arrays have one entry per scheduled cycle (N)."""
+
+    params: LoopParams
+    status: str
+    reason: str
+    cycles_run: int
+    """Cycles scheduled before the loop ended (ran or skipped)."""
+    deadline: np.ndarray
+    """Scheduled instant of each cycle, relative to t0 [s], shape (N,)."""
+    jitter: np.ndarray
+    """Wake-up minus deadline [s] (NaN for skipped cycles)."""
+    latency: np.ndarray
+    """Wake-up to write returned [s] (NaN for skipped cycles)."""
+    missed: np.ndarray
+    """Whether the cycle missed its deadline, bool (N,)."""
+    ran: np.ndarray
+    """Whether the controller ran in this cycle, bool (N,)."""
+    measurement: dict[str, np.ndarray]
+    """What the drive reported: ``t``, ``theta_motor``, ``dtheta_motor``, ``theta_link``,
+    ``dtheta_link``, ``spring_torque``, ``applied_torque``; (N, n) arrays."""
+    command: np.ndarray
+    """The controller's motor torque [N·m], (N, n)."""
+    drive_command: np.ndarray
+    """What was written to the drive (after the supervisor) [N·m], (N, n)."""
+    reference: dict[str, np.ndarray]
+    """θ_d, θ̇_d, θ̈_d of each cycle, (N, n)."""
+    diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+    """The controller's logged internal signals (first seen shape), (N, ...)."""
+    events: list[dict[str, Any]] = field(default_factory=list)
+    """Loop events: misses in a row, stops, with the clock time since t0 [s]."""
+    stop_time: float = math.nan
+    """When the loop asked the drive to stop, since t0 [s] (NaN: never)."""
+    error: BaseException | None = None
+    scheduler: str = "normal"
+    """The scheduler the loop ran under (``SCHED_FIFO 50``, ``normal``, or why FIFO was
+    refused)."""
+
+    @property
+    def missed_count(self) -> int:
+        return int(np.sum(self.missed[:self.cycles_run]))
+
+
+def _percentiles(values: np.ndarray) -> dict[str, float | None]:
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": float(np.percentile(finite, 50)), "p99": float(np.percentile(finite, 99)),
+            "max": float(np.max(finite))}
+
+
+def timing_summary(run: LoopRun, bins: int = 40) -> dict[str, Any]:
+    """The ``timing.json`` document: rate, cycles, misses, latency and jitter percentiles
+    [µs] and their histograms (bin edges in µs, counts)."""
+    count = run.cycles_run
+    latency_us = run.latency[:count] * 1e6
+    jitter_us = run.jitter[:count] * 1e6
+
+    def histogram(values: np.ndarray) -> dict[str, list[float]]:
+        finite = values[np.isfinite(values)]
+        if finite.size == 0:
+            return {"edges_us": [], "counts": []}
+        counts, edges = np.histogram(finite, bins=bins)
+        return {"edges_us": [float(e) for e in edges], "counts": [int(c) for c in counts]}
+
+    return {
+        "rate_hz": run.params.rate_hz,
+        "period_us": run.params.period * 1e6,
+        "cycles": count,
+        "missed": run.missed_count,
+        "missed_per_10k": 1e4 * run.missed_count / count if count else None,
+        "controller_ran": int(np.sum(run.ran[:count])),
+        "latency_us": _percentiles(latency_us),
+        "jitter_us": _percentiles(jitter_us),
+        "histogram": {"latency": histogram(latency_us), "jitter": histogram(jitter_us)},
+        "status": run.status,
+        "reason": run.reason,
+        "scheduler": run.scheduler,
+    }
+
+
+class RealTimeLoop:
+    """Runs ``controller`` against ``drive`` with absolute deadlines.
+
+    Args:
+        drive: The drive (opened, enabled and closed by :meth:`run`).
+        controller: Any controller; it is reset before the first cycle.
+        trajectory: The joint reference θ_d(t); cycle k uses its sample nearest to k·T (held
+            after its end).
+        params: Rate, duration and policy.
+        supervisor: A :class:`~sulpes.safety.Supervisor` between controller and drive, or None.
+        clock: Monotonic clock [s].
+    """
+
+    def __init__(self, drive: Drive, controller: Controller, trajectory: JointTrajectory,
+                 params: LoopParams, *, supervisor: Any = None,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        self.drive = drive
+        self.controller = controller
+        self.trajectory = trajectory
+        self.params = params
+        self.supervisor = supervisor
+        self.clock = clock
+        self._stop_request = threading.Event()
+        self._heartbeat = math.inf
+        self._hung = threading.Event()
+        self._hang_time = math.nan
+        self._t0 = math.nan
+        self._done = threading.Event()
+
+    def request_stop(self) -> None:
+        """An operator's stop: the drive is quick-stopped now, from the calling thread, and
+        the loop ends at its next cycle.  Thread-safe."""
+        self._stop_request.set()
+        self.drive.quick_stop()
+
+    # ----------------------------------------------------------------- watchdog
+    def _watch(self) -> None:
+        limit = self.params.hang_periods * self.params.period
+        while not self._done.wait(self.params.hang_check):
+            now = self.clock()
+            if now - self._heartbeat > limit:
+                self._hang_time = now - self._t0
+                self._hung.set()
+                self.drive.quick_stop()
+                return
+
+    # ----------------------------------------------------------------- the loop
+    def run(self) -> LoopRun:
+        """Open the drive, run every cycle (or until a stop), close the drive.
+
+        Returns the record; ``status`` says how it ended.  A controller or drive exception is
+        kept in ``error`` (the drive is stopped and closed first), and Ctrl-C ends the run
+        with status ``interrupted``.
+        """
+        p = self.params
+        period, cycles, n = p.period, p.cycles, self.drive.n
+        traj = self.trajectory
+        traj_dt = float(traj.t[1] - traj.t[0]) if len(traj) > 1 else period
+        last_index = len(traj) - 1
+        # Everything the loop writes is allocated here, before the first cycle.
+        deadline_rel = period * np.arange(cycles)
+        jitter = np.full(cycles, np.nan)
+        latency = np.full(cycles, np.nan)
+        missed = np.zeros(cycles, dtype=bool)
+        ran = np.zeros(cycles, dtype=bool)
+        meas = {k: np.full((cycles, n), np.nan) for k in
+                ("theta_motor", "dtheta_motor", "theta_link", "dtheta_link", "spring_torque",
+                 "applied_torque")}
+        meas_t = np.full(cycles, np.nan)
+        command = np.full((cycles, n), np.nan)
+        drive_command = np.full((cycles, n), np.nan)
+        ref = {k: np.full((cycles, n), np.nan) for k in ("theta", "dtheta", "ddtheta")}
+        diagnostics: dict[str, np.ndarray] = {}
+        events: list[dict[str, Any]] = []
+        status, reason = "completed", ""
+        error: BaseException | None = None
+        stop_time = math.nan
+        k = 0
+        scheduled = 0
+        consecutive = 0
+        last_cmd: np.ndarray | None = None
+        clock = self.clock
+        sup = self.supervisor
+        watchdog = threading.Thread(target=self._watch, name="sulpes-hw-watchdog",
+                                    daemon=True)
+        scheduler, restore_scheduler = _enter_realtime(p.realtime)
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(p.switch_interval)
+
+        def restore() -> None:
+            sys.setswitchinterval(switch)
+            restore_scheduler()
+
+        gc_enabled = gc.isenabled()
+        gc.collect()
+        try:
+            self.drive.open(period)
+        except BaseException:
+            restore()
+            raise
+        # No collector pauses inside the loop: everything it writes is preallocated.
+        gc.disable()
+        try:
+            _warm_up(self.controller, traj, period, n, sup)
+            self.controller.reset()
+            self._t0 = t0 = clock() + p.start_delay
+            self.drive.enable(t0)
+            self._heartbeat = t0
+            watchdog.start()
+            spin = p.spin
+            for k in range(cycles):
+                deadline = t0 + k * period
+                ahead = deadline - clock() - spin
+                if ahead > 0:
+                    time.sleep(ahead)
+                while clock() < deadline:
+                    pass
+                wake = clock()
+                if self._hung.is_set():
+                    status, reason = "controller_hang", (
+                        f"no cycle completed for {p.hang_periods} periods; the watchdog "
+                        f"quick-stopped the drive at {self._hang_time:.4f} s")
+                    stop_time = self._hang_time
+                    break
+                if self._stop_request.is_set():
+                    status, reason = "operator_stop", "operator stop requested"
+                    stop_time = wake - t0
+                    break
+                scheduled = k + 1
+                if wake - deadline >= period:
+                    # The whole period is gone: skip it, the drive holds its last command.
+                    missed[k] = True
+                    consecutive += 1
+                    self._heartbeat = clock()
+                    if consecutive >= p.miss_limit:
+                        status, reason = "protective_stop", (
+                            f"{consecutive} missed deadlines in a row (the loop woke "
+                            f"{(wake - deadline) * 1e3:.2f} ms late)")
+                        stop_time = wake - t0
+                        self.drive.quick_stop()
+                        break
+                    continue
+                try:
+                    m = self.drive.read()
+                except DriveTimeoutError as err:
+                    missed[k] = True
+                    consecutive += 1
+                    jitter[k] = wake - deadline
+                    if last_cmd is not None:
+                        self.drive.write(last_cmd)
+                    latency[k] = clock() - wake
+                    self._heartbeat = clock()
+                    events.append({"t": wake - t0, "kind": "read_timeout", "reason": str(err)})
+                    if consecutive >= p.miss_limit:
+                        status, reason = "protective_stop", (
+                            f"{consecutive} missed deadlines in a row (drive not answering: "
+                            f"{err})")
+                        stop_time = clock() - t0
+                        self.drive.quick_stop()
+                        break
+                    continue
+                if not self.drive.operating:
+                    status, reason = "drive_fault", "the drive left OPERATION_ENABLED"
+                    stop_time = clock() - t0
+                    self.drive.quick_stop()
+                    break
+                j = min(round(k * period / traj_dt), last_index)
+                reference = traj.reference(j)
+                seen = sup.check(m, period) if sup is not None else m
+                cmd = self.controller.step(seen, reference, period)
+                wanted = np.asarray(cmd.motor_torque, dtype=float)
+                if sup is not None:
+                    out = sup.command(m.t, period, wanted, seen)
+                elif np.all(np.isfinite(wanted)):
+                    out = wanted
+                else:
+                    # Never a NaN to a motor: hold the last command and count it as a miss.
+                    out = last_cmd if last_cmd is not None else np.zeros(n)
+                    missed[k] = True
+                self.drive.write(out)
+                done = clock()
+                self._heartbeat = done
+                last_cmd = out
+                ran[k] = True
+                jitter[k] = wake - deadline
+                latency[k] = done - wake
+                late = done > deadline + period
+                if late:
+                    missed[k] = True
+                if missed[k]:
+                    consecutive += 1
+                else:
+                    consecutive = 0
+                _record(k, m, meas, meas_t)
+                command[k] = wanted
+                drive_command[k] = out
+                ref["theta"][k], ref["dtheta"][k], ref["ddtheta"][k] = \
+                    reference.theta, reference.dtheta, reference.ddtheta
+                for key, value in cmd.diagnostics.items():
+                    if key not in diagnostics:
+                        diagnostics[key] = np.full((cycles, *np.shape(value)), np.nan)
+                    diagnostics[key][k] = value
+                if consecutive >= p.miss_limit:
+                    status, reason = "protective_stop", f"{consecutive} missed deadlines in a row"
+                    stop_time = done - t0
+                    self.drive.quick_stop()
+                    break
+                self.drive.idle(deadline + period)
+                self._heartbeat = clock()
+        except KeyboardInterrupt:
+            status, reason = "interrupted", "Ctrl-C"
+            stop_time = clock() - self._t0
+            self.drive.quick_stop()
+        except BaseException as err:  # the drive is stopped whatever went wrong
+            status, reason = "error", f"{type(err).__name__}: {err}"
+            stop_time = clock() - self._t0
+            error = err
+            self.drive.quick_stop()
+        finally:
+            self._done.set()
+            if watchdog.is_alive():
+                watchdog.join(timeout=1.0)
+            try:
+                self.drive.close()
+            finally:
+                if gc_enabled:
+                    gc.enable()
+                restore()
+        if status != "completed":
+            events.append({"t": stop_time, "kind": status, "reason": reason})
+        measurement = {"t": meas_t, **meas}
+        return LoopRun(params=p, status=status, reason=reason,
+                       cycles_run=scheduled,
+                       deadline=deadline_rel, jitter=jitter, latency=latency, missed=missed,
+                       ran=ran, measurement=measurement, command=command,
+                       drive_command=drive_command, reference=ref, diagnostics=diagnostics,
+                       events=events, stop_time=stop_time, error=error, scheduler=scheduler)
+
+
+def _enter_realtime(priority: int) -> tuple[str, Callable[[], None]]:
+    """Switch this thread to SCHED_FIFO ``priority``; returns a label and the undo."""
+    if priority == 0 or not hasattr(os, "sched_setscheduler"):
+        return "normal", lambda: None
+    try:
+        before = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as err:
+        return f"normal (SCHED_FIFO refused: {err.strerror})", lambda: None
+
+    def undo() -> None:
+        os.sched_setscheduler(0, before[0], before[1])
+
+    return f"SCHED_FIFO {priority}", undo
+
+
+def _warm_up(controller: Controller, traj: JointTrajectory, period: float, n: int,
+             supervisor: Any) -> None:
+    """A few steps on a made-up sample before the clock starts: a compiled controller compiles
+    on its first call, which must not be a cycle.  The controller is reset afterwards; the
+    supervisor's first calls are taken by a throwaway copy (same parameters)."""
+    controller.reset()
+    theta = np.asarray(traj.theta[0], dtype=float)
+    zero = np.zeros(n)
+    sample = Measurement(t=0.0, theta_motor=theta.copy(), dtheta_motor=zero.copy(),
+                         theta_link=theta.copy(), dtheta_link=zero.copy(),
+                         spring_torque=zero.copy(), applied_torque=zero.copy())
+    reference = Reference(t=0.0, theta=theta, dtheta=np.asarray(traj.dtheta[0]),
+                          ddtheta=np.asarray(traj.ddtheta[0]))
+    spare = type(supervisor)(supervisor.params, supervisor.n) if supervisor is not None \
+        else None
+    for _ in range(3):
+        command = controller.step(sample, reference, period)
+        if spare is not None:
+            seen = spare.check(sample, period)
+            spare.command(0.0, period, np.asarray(command.motor_torque, dtype=float), seen)
+
+
+def _record(k: int, m: Measurement, meas: dict[str, np.ndarray], meas_t: np.ndarray) -> None:
+    meas_t[k] = m.t
+    meas["theta_motor"][k] = m.theta_motor
+    meas["dtheta_motor"][k] = m.dtheta_motor
+    meas["theta_link"][k] = m.theta_link
+    meas["dtheta_link"][k] = m.dtheta_link
+    meas["spring_torque"][k] = m.spring_torque
+    if m.applied_torque is not None:
+        meas["applied_torque"][k] = m.applied_torque

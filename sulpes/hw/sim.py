@@ -1,0 +1,238 @@
+"""The ``sim`` backend: the SEA plant as a :class:`~sulpes.hw.drive.Drive`, in this process.
+
+The plant is the simulator's own :class:`~sulpes.plant.SeaPlant` with the patient and the
+start that :func:`sulpes.scenarios.run_scenario` uses (droop equilibrium, patient torque on the
+links, the scenario's sensor noise and seed).  It is stepped to wall-clock time in whole plant
+steps h: a read at clock time t sees the plant at step ⌊(t − t0)/h⌋, and a command written at
+clock time t acts from that step on (zero-order hold), so a late read or a slow controller shows
+up in the physics exactly as it would on a robot, quantised to h.  The integration itself runs
+in :meth:`SimDrive.idle` (the time the loop would sleep), so it is not counted as latency.
+
+The drive firmware is :class:`~sulpes.hw.cia402.DriveLogic`, the same as the CANopen emulator's:
+CiA 402 states, the torque limit, the quick-stop ramp and the drive watchdog (a command older
+than ``watchdog_periods`` periods raises a fault and ramps the torque to zero), all evaluated on
+the plant's clock at every plant step.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from sulpes.errors import ConfigError
+from sulpes.hw.cia402 import CW_DISABLE_VOLTAGE, CW_ENABLE_OPERATION, CW_SHUTDOWN, \
+    DriveLogic, DriveParams
+from sulpes.hw.drive import Drive
+from sulpes.patient import Patient
+from sulpes.plant import PlantState, SeaPlant, droop_equilibrium
+from sulpes.robot import Robot
+from sulpes.scenarios import Scenario
+from sulpes.signals import Measurement
+from sulpes.task import JointTrajectory
+
+__all__ = ["SimDrive", "scenario_plant"]
+
+
+class _PatientLoad:
+    """The patient torque (SPEC eq. 5) on the links, with θ_d at every RK4 stage.
+
+    The same arithmetic as the simulator's loop (the reference on the plant grid, its cubic
+    Hermite midpoints at the half steps), so that the two give the same plant to the last bit;
+    past the trajectory's end the last sample is held.
+    """
+
+    def __init__(self, patient: Patient, trajectory: JointTrajectory, plant_dt: float) -> None:
+        theta_mid, dtheta_mid = trajectory.midpoints()
+        n = trajectory.theta.shape[1]
+        count = 2 * len(trajectory) - 1
+        self._theta = np.empty((count, n))
+        self._dtheta = np.empty((count, n))
+        self._theta[0::2], self._theta[1::2] = trajectory.theta, theta_mid
+        self._dtheta[0::2], self._dtheta[1::2] = trajectory.dtheta, dtheta_mid
+        self._t0 = float(trajectory.t[0])
+        self._half = 0.5 * plant_dt
+        self._last = count - 1
+        self.patient = patient
+
+    def __call__(self, t: float, theta: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
+        i = min(round((t - self._t0) / self._half), self._last)
+        return self.patient.torque(t, theta, dtheta, self._theta[i], self._dtheta[i])
+
+
+def scenario_plant(robot: Robot, scenario: Scenario, trajectory: JointTrajectory,
+                   plant_dt: float) -> tuple[SeaPlant, PlantState]:
+    """The plant of ``run_scenario``: droop-equilibrium start, patient load, noise and seed.
+
+    Args:
+        robot: The robot.
+        scenario: Patient, noise, seed, outer-loop stiffness and initial offset.
+        trajectory: The joint reference on the plant grid (step ``plant_dt``).
+        plant_dt: RK4 step h [s].
+
+    Raises:
+        ConfigError: The trajectory is not on a grid of step ``plant_dt``, or the scenario asks
+            for a measurement delay (use ``simulate`` for that).
+    """
+    steps = np.diff(trajectory.t[:2])
+    if len(trajectory) < 2 or abs(float(steps[0]) - plant_dt) > 1e-12 * max(plant_dt, 1.0):
+        raise ConfigError("trajectory", len(trajectory),
+                          f"must be sampled on the plant grid of step {plant_dt:g} s")
+    if scenario.measurement_delay:
+        raise ConfigError("scenario.measurement_delay", scenario.measurement_delay,
+                          "the hardware backends have their own, real delays",
+                          "Set it to 0 for hw runs.")
+    initial = droop_equilibrium(robot, trajectory.reference(0),
+                                impedance_stiffness=scenario.admittance.impedance_stiffness,
+                                offset=np.asarray(scenario.initial_offset, dtype=float))
+    load = _PatientLoad(scenario.patient, trajectory, plant_dt)
+    plant = SeaPlant(robot, initial, plant_dt, link_torque=load, noise=scenario.noise,
+                     seed=scenario.seed)
+    return plant, initial
+
+
+class SimDrive(Drive):
+    """The SEA plant behind the drive seam, stepped to the loop's clock.
+
+    Args:
+        robot: The plant's robot.
+        scenario: Patient, noise, seed and start (see :func:`scenario_plant`).
+        trajectory: The joint reference on the plant grid (also the patient's θ_d).
+        plant_dt: Plant step h [s]; default the trajectory's grid step.
+        params: Drive firmware limits; default the robot's torque limits.
+        clock: The loop's clock [s]; tests replace it to replay recorded timing.
+    """
+
+    name = "sim"
+
+    def __init__(self, robot: Robot, scenario: Scenario, trajectory: JointTrajectory, *,
+                 plant_dt: float | None = None, params: DriveParams | None = None,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        self.robot = robot
+        self.scenario = scenario
+        self.trajectory = trajectory
+        self.n = robot.nq
+        self.plant_dt = float(trajectory.t[1] - trajectory.t[0]) if plant_dt is None \
+            else float(plant_dt)
+        self.params = params if params is not None else DriveParams(
+            torque_limit=tuple(robot.torque_limit.tolist()))
+        self._clock = clock
+        self.logic = DriveLogic(self.params, self.n)
+        self.plant: SeaPlant | None = None
+        self.period = math.nan
+        self._t0 = math.nan
+        self._steps = 0
+        self._tau = np.zeros(self.n)
+        self._stops: list[float] = []
+        self.read_steps: list[int] = []
+        """Plant step of each read (the sample's instant is step · h)."""
+        self.write_steps: list[int] = []
+        """Plant step from which each written command acts."""
+
+    # ----------------------------------------------------------------- life cycle
+    def open(self, period: float) -> None:
+        # A throwaway plant takes the first (compiling) steps, so that no cycle pays for them.
+        warm, _ = scenario_plant(self.robot, self.scenario, self.trajectory, self.plant_dt)
+        for _ in range(3):
+            warm.step(np.zeros(self.n))
+            warm.measure()
+        self.plant, _ = scenario_plant(self.robot, self.scenario, self.trajectory,
+                                       self.plant_dt)
+        self.period = float(period)
+        self.logic.period = self.period
+        self._steps = 0
+
+    def enable(self, t0: float) -> None:
+        self._t0 = float(t0)
+        for axis in range(self.n):
+            self.logic.controlword(axis, CW_SHUTDOWN, 0.0)
+            self.logic.controlword(axis, CW_ENABLE_OPERATION, 0.0)
+        self.logic.arm_watchdog(0.0)
+
+    def _plant(self) -> SeaPlant:
+        if self.plant is None:
+            raise ConfigError("drive", "closed", "call open() before using the drive")
+        return self.plant
+
+    def _advance(self, now: float) -> None:
+        """Step the plant to clock time ``now`` with the firmware's torque at each step."""
+        plant = self._plant()
+        h = self.plant_dt
+        target = math.floor((now - self._t0) / h + 1e-9)
+        logic, tau = self.logic, self._tau
+        while self._steps < target:
+            t = self._steps * h
+            while self._stops and self._stops[0] <= t:
+                logic.quick_stop(max(self._stops.pop(0), 0.0), "quick stop requested")
+            logic.watchdog(t)
+            logic.torque(t, tau)
+            plant.step(tau)
+            self._steps += 1
+
+    # ----------------------------------------------------------------- cyclic exchange
+    def read(self) -> Measurement:
+        self._advance(self._clock())
+        self.read_steps.append(self._steps)
+        return self._plant().measure()
+
+    def write(self, motor_torque: np.ndarray) -> None:
+        self._advance(self._clock())
+        t = self._steps * self.plant_dt
+        for axis in range(self.n):
+            self.logic.set_target(axis, float(motor_torque[axis]), t, actuate=True)
+        self.write_steps.append(self._steps)
+
+    def idle(self, until: float) -> None:
+        self._advance(until)
+
+    # ----------------------------------------------------------------- safety
+    @property
+    def time(self) -> float:
+        """The plant's clock [s] (steps taken × h)."""
+        return self._steps * self.plant_dt
+
+    def quick_stop(self) -> None:
+        """Queue a quick stop at the clock's present time: the physics applies it when it
+        reaches that instant (at once if it is already past it), so that it keeps its order
+        with the drive watchdog even when the loop's thread is late or hung."""
+        now = self._clock() - self._t0 if math.isfinite(self._t0) else 0.0
+        if now <= self.time:
+            self.logic.quick_stop(self.time, "quick stop requested")
+        else:
+            self._stops.append(now)
+
+    @property
+    def operating(self) -> bool:
+        self.logic.torque(self.time)
+        return self.logic.operating
+
+    @property
+    def safe(self) -> bool:
+        self.logic.torque(self.time)
+        return self.logic.safe
+
+    def close(self) -> None:
+        if self.plant is None:
+            return
+        # Bring the physics to the present (pending stops and the watchdog act in order) ...
+        self._advance(max(self._clock(), self._t0 + self.time))
+        if not self.safe:
+            self.quick_stop()
+            # ... and run it through the ramp: the drive is left with its power stage off.
+            ramp_end = self.time + self.params.worst_stop_time() + self.plant_dt
+            while not self.safe and self.time < ramp_end:
+                self._advance(self._t0 + self.time + self.plant_dt)
+        for axis in range(self.n):
+            self.logic.controlword(axis, CW_DISABLE_VOLTAGE, self.time)
+
+    def true_state(self) -> PlantState:
+        """Ground truth, for logging only (a robot has none)."""
+        return self._plant().true_state()
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.name, "joints": self.n, "plant_dt_s": self.plant_dt,
+                "torque_slope_Nm_per_s": self.params.torque_slope,
+                "watchdog_periods": self.params.watchdog_periods}

@@ -1,0 +1,298 @@
+"""The real-time loop against the sim backend: the same controller as ``simulate``, the
+missed-deadline policy, and every way out ending with the drive safe.
+
+Rates are kept low (200 Hz) and runs short (≤ 1 s), so that a scheduler stall of a few ms on a
+shared CI machine does not decide a test; timing targets are measured by ``sulpes hw run``,
+never asserted.
+"""
+
+from __future__ import annotations
+
+import _thread
+import dataclasses
+import json
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+from sulpes.controllers import Controller
+from sulpes.errors import ConfigError, MissingExtraError
+from sulpes.hw.cia402 import DriveParams, State
+from sulpes.hw.runtime import LoopParams, RealTimeLoop, timing_summary
+from sulpes.hw.sim import SimDrive
+from sulpes.robot import load_robot, shipped_urdf
+from sulpes.scenarios import case1, make_controller, plant_times, run_scenario
+from sulpes.signals import Command, Measurement, Reference
+from sulpes.task import solve_joint_trajectory
+
+H = 5e-4
+"""Plant step of these tests [s]."""
+RATE = 200.0
+
+
+@pytest.fixture(scope="module")
+def setup() -> dict[str, Any]:
+    robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
+    scenario = dataclasses.replace(case1(1.0), dt=H, control_period=1.0 / RATE)
+    trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
+    return {"robot": robot, "scenario": scenario, "trajectory": trajectory}
+
+
+class Scripted(Controller):
+    """A real controller with something done at chosen steps (sleep, raise, NaN)."""
+
+    name = "scripted"
+
+    def __init__(self, inner: Controller, actions: dict[int, Any]) -> None:
+        self.inner = inner
+        self.actions = actions
+        self.k = 0
+        self.called_at: dict[int, float] = {}
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.k = 0
+
+    def step(self, measurement: Measurement, reference: Reference, dt: float) -> Command:
+        k, self.k = self.k, self.k + 1
+        action = self.actions.get(k)
+        command = self.inner.step(measurement, reference, dt)
+        if action is not None:
+            self.called_at[k] = time.perf_counter()
+            result = action()
+            if isinstance(result, Command):
+                return result
+        return command
+
+
+def _loop(setup: dict[str, Any], controller: Controller, duration: float = 0.5,
+          **params: Any) -> tuple[RealTimeLoop, SimDrive]:
+    drive = SimDrive(setup["robot"], setup["scenario"], setup["trajectory"])
+    loop = RealTimeLoop(drive, controller, setup["trajectory"],
+                        LoopParams(rate_hz=RATE, duration=duration, **params))
+    return loop, drive
+
+
+def _pd(setup: dict[str, Any]) -> Controller:
+    return make_controller(setup["scenario"], "pd", setup["robot"].nq)
+
+
+def _replay(setup: dict[str, Any], controller: Controller, reads: list[int],
+            writes: list[int], cycles: list[int]) -> dict[str, np.ndarray]:
+    """Run the sim drive and the controller off the clock, at the given plant steps."""
+    now = [0.0]
+    drive = SimDrive(setup["robot"], setup["scenario"], setup["trajectory"],
+                     clock=lambda: now[0])
+    period = 1.0 / RATE
+    substeps = round(period / H)
+    drive.open(period)
+    drive.enable(0.0)
+    controller.reset()
+    out: dict[str, list[np.ndarray]] = {"theta_link": [], "theta_motor": [], "command": []}
+    for k, r, w in zip(cycles, reads, writes, strict=True):
+        now[0] = (r + 0.5) * H
+        m = drive.read()
+        command = controller.step(m, setup["trajectory"].reference(k * substeps), period)
+        now[0] = (w + 0.5) * H
+        drive.write(command.motor_torque)
+        drive.idle((k + 1) * period)
+        out["theta_link"].append(m.theta_link)
+        out["theta_motor"].append(m.theta_motor)
+        out["command"].append(command.motor_torque)
+    return {key: np.array(v) for key, v in out.items()}
+
+
+def test_same_controller_through_simulate_and_the_loop(setup: dict[str, Any]) -> None:
+    """The loop's run differs from ``simulate``'s by exactly what its measured timing
+    explains: replaying the recorded sample and actuation instants (plant steps) through the
+    same plant and controller reproduces the loop, and replaying ideal timing reproduces
+    ``simulate``.  The deviation loop − simulate is then bounded by the replay of the measured
+    timing, and it is zero where no read or write was late by a plant step."""
+    robot, scenario = setup["robot"], setup["scenario"]
+    controller = _pd(setup)
+    reference = run_scenario(robot, scenario, controller, trajectory=setup["trajectory"])
+    loop, drive = _loop(setup, controller, duration=scenario.duration)
+    run = loop.run()
+    ran = np.nonzero(run.ran)[0]
+    assert len(ran) >= 0.5 * run.params.cycles, run.reason  # a CI stall must not end it early
+    substeps = round(run.params.period / H)
+    reads = drive.read_steps[:len(ran)]
+    writes = drive.write_steps[:len(ran)]
+    timed = _replay(setup, controller, reads, writes, list(ran))
+    np.testing.assert_allclose(timed["theta_link"], run.measurement["theta_link"][ran],
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(timed["command"], run.command[ran], rtol=0, atol=1e-9)
+    ideal = _replay(setup, controller, [k * substeps for k in ran],
+                    [k * substeps for k in ran], list(ran))
+    if len(ran) == run.params.cycles:
+        np.testing.assert_allclose(ideal["theta_link"], reference.meas_theta_link,
+                                   rtol=0, atol=1e-12)
+        np.testing.assert_allclose(ideal["command"], reference.motor_torque_cmd,
+                                   rtol=0, atol=1e-9)
+    delay = np.array(writes) - ran * substeps
+    deviation = np.max(np.abs(run.measurement["theta_link"][ran] -
+                              reference.meas_theta_link[ran]))
+    if np.all(delay == 0) and np.all(np.array(reads) == ran * substeps):
+        assert deviation <= 1e-12
+    print(f"\nloop vs simulate at {RATE:g} Hz: max |Δθ_l| {deviation:.3g} rad; command delay "
+          f"max {delay.max() * H * 1e6:.0f} µs; jitter p99 "
+          f"{timing_summary(run)['jitter_us']['p99']} µs")
+
+
+def test_three_late_cycles_in_a_row_make_a_protective_stop(setup: dict[str, Any]) -> None:
+    slow = 1.3 / RATE
+    controller = Scripted(_pd(setup), {k: (lambda: time.sleep(slow)) for k in (20, 21, 22)})
+    loop, drive = _loop(setup, controller)
+    run = loop.run()
+    assert run.status == "protective_stop", run.reason
+    assert run.missed[20:23].all()
+    assert run.cycles_run <= 24
+    assert drive.safe
+    assert run.events[-1]["kind"] == "protective_stop"
+
+
+def test_one_late_cycle_is_counted_and_the_run_goes_on(setup: dict[str, Any]) -> None:
+    controller = Scripted(_pd(setup), {20: lambda: time.sleep(1.3 / RATE)})
+    loop, drive = _loop(setup, controller, duration=0.3)
+    run = loop.run()
+    assert run.missed[20]
+    assert run.status in ("completed", "protective_stop")
+    if run.status == "completed":  # (a CI stall elsewhere may add misses; never this one)
+        assert run.cycles_run == run.params.cycles
+    assert drive.safe
+
+
+def test_a_hung_controller_ends_with_the_drive_safe_in_time(setup: dict[str, Any]) -> None:
+    controller = Scripted(_pd(setup), {20: lambda: time.sleep(0.4)})
+    loop, drive = _loop(setup, controller)
+    run = loop.run()
+    assert run.status == "controller_hang", run.reason
+    hang_start = controller.called_at[20] - loop._t0
+    # The loop's watchdog saw it within its stated detection time (+ scheduling slack) ...
+    assert run.stop_time - hang_start <= loop.params.hang_detection_time() + 0.05
+    # ... and the drive's own watchdog had already ramped the torque to zero, on the plant's
+    # clock: last target + 3 periods + the ramp from the torque it held.
+    bound = hang_start + 3 / RATE + drive.params.worst_stop_time() + 2 * H + 1 / RATE
+    safe_at = drive.logic.safe_since()
+    assert drive.safe and safe_at is not None and safe_at <= bound
+    assert State.FAULT in drive.logic.states  # the watchdog's fault, sticky until reset
+
+
+def test_ctrl_c_quick_stops_the_drive(setup: dict[str, Any]) -> None:
+    timers: list[threading.Timer] = []
+
+    def press_ctrl_c_soon() -> None:
+        timers.append(threading.Timer(0.02, _thread.interrupt_main))
+        timers[-1].start()
+
+    loop, drive = _loop(setup, Scripted(_pd(setup), {20: press_ctrl_c_soon}), duration=2.0)
+    try:
+        run = loop.run()
+    finally:
+        for timer in timers:
+            timer.cancel()
+    assert run.status == "interrupted"
+    assert drive.safe
+    assert "quick stop requested" in [e.reason for e in drive.logic.events]
+    assert run.cycles_run < 0.5 * run.params.cycles
+
+
+def test_operator_stop_makes_the_drive_safe_within_the_ramp(setup: dict[str, Any]) -> None:
+    asked: list[float] = []
+    timers: list[threading.Timer] = []
+    holder: dict[str, Any] = {}
+
+    def stop() -> None:
+        asked.append(holder["drive"].time)
+        holder["loop"].request_stop()
+
+    def operator_soon() -> None:
+        timers.append(threading.Timer(0.02, stop))
+        timers[-1].start()
+
+    loop, drive = _loop(setup, Scripted(_pd(setup), {20: operator_soon}), duration=2.0)
+    holder.update(loop=loop, drive=drive)
+    try:
+        run = loop.run()
+    finally:
+        for timer in timers:
+            timer.cancel()
+    assert run.status == "operator_stop"
+    safe_at = drive.logic.safe_since()
+    assert drive.safe and safe_at is not None
+    assert safe_at - asked[0] <= drive.params.worst_stop_time() + 1 / RATE + 2 * H
+
+
+def test_a_controller_exception_stops_the_drive_and_is_kept(setup: dict[str, Any]) -> None:
+    def boom() -> None:
+        raise RuntimeError("controller bug")
+
+    loop, drive = _loop(setup, Scripted(_pd(setup), {10: boom}))
+    run = loop.run()
+    assert run.status == "error" and isinstance(run.error, RuntimeError)
+    assert drive.safe
+
+
+def test_a_nan_command_never_reaches_the_motor(setup: dict[str, Any]) -> None:
+    nan = Command(np.full(2, np.nan))
+    loop, drive = _loop(setup, Scripted(_pd(setup), {10: lambda: nan}), duration=0.2)
+    run = loop.run()  # the plant would raise NonFiniteCommandError on a NaN
+    assert run.missed[10]
+    np.testing.assert_array_equal(run.drive_command[10], run.drive_command[9])
+    assert run.status != "error", run.reason
+
+
+def test_loop_params_are_checked() -> None:
+    with pytest.raises(ConfigError, match="hw.rate_hz"):
+        LoopParams(rate_hz=0.0, duration=1.0)
+    with pytest.raises(ConfigError, match="hw.miss_limit"):
+        LoopParams(rate_hz=100.0, duration=1.0, miss_limit=0)
+    with pytest.raises(ConfigError, match="hw.realtime"):
+        LoopParams(rate_hz=100.0, duration=1.0, realtime=100)
+
+
+def test_missing_hw_extra_names_the_install(monkeypatch: pytest.MonkeyPatch) -> None:
+    import builtins
+
+    from sulpes.hw.drive import require_extra
+
+    real = builtins.__import__
+
+    def refuse(name: str, *args: Any, **kwargs: Any) -> Any:
+        if name.startswith("canopen"):
+            raise ImportError(name)
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", refuse)
+    monkeypatch.delitem(__import__("sys").modules, "canopen", raising=False)
+    with pytest.raises(MissingExtraError, match=r"pip install 'sulpes\[hw\]'"):
+        require_extra("canopen")
+
+
+def test_cli_hw_run_sim_writes_the_run_folder(tmp_path: Any) -> None:
+    from sulpes.cli import main
+
+    out = tmp_path / "run"
+    status = main(["hw", "run", "--backend", "sim", "--controller", "pd", "--rate", "200",
+                   "--duration", "0.3", "--out", str(out)])
+    for name in ("config.toml", "metrics.json", "result.npz", "timing.json", "timing.png"):
+        assert (out / name).is_file(), name
+    timing = json.loads((out / "timing.json").read_text())
+    for key in ("rate_hz", "cycles", "missed", "latency_us", "jitter_us", "histogram"):
+        assert key in timing
+    assert set(timing["latency_us"]) >= {"p50", "p99", "max"}
+    assert timing["rate_hz"] == 200.0
+    assert status == (0 if timing["status"] == "completed" else 1)
+    assert "[hw]" in (out / "config.toml").read_text()
+    assert main(["hw", "run", "--backend", "sim", "--controller", "pd", "--rate", "200",
+                 "--duration", "0.3", "--out", str(out)]) == 2  # refuses to overwrite
+
+
+def test_sim_drive_refuses_a_trajectory_off_its_grid(setup: dict[str, Any]) -> None:
+    drive = SimDrive(setup["robot"], setup["scenario"], setup["trajectory"], plant_dt=1e-4,
+                     params=DriveParams(torque_limit=(200.0, 150.0)))
+    with pytest.raises(ConfigError, match="plant grid"):
+        drive.open(1e-3)
