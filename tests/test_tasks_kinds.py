@@ -194,3 +194,18 @@ def test_bad_task_parameters(build, key):
     with pytest.raises(ConfigError) as info:
         build()
     assert info.value.key == key
+
+
+def test_a_path_that_does_not_end_at_rest_warns():
+    t = np.linspace(0.0, 2.0, 41)
+    moving = np.column_stack([0.3 + 0.1 * t, 0 * t, 0 * t])  # constant speed from start to end
+    with pytest.warns(UserWarning) as record:
+        SampledPathTask.from_arrays(t, moving)
+    messages = [str(w.message) for w in record]
+    assert any("does not start at rest" in m and "within 0.025 s" in m for m in messages)
+    assert any("does not end at rest" in m for m in messages)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        SampledPathTask.from_arrays(*_ellipse_samples())  # starts and ends at rest: no warning

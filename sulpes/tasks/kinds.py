@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import abc
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -573,6 +574,24 @@ class SampledPathTask(Task):
         for name, value in (("_t", t), ("_p", p), ("_knots", knots), ("_values", values),
                             ("_m", second)):
             object.__setattr__(self, name, value)
+        self._warn_if_not_at_rest(where)
+
+    def _warn_if_not_at_rest(self, where: str) -> None:
+        """Warn when the samples start or end moving: the spline then stops the hand within
+        half a sample interval, with an acceleration far above the path's own."""
+        if len(self._t) < 4:
+            return
+        peak = np.linalg.norm(self._m, axis=1)
+        inner = float(peak[3:-3].max()) if len(peak) > 6 else float(peak[2:-2].max())
+        for end, index, span in (("start", 1, self._t[1] - self._t[0]),
+                                 ("end", -2, self._t[-1] - self._t[-2])):
+            if peak[index] > 3 * inner + 1e-9:
+                warnings.warn(
+                    f"{where}: the sampled path does not {end} at rest; the spline brings the "
+                    f"hand to rest within {span / 2:.3g} s, with an acceleration of "
+                    f"{peak[index]:.3g} m/s² ({peak[index] / max(inner, 1e-12):.0f}× the "
+                    "path's own). Record it from rest to rest, or add samples that slow it "
+                    "down.", UserWarning, stacklevel=4)
 
     @classmethod
     def from_arrays(cls, times: Any, points: Any) -> SampledPathTask:
