@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
+import time
 from pathlib import Path
 
 import meshcat
@@ -12,8 +14,8 @@ import numpy as np
 import pytest
 
 from sulpes.cli import main
-from sulpes.scenarios import case1, run_scenario
 from sulpes.result import SimulationResult
+from sulpes.scenarios import case1, run_scenario
 from sulpes.viz import ArmScene, LiveView, RecordingWindow, close_viewer, export_html, serve
 from sulpes.viz.meshcat_view import look_at_task
 
@@ -126,3 +128,97 @@ def test_browser_draws_the_arm_offline_and_live(arm, short_run, tmp_path, chromi
     finally:
         close_viewer(vis)
     assert _skin_pixels(live) > 500
+
+
+# --------------------------------------------------------------------------- viewer binding
+def _listening(port: int) -> list[str]:
+    """Local addresses (hex, as /proc/net/tcp* writes them) listening on ``port``."""
+    found = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(table) as f:
+            for row in f.read().splitlines()[1:]:
+                cells = row.split()
+                address, _, hex_port = cells[1].rpartition(":")
+                if cells[3] == "0A" and int(hex_port, 16) == port:
+                    found.append(address)
+    return found
+
+
+def _port(url: str) -> int:
+    return int(url.rsplit(":", 1)[1].split("/")[0])
+
+
+linux_only = pytest.mark.skipif(not Path("/proc/net/tcp").exists(),
+                                reason="reads listening sockets from /proc/net")
+
+
+@linux_only
+def test_viewer_listens_on_loopback_only_by_default(arm):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the default host gives no warning
+        vis, url = serve(arm)
+    try:
+        assert url.startswith("http://127.0.0.1:")
+        assert _listening(_port(url)) == ["0100007F"]  # 127.0.0.1, and no IPv6 or 0.0.0.0
+        zmq_port = _port(vis.window.zmq_url)
+        assert _listening(zmq_port) == ["0100007F"]
+    finally:
+        close_viewer(vis)
+    assert not _listening(_port(url))
+
+
+@linux_only
+def test_viewer_elsewhere_only_when_asked_and_with_a_warning(arm):
+    with pytest.warns(UserWarning, match=r"listens on 0\.0\.0\.0 \(every interface\): anyone"):
+        vis, url = serve(arm, host="0.0.0.0")
+    try:
+        assert _listening(_port(url)) == ["00000000"]
+        assert _listening(_port(vis.window.zmq_url)) == ["0100007F"]  # commands stay local
+    finally:
+        close_viewer(vis)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    stat = Path(f"/proc/{pid}/stat")
+    return not (stat.exists() and stat.read_text().rsplit(")", 1)[1].split()[0] == "Z")
+
+
+_PARENT = """
+import time
+from sulpes.viz.server import start_server
+server = start_server()
+print(server.process.pid, server.web_url, flush=True)
+time.sleep(120)
+"""
+
+
+@linux_only
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+def test_viewer_server_ends_with_its_parent(signum):
+    import sys
+
+    # A process started in the background by a shell ignores SIGINT; give the parent the
+    # default handler, as a terminal's Ctrl-C finds it.
+    parent = subprocess.Popen([sys.executable, "-c", _PARENT], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        line = parent.stdout.readline().decode()
+        pid, url = int(line.split()[0]), line.split()[1]
+        assert _alive(pid) and _listening(_port(url))
+        parent.send_signal(signum)
+        parent.wait(timeout=20)
+        deadline = time.monotonic() + 10
+        while _alive(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(pid), f"the meshcat server outlived its parent ({signum!r})"
+        assert not _listening(_port(url))
+    finally:
+        if parent.poll() is None:
+            parent.kill()

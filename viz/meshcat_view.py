@@ -19,6 +19,8 @@ saved signals, or copies of the true state.
 from __future__ import annotations
 
 import base64
+import contextlib
+import io
 import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -34,6 +36,8 @@ import yourdfpy
 from meshcat.animation import Animation
 
 from sulpes.robot import Robot
+
+from .server import DEFAULT_HOST, start_server
 
 if TYPE_CHECKING:
     from sulpes import SimulationResult
@@ -372,20 +376,29 @@ def export_html(robot: Robot, result: SimulationResult, path: str | Path, *, fps
     return path
 
 
-def serve(robot: Robot, result: SimulationResult | None = None, *, fps: int = 30
-          ) -> tuple[meshcat.Visualizer, str]:
-    """Start meshcat's local server (127.0.0.1:7000 and up) with the scene; returns (vis, url).
+def serve(robot: Robot, result: SimulationResult | None = None, *, fps: int = 30,
+          host: str = DEFAULT_HOST) -> tuple[meshcat.Visualizer, str]:
+    """Start a meshcat server with the scene; returns (vis, url).
+
+    The server listens on ``host`` only (127.0.0.1, port 7000 and up, by default; another host
+    warns) and ends with this process, even when it is killed (:mod:`sulpes.viz.server`).
 
     Raises:
         OSError: The server cannot start.
     """
-    vis = meshcat.Visualizer()
+    server = start_server(host)
+    with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+        # meshcat prints the URL (we return it) and drops its first ZeroMQ socket unclosed
+        warnings.simplefilter("ignore", ResourceWarning)
+        vis = meshcat.Visualizer(zmq_url=server.zmq_url)
+    vis.window.server_proc = server.process  # close_viewer stops it
+    vis.window.web_url = server.web_url
     scene = ArmScene(robot)
     if result is not None:
         _show(vis, scene, result, fps)
     else:
         scene.draw(vis)
-    return vis, vis.url()
+    return vis, server.web_url
 
 
 def close_viewer(vis: meshcat.Visualizer) -> None:
