@@ -50,8 +50,8 @@ def batch_key(robot: Robot, controller: Controller, timing: Timing) -> tuple[Any
     Python controller)."""
     if not isinstance(controller, KernelController):
         return None
-    shared = tuple(arg.tobytes() for arg, axis in zip(controller.kernel_args,
-                                                       controller.joint_axes) if axis is None)
+    pairs = zip(controller.kernel_args, controller.joint_axes, strict=True)
+    shared = tuple(arg.tobytes() for arg, axis in pairs if axis is None)
     return (id(robot), type(controller), shared, timing)
 
 
@@ -78,9 +78,9 @@ def simulate_batch(robot: Robot, runs: Sequence[BatchRun], *, duration: float = 
         raise ConfigError("runs", [], "a batch needs at least one run")
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise ConfigError("threads", threads, "must be a whole number >= 1")
-    for run in runs:
-        if not isinstance(run.controller, KernelController):
-            raise ConfigError("controller", run.controller.name,
+    for spec in runs:
+        if not isinstance(spec.controller, KernelController):
+            raise ConfigError("controller", spec.controller.name,
                               "a batch needs compiled controllers (KernelController); run "
                               "plain Python controllers with sulpes.simulate")
     timing = Timing.of(duration, plant_dt, control_period, measurement_delay, log_every)

@@ -15,7 +15,7 @@ Inside the compiled code each law reads them through a ``namedtuple`` view built
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 import numpy as np
 from numba import njit as _numba_njit
@@ -27,7 +27,7 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 def njit(function: F) -> F:
     """Compile ``function`` with numba (nopython, cached on disk next to its module)."""
-    return _numba_njit(cache=True)(function)  # type: ignore[no-any-return]
+    return cast(F, _numba_njit(cache=True)(function))
 
 
 def pack_rows(fields: tuple[str, ...], values: dict[str, Any], m: int) -> np.ndarray:

@@ -692,8 +692,8 @@ def run_metadata(robot: Robot, controller: Controller, *, task: Any, patient: Pa
                   "end_effector": {"frame": robot.end_effector_frame,
                                    "offset": robot.end_effector_offset.tolist()}},
         "controller": {"name": controller.name, "parameters": controller.parameters()},
-        "task": jsonable(dataclasses.asdict(task)) if dataclasses.is_dataclass(task)
-        else repr(task),
+        "task": jsonable(dataclasses.asdict(task))
+        if dataclasses.is_dataclass(task) and not isinstance(task, type) else repr(task),
         "patient": {"stiffness": list(patient.stiffness), "damping": list(patient.damping),
                     "activity": repr(patient.activity), "tremor": repr(patient.tremor)},
         "noise": jsonable(dataclasses.asdict(noise)) if noise is not None else None,

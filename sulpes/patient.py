@@ -155,6 +155,6 @@ class Patient:
                theta_d: np.ndarray, dtheta_d: np.ndarray) -> np.ndarray:
         """τ_p at time ``t`` from the true link state, shape (n,) [N·m]."""
         tremor = np.zeros(self.n) if self.tremor is None else np.asarray(self.tremor(t), float)
-        return patient_law(float(self.activity(t)), self._k, self._b,  # type: ignore[no-any-return]
+        return patient_law(float(self.activity(t)), self._k, self._b,
                            np.asarray(theta_d, float), np.asarray(dtheta_d, float),
                            np.asarray(theta, float), np.asarray(dtheta, float), tremor)

@@ -146,7 +146,7 @@ class SimulationResult:
         partial = path.with_name(f".{path.name}.partial")
         try:
             with partial.open("wb") as handle:
-                writer = np.savez_compressed if compact else np.savez
+                writer: Any = np.savez_compressed if compact else np.savez
                 writer(handle, __header__=np.array(header), **arrays)
             partial.replace(path)
         finally:

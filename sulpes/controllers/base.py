@@ -51,7 +51,7 @@ class Controller(ABC):
     controller returns its diagnostics from :meth:`compute` instead."""
 
     def compute(self, io: np.ndarray, t: float, dt: float) -> dict[str, Any] | None:
-        """One period on the I/O array of the simulation loop (rows :data:`~sulpes.signals.IO_SIGNALS`).
+        """One period on the loop's I/O array (rows :data:`~sulpes.signals.IO_SIGNALS`).
 
         Reads the measurement and reference rows and writes the ``motor_torque`` and
         ``assist_torque_ref`` rows.  This default wraps :meth:`step` (so a plain controller
@@ -184,4 +184,4 @@ class KernelController(Controller):
             return Command(io[MOTOR_TORQUE].copy(), io[ASSIST_TORQUE].copy())
         rows = io[IO_ROWS:].copy()
         return Command(io[MOTOR_TORQUE].copy(), io[ASSIST_TORQUE].copy(),
-                       dict(zip(self.diagnostic_names, rows)))
+                       dict(zip(self.diagnostic_names, rows, strict=True)))

@@ -6,9 +6,8 @@ c_j = (−2 + 0.4 (j−1))·1_d, and q_j(X̄) = exp(−‖X̄ − c_j‖² / b²
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import math
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -53,7 +53,6 @@ from sulpes.controllers.rbf import GaussianRbf, rbf_features
 from sulpes.controllers.ulm import TDE_MEMORY_ROWS, tde_commit, tde_estimate, tde_memory
 from sulpes.errors import ConfigError
 from sulpes.jit import njit, pack_rows
-from sulpes.signals import IO_ROWS
 
 __all__ = ["UppacParams", "Uppac", "X1_SCALES", "X2_SCALES", "GUARD_KINDS", "uppac_step"]
 
@@ -293,7 +292,7 @@ class Uppac(KernelController):
     def guard_counts(self) -> dict[str, int]:
         """Guard activations since :meth:`reset`, per kind (joint-samples)."""
         counts = self.memory[_T0_ROW + 1:].sum(axis=1)
-        return {kind: int(c) for kind, c in zip(GUARD_KINDS, counts)}
+        return {kind: int(c) for kind, c in zip(GUARD_KINDS, counts, strict=True)}
 
     @property
     def guard_events(self) -> int:
