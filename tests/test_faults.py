@@ -19,19 +19,27 @@ CASES = {c.name: c for c in fault_cases(start=0.3, after=0.7)}
 # Rows where this reconstruction of UPPAC does not meet FAULTS.md's expectation: measured, not
 # hidden.  strict=True makes the test fail the day they start to pass.
 KNOWN_FAILURES = {
+    "freeze_short": "I2 on the command: during the 20 ms freeze UPPAC asks for 1.35× the "
+                    "shoulder's 200 N·m limit (the supervisor clips it)",
     "noise_10x": "UPPAC amplifies encoder noise by ≈ c₂K_a/B_s (SPEC pitfall 6): at 10× the "
-                 "nominal noise the spring-torque rate passes its 500 N·m/s bound and the "
-                 "supervisor stops",
-    "delay_2ms": "UPPAC's loop has a lightly damped ~330 Hz mode (SPEC §12): a 2 ms measurement "
-                 "delay destabilises it",
-    "bias": "a 0.05 rad encoder bias is 50× the funnel's final width (1e-3 rad): the measured "
-            "z₁ leaves the funnel for good and the barrier's guard fires from then on",
-    "stiffness_minus_30": "the admittance (7) builds θ_r with the nominal K_s, B_s: a −30 % "
-                          "spring starts z₁ ≈ 0.1 rad off, ten times the funnel",
-    "stiffness_plus_30": "the admittance (7) builds θ_r with the nominal K_s, B_s: a +30 % "
-                         "spring starts z₁ ≈ 0.06 rad off, six times the funnel",
-    "motor_inertia_minus_50": "β = 1/(αJ_m) reaches 2 at the shoulder and 2.5 at the elbow: "
-                              "the TDE loop is unstable, as SPEC §6 predicts (J_m > 1/(2α))",
+                 "nominal noise guard events fire and the spring-torque rate monitor stops",
+    "bias": "a 0.05 rad encoder bias is 50× the funnel's final width: z₁ runs away (13.6 rad), "
+            "the command reaches 420× the limit and the spring-rate monitor stops",
+    "delay_1ms": "UPPAC's loop has a lightly damped ~330 Hz mode (SPEC §12): 1 ms of delay "
+                 "already leaves the funnel (ratio 78) and the spring-rate monitor stops",
+    "delay_2ms": "as delay_1ms: funnel ratio 559, stop after 86 ms",
+    "saturation": "pushing into a locked joint: dτ_s/dt reaches 501 N·m/s (> 500) and the "
+                  "funnel is left (ratio 458) before the stop",
+    "stiffness_minus_30": "the admittance (7) uses the nominal K_s: with −30 % the command "
+                          "reaches 4.4× the limit and 57 guard events fire",
+    "stiffness_plus_30": "with +30 % K_s the command reaches 2.3× the limit (clipped)",
+    "motor_inertia_minus_50": "β = 1/(αJ_m) reaches 2–2.5: the TDE loop rings and dτ_s/dt "
+                              "reaches 542 N·m/s (SPEC §6: J_m > 1/(2α))",
+    "overspeed": "after the operator's reset the restarted controller asks for 1e3× the "
+                 "limit while the ramp-in envelope holds the drive (wind-up)",
+    "startup_error": "a 1 rad start error: UPPAC's first commands are −941 N·m, it winds up "
+                     "against the ramp-in envelope (guard events, funnel ratio 1e4), the arm "
+                     "overspeeds at 0.45 s and stops",
 }
 
 
@@ -48,8 +56,7 @@ ROWS = [pytest.param(name, marks=pytest.mark.xfail(strict=True, raises=Assertion
 @pytest.mark.parametrize("name", ROWS)
 def test_fault_row(arm, band, name):
     outcome = run_case(arm, CASES[name], "uppac", band)
-    assert outcome.passed, (outcome.invariants, outcome.stop, outcome.criterion,
-                            outcome.criterion_ok, outcome.events[:5])
+    assert outcome.passed, outcome.line
 
 
 def test_mass_mismatch_keeps_uppac_in_its_funnel(arm, band):
@@ -118,3 +125,14 @@ def test_faults_cli_writes_a_table_and_never_overwrites(tmp_path, capsys):
     assert "| dropout_one | uppac |" in text and "**pass**" in text
     assert main(args) == 2
     assert "--force" in capsys.readouterr().err
+
+
+def test_faults_md_lists_only_the_rows_that_ran_and_what_was_skipped(tmp_path):
+    args = ["faults", "--controller", "uppac", "--only", "dropout_ten,encoder_spike",
+            "--after", "0.3", "--skip-margins", "--out", str(tmp_path), "--quiet"]
+    assert main(args) == 0
+    text = (tmp_path / "faults.md").read_text()
+    assert "**dropout_ten / uppac: pass** — " in text and "stop 0.5 ms after the fault" in text
+    assert "**encoder_spike**:" in text and "**nominal**" not in text
+    assert "freeze_long" not in text
+    assert "## Skipped" in text and "--skip-margins" in text and "--only" in text

@@ -82,8 +82,10 @@ class FaultCase:
     spring_rate_bound: float | None = None
     """Bound on |dτ_s/dt| [N·m/s]; None → the supervisor's I3 limit."""
     rate_after_fault: bool = False
-    """Judge the spring-torque rate only once the fault is over (an external torque, a
-    spasm, moves the spring itself; what the device does afterwards is bounded)."""
+    """Judge the spring-torque rate only once the fault is over and while the assist is
+    active (an external torque, a spasm, moves the spring itself, and so does the unassisted
+    arm falling during the stop it causes; what the device does when it assists again is
+    bounded)."""
     mass_scale: float = 1.0
     stiffness_scale: float = 1.0
     motor_inertia_scale: float = 1.0
@@ -399,11 +401,12 @@ def judge(case: FaultCase, result: SimulationResult, scenario: Scenario, *,
         np.max(np.broadcast_to(np.asarray(params.spring_torque_rate_limit, dtype=float), (n,))))
     rate = np.abs(np.diff(result.spring_torque, axis=0)) / dt
     max_rate = _nanmax(rate, default=math.inf if rate.size else 0.0)
-    judged = rate[t[1:] >= case.fault_end - 1e-12] if case.rate_after_fault else rate
+    judged = rate[(t[1:] >= case.fault_end - 1e-12) & (state[1:] == NORMAL)] \
+        if case.rate_after_fault else rate
     judged_rate = _nanmax(judged, default=0.0)
     checks.append(Check("spring_rate", judged_rate <= rate_bound,
                         f"max dτ_s/dt {_fmt(judged_rate, ' N·m/s')}"
-                        + (" after the fault" if case.rate_after_fault else "")
+                        + (" after the fault, assisting" if case.rate_after_fault else "")
                         + f" (≤ {rate_bound:g})"))
 
     # --- recovery into the fault-free band
