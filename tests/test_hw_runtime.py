@@ -238,7 +238,7 @@ def test_a_controller_exception_stops_the_drive_and_is_kept(setup: dict[str, Any
 
 def test_a_nan_command_never_reaches_the_motor(setup: dict[str, Any]) -> None:
     nan = Command(np.full(2, np.nan))
-    loop, drive = _loop(setup, Scripted(_pd(setup), {10: lambda: nan}), duration=0.2)
+    loop, _drive = _loop(setup, Scripted(_pd(setup), {10: lambda: nan}), duration=0.2)
     run = loop.run()  # the plant would raise NonFiniteCommandError on a NaN
     assert run.missed[10]
     np.testing.assert_array_equal(run.drive_command[10], run.drive_command[9])

@@ -47,6 +47,9 @@ from sulpes.hw.drive import Drive, require_extra
 from sulpes.hw.eds import EDS_PATH, PROCESS_DATA, PdoCodec, Units, codec_for
 from sulpes.signals import Measurement
 
+_NOTIFIER_CYCLE = 0.05
+"""Longest wait of the bus reader thread [s] (canopen's default, 1 s, delays every close)."""
+
 __all__ = ["CanopenDrive"]
 
 _SAFE = (State.SWITCH_ON_DISABLED, State.FAULT, State.NOT_READY_TO_SWITCH_ON)
@@ -112,6 +115,7 @@ class CanopenDrive(Drive):
         canopen = require_extra("canopen")
         self.period = float(period)
         network = canopen.Network()
+        network.NOTIFIER_CYCLE = _NOTIFIER_CYCLE  # so that disconnect() does not wait 1 s
         network.connect(interface=self.interface, channel=self.channel,
                         receive_own_messages=False)
         self._network = network

@@ -282,6 +282,11 @@ class DriveLogic:
         with self.lock:
             self._last_target = t
 
+    @property
+    def last_target_time(self) -> float:
+        """Drive time of the last target received [s] (−inf: none)."""
+        return self._last_target
+
     # ----------------------------------------------------------------- output
     def _output(self, axis: int, t: float) -> float:
         state = self.states[axis]

@@ -47,6 +47,9 @@ from sulpes.robot import Robot
 from sulpes.scenarios import Scenario
 from sulpes.task import JointTrajectory
 
+_NOTIFIER_CYCLE = 0.05
+"""Longest wait of the bus reader thread [s] (canopen's default, 1 s, delays every close)."""
+
 __all__ = ["DriveEmulator"]
 
 SYNC_COB_ID = 0x80
@@ -118,6 +121,7 @@ class DriveEmulator:
             warm.measure()
         self._t_start = self._clock()
         network = canopen.Network()
+        network.NOTIFIER_CYCLE = _NOTIFIER_CYCLE  # so that disconnect() does not wait 1 s
         network.connect(interface=self.interface, channel=self.channel,
                         receive_own_messages=False)
         self._network = network

@@ -319,15 +319,15 @@ class RealTimeLoop:
                 while clock() < deadline:
                     pass
                 wake = clock()
+                if self._stop_request.is_set():
+                    status, reason = "operator_stop", "operator stop requested"
+                    stop_time = wake - t0
+                    break
                 if self._hung.is_set():
                     status, reason = "controller_hang", (
                         f"no cycle completed for {p.hang_periods} periods; the watchdog "
                         f"quick-stopped the drive at {self._hang_time:.4f} s")
                     stop_time = self._hang_time
-                    break
-                if self._stop_request.is_set():
-                    status, reason = "operator_stop", "operator stop requested"
-                    stop_time = wake - t0
                     break
                 scheduled = k + 1
                 if wake - deadline >= period:

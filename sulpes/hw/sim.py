@@ -24,8 +24,13 @@ from typing import Any
 import numpy as np
 
 from sulpes.errors import ConfigError
-from sulpes.hw.cia402 import CW_DISABLE_VOLTAGE, CW_ENABLE_OPERATION, CW_SHUTDOWN, \
-    DriveLogic, DriveParams
+from sulpes.hw.cia402 import (
+    CW_DISABLE_VOLTAGE,
+    CW_ENABLE_OPERATION,
+    CW_SHUTDOWN,
+    DriveLogic,
+    DriveParams,
+)
 from sulpes.hw.drive import Drive
 from sulpes.patient import Patient
 from sulpes.plant import PlantState, SeaPlant, droop_equilibrium
