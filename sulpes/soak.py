@@ -309,9 +309,16 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
         "samples": samples_logged,
         "wall_time_s": wall,
         "real_time_factor": offset / wall if wall > 0 else None,
-        "faults": [f.as_dict() for f in scheduled],
-        "events": events,
+        "faults": [_strict(f.as_dict()) for f in scheduled],
+        "events": [_strict(e) for e in events],
     }
+
+
+def _strict(entry: dict[str, Any]) -> dict[str, Any]:
+    """A record for strict JSON: a non-finite number (a fault's ``value = nan``) as its name,
+    ``"nan"``, ``"inf"`` or ``"-inf"``."""
+    return {k: repr(v) if isinstance(v, float) and not math.isfinite(v) else v
+            for k, v in entry.items()}
 
 
 def _count(events: list[Any], kind: str) -> int:

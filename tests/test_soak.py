@@ -1,0 +1,93 @@
+"""The soak on short durations: soak.json's content, determinism, the scripted operator, chunks
+that join without a jump, and the command line."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import sulpes.soak as soak
+from sulpes.cli import main
+from sulpes.errors import ConfigError
+from sulpes.safety import Fault
+from sulpes.soak import SOAK_FAULTS, SoakParams, draw_faults, run_soak
+
+KEYS = {"simulated_s", "faults_injected", "supervisor_events", "stops", "resets", "invariants",
+        "log_complete"}
+
+
+@pytest.fixture(scope="module")
+def short(arm):
+    return run_soak(arm, SoakParams(duration=0.6, seed=4, chunk=0.3, fault_rate=8.0))
+
+
+def test_soak_json_holds_what_was_asked(short):
+    d = short
+    assert set(d) >= KEYS
+    assert d["simulated_s"] == pytest.approx(0.6, abs=3e-4)
+    assert sum(d["faults_injected"].values()) == len(d["faults"]) > 0
+    assert set(d["faults_injected"]) <= set(SOAK_FAULTS)
+    kinds = [e["kind"] for e in d["events"]]
+    assert d["supervisor_events"] == {k: kinds.count(k) for k in set(kinds)}
+    assert d["stops"] == kinds.count("stop") and d["resets"] == kinds.count("reset")
+    assert set(d["invariants"]) == {"I1", "I2", "I3", "I4", "I5"}
+    for entry in d["invariants"].values():
+        assert isinstance(entry["held"], bool) and "worst" in entry
+    assert d["log_complete"] is True
+    json.dumps(d, allow_nan=False)  # strict JSON
+
+
+def test_the_same_seed_gives_the_same_soak(arm, short):
+    again = run_soak(arm, SoakParams(duration=0.6, seed=4, chunk=0.3, fault_rate=8.0))
+    for key in ("faults", "events", "invariants", "stops", "resets"):
+        assert again[key] == short[key]
+    other = draw_faults(__import__("numpy").random.default_rng(5), 0.0, 0.6, 8.0, 2, 1e-4)
+    assert [f.as_dict() for f in other] != short["faults"]
+
+
+def test_the_operator_resets_after_each_stop(arm, monkeypatch):
+    planted = [Fault("dropout", 0.1, 10e-4, "theta_motor", 0)]
+    monkeypatch.setattr(soak, "draw_faults",
+                        lambda rng, start, end, *a: [f for f in planted if start <= f.start < end])
+    d = run_soak(arm, SoakParams(duration=0.8, seed=0, chunk=0.4, reset_after=0.2))
+    stop = next(e for e in d["events"] if e["kind"] == "stop")
+    stopped = next(e for e in d["events"] if e["kind"] == "stopped")
+    reset = next(e for e in d["events"] if e["kind"] == "reset")
+    assert stop["t"] == pytest.approx(0.1005, abs=2e-4)
+    assert reset["t"] == pytest.approx(stopped["t"] + 0.2, abs=2e-4)  # never automatic
+    assert d["stops"] >= 1 and d["resets"] >= 1 and d["faults_injected"] == {"dropout": 1}
+
+
+def test_chunks_join_without_a_jump(arm):
+    d = run_soak(arm, SoakParams(duration=0.6, seed=1, chunk=0.2, fault_rate=0.0))
+    assert d["faults_injected"] == {} and d["stops"] == 0 and d["resets"] == 0
+    assert all(v["held"] for v in d["invariants"].values()), d["invariants"]
+    assert d["samples"] == 6000  # three chunks of 2000 samples, each re-doing one instant ...
+    assert d["simulated_s"] == pytest.approx(0.6 - 3e-4)  # ... unless the loop keeps its end
+
+
+def test_drawn_faults_are_valid_and_inside_the_window():
+    import numpy as np
+
+    faults = draw_faults(np.random.default_rng(0), 10.0, 70.0, 1.0, 2, 1e-4)
+    assert len(faults) > 20
+    assert all(f.start >= 10.0 and f.start + f.duration <= 70.0 for f in faults)
+    assert {f.kind for f in faults} <= set(SOAK_FAULTS)
+
+
+@pytest.mark.parametrize(("key", "value"), [("duration", 0.0), ("chunk", float("nan")),
+                                            ("fault_rate", -1.0), ("seed", -3)])
+def test_bad_soak_settings(key, value):
+    with pytest.raises(ConfigError, match=f"soak.{key}"):
+        SoakParams(**{key: value})
+
+
+def test_soak_command_writes_soak_json_once(tmp_path, capsys):
+    args = ["soak", "--duration", "0.2", "--chunk", "0.1", "--seed", "2", "--fault-rate", "5",
+            "--out", str(tmp_path), "--quiet"]
+    assert main(args) == 0
+    d = json.loads((tmp_path / "soak.json").read_text())
+    assert set(d) >= KEYS and d["seed"] == 2
+    assert "soak: " in capsys.readouterr().out
+    assert main(args) == 2 and "--force" in capsys.readouterr().err
