@@ -31,19 +31,12 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
-from numba import njit as _numba_njit
 
 from sulpes.controllers.base import Controller, jsonable
 from sulpes.errors import ConfigError, TimeStepError
-from sulpes.jit import njit
-from sulpes.patient import Patient, patient_law
+from sulpes.patient import Patient
 from sulpes.plant import (
     ABA_CONVENTION,
-    C_BP,
-    C_BS,
-    C_KP,
-    C_KS,
-    C_LIMIT,
     PATIENT_ROWS,
     TAU_LINK,
     TAU_M,
@@ -71,6 +64,7 @@ from sulpes.signals import (
     Measurement,
 )
 from sulpes.task import CircleTask, JointTrajectory, solve_joint_trajectory
+from sulpes.ticks import actuate, sense, tick_for
 
 __all__ = ["LOG_SIGNALS", "NOISE_BLOCK", "Logs", "Run", "Timing", "advance", "assemble",
            "patient_grid", "prepare_run", "run_metadata", "simulate", "stack_kernel_args",
@@ -83,98 +77,6 @@ LOG_SIGNALS = ("theta_link", "dtheta_link", "theta_motor", "dtheta_motor", "meas
 """Rows of the loop's log array, then one row per controller diagnostic."""
 NOISE_BLOCK = 4096
 """Samples of sensor noise drawn at a time (the draws equal one draw of the whole run)."""
-
-
-@njit
-def sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel):  # type: ignore[no-untyped-def]
-    """Finish the last RK4 step (if ``i`` > 0), log the true state at log row ``k`` (if
-    ``k`` ≥ 0) and read the sensors into ``io``.
-
-    ``noise[b]`` holds the (4, m) draws of this sample (θ_l, θ_m, θ̇_l, θ̇_m); ``ring`` keeps
-    the last ``ring.shape[0]`` measurements, and the one delivered is ``lag`` samples old (the
-    first one while fewer exist).  The reference is sample ``j`` of the plant grid.
-    """
-    if i > 0:
-        rk4_stage(4, h, w, accel, pat, 0)
-    m = w.shape[1]
-    c = pat.shape[2]
-    slot = i % ring.shape[0]
-    for col in range(m):
-        ql, vl, qm, vm = w[0, col], w[1, col], w[2, col], w[3, col]
-        if k >= 0:
-            log[0, k, col], log[1, k, col], log[2, k, col], log[3, k, col] = ql, vl, qm, vm
-        mql = ql + noise[b, 0, col]
-        mqm = qm + noise[b, 1, col]
-        mvl = vl + noise[b, 2, col]
-        mvm = vm + noise[b, 3, col]
-        ring[slot, 0, col], ring[slot, 1, col] = mql, mvl
-        ring[slot, 2, col], ring[slot, 3, col] = mqm, mvm
-        ring[slot, 4, col] = w[C_KS, col] * (mqm - mql) + w[C_BS, col] * (mvm - mvl)
-    seen = max(i - lag, 0) % ring.shape[0]
-    for col in range(m):
-        for r in range(5):
-            io[r, col] = ring[seen, r, col]
-        pc = col % c
-        io[5, col], io[6, col], io[7, col] = pat[0, 2 * j, pc], pat[1, 2 * j, pc], \
-            pat[4, 2 * j, pc]
-        io[8, col] = w[TAU_M, col]
-
-
-@njit
-def actuate(k, j, w, io, drive, pat, log, h, accel):  # type: ignore[no-untyped-def]
-    """Saturate ``drive`` into the plant, log the sample at row ``k`` (if ≥ 0) and prepare the
-    first RK4 stage.  Returns False (and changes nothing) if ``drive`` is not finite."""
-    m = w.shape[1]
-    for col in range(m):
-        if not math.isfinite(drive[col]):
-            return False
-    c = pat.shape[2]
-    for col in range(m):
-        w[TAU_M, col] = min(max(drive[col], -w[C_LIMIT, col]), w[C_LIMIT, col])
-        if k >= 0:
-            for r in range(5):
-                log[4 + r, k, col] = io[r, col]
-            log[9, k, col], log[10, k, col], log[11, k, col] = io[5, col], io[6, col], io[7, col]
-            log[12, k, col], log[13, k, col] = io[MOTOR_TORQUE, col], w[TAU_M, col]
-            log[14, k, col] = io[ASSIST_TORQUE, col]
-            pc = col % c
-            log[15, k, col] = patient_law(pat[3, 2 * j, pc], w[C_KP, col], w[C_BP, col],
-                                          pat[0, 2 * j, pc], pat[1, 2 * j, pc], w[0, col],
-                                          w[1, col], pat[2, 2 * j, pc])
-            log[16, k, col] = drive[col]
-            for r in range(IO_ROWS, io.shape[0]):
-                log[17 + r - IO_ROWS, k, col] = io[r, col]
-    rk4_stage(0, h, w, accel, pat, 2 * j)
-    return True
-
-
-_TICKS: dict[Any, Any] = {}
-
-
-def fused_tick(kernel: Any, arity: int) -> Any:
-    """``sense``, the controller's kernel and ``actuate`` as one compiled call.
-
-    The loop's steps 1, 3 and 4 without optional stages are ``sense(...)``,
-    ``kernel(*kernel_args, io, t, period)`` and ``actuate(...)``; calling them from Python costs
-    three argument conversions per sample, which on a 2-DOF arm is as much as the law itself.
-    This builds (once per kernel and process, not cached on disk) a compiled function that
-    makes exactly those three calls, so that the compiled loop runs the same kernels with one
-    crossing.  Returns the function ``tick(i, j, b, k, w, pat, noise, ring, lag, io, log, h,
-    accel, t, period, *kernel_args) -> bool``.
-    """
-    key = (kernel, arity)
-    if key not in _TICKS:
-        names = ", ".join(f"a{r}" for r in range(arity))
-        source = (f"def tick(i, j, b, k, w, pat, noise, ring, lag, io, log, h, accel, t, period,"
-                  f" {names}):\n"
-                  f"    sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel)\n"
-                  f"    kernel({names}, io, t, period)\n"
-                  f"    return actuate(k, j, w, io, io[{MOTOR_TORQUE}], pat, log, h, accel)\n")
-        namespace: dict[str, Any] = {"sense": sense, "actuate": actuate, "kernel": kernel}
-        exec(compile(source, f"<sulpes tick for {getattr(kernel, '__name__', kernel)}>", "exec"),
-             namespace)
-        _TICKS[key] = _numba_njit(namespace["tick"])
-    return _TICKS[key]
 
 
 def versions() -> dict[str, str]:
@@ -514,7 +416,7 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int =
     kernel_args: tuple[np.ndarray, ...] = ()
     if kernel is not None and supervisor is None and faults is None and observer is None:
         kernel_args = stack_kernel_args(controllers)
-        tick = fused_tick(kernel, len(kernel_args))
+        tick = tick_for(kernel, len(kernel_args))
     elif count > 1:
         raise ConfigError("controller", first.name, "a batch needs compiled controllers "
                                                     "(KernelController)")

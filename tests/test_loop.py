@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import subprocess
 import sys
@@ -14,12 +15,13 @@ import pytest
 
 import sulpes
 from sulpes.cli import main
-from sulpes.controllers import Controller
+from sulpes.controllers import Controller, KernelController
+from sulpes.jit import njit
 from sulpes.plant import SensorNoise, droop_equilibrium
 from sulpes.result import SimulationResult
 from sulpes.safety.supervisor import Supervisor, SupervisorParams
 from sulpes.scenarios import case1, make_controller, plant_times, run_scenario
-from sulpes.signals import Command
+from sulpes.signals import ASSIST_TORQUE, IO_ROWS, MOTOR_TORQUE, TAU_S, THETA_D, THETA_L, Command
 from sulpes.task import solve_joint_trajectory
 from tests.conftest import ROOT
 
@@ -191,3 +193,48 @@ def test_log_every_keeps_every_nth_sample_and_the_default_file_is_small(arm, tmp
                  str(tmp_path / "two"), "--quiet"]) == 0
     two_seconds = (tmp_path / "two" / "result.npz").stat().st_size
     assert 10 * two_seconds < 25e6
+
+
+@njit
+def _spring_p_step(p, s, io, t, dt):  # a user's law: spring feed-forward plus P on θ_d − θ_l
+    for i in range(io.shape[1]):
+        io[MOTOR_TORQUE, i] = io[TAU_S, i] + p[0, i] * (io[THETA_D, i] - io[THETA_L, i])
+        io[ASSIST_TORQUE, i] = math.nan
+        s[0, i] += 1.0
+        io[IO_ROWS, i] = s[0, i]
+
+
+class CompiledSpringP(KernelController):
+    """The same law as :class:`HandWrittenPD`, written as a kernel."""
+
+    name = "compiled_p"
+    diagnostic_names = ("calls",)
+    kernel = staticmethod(_spring_p_step)
+    joint_axes = (1, 1)
+
+    def __init__(self, n: int) -> None:
+        super().__init__(n)
+        self.kernel_args = (np.full((1, n), 400.0), np.zeros((1, n)))
+
+    def reset(self) -> None:
+        self.kernel_args[1][:] = 0.0
+
+
+def test_a_users_compiled_controller_runs_fused_and_matches_its_python_twin(arm):
+    compiled = sulpes.simulate(arm, CompiledSpringP(2), duration=0.05)
+    python = sulpes.simulate(arm, HandWrittenPD(), duration=0.05)
+    staged = sulpes.simulate(arm, CompiledSpringP(2), duration=0.05,
+                             observer=lambda i, state: None)
+    for name in ("theta_link", "motor_torque_cmd", "motor_torque"):
+        np.testing.assert_allclose(getattr(compiled, name), getattr(python, name), rtol=0,
+                                   atol=1e-12, err_msg=name)
+        np.testing.assert_array_equal(getattr(compiled, name), getattr(staged, name))
+    np.testing.assert_array_equal(compiled.diagnostics["calls"][:, 0], np.arange(1, 501))
+    # Its step() is the same kernel behind the Command interface.
+    from sulpes.signals import Measurement, Reference
+
+    controller = CompiledSpringP(2)
+    command = controller.step(
+        Measurement(0.0, np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), np.ones(2)),
+        Reference(0.0, np.full(2, 0.01), np.zeros(2), np.zeros(2)), 1e-4)
+    np.testing.assert_allclose(command.motor_torque, [5.0, 5.0])

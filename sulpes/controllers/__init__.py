@@ -3,7 +3,7 @@
 Nothing in this package imports Pinocchio, the plant or the robot model.
 """
 
-from sulpes.controllers.base import Controller, jsonable, per_joint
+from sulpes.controllers.base import Controller, KernelController, jsonable, per_joint
 from sulpes.controllers.blftc import Blftc, BlftcParams
 from sulpes.controllers.feedforward import FEEDFORWARD_MODES, AccelerationFeedforward
 from sulpes.controllers.funnels import Funnel, FunnelParams, FunnelSample, Lens, LensParams
@@ -16,6 +16,7 @@ from sulpes.controllers.uppac import GUARD_KINDS, Uppac, UppacParams
 
 __all__ = [
     "Controller",
+    "KernelController",
     "jsonable",
     "per_joint",
     "AdmittanceParams",
