@@ -45,6 +45,9 @@ _TOP_LEVEL = ("robot", "run", "ik", "task", "patient", "noise", "admittance", *C
 _PLAUSIBLE = {
     "run.dt": (1e-6, 1e-2, "s", "a plant step outside 1 µs … 10 ms; did you give milliseconds?"),
     "run.duration": (1e-4, 3600.0, "s", "a duration outside 0.1 ms … 1 h"),
+    "run.control_period": (1e-6, 0.1, "s", "a control period outside 1 µs … 100 ms; "
+                           "did you give milliseconds?"),
+    "run.measurement_delay": (0.0, 1.0, "s", "a delay outside 0 … 1 s; did you give ms?"),
     "task.radius": (1e-3, 2.0, "m", "a circle radius outside 1 mm … 2 m; did you give cm?"),
     "task.period": (0.1, 600.0, "s", "a period outside 0.1 s … 10 min"),
     "noise.angle_std": (0.0, 0.1, "rad", "encoder noise above 0.1 rad; did you give degrees?"),
@@ -158,7 +161,8 @@ def parse_config(document: Mapping[str, Any], *, base: Path = Path("."),
             raise _fail(source, key, value, "must be a table", f"Write [{key}].")
     robot = _robot_paths(document.get("robot", {}), base, source)
     run = dict(document.get("run", {}))
-    run_keys = {"case", "controller", "duration", "dt", "seed", "initial_offset", "gains"}
+    run_keys = {"case", "controller", "duration", "dt", "seed", "initial_offset", "gains",
+                "control_period", "measurement_delay"}
     _no_unknown(run, run_keys, "run", source)
     case = run.get("case", 1)
     if case not in (1, 2) or isinstance(case, bool):
@@ -175,7 +179,8 @@ def parse_config(document: Mapping[str, Any], *, base: Path = Path("."),
                     "shipped arm (sulpes.gains), \"scaled\" always, \"paper\" never.")
     sc = scenario(case)
     changes: dict[str, Any] = {}
-    for key, kind in (("duration", float), ("dt", float), ("seed", int)):
+    for key, kind in (("duration", float), ("dt", float), ("seed", int),
+                      ("control_period", float), ("measurement_delay", float)):
         if key in run:
             changes[key] = _scalar(run[key], kind, f"run.{key}", source)
     if "initial_offset" in run:
@@ -491,7 +496,10 @@ def resolved_config(config: RunConfig, robot: Robot) -> dict[str, Any]:
         "robot": {"urdf": str(config.urdf.resolve())},
         "run": {"case": sc.case, "controller": config.controller, "gains": config.gains,
                 "duration": sc.duration,
-                "dt": sc.dt, "seed": sc.seed, "initial_offset": _plain(sc.initial_offset)},
+                "dt": sc.dt, "seed": sc.seed, "initial_offset": _plain(sc.initial_offset),
+                "measurement_delay": sc.measurement_delay,
+                **({} if sc.control_period is None else
+                   {"control_period": sc.control_period})},
         "task": _plain(dataclasses.asdict(sc.task)),
         "patient": _patient_table(sc.patient),
         "noise": _plain(dataclasses.asdict(sc.noise or SensorNoise())),

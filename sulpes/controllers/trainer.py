@@ -1,0 +1,402 @@
+"""The trainer: the paper's UPPAC with the paper's future work around it (issue 12).
+
+One thin :class:`~sulpes.controllers.Controller` composes the laws of
+:mod:`sulpes.controllers.future_laws` with the paper's own :class:`~sulpes.controllers.Uppac`
+(which it calls, unchanged).  Each stage is optional; the named presets switch them on:
+
+=================  =========================================================================
+name               stages
+=================  =========================================================================
+``uppac_kf``       angle filters (noise) → UPPAC
+``uppac_aan``      angle filters → ability-adaptive impedance → UPPAC
+``uppac_speed``    angle filters → ability-adaptive impedance → time-warped reference → UPPAC
+``uppac_hw``       delay predictor → UPPAC with gains reshaped for a 1 kHz loop
+=================  =========================================================================
+
+Per sample::
+
+    m  ← predictor(m)                         (delay of d control periods, optional)
+    m  ← m with θ̂_l, θ̂_m from the angle filters (velocities untouched)
+    r  ← θ_d(s), θ_d′ṡ, θ_d″ṡ² + θ_d′s̈        (time warp, optional; the incoming r is ignored)
+    r' ← θ̂_l + σ (θ_d − θ̂_l), θ̇_l + σ(θ̇_d − θ̇_l)   ⇒ τ_r = σ [K_a(θ_d−θ_l) + B_a(θ̇_d−θ̇_l)]
+    u  ← UPPAC(m, r')                          (SPEC §14, unchanged)
+    σ, â ← assist_update(|θ_d − θ̂_l|, |τ_r|)  (for the next sample)
+
+Scaling the reference's error by σ is exactly an impedance K_a σ, B_a σ in (6); the admittance
+(7)–(8) and the inner loop see an ordinary τ_r, so the invariant τ_s − τ_r = K_s z_1 + B_s ż_1 of
+SPEC §5 still holds.  Because σ is rate-limited, τ̇_r gains only σ̇·τ_r/σ ≤ ρ|τ_r|, which keeps
+the spring-torque rate (invariant I3) bounded.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sulpes.controllers.base import Controller, per_joint
+from sulpes.controllers.future_laws import (
+    AssistGains,
+    AssistState,
+    FilterGains,
+    FilterState,
+    PredictorGains,
+    PredictorState,
+    WarpGains,
+    WarpState,
+    assist_update,
+    delay_predictor,
+    position_filter,
+    push_command,
+    warp_step,
+)
+from sulpes.controllers.uppac import Uppac, UppacParams
+from sulpes.errors import ConfigError
+from sulpes.signals import Command, Measurement, Reference
+
+__all__ = [
+    "AngleFilterParams",
+    "AssistParams",
+    "SpeedParams",
+    "PhaseTable",
+    "PredictorParams",
+    "TrainerParams",
+    "Trainer",
+    "TRAINER_PRESETS",
+]
+
+TRAINER_PRESETS = ("uppac_kf", "uppac_aan", "uppac_speed", "uppac_hw")
+"""The named configurations of :class:`Trainer`."""
+
+
+@dataclass(frozen=True)
+class AngleFilterParams:
+    """Lag-free angle filters on θ_l and θ_m (steady-state Kalman, velocity as input)."""
+
+    bandwidth: float = 5.0
+    """ω_f [rad/s]: the filter's correction rate, L = 1 − e^{−ω_f h}.  The white-noise optimum
+    is ω_f = σ_v/σ_θ (1 rad/s for case 2's sensors); a few rad/s keeps a velocity bias from
+    integrating into an angle offset (offset = bias/ω_f)."""
+    motor: bool = True
+    """Filter θ_m as well as θ_l."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.bandwidth) and self.bandwidth > 0):
+            raise ConfigError("angle_filter.bandwidth", self.bandwidth, "must be > 0 rad/s")
+
+
+@dataclass(frozen=True)
+class AssistParams:
+    """Ability estimate and ability-adaptive impedance (bounds, targets, rates)."""
+
+    error_max: Any = (0.025, 0.02)
+    """e*_max per joint [rad]: the tracking error allowed to a fully able patient (the
+    clinical band converted to joints; :func:`sulpes.future.error_allowance` derives it)."""
+    error_min: Any = (0.006, 0.005)
+    """e*_min per joint [rad]: the error allowed to the least able patient."""
+    gain_error: float = 2.0
+    """γ_e [1/s]: how fast ln σ moves per unit of relative error ē/e* − 1."""
+    error_time: float = 1.0
+    """T_e [s]: averaging of |θ_d − θ_l|."""
+    lap_time: float = 5.0
+    """T_lap [s]: one nominal lap of the task.  The ability uses lap means (so the load's
+    variation along the path cancels), and the first lap calibrates τ̄_ref, the assistance the
+    patient needs at the start (â = 0 meanwhile)."""
+    share_full: float = 0.5
+    """s_full: the share of the torque a fully able patient is taken to supply (â = 1)."""
+    scale_min: float = 0.01
+    """σ_min: the softest impedance, K_a σ_min."""
+    scale_max: float = 1.0
+    """σ_max: the stiffest impedance (1 is the paper's K_a, B_a)."""
+    scale_initial: float = 1.0
+    """σ(0)."""
+    rate_max: float = 1.0
+    """ρ [1/s]: the largest |d ln σ/dt|."""
+    ability_rate: float = 0.2
+    """ȧ_max [1/s]: the largest |dâ/dt|."""
+
+    def __post_init__(self) -> None:
+        for key in ("gain_error", "error_time", "lap_time", "share_full", "rate_max",
+                    "ability_rate"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"assist.{key}", value, "must be finite and >= 0")
+        for key in ("error_time", "lap_time", "share_full"):
+            if getattr(self, key) <= 0:
+                raise ConfigError(f"assist.{key}", getattr(self, key), "must be > 0")
+        if not 0 < self.scale_min <= self.scale_initial <= self.scale_max:
+            raise ConfigError("assist.scale_min/scale_initial/scale_max",
+                              (self.scale_min, self.scale_initial, self.scale_max),
+                              "need 0 < scale_min <= scale_initial <= scale_max")
+
+
+@dataclass(frozen=True)
+class PhaseTable:
+    """θ_d(s) and its s-derivatives on a uniform phase grid s = k·step (s in nominal seconds).
+
+    Build it with the task's IK over the grid (:func:`sulpes.future.phase_table`); the
+    controller only reads the arrays.
+    """
+
+    step: float
+    """Δs [s]."""
+    theta: np.ndarray
+    """θ_d(s) [rad], shape (N, n)."""
+    dtheta: np.ndarray
+    """θ_d′(s) [rad/s of nominal time], shape (N, n)."""
+    ddtheta: np.ndarray
+    """θ_d″(s) [rad/s²], shape (N, n)."""
+    rate_cap: np.ndarray
+    """Largest phase rate ṡ allowed from s on (the velocity constraint, looked ahead), (N,)."""
+
+    def __post_init__(self) -> None:
+        shape = np.shape(self.theta)
+        if len(shape) != 2 or shape[0] < 2 or np.shape(self.dtheta) != shape or \
+                np.shape(self.ddtheta) != shape or np.shape(self.rate_cap) != (shape[0],):
+            raise ConfigError("phase_table", shape,
+                              "theta, dtheta, ddtheta need shape (N >= 2, n), rate_cap (N,)")
+        if not (math.isfinite(self.step) and self.step > 0):
+            raise ConfigError("phase_table.step", self.step, "must be > 0 s")
+
+
+@dataclass(frozen=True)
+class SpeedParams:
+    """Adaptive training speed: the task period follows the estimated ability."""
+
+    period_min: float = 3.0
+    """T_min [s], for a fully able patient."""
+    period_max: float = 8.0
+    """T_max [s], for the least able."""
+    nominal_period: float = 5.0
+    """T_0 [s]: the period the phase table was solved for (the task's)."""
+    time_constant: float = 1.0
+    """τ_s [s]: how fast ṡ follows its target."""
+    accel_max: float = 0.2
+    """s̈_max [1/s]."""
+    initial_rate: float = 1.0
+    """ṡ(0): 1 starts at the nominal speed, as the droop-equilibrium start assumes."""
+
+    def __post_init__(self) -> None:
+        if not 0 < self.period_min <= self.period_max:
+            raise ConfigError("speed.period_min/period_max", (self.period_min, self.period_max),
+                              "need 0 < period_min <= period_max")
+        for key in ("nominal_period", "time_constant", "accel_max", "initial_rate"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"speed.{key}", value, "must be finite and > 0")
+
+
+@dataclass(frozen=True)
+class PredictorParams:
+    """Delay compensation: predict the states over a delay of ``delay`` seconds."""
+
+    delay: float = 1e-3
+    """The measurement delay to compensate [s] (a whole number of control periods)."""
+    max_steps: int = 64
+    """Largest d the command history holds."""
+
+
+@dataclass(frozen=True)
+class TrainerParams:
+    """A :class:`Trainer`: UPPAC's gains and the optional stages."""
+
+    uppac: UppacParams = field(default_factory=UppacParams)
+    """The inner UPPAC (SPEC §10 defaults)."""
+    angle_filter: AngleFilterParams | None = None
+    assist: AssistParams | None = None
+    speed: SpeedParams | None = None
+    predictor: PredictorParams | None = None
+    name: str = "trainer"
+
+
+class Trainer(Controller):
+    """UPPAC with the future-work stages around it; see the module docstring."""
+
+    def __init__(self, params: TrainerParams, n: int, *,
+                 phase_table: PhaseTable | None = None) -> None:
+        self.params = params
+        self.name = params.name
+        self.n = n
+        self.inner = Uppac(params.uppac, n)
+        if params.speed is not None:
+            if phase_table is None:
+                raise ConfigError("trainer.speed", params.speed,
+                                  "an adaptive speed needs a phase table θ_d(s)",
+                                  "Build one with sulpes.future.phase_table(robot, task, ...).")
+            if phase_table.theta.shape[1] != n:
+                raise ConfigError("phase_table.theta", phase_table.theta.shape,
+                                  f"needs {n} joints")
+            if params.assist is None:
+                raise ConfigError("trainer.speed", params.speed,
+                                  "the speed follows the ability estimate: enable assist too")
+        self.table = phase_table
+        if params.assist is not None:
+            a = params.assist
+            e_max = per_joint("assist.error_max", a.error_max, n, positive=True)
+            e_min = per_joint("assist.error_min", a.error_min, n, positive=True)
+            if np.any(e_min > e_max):
+                raise ConfigError("assist.error_min", a.error_min, "must not exceed error_max")
+            self._assist_gains = AssistGains(
+                error_min=e_min, error_max=e_max, gain_error=np.array([a.gain_error]),
+                error_time=np.array([a.error_time]),
+                calibration_time=np.array([a.lap_time]),
+                share_full=np.array([a.share_full]),
+                log_min=np.array([math.log(a.scale_min)]),
+                log_max=np.array([math.log(a.scale_max)]), rate_max=np.array([a.rate_max]),
+                ability_rate=np.array([a.ability_rate]))
+        if params.speed is not None and phase_table is not None:
+            sp = params.speed
+            self._warp_gains = WarpGains(
+                period_min=np.array([sp.period_min]), period_max=np.array([sp.period_max]),
+                nominal_period=np.array([sp.nominal_period]),
+                time_constant=np.array([sp.time_constant]), accel_max=np.array([sp.accel_max]),
+                step=np.array([phase_table.step]),
+                theta=np.ascontiguousarray(phase_table.theta, dtype=float),
+                dtheta=np.ascontiguousarray(phase_table.dtheta, dtype=float),
+                ddtheta=np.ascontiguousarray(phase_table.ddtheta, dtype=float),
+                rate_cap=np.ascontiguousarray(phase_table.rate_cap, dtype=float))
+        if params.predictor is not None:
+            self._predictor_gains = PredictorGains(
+                alpha=per_joint("uppac.alpha", params.uppac.alpha, n, positive=True),
+                delay_steps=np.zeros(1))
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        n, p = self.n, self.params
+        self.inner.reset()
+        self._filter_dt = math.nan
+        self._filter_gain = FilterGains(gain=np.ones(2 * n))
+        self._filter_state = FilterState(started=np.zeros(1), angle=np.zeros(2 * n),
+                                         velocity=np.zeros(2 * n))
+        if p.assist is not None:
+            self._assist_state = AssistState(
+                clock=np.zeros(4), error=np.zeros(n), window=np.zeros((1, 2 * n)),
+                sums=np.zeros(2 * n), reference=np.zeros(n),
+                log_scale=np.full(n, math.log(p.assist.scale_initial)), ability=np.zeros(1),
+                target=self._assist_gains.error_min.copy())
+        if p.speed is not None:
+            self._warp_state = WarpState(phase=np.array([0.0, p.speed.initial_rate, 0.0, 0.0]))
+        if p.predictor is not None:
+            self._predictor_state = PredictorState(
+                started=np.zeros(1), commands=np.zeros((p.predictor.max_steps + 1, n)),
+                prev_motor_velocity=np.zeros(n), prev_link_velocity=np.zeros(n),
+                prev_prediction=np.zeros(n))
+        self._t_start: float | None = None
+
+    @property
+    def guard_events(self) -> int:
+        """The inner UPPAC's guard activations since :meth:`reset`."""
+        return self.inner.guard_events
+
+    @property
+    def assist_scale(self) -> np.ndarray | None:
+        """σ per joint, or None without the assist stage."""
+        return np.exp(self._assist_state.log_scale) if self.params.assist is not None else None
+
+    # ------------------------------------------------------------------ stages
+    def _predict(self, m: Measurement, dt: float) -> Measurement:
+        assert self.params.predictor is not None
+        g, st = self._predictor_gains, self._predictor_state
+        steps = round(self.params.predictor.delay / dt)
+        if steps > self.params.predictor.max_steps or abs(steps * dt - self.params.predictor.delay
+                                                          ) > 1e-9:
+            raise ConfigError("predictor.delay", self.params.predictor.delay,
+                              f"must be a whole number (<= {self.params.predictor.max_steps}) "
+                              f"of control periods ({dt:g} s)")
+        g.delay_steps[0] = steps
+        n = self.n
+        out = [np.empty(n) for _ in range(5)]
+        delay_predictor(g.alpha, g.delay_steps, st.started, st.commands,
+                        st.prev_motor_velocity, st.prev_link_velocity, st.prev_prediction,
+                        np.asarray(m.theta_motor, dtype=float),
+                        np.asarray(m.dtheta_motor, dtype=float),
+                        np.asarray(m.theta_link, dtype=float),
+                        np.asarray(m.dtheta_link, dtype=float), dt, *out)
+        # UPPAC's TDE differentiates the predicted velocity and subtracts the drive's report;
+        # the predictor's u' makes that estimate the delay-aligned F (see delay_predictor).
+        return dataclasses.replace(m, theta_motor=out[0], dtheta_motor=out[1],
+                                   theta_link=out[2], dtheta_link=out[3],
+                                   applied_torque=out[4] if steps else m.applied_torque)
+
+    def _filter(self, m: Measurement, dt: float) -> Measurement:
+        af = self.params.angle_filter
+        assert af is not None
+        n = self.n
+        if dt != self._filter_dt:
+            self._filter_gain.gain[:n] = 1.0 - math.exp(-af.bandwidth * dt)
+            self._filter_gain.gain[n:] = 1.0 - math.exp(-af.bandwidth * dt) if af.motor else 1.0
+            self._filter_dt = dt
+        angles = np.concatenate([m.theta_link, m.theta_motor]).astype(float)
+        rates = np.concatenate([m.dtheta_link, m.dtheta_motor]).astype(float)
+        out = np.empty(2 * n)
+        st = self._filter_state
+        position_filter(self._filter_gain.gain, st.started, st.angle, st.velocity, angles, rates,
+                        dt, out)
+        return dataclasses.replace(m, theta_link=out[:n], theta_motor=out[n:])
+
+    # ------------------------------------------------------------------ step
+    def step(self, measurement: Measurement, reference: Reference, dt: float) -> Command:
+        p = self.params
+        if self._t_start is None:
+            self._t_start = measurement.t
+        m = measurement
+        if p.predictor is not None:
+            m = self._predict(m, dt)
+        if p.angle_filter is not None:
+            m = self._filter(m, dt)
+        diag: dict[str, np.ndarray] = {}
+        theta_d, dtheta_d, ddtheta_d = reference.theta, reference.dtheta, reference.ddtheta
+        if p.speed is not None:
+            g, ph = self._warp_gains, self._warp_state.phase
+            s, sdot = float(ph[0]), float(ph[1])
+            ability = float(self._assist_state.ability[0])
+            theta_d, dtheta_d, ddtheta_d = np.empty(self.n), np.empty(self.n), np.empty(self.n)
+            period = warp_step(g.period_min, g.period_max, g.nominal_period, g.time_constant,
+                               g.accel_max, g.step, g.theta, g.dtheta, g.ddtheta, g.rate_cap,
+                               ph, ability, dt, theta_d, dtheta_d, ddtheta_d)
+            diag.update(phase=np.array(s), phase_rate=np.array(sdot),
+                        phase_accel=np.array(float(ph[2])), period_target=np.array(period),
+                        period=np.array(p.speed.nominal_period / sdot),
+                        theta_d_used=theta_d.copy(), dtheta_d_used=dtheta_d.copy(),
+                        ddtheta_d_used=ddtheta_d.copy())
+        error = theta_d - m.theta_link
+        if p.assist is not None:
+            sigma = np.exp(self._assist_state.log_scale)
+            inner_ref = Reference(t=reference.t, theta=m.theta_link + sigma * error,
+                                  dtheta=m.dtheta_link + sigma * (dtheta_d - m.dtheta_link),
+                                  ddtheta=ddtheta_d)
+        else:
+            sigma = np.ones(self.n)
+            inner_ref = Reference(t=reference.t, theta=theta_d, dtheta=dtheta_d,
+                                  ddtheta=ddtheta_d)
+        command = self.inner.step(m, inner_ref, dt)
+        if p.assist is not None:
+            a, st = self._assist_gains, self._assist_state
+            tau_r = np.asarray(command.assist_torque_ref, dtype=float)
+            if st.clock[1] == 0.0:
+                # the lap window, sized for this control period
+                st = st._replace(window=np.zeros((max(round(p.assist.lap_time / dt), 1),
+                                                  2 * self.n)))
+                self._assist_state = st
+            assist_update(a.error_min, a.error_max, a.gain_error, a.error_time,
+                          a.calibration_time, a.share_full, a.log_min, a.log_max, a.rate_max,
+                          a.ability_rate, st.clock, st.error, st.window, st.sums, st.reference,
+                          st.log_scale, st.ability, st.target, np.abs(error), np.abs(tau_r), dt)
+            diag.update(assist_scale=sigma, ability=np.array(float(st.ability[0])),
+                        error_filtered=st.error.copy(), error_target=st.target.copy())
+        if p.predictor is not None:
+            push_command(self._predictor_state.commands, np.asarray(command.motor_torque))
+        diag["deflection"] = command.diagnostics["theta_r"] - m.theta_link
+        diag["theta_link_used"] = np.asarray(m.theta_link, dtype=float).copy()
+        return Command(motor_torque=command.motor_torque,
+                       assist_torque_ref=command.assist_torque_ref,
+                       diagnostics={**command.diagnostics, **diag})
+
+    def parameters(self) -> dict[str, Any]:
+        out = super().parameters()
+        out["preset"] = self.name
+        return out

@@ -1,0 +1,22 @@
+"""The paper's future work, built and measured (issue 12; docs/future-work.md).
+
+* :mod:`sulpes.future.setup` — what the trainer needs from the robot and the task: the phase
+  table θ_d(s), the joint error allowance of a clinical band, the warped patient reference,
+  the presets;
+* :mod:`sulpes.future.study` — ``sulpes study future-work``: the four studies, ``report.md``
+  and ``future.json``.
+"""
+
+from sulpes.future.setup import (
+    error_allowance,
+    make_trainer,
+    phase_table,
+    predicted_phase,
+    share_bound,
+    warped_trajectory,
+)
+from sulpes.future.study import FUTURE_KEYS, StudyOptions, run_future_work
+
+__all__ = ["error_allowance", "make_trainer", "phase_table", "predicted_phase", "share_bound",
+           "warped_trajectory",
+           "FUTURE_KEYS", "StudyOptions", "run_future_work"]
