@@ -252,6 +252,26 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_study(args: argparse.Namespace) -> int:
+    import json
+
+    from sulpes.future.study import StudyOptions, run_future_work
+
+    options = StudyOptions.short() if args.short else StudyOptions(
+        duration_scale=args.duration_scale, timing_duration=args.timing_duration)
+    show = not args.quiet
+
+    def say(message: str) -> None:
+        if show:
+            print(message, file=sys.stderr, flush=True)
+
+    document = run_future_work(args.out, options, force=args.force, progress=say)
+    print(f"wrote {Path(args.out) / 'report.md'} and future.json")
+    print(json.dumps({k: {kk: vv for kk, vv in v.items() if not isinstance(vv, list)
+                          or len(vv) <= 2} for k, v in document.items()}, indent=1))
+    return 0
+
+
 def _cmd_soak(args: argparse.Namespace) -> int:
     from sulpes.robot import load_robot, shipped_urdf
     from sulpes.scenarios import CONTROLLERS
@@ -371,6 +391,20 @@ def _parser() -> argparse.ArgumentParser:
     soak.add_argument("--force", action="store_true", help="overwrite an existing soak.json")
     soak.add_argument("--quiet", action="store_true", help="no progress lines")
     soak.set_defaults(func=_cmd_soak)
+    study = sub.add_parser("study", help="studies beyond the paper (future-work: noise, "
+                                         "adaptive admittance and speed, hardware timing)")
+    study.add_argument("name", choices=("future-work",), help="which study")
+    study.add_argument("--out", default="runs/future", help="output folder (default runs/future)")
+    length = study.add_mutually_exclusive_group()
+    length.add_argument("--short", action="store_true",
+                        help="CI length: 1.5 s of case 2, 50 ms timing runs")
+    length.add_argument("--duration-scale", type=float, default=1.0,
+                        help="scale case 2's 25 s and its k_p schedule (default 1)")
+    study.add_argument("--timing-duration", type=float, default=2.0,
+                       help="length of each timing run [s] (default 2)")
+    study.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    study.add_argument("--quiet", action="store_true", help="no progress lines")
+    study.set_defaults(func=_cmd_study)
     _add_hw_parser(sub)
     return parser
 
