@@ -482,8 +482,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         # Outputs are written to temporary files and renamed into place, so nothing
         # half-written is left behind that reads as a result.
-        print(f"\nsulpes: interrupted; no partial {args.command} output was kept",
-              file=sys.stderr)
+        kept = ("sweep.csv keeps the finished runs; continue with --resume"
+                if args.command == "sweep" else f"no partial {args.command} output was kept")
+        print(f"\nsulpes: interrupted; {kept}", file=sys.stderr)
         return 130
 
 
