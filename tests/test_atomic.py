@@ -143,3 +143,18 @@ def test_an_interrupted_reproduce_leaves_no_case(tmp_path, monkeypatch):
         reproduce.reproduce_case(1, out, duration=0.01, controllers=("pd",), workers=1)
     assert not (out / "metrics.json").exists() and not (out / "report.md").exists()
     assert not leftovers(tmp_path)
+
+
+def test_an_interrupted_sweep_says_how_to_resume(tmp_path, monkeypatch, capsys):
+    import sulpes.sweep as sweep
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep, "run_sweep", interrupted)
+    path = tmp_path / "sweep.toml"
+    path.write_text('[sweep]\n[sweep.parameters]\n"uppac.c1" = [100.0]\n')
+    assert main(["sweep", "--config", str(path), "--out", str(tmp_path / "out"),
+                 "--quiet"]) == 130
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--resume" in err and "Traceback" not in err
