@@ -1,23 +1,32 @@
-"""Speed figures of sulpes, each beside a baseline measured in the same run.
+"""Speed figures of sulpes, each beside the baseline it is measured against, in the same run.
 
-    python benchmarks/bench.py                 # (a) controller latency, (b) closed loop vs ABA
-    python benchmarks/bench.py --reproduce     # also (c): the wall time of reproduce --case all
-    python benchmarks/bench.py --steps 20000 --duration 2   # a quicker look
+    python benchmarks/bench.py                     # (a) step latency, (b) closed loop, (c) sweep
+    python benchmarks/bench.py --reproduce         # also (d): reproduce --case all
+    python benchmarks/bench.py --faults            # also (e): the whole fault campaign
+    python benchmarks/bench.py --duration 2 --steps 20000 --sweep-runs 8   # a quicker look
 
-(a) Controller step latency p50/p99/p99.9 for UPPAC, NN-SMC and BLFTC over warm steps on case-1
-    measurements, beside the cost of one empty Python call (the floor of any step).
-(b) The closed-loop real-time factor of case 1 (UPPAC, h = 1e-4 s, RK4), on the readable and
-    on the fast path, beside the floor measured in the same run: the 4 ``pin.aba`` calls per
-    step that RK4 needs, alone.
-(c) The wall time of ``sulpes reproduce --case all`` (optional).
-(d) Sweep throughput in runs per second: one worker against the process pool (all cores).
+(a) Controller step latency through the ``Controller`` interface (``step()`` with a
+    ``Measurement``, returning a ``Command``), p50/p99 over warm steps on case-1 measurements,
+    with and without diagnostics, beside one empty Python method call.
+(b) The closed loop, case 1, UPPAC, h = 1e-4 s: real-time factor and µs per step, beside the
+    ABA floor measured in the same run (the four ``pin.aba`` calls per step that RK4 needs,
+    alone, in a Python loop).  Floor and loop are measured alternately, best of three each.
+(c) A gain sweep of R runs of 2 s: the single-run rate (runs one after another in this
+    process) against ``sulpes sweep`` (lockstep batches in each pool worker), with the sweep's
+    fixed start-up cost (pool, imports, cache loads, the IK) measured by the same sweep at a
+    tiny duration and subtracted.
+(d) Wall time of ``sulpes reproduce --case all`` (a fresh process, as a user runs it).
+(e) Wall time of ``sulpes faults`` (the whole campaign, a fresh process).
 
-Figures are printed, never asserted: this machine is shared and noisy.
+Figures are printed, never asserted: this machine is shared and noisy.  Targets (issue 9):
+(b) ≥ 15× real time and ≤ 2× the floor; (a) p50 ≤ 3 µs, p99 ≤ 10 µs; (c) ≥ 5×;
+(d) ≤ 15 s; (e) ≥ 10× faster than 20 min, i.e. ≤ 120 s.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -27,9 +36,16 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from sulpes.plant import ABA_CONVENTION
 from sulpes.robot import load_robot, shipped_urdf
 from sulpes.scenarios import case1, make_controller, plant_times, run_scenario
+from sulpes.signals import Measurement
 from sulpes.task import solve_joint_trajectory
+
+
+def _percentiles(samples: np.ndarray) -> str:
+    p50, p99 = np.percentile(samples, [50, 99])
+    return f"{p50:6.2f} / {p99:6.2f}"
 
 
 def controller_latency(steps: int) -> None:
@@ -37,45 +53,40 @@ def controller_latency(steps: int) -> None:
     scenario = case1(duration=0.2)
     trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
     log = run_scenario(robot, scenario, "pd", trajectory=trajectory)
-    from sulpes.signals import Measurement
+    count = len(log.t)
+    measurements = [Measurement(float(log.t[k]), log.theta_motor[k], log.dtheta_motor[k],
+                                log.theta_link[k], log.dtheta_link[k], log.spring_torque[k],
+                                log.motor_torque[k]) for k in range(count)]
+    references = [trajectory.reference(k) for k in range(count)]
 
-    samples = [Measurement(float(log.t[k]), log.theta_motor[k], log.dtheta_motor[k],
-                           log.theta_link[k], log.dtheta_link[k], log.spring_torque[k],
-                           log.motor_torque[k]) for k in range(len(log.t))]
-    references = [trajectory.reference(k) for k in range(len(log.t))]
+    class Empty:
+        def step(self, m: object, r: object, dt: float) -> None:
+            return None
 
-    def empty(m: object, r: object, dt: float) -> None:
-        return None
-
-    print(f"(a) controller step latency, {steps} warm steps [µs]")
-    print(f"    {'controller':14s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s}")
-    from sulpes.fast import FastController
-
-    names = ["empty call", "uppac", "nnsmc", "blftc", "uppac fast", "nnsmc fast", "blftc fast",
-             "uppac fast -d", "nnsmc fast -d", "blftc fast -d"]
-    for name in names:
-        base = name.split()[0]
-        if name == "empty call":
-            step = empty
-        elif "fast" in name:
-            step = FastController(make_controller(scenario, base, robot.nq), 1e-4,
-                                  diagnostics=not name.endswith("-d")).step
-        else:
-            step = make_controller(scenario, base, robot.nq).step
-        times = np.empty(steps)
-        count = len(samples)
-        for k in range(min(1000, steps)):  # warm-up
-            step(samples[k % count], references[k % count], 1e-4)
+    def timed(step: object) -> np.ndarray:
+        out = np.empty(steps)
         clock = time.perf_counter_ns
-        for k in range(steps):
-            m, r = samples[k % count], references[k % count]
+        for s in range(steps):
+            k = s % count
+            m, r = measurements[k], references[k]
             start = clock()
-            step(m, r, 1e-4)
-            times[k] = clock() - start
-        p50, p99, p999 = np.percentile(times, [50, 99, 99.9]) / 1e3
-        print(f"    {name:14s} {p50:8.1f} {p99:8.1f} {p999:8.1f}")
-    print("    (fast: FastController.step; -d: without returning diagnostics)")
-    print("    targets (issue 6): p50 <= 5 µs, p99 <= 20 µs")
+            step(m, r, 1e-4)  # type: ignore[operator]
+            out[s] = clock() - start
+        return out / 1e3
+
+    print(f"(a) controller step latency through Controller.step, {steps} warm steps, "
+          "p50 / p99 [µs]")
+    print(f"    empty Python method call            {_percentiles(timed(Empty().step))}")
+    for name in ("uppac", "nnsmc", "blftc", "pd"):
+        for diagnostics in (True, False):
+            controller = make_controller(scenario, name, robot.nq)
+            controller.diagnostics = diagnostics  # type: ignore[attr-defined]
+            controller.reset()
+            timed(controller.step)  # warm up (numba's cache loads, branch predictors)
+            controller.reset()
+            label = f"{name}{'' if diagnostics else ' (no diagnostics)'}"
+            print(f"    {label:36s}{_percentiles(timed(controller.step))}")
+    print("    target: UPPAC p50 <= 3 µs, p99 <= 10 µs")
 
 
 def closed_loop(duration: float) -> None:
@@ -84,77 +95,103 @@ def closed_loop(duration: float) -> None:
     started = time.perf_counter()
     trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
     ik = time.perf_counter() - started
-    result = run_scenario(robot, scenario, "uppac", trajectory=trajectory)
-    loop = result.metadata["wall_time_s"]
-    steps = len(result.t)
-    from sulpes.fast import run_fast
-
-    run_fast(robot, case1(duration=0.01), "uppac")  # compile (or load the cache) first
-    fast = run_fast(robot, scenario, "uppac", trajectory).metadata["wall_time_s"]
+    run_scenario(robot, case1(0.01), "uppac")  # numba's cache loads
+    steps = round(duration / scenario.dt)
     model, data = robot.model, robot.model.createData()
-    q, v, tau = result.theta_link[0], result.dtheta_link[0], result.spring_torque[0]
-    started = time.perf_counter()
-    for _ in range(steps):
-        for _ in range(4):
-            pin.aba(model, data, q, v, tau)
-    floor = time.perf_counter() - started
-    print(f"(b) closed loop, case 1, UPPAC, {duration:g} s at h = 1e-4 ({steps} steps)")
-    print(f"    reference IK (knots + Hermite):  {ik:8.2f} s")
-    print(f"    readable loop:                   {loop:8.2f} s   "
-          f"real-time factor {duration / loop:6.2f}×   {1e6 * loop / steps:6.1f} µs/step")
-    print(f"    fast loop:                       {fast:8.2f} s   "
-          f"real-time factor {duration / fast:6.2f}×   {1e6 * fast / steps:6.1f} µs/step")
-    print(f"    floor, 4 pin.aba per step alone: {floor:8.2f} s   "
-          f"real-time factor {duration / floor:6.2f}×   {1e6 * floor / steps:6.1f} µs/step")
-    print(f"    readable / floor = {loop / floor:.1f}, fast / floor = {fast / floor:.1f}   "
-          "(targets: >= 10× real time, <= 3× the floor)")
+    q, v, tau = np.zeros(robot.nq), np.zeros(robot.nq), np.ones(robot.nq)
+    aba = pin.aba
+
+    def floor() -> float:
+        begin = time.perf_counter()
+        for _ in range(steps):
+            aba(model, data, q, v, tau, ABA_CONVENTION)
+            aba(model, data, q, v, tau, ABA_CONVENTION)
+            aba(model, data, q, v, tau, ABA_CONVENTION)
+            aba(model, data, q, v, tau, ABA_CONVENTION)
+        return time.perf_counter() - begin
+
+    floors, loops = [], []
+    for _ in range(3):
+        floors.append(floor())
+        result = run_scenario(robot, scenario, "uppac", trajectory=trajectory)
+        loops.append(result.metadata["wall_time_s"])
+    best_floor, best_loop = min(floors), min(loops)
+    print(f"(b) closed loop, case 1, UPPAC, {duration:g} s at h = 1e-4 ({steps} steps), "
+          "best of 3")
+    print(f"    reference IK (solved once per task): {ik:7.2f} s")
+    print(f"    loop:                    {best_loop:7.2f} s   real-time factor "
+          f"{duration / best_loop:6.1f}×   {1e6 * best_loop / steps:6.2f} µs/step")
+    print(f"    ABA floor (4 pin.aba):   {best_floor:7.2f} s   real-time factor "
+          f"{duration / best_floor:6.1f}×   {1e6 * best_floor / steps:6.2f} µs/step")
+    print(f"    loop / floor = {best_loop / best_floor:.2f}   "
+          "(targets: >= 15× real time, <= 2× the floor)")
 
 
-def sweep_throughput(runs: int, duration: float) -> None:
-    import os
-
+def sweep_speedup(runs: int, duration: float) -> None:
     from sulpes.sweep import SweepSpec, run_sweep
 
-    spec = SweepSpec(base={}, base_dir=Path("."), mode="grid", duration=duration,
-                     parameters={"uppac.c2": list(np.linspace(300.0, 800.0, runs))})
-    rates = {}
-    for label, workers in (("serial (1 worker)", 1), (f"pool ({os.cpu_count()} workers)",
-                                                      os.cpu_count())):
+    robot = load_robot(shipped_urdf())
+    gains = list(np.linspace(300.0, 800.0, runs))
+    scenario = case1(duration=duration)
+    trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
+    run_scenario(robot, case1(0.01), "uppac")
+    started = time.perf_counter()
+    singles = 4
+    for c2 in gains[:singles]:
+        import dataclasses
+
+        s = dataclasses.replace(scenario, uppac=dataclasses.replace(scenario.uppac, c2=c2))
+        run_scenario(robot, s, "uppac", trajectory=trajectory)
+    single_rate = singles / (time.perf_counter() - started)
+
+    def sweep(seconds: float) -> float:
+        spec = SweepSpec(base={}, base_dir=Path("."), mode="grid", duration=seconds,
+                         parameters={"uppac.c2": gains})
         with tempfile.TemporaryDirectory() as folder:
-            started = time.perf_counter()
-            run_sweep(spec, folder, workers=workers)
-            rates[label] = runs / (time.perf_counter() - started)
-    print(f"(d) sweep of {runs} runs of {duration:g} s (UPPAC, case 1)")
-    for label, rate in rates.items():
-        print(f"    {label:22s} {rate:6.2f} runs/s")
-    values = list(rates.values())
-    print(f"    pool / serial = {values[1] / values[0]:.2f}")
+            begin = time.perf_counter()
+            run_sweep(spec, folder, workers=os.cpu_count())
+            return time.perf_counter() - begin
+
+    fixed = sweep(0.001)
+    total = sweep(duration)
+    rate = runs / max(total - fixed, 1e-9)
+    print(f"(c) gain sweep of {runs} UPPAC runs of {duration:g} s (case 1), "
+          f"{os.cpu_count()} cores")
+    print(f"    single runs, one after another:      {single_rate:6.2f} runs/s")
+    print(f"    sulpes sweep (batched, pool):        {total:6.2f} s in all, fixed start-up "
+          f"{fixed:.2f} s -> {rate:6.2f} runs/s")
+    print(f"    sweep / single = {rate / single_rate:.2f}   (target >= 5)")
 
 
-def reproduce_wall_time() -> None:
+def command_wall_time(label: str, args: list[str], target: str) -> None:
     with tempfile.TemporaryDirectory() as folder:
         started = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "sulpes.cli", "reproduce", "--case", "all",
-                        "--out", str(Path(folder) / "out"), "--quiet"], check=True,
+        subprocess.run([sys.executable, "-m", "sulpes.cli", *args, "--out",
+                        str(Path(folder) / "out"), "--quiet"], check=True,
                        stdout=subprocess.DEVNULL)
-        print(f"(c) sulpes reproduce --case all: {time.perf_counter() - started:.1f} s "
-              "(target <= 30 s)")
+        print(f"{label}: {time.perf_counter() - started:.1f} s ({target})")
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--steps", type=int, default=100_000, help="controller steps for (a)")
     parser.add_argument("--duration", type=float, default=20.0, help="simulated time for (b)")
-    parser.add_argument("--reproduce", action="store_true", help="also run (c)")
-    parser.add_argument("--sweep-runs", type=int, default=8, help="runs in (d); 0 skips it")
+    parser.add_argument("--sweep-runs", type=int, default=32, help="runs in (c); 0 skips it")
+    parser.add_argument("--reproduce", action="store_true", help="also run (d)")
+    parser.add_argument("--faults", action="store_true", help="also run (e)")
     args = parser.parse_args()
-    print(f"python {sys.version.split()[0]}, pinocchio {pin.__version__}, numpy {np.__version__}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"python {sys.version.split()[0]}, pinocchio {pin.__version__}, numpy {np.__version__},"
+          f" {os.cpu_count()} cores, load average {load:.1f} at the start")
     controller_latency(args.steps)
     closed_loop(args.duration)
-    if args.reproduce:
-        reproduce_wall_time()
     if args.sweep_runs:
-        sweep_throughput(args.sweep_runs, 1.0)
+        sweep_speedup(args.sweep_runs, 2.0)
+    if args.reproduce:
+        command_wall_time("(d) sulpes reproduce --case all", ["reproduce", "--case", "all"],
+                          "target <= 15 s")
+    if args.faults:
+        command_wall_time("(e) sulpes faults", ["faults"], "target <= 120 s, 10× under 20 min")
 
 
 if __name__ == "__main__":

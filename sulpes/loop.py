@@ -481,7 +481,7 @@ def assemble(robot: Robot, run: Run, timing: Timing, logs: Logs, index: int, *,
     signals["spring_torque"] = (
         robot.spring_stiffness * (signals["theta_motor"] - signals["theta_link"])
         + robot.spring_damping * (signals["dtheta_motor"] - signals["dtheta_link"]))
-    p_endpoint = np.array([robot.end_effector_position(q) for q in signals["theta_link"]])
+    p_endpoint = endpoint_positions(robot, signals["theta_link"])
     meta = run_metadata(robot, run.controller, task=run.task, patient=run.patient,
                         noise=run.noise, seed=run.seed, duration=timing.duration,
                         plant_dt=timing.plant_dt, control_period=timing.period,
@@ -576,6 +576,19 @@ def _safety_stages(t: float, period: float, io: np.ndarray, w: np.ndarray,
     if faults is not None:
         drive = np.asarray(faults.actuate(t, drive), dtype=float)
     return np.ascontiguousarray(drive, dtype=float)
+
+
+def endpoint_positions(robot: Robot, theta_link: np.ndarray) -> np.ndarray:
+    """FK of the task point for every row of ``theta_link`` (N, n), shape (N, 3) [m] in the
+    world frame: :meth:`~sulpes.robot.Robot.end_effector_position` in a tight loop."""
+    model, data = robot.model, robot.model.createData()
+    frame = robot.end_effector_frame_id
+    forward, update = pin.forwardKinematics, pin.updateFramePlacement
+    out = np.empty((theta_link.shape[0], 3))
+    for k, q in enumerate(np.ascontiguousarray(theta_link, dtype=float)):
+        forward(model, data, q)
+        out[k] = update(model, data, frame).translation
+    return out
 
 
 def run_metadata(robot: Robot, controller: Controller, *, task: Any, patient: Patient,
