@@ -173,3 +173,36 @@ def test_limits_come_from_the_urdf(arm):
     p = SupervisorParams.for_robot(arm)
     assert p.torque_limit == (200.0, 150.0) and p.velocity_limit == (3.0, 3.0)
     assert p.position_lower == (-2.0, 0.0)
+
+
+def test_ramp_in_at_start_leaves_the_spring_torque_without_a_step():
+    sup = Supervisor(params(ramp_in_at_start=True, ramp_in_rate=50.0), 2)
+    m = sup.check(sample(0.0), H)                     # the spring holds (8, 1) N·m
+    out = [sup.command(k * H, H, np.array([-900.0, 300.0]), m) for k in range(200)]
+    out = np.array(out)
+    envelope = 50.0 * (np.arange(200) + 1)[:, None] * H
+    assert np.all(np.abs(out - [8.0, 1.0]) <= envelope + 1e-12)
+    np.testing.assert_allclose(out[-1], [8.0 - 1.0, 1.0 + 1.0])   # 50 N·m/s × 20 ms
+
+
+def test_a_reset_lets_a_fallen_arm_back_into_its_range_but_not_further_out():
+    sup = Supervisor(params(), 2)
+    sup.check(sample(0.0, theta_l=(-2.2, 1.4), dtheta_l=(0.0, 0.0)), H)  # fell below -2 - 0.05
+    assert sup.stopped
+    sup.reset(0.1)
+    sup.check(sample(0.1, theta_l=(-2.2, 1.4), dtheta_l=(0.0, 0.0)), H)
+    assert not sup.stopped                            # at rest outside: may be lifted back
+    sup.check(sample(0.1 + H, theta_l=(-2.2, 1.4), dtheta_l=(0.2, 0.0)), H)
+    assert not sup.stopped                            # coming back
+    sup.check(sample(0.1 + 2 * H, theta_l=(-2.2, 1.4), dtheta_l=(-0.2, 0.0)), H)
+    assert sup.stopped                                # moving further out: stop
+    ranges = [e for e in sup.events if e.kind == "range"]
+    assert len(ranges) == 2                           # one per stop, not one per sample
+
+
+def test_one_event_per_cause_and_stop():
+    sup = Supervisor(params(), 2)
+    for k in range(50):
+        sup.check(sample(k * H, dtheta_l=(4.0, 0.1)), H)
+    kinds = [e.kind for e in sup.events]
+    assert kinds.count("overspeed") == 1 and kinds.count("stop") == 1
