@@ -40,6 +40,7 @@ from sulpes.future.setup import (
 )
 from sulpes.patient import PiecewiseLinearActivity
 from sulpes.robot import Robot, load_robot, shipped_urdf
+from sulpes.runs import staging_folder
 from sulpes.scenarios import Scenario, case1, case2, plant_times, run_scenario
 from sulpes.task import solve_joint_trajectory
 
@@ -601,15 +602,17 @@ def run_future_work(out: str | Path, options: StudyOptions | None = None, *,
               "timing": timing}
     details = {"noise": noise_d, "adaptive_admittance": assist_d, "adaptive_speed": speed_d,
                "timing": timing_d}
-    folder.mkdir(parents=True, exist_ok=True)
-    figures = _figures(folder, details, future, sc2) if options.figures else []
     wall = time.perf_counter() - start
     document = _plain(future)
-    (folder / "future.json").write_text(json.dumps(document, indent=2) + "\n")
     public: dict[str, Any] = {k: {kk: vv for kk, vv in v.items() if not kk.startswith("_")}
                               for k, v in details.items()}
     public["options"] = dataclasses.asdict(options)
     public["wall_time_s"] = wall
-    (folder / "details.json").write_text(json.dumps(_plain(public), indent=2) + "\n")
-    (folder / "report.md").write_text(_report(future, details, options, figures, wall))
+    # Everything is written into a staging folder and renamed into place at the end (report.md
+    # last), so an interrupted study leaves no partial output that reads as a result.
+    with staging_folder(folder, order=("future.json", "report.md")) as stage:
+        figures = _figures(stage, details, future, sc2) if options.figures else []
+        (stage / "future.json").write_text(json.dumps(document, indent=2) + "\n")
+        (stage / "details.json").write_text(json.dumps(_plain(public), indent=2) + "\n")
+        (stage / "report.md").write_text(_report(future, details, options, figures, wall))
     return document

@@ -1,0 +1,280 @@
+"""The future-work laws (issue 12): properties of each kernel, the trainer, and the study."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sulpes.controllers import Uppac, UppacParams
+from sulpes.controllers.future_laws import (
+    assist_update,
+    delay_predictor,
+    position_filter,
+    push_command,
+    table_sample,
+    warp_step,
+)
+from sulpes.controllers.trainer import (
+    AngleFilterParams,
+    AssistParams,
+    PhaseTable,
+    SpeedParams,
+    Trainer,
+    TrainerParams,
+)
+from sulpes.errors import ConfigError
+from sulpes.signals import Measurement, Reference
+
+
+def _filter_run(x: np.ndarray, v: np.ndarray, dt: float, bandwidth: float) -> np.ndarray:
+    gain = np.full(x.shape[1], 1.0 - math.exp(-bandwidth * dt))
+    started, angle, velocity = np.zeros(1), np.zeros(x.shape[1]), np.zeros(x.shape[1])
+    out = np.empty_like(x)
+    for k in range(len(x)):
+        position_filter(gain, started, angle, velocity, x[k], v[k], dt, out[k])
+    return out
+
+
+def test_angle_filter_passes_the_true_angle_without_lag() -> None:
+    dt = 1e-4
+    t = dt * np.arange(20000)
+    x = np.column_stack([np.sin(2 * t), 0.3 * np.cos(5 * t)])
+    v = np.column_stack([2 * np.cos(2 * t), -1.5 * np.sin(5 * t)])
+    out = _filter_run(x, v, dt, 5.0)
+    # a first-order low-pass of this bandwidth would lag by ~0.3 rad; the only error left is
+    # the trapezoidal rule's O(h³) per step
+    assert np.max(np.abs(out - x)) < 1e-7
+
+
+def test_angle_filter_removes_most_of_the_angle_noise() -> None:
+    dt, sigma = 1e-4, 1e-4 / 3
+    rng = np.random.default_rng(1)
+    t = dt * np.arange(40000)
+    x = np.column_stack([np.sin(2 * t), np.cos(t)])
+    v = np.column_stack([2 * np.cos(2 * t), -np.sin(t)])
+    noisy_x = x + rng.normal(0, sigma, x.shape)
+    noisy_v = v + rng.normal(0, sigma, v.shape)
+    out = _filter_run(noisy_x, noisy_v, dt, 5.0)
+    late = slice(len(t) // 2, None)
+    assert np.std(out[late] - x[late]) < 0.1 * sigma
+
+
+def _warp_table(step: float = 1e-3, horizon: float = 20.0) -> PhaseTable:
+    s = step * np.arange(int(horizon / step) + 1)
+    theta = np.column_stack([np.sin(s), 0.5 * np.cos(2 * s)])
+    dtheta = np.column_stack([np.cos(s), -np.sin(2 * s)])
+    ddtheta = np.column_stack([-np.sin(s), -2 * np.cos(2 * s)])
+    return PhaseTable(step=step, theta=theta, dtheta=dtheta, ddtheta=ddtheta,
+                      rate_cap=np.full(len(s), 1.4))
+
+
+def test_table_sample_interpolates_a_smooth_table() -> None:
+    table = _warp_table()
+    out = [np.empty(2) for _ in range(3)]
+    for s in (0.0, 0.1234, 3.3333, 7.77):
+        table_sample(np.array([table.step]), table.theta, table.dtheta, table.ddtheta, s, *out)
+        np.testing.assert_allclose(out[0], [np.sin(s), 0.5 * np.cos(2 * s)], atol=1e-9)
+        np.testing.assert_allclose(out[1], [np.cos(s), -np.sin(2 * s)], atol=1e-8)
+        np.testing.assert_allclose(out[2], [-np.sin(s), -2 * np.cos(2 * s)], atol=1e-5)
+
+
+def test_warp_derivatives_match_finite_differences_and_respect_the_bounds() -> None:
+    table = _warp_table()
+    speed = SpeedParams(period_min=3.0, period_max=8.0, nominal_period=5.0, time_constant=0.5,
+                        accel_max=0.5)
+    g = [np.array([v]) for v in (speed.period_min, speed.period_max, speed.nominal_period,
+                                 speed.time_constant, speed.accel_max, table.step)]
+    dt = 1e-3
+    steps = 8000
+    t = dt * np.arange(steps)
+    ability = 0.5 + 0.5 * np.sin(0.8 * t)  # sweeps both ends
+    state = np.array([0.0, 1.0, 0.0, 0.0])
+    th, dth, ddth = np.empty((steps, 2)), np.empty((steps, 2)), np.empty((steps, 2))
+    rates, accels = np.empty(steps), np.empty(steps)
+    for k in range(steps):
+        rates[k] = state[1]
+        warp_step(*g, table.theta, table.dtheta, table.ddtheta, table.rate_cap, state,
+                  float(ability[k]), dt, th[k], dth[k], ddth[k])
+        accels[k] = state[2]
+    fd = np.gradient(th, dt, axis=0)
+    fdd = np.gradient(dth, dt, axis=0)
+    inner = slice(2, -2)
+    np.testing.assert_allclose(fd[inner], dth[inner], atol=2e-5)
+    np.testing.assert_allclose(fdd[inner], ddth[inner], atol=2e-3)
+    assert np.all(np.abs(accels) <= speed.accel_max + 1e-12)
+    # ṡ stays within the rate the period bounds and the cap allow (after leaving ṡ(0) = 1)
+    assert np.max(rates) <= 1.4 + 1e-9
+    assert np.min(rates) >= speed.nominal_period / speed.period_max - 1e-9
+
+
+def _assist_gains(n: int = 2) -> tuple[np.ndarray, ...]:
+    return (np.array([0.004, 0.003]), np.array([0.02, 0.015]), np.array([2.0]), np.array([0.5]),
+            np.array([1.0]), np.array([0.3]), np.array([math.log(0.01)]), np.array([0.0]),
+            np.array([1.0]), np.array([0.2]))
+
+
+def test_assist_update_keeps_bounds_and_rate_limits_on_random_input() -> None:
+    rng = np.random.default_rng(3)
+    dt = 1e-3
+    gains = _assist_gains()
+    clock, error, window = np.zeros(4), np.zeros(2), np.zeros((500, 4))
+    sums, reference, log_scale = np.zeros(4), np.zeros(2), np.zeros(2)
+    ability, target = np.zeros(1), gains[0].copy()
+    for _ in range(5000):
+        before_scale, before_ability = log_scale.copy(), ability.copy()
+        assist_update(*gains, clock, error, window, sums, reference, log_scale, ability, target,
+                      np.abs(rng.normal(0, 0.05, 2)), np.abs(rng.normal(5, 5, 2)), dt)
+        assert np.all(log_scale <= 0.0 + 1e-12) and np.all(log_scale >= math.log(0.01) - 1e-12)
+        assert np.all(np.abs(log_scale - before_scale) <= 1.0 * dt + 1e-12)
+        assert 0.0 <= ability[0] <= 1.0
+        assert abs(ability[0] - before_ability[0]) <= 0.2 * dt + 1e-12
+        assert np.all(target >= gains[0] - 1e-12) and np.all(target <= gains[1] + 1e-12)
+    np.testing.assert_allclose(sums, window.sum(axis=0), rtol=1e-9, atol=1e-9)
+
+
+def test_assist_ability_rises_when_the_assistive_torque_falls() -> None:
+    dt = 1e-2
+    gains = _assist_gains()
+    clock, error, window = np.zeros(4), np.zeros(2), np.zeros((30, 4))
+    sums, reference, log_scale = np.zeros(4), np.zeros(2), np.zeros(2)
+    ability, target = np.zeros(1), gains[0].copy()
+    small = np.array([0.001, 0.001])
+    for _ in range(100):  # calibration at 6 N·m
+        assist_update(*gains, clock, error, window, sums, reference, log_scale, ability, target,
+                      small, np.array([6.0, 1.0]), dt)
+    assert ability[0] == 0.0
+    for _ in range(1000):  # the patient takes over 40 % of the torque, error within target
+        assist_update(*gains, clock, error, window, sums, reference, log_scale, ability, target,
+                      small, 0.6 * np.array([6.0, 1.0]), dt)
+    assert ability[0] == pytest.approx(1.0)  # 0.4 share / s_full 0.3, clipped
+    assert np.all(target == pytest.approx(gains[1]))
+
+
+def test_delay_predictor_is_exact_on_the_ultra_local_model() -> None:
+    # ÿ = F + αu with constant F, ZOH input: the prediction over d periods is exact.
+    alpha, f_true, dt, d = np.array([1.0, 0.8]), np.array([0.7, -1.3]), 1e-3, 3
+    rng = np.random.default_rng(5)
+    state = PredictorStateArrays(d)
+    y, v = np.zeros(2), np.zeros(2)
+    history: list[tuple[np.ndarray, np.ndarray]] = []
+    out = [np.empty(2) for _ in range(5)]
+    previous = np.zeros(2)
+    for k in range(40):
+        history.append((y.copy(), v.copy()))
+        ym, vm = history[max(k - d, 0)]
+        delay_predictor(alpha, np.array([float(d)]), state.started, state.commands,
+                        state.prev_motor_velocity, state.prev_link_velocity,
+                        state.prev_prediction, ym, vm, ym, vm, dt, *out)
+        if k > d + 1:
+            np.testing.assert_allclose(out[0], y, atol=1e-12)
+            np.testing.assert_allclose(out[1], v, atol=1e-12)
+            # the TDE input u' makes (v̂_k − v̂_{k−1})/h − αu' the true F
+            np.testing.assert_allclose((out[1] - previous) / dt - alpha * out[4], f_true,
+                                       atol=1e-8)
+        previous = out[1].copy()
+        u = rng.normal(0, 2, 2)
+        push_command(state.commands, u)
+        acc = f_true + alpha * u
+        y = y + dt * v + 0.5 * dt * dt * acc
+        v = v + dt * acc
+
+
+class PredictorStateArrays:
+    def __init__(self, d: int) -> None:
+        self.started = np.zeros(1)
+        self.commands = np.zeros((d + 2, 2))
+        self.prev_motor_velocity = np.zeros(2)
+        self.prev_link_velocity = np.zeros(2)
+        self.prev_prediction = np.zeros(2)
+
+
+def _measurement(t: float = 0.0) -> Measurement:
+    return Measurement(t=t, theta_motor=np.array([0.30, 1.32]), dtheta_motor=np.array([0.1, 0.0]),
+                       theta_link=np.array([0.02, 1.30]), dtheta_link=np.array([0.1, 0.0]),
+                       spring_torque=np.zeros(2), applied_torque=np.zeros(2))
+
+
+def test_assist_scale_scales_the_impedance_torque() -> None:
+    ref = Reference(t=0.0, theta=np.array([0.03, 1.302]), dtheta=np.array([0.12, 0.01]),
+                    ddtheta=np.zeros(2))
+    plain = Uppac(UppacParams(), 2).step(_measurement(), ref, 1e-4)
+    scaled = Trainer(TrainerParams(assist=AssistParams(scale_initial=0.25)), 2).step(
+        _measurement(), ref, 1e-4)
+    np.testing.assert_allclose(scaled.assist_torque_ref, 0.25 * plain.assist_torque_ref,
+                               rtol=1e-12)
+
+
+def test_trainer_rejects_bad_settings() -> None:
+    with pytest.raises(ConfigError):
+        AssistParams(scale_min=0.0)
+    with pytest.raises(ConfigError):
+        SpeedParams(period_min=9.0, period_max=8.0)
+    with pytest.raises(ConfigError):
+        AngleFilterParams(bandwidth=-1.0)
+    with pytest.raises(ConfigError):
+        PhaseTable(step=1e-3, theta=np.zeros((5, 2)), dtheta=np.zeros((4, 2)),
+                   ddtheta=np.zeros((5, 2)), rate_cap=np.ones(5))
+    with pytest.raises(ConfigError):
+        Trainer(TrainerParams(assist=AssistParams(), speed=SpeedParams()), 2)
+    with pytest.raises(ConfigError):
+        Trainer(TrainerParams(assist=AssistParams(error_min=0.1, error_max=0.01)), 2)
+
+
+_KERNEL_SCRIPT = """
+import json, math, numpy as np
+from tests.test_future import _filter_run, _warp_table
+from sulpes.controllers.future_laws import warp_step
+dt = 1e-4
+t = dt * np.arange(3000)
+rng = np.random.default_rng(0)
+x = np.column_stack([np.sin(t), np.cos(t)]) + rng.normal(0, 1e-4, (3000, 2))
+out = _filter_run(x, np.column_stack([np.cos(t), -np.sin(t)]), dt, 5.0)
+tab = _warp_table()
+state = np.array([0.0, 1.0, 0.0, 0.0]); o = [np.empty(2) for _ in range(3)]
+g = [np.array([v]) for v in (3.0, 8.0, 5.0, 1.0, 0.2, tab.step)]
+for k in range(500):
+    warp_step(*g, tab.theta, tab.dtheta, tab.ddtheta, tab.rate_cap, state, 0.3, 1e-3, *o)
+print(json.dumps([out[-1].tolist(), state.tolist(), o[2].tolist()]))
+"""
+
+
+def test_kernels_give_the_same_numbers_without_jit() -> None:
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    runs = []
+    for flag in ("0", "1"):
+        env = {**os.environ, "NUMBA_DISABLE_JIT": flag}
+        done = subprocess.run([sys.executable, "-c", _KERNEL_SCRIPT], cwd=root, env=env,
+                              capture_output=True, text=True, check=True)
+        runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
+    for a, b in zip(runs[0], runs[1], strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+
+
+def test_study_short_writes_the_schema(tmp_path) -> None:
+    from sulpes.cli import main
+    from sulpes.future.study import FUTURE_KEYS
+
+    out = tmp_path / "fw"
+    assert main(["study", "future-work", "--short", "--out", str(out), "--quiet"]) == 0
+    document = json.loads((out / "future.json").read_text())
+    assert set(document) == set(FUTURE_KEYS)
+    for section, keys in FUTURE_KEYS.items():
+        assert set(document[section]) == set(keys), section
+    timing = document["timing"]
+    rows, cols = len(timing["control_period_s"]), len(timing["delay_s"])
+    for key in ("paper_holds", "variant_holds"):
+        assert len(timing[key]) == rows and all(len(r) == cols for r in timing[key])
+        assert all(isinstance(v, bool) for r in timing[key] for v in r)
+    assert len(document["noise"]["robust_input_std"]) == 2
+    report = (out / "report.md").read_text()
+    assert "## Verdicts" in report and "Timing: the variant holds" in report
+    # refuses to overwrite what exists
+    before = (out / "future.json").read_text()
+    assert main(["study", "future-work", "--short", "--out", str(out), "--quiet"]) == 2
+    assert (out / "future.json").read_text() == before
