@@ -14,6 +14,7 @@ Inside the compiled code each law reads them through a ``namedtuple`` view built
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
@@ -26,8 +27,10 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 
 def njit(function: F) -> F:
-    """Compile ``function`` with numba (nopython, cached on disk next to its module)."""
-    return cast(F, _numba_njit(cache=True)(function))
+    """Compile ``function`` with numba (nopython), cached on disk next to its module when it
+    has one (a function typed at a prompt or in ``python -c`` compiles without a cache)."""
+    cached = os.path.isfile(function.__code__.co_filename)
+    return cast(F, _numba_njit(cache=cached)(function))
 
 
 def pack_rows(fields: tuple[str, ...], values: dict[str, Any], m: int) -> np.ndarray:
