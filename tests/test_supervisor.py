@@ -15,8 +15,9 @@ H = 1e-4
 
 
 def params(**overrides):
-    return SupervisorParams(torque_limit=(200.0, 150.0), position_lower=(-2.0, 0.0),
-                            position_upper=(1.5, 2.7), velocity_limit=(3.0, 3.0), **overrides)
+    limits = {"torque_limit": (200.0, 150.0), "position_lower": (-2.0, 0.0),
+              "position_upper": (1.5, 2.7), "velocity_limit": (3.0, 3.0)}
+    return SupervisorParams(**{**limits, **overrides})
 
 
 def sample(t, theta_m=(-0.5, 1.5), dtheta_m=(0.1, 0.1), theta_l=(-0.6, 1.4),
@@ -206,3 +207,16 @@ def test_one_event_per_cause_and_stop():
         sup.check(sample(k * H, dtheta_l=(4.0, 0.1)), H)
     kinds = [e.kind for e in sup.events]
     assert kinds.count("overspeed") == 1 and kinds.count("stop") == 1
+
+
+def test_continuous_joints_have_no_range_or_speed_monitor():
+    sup = Supervisor(SupervisorParams(torque_limit=(200.0, 150.0),
+                                      position_lower=(-math.inf, 0.0),
+                                      position_upper=(math.inf, 2.7),
+                                      velocity_limit=(math.inf, 3.0)), 2)
+    sup.check(sample(0.0, theta_l=(40.0, 1.4), dtheta_l=(50.0, 0.1)), H)
+    assert not sup.stopped
+    with pytest.raises(ConfigError, match="position_lower"):
+        Supervisor(params(position_lower=(math.nan, 0.0)), 2)
+    with pytest.raises(ConfigError, match="velocity_limit"):
+        Supervisor(params(velocity_limit=(-math.inf, 3.0)), 2)

@@ -35,6 +35,7 @@ import numpy as np
 
 from sulpes.controllers.base import per_joint
 from sulpes.errors import ConfigError
+from sulpes.safety.supervisor import unbounded_per_joint
 
 if TYPE_CHECKING:
     from sulpes import SimulationResult
@@ -125,8 +126,8 @@ def check_invariants(result: SimulationResult, *, torque_limit: Any,
     n = result.theta_link.shape[1]
     limit = per_joint("torque_limit", torque_limit, n, positive=True)
     rate_limit = per_joint("spring_torque_rate_limit", spring_torque_rate_limit, n)
-    lower = per_joint("position_lower", position_lower, n)
-    upper = per_joint("position_upper", position_upper, n)
+    lower = unbounded_per_joint("position_lower", position_lower, n, allow=-np.inf)
+    upper = unbounded_per_joint("position_upper", position_upper, n, allow=np.inf)
     if "drive_command" not in result.diagnostics:
         raise ConfigError("result.diagnostics.drive_command", sorted(result.diagnostics),
                           "the log does not record what was sent to the drive",
@@ -159,13 +160,14 @@ def check_invariants(result: SimulationResult, *, torque_limit: Any,
         [[False], ~(np.diff(t) > 0)])
     flags = {"I1": c1 | d1, "I2": c2 | d2, "I3": i3, "I4": i4, "I5": i5,
              "I1.command": c1, "I1.drive": d1, "I2.command": c2, "I2.drive": d2}
-    excursion = np.maximum(lower - theta, theta - upper)
+    excursion = np.maximum(lower - theta, theta - upper)  # -inf for a continuous joint
     worst = {
         "I1": c1_worst + d1_worst,
         "I2": max(c2_worst, d2_worst),
         "I3": float(np.nanmax(rate)) if rate.size and np.isfinite(rate).any() else
         (0.0 if not rate.size else float("inf")),
-        "I4": float(np.nanmax(excursion)) if np.isfinite(excursion).any() else float("inf"),
+        "I4": float(np.max(excursion[~np.isnan(excursion)])) if np.any(~np.isnan(excursion))
+        else float("nan"),
         "I5": float(np.count_nonzero(i5)),
         "I1.command": c1_worst, "I1.drive": d1_worst,
         "I2.command": c2_worst, "I2.drive": d2_worst,

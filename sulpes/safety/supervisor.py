@@ -51,11 +51,11 @@ class SupervisorParams:
     torque_limit: Any
     """|τ_m| ≤ torque_limit [N·m] (the drive's, from the URDF)."""
     position_lower: Any
-    """Lower end of the range of motion [rad] (URDF)."""
+    """Lower end of the range of motion [rad] (URDF); −inf for a continuous joint."""
     position_upper: Any
-    """Upper end of the range of motion [rad] (URDF)."""
+    """Upper end of the range of motion [rad] (URDF); +inf for a continuous joint."""
     velocity_limit: Any
-    """Link speed limit [rad/s] (URDF)."""
+    """Link speed limit [rad/s] (URDF); +inf where there is none."""
     torque_rate_limit: Any = 1.0e6
     """Largest |dτ_m/dt| the drive is commanded [N·m/s], i.e. 100 N·m per 0.1 ms sample
     [ASSUMED].  UPPAC's case-1 command changes at up to ~1.3e5 N·m/s (its start-up transient)
@@ -131,6 +131,20 @@ class _Channel:
     raw_previous: np.ndarray | None = None
 
 
+def unbounded_per_joint(key: str, value: Any, n: int, *, allow: float) -> np.ndarray:
+    """A per-joint limit that may be ``allow`` (−inf or +inf: a continuous joint has no range,
+    an unlimited one no speed bound; its monitor then never fires), else finite; never NaN."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(key, value, "must be a number or a list of numbers") from None
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    finite = np.where(arr == allow, 0.0, arr)
+    per_joint(key, finite, n)  # shape, type, NaN and the other infinity are refused here
+    return arr
+
+
 class Supervisor:
     """Safety supervisor for ``n`` joints; see the module text."""
 
@@ -139,10 +153,14 @@ class Supervisor:
         self.n = n
         self.torque_limit = per_joint("supervisor.torque_limit", params.torque_limit, n,
                                       positive=True)
-        self.lower = per_joint("supervisor.position_lower", params.position_lower, n)
-        self.upper = per_joint("supervisor.position_upper", params.position_upper, n)
-        self.speed = per_joint("supervisor.velocity_limit", params.velocity_limit, n,
-                               positive=True)
+        self.lower = unbounded_per_joint("supervisor.position_lower", params.position_lower, n,
+                                         allow=-np.inf)
+        self.upper = unbounded_per_joint("supervisor.position_upper", params.position_upper, n,
+                                         allow=np.inf)
+        self.speed = unbounded_per_joint("supervisor.velocity_limit", params.velocity_limit, n,
+                                         allow=np.inf)
+        if np.any(self.speed <= 0):
+            raise ConfigError("supervisor.velocity_limit", params.velocity_limit, "must be > 0")
         self.rate = per_joint("supervisor.torque_rate_limit", params.torque_rate_limit, n,
                               positive=True)
         self.spring_rate = per_joint("supervisor.spring_torque_rate_limit",
