@@ -281,6 +281,8 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
         samples_expected += steps
         samples_logged += len(result.t)
         complete &= len(result.t) == steps and bool(np.all(np.isfinite(result.t)))
+        complete &= result.metadata.get("faults") == [f.as_dict() for f in faults]
+        complete &= len(result.metadata.get("events", [])) == len(operator.events)
         state, advance = _final_state(result, chunk, dt)
         offset += advance
         if progress is not None:
