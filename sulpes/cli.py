@@ -433,7 +433,9 @@ def _cmd_hw_run(args: argparse.Namespace) -> int:
           f"{t['latency_us']['max']} µs")
     print(f"wrote {output.folder}/config.toml, metrics.json, result.npz, timing.json and "
           "timing.png")
-    return 0 if t["status"] == "completed" else 1
+    # A stop by the loop's policy is a run that ended safely (timing.json says which stop);
+    # only an exception in the loop is a failure of the command.
+    return 1 if t["status"] == "error" else 0
 
 
 def _add_hw_parser(sub: Any) -> None:

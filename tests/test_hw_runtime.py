@@ -148,8 +148,12 @@ def test_three_late_cycles_in_a_row_make_a_protective_stop(setup: dict[str, Any]
     loop, drive = _loop(setup, controller)
     run = loop.run()
     assert run.status == "protective_stop", run.reason
-    assert run.missed[20:23].all()
-    assert run.cycles_run <= 24
+    # The policy: the stop comes with the third miss in a row (here cycles 20-22, unless a
+    # stall of the machine made three in a row earlier).
+    stop = run.cycles_run
+    assert stop <= 23
+    assert run.missed[stop - 3:stop].all()
+    assert not run.ran[stop:].any()
     assert drive.safe
     assert run.events[-1]["kind"] == "protective_stop"
 
@@ -285,7 +289,7 @@ def test_cli_hw_run_sim_writes_the_run_folder(tmp_path: Any) -> None:
         assert key in timing
     assert set(timing["latency_us"]) >= {"p50", "p99", "max"}
     assert timing["rate_hz"] == 200.0
-    assert status == (0 if timing["status"] == "completed" else 1)
+    assert status == (1 if timing["status"] == "error" else 0)
     assert "[hw]" in (out / "config.toml").read_text()
     assert main(["hw", "run", "--backend", "sim", "--controller", "pd", "--rate", "200",
                  "--duration", "0.3", "--out", str(out)]) == 2  # refuses to overwrite

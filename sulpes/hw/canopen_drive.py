@@ -135,10 +135,27 @@ class CanopenDrive(Drive):
                 self._rpdo.append(codec_for(node.rpdo[1]))
             self._expected = len(self._tpdo)
             network.nmt.state = "OPERATIONAL"
+            self._warm_up()
         except BaseException:
             network.disconnect()
             self._network = None
             raise
+
+    def _warm_up(self, exchanges: int = 10) -> None:
+        """A few SYNC/TPDO exchanges before the drive is enabled (it does not move): the first
+        pass through the bus and decoding code is slow and must not be a cycle."""
+        self._t0 = self._clock()
+        period = self.period
+        self.period = max(period, 0.05)
+        try:
+            for _ in range(exchanges):
+                try:
+                    self.read()
+                except DriveTimeoutError:
+                    continue
+                time.sleep(1e-3)
+        finally:
+            self.period = period
 
     def _configure(self, node: Any, node_id: int) -> Any:
         sdo_error = require_extra("canopen.sdo").SdoCommunicationError

@@ -177,7 +177,7 @@ def _metrics(result: Any, scenario: Scenario, controller: Controller,
                            "timing": _no_histogram(timing)}
     try:
         doc["controllers"] = {controller.name: compute_metrics(result, scenario)}
-    except (ConfigError, ValueError, IndexError) as err:
+    except (ConfigError, ValueError, IndexError, TypeError) as err:
         doc["controllers"] = {controller.name: None}
         doc["metrics_error"] = str(err)
     return json.loads(json.dumps(doc, default=_json_default), parse_constant=lambda _: None)
@@ -208,6 +208,9 @@ def loop_result(robot: Robot, scenario: Scenario, controller: Controller, run: L
     p_endpoint = np.array([robot.end_effector_position(q) for q in m["theta_link"][rows]]) \
         if len(rows) else np.zeros((0, 3))
     diagnostics = {k: v[rows] for k, v in run.diagnostics.items()}
+    if diagnostics.get("guard_events") is not None and diagnostics["guard_events"].ndim == 2:
+        # Per-joint guard counts summed, as the simulator's loop logs them.
+        diagnostics["guard_events"] = diagnostics["guard_events"].sum(axis=1)
     diagnostics["drive_command"] = run.drive_command[rows]
     diagnostics["latency_us"] = run.latency[rows] * 1e6
     diagnostics["jitter_us"] = run.jitter[rows] * 1e6
