@@ -92,7 +92,7 @@ def _live_viewer(config: RunConfig, host: str = "127.0.0.1") -> Any:
         from sulpes.viz import LiveView, serve
 
         robot = config.load_robot()
-        vis, url = serve(robot, host=host)
+        vis, url = serve(robot, host=host, task=config.scenario.task)
         print(f"meshcat: {url}", flush=True)
         return LiveView(robot, vis, every=100)
     except Exception as err:  # any viewer failure must leave the run headless, not stop it
@@ -168,10 +168,18 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         return update
 
     started = time.perf_counter()
-    for case, folder in folders.items():
-        output = reproduce_case(case, folder, duration=args.duration, force=args.force,
-                                save_runs=args.save_runs,
-                                progress=progress(case) if show else None)
+    if len(folders) > 1:  # every run of every case side by side (no progress bars)
+        from sulpes.reproduce import reproduce_cases
+
+        outputs = reproduce_cases(folders, duration=args.duration, force=args.force,
+                                  save_runs=args.save_runs)
+    else:
+        outputs = [reproduce_case(case, folder, duration=args.duration, force=args.force,
+                                  save_runs=args.save_runs,
+                                  progress=progress(case) if show else None)
+                   for case, folder in folders.items()]
+    for output in outputs:
+        case, folder = output.case, output.folder
         lines = (folder / "report.md").read_text().splitlines()
         verdict = next((line for line in lines if line.startswith("**")), "")
         print(f"case {case}: {verdict.strip('*')} -> {folder / 'report.md'}")

@@ -25,7 +25,8 @@ from sulpes.scenarios import PAPER_CONTROLLERS, Scenario, plant_times, run_scena
 from sulpes.result import SimulationResult
 from sulpes.task import solve_joint_trajectory
 
-__all__ = ["CaseOutput", "reproduce_case", "metrics_document", "write_metrics"]
+__all__ = ["CaseOutput", "reproduce_case", "reproduce_cases", "metrics_document",
+           "write_metrics"]
 
 OUTPUT_FILES = ("metrics.json", "report.md")
 """Files of a case folder that are never overwritten without force."""
@@ -73,6 +74,7 @@ def reproduce_case(
     figures: bool = True,
     progress: Callable[[str, float], None] | None = None,
     workers: int | None = None,
+    results: dict[str, SimulationResult] | None = None,
 ) -> CaseOutput:
     """Run the paper's case ``case`` for each controller and write its outputs to ``out``.
 
@@ -89,6 +91,8 @@ def reproduce_case(
             process, ``workers=1``).
         workers: Processes that run the controllers side by side (Linux fork); default one
             per core, at most one per controller; results do not depend on it.
+        results: The runs, if already simulated (:func:`reproduce_cases` runs every case's
+            controllers in one pool); then nothing is simulated here.
 
     Raises:
         ResultFileError: An output exists and ``force`` is False.
@@ -97,11 +101,16 @@ def reproduce_case(
     _check_free(folder, force, [*OUTPUT_FILES, *(f"{n}.npz" for n in controllers if save_runs)])
     robot = robot if robot is not None else load_robot(shipped_urdf("sulpes_arm.urdf"))
     run_def = scenario(case, duration)
-    trajectory = solve_joint_trajectory(robot, run_def.task, plant_times(run_def))
-    results: dict[str, SimulationResult] = {}
     per_controller: dict[str, dict[str, Any]] = {}
     names = list(controllers)
-    count = min(workers or os.cpu_count() or 1, len(names))
+    if results is not None:
+        results = dict(results)
+        trajectory = None
+        count = 0
+    else:
+        results = {}
+        trajectory = solve_joint_trajectory(robot, run_def.task, plant_times(run_def))
+        count = min(workers or os.cpu_count() or 1, len(names))
     if count > 1 and "fork" in multiprocessing.get_all_start_methods():
         # Forked workers inherit the robot and the reference; only names and results travel.
         _SHARED.update(robot=robot, scenario=run_def, trajectory=trajectory)
@@ -141,8 +150,60 @@ def reproduce_case(
     return CaseOutput(case, folder, document, results, names)
 
 
+def reproduce_cases(folders: dict[int, Path], *, duration: float | None = None,
+                    force: bool = False, save_runs: bool = False,
+                    workers: int | None = None) -> list[CaseOutput]:
+    """Reproduce several cases, every (case, controller) run side by side in one pool.
+
+    The joint references of all cases are solved first (in parallel), then all runs go to one
+    pool of forked workers, longest first, then each case's outputs are written as
+    :func:`reproduce_case` writes them.  The numbers do not depend on it.
+
+    Raises:
+        ResultFileError: An output exists and ``force`` is False.
+    """
+    for case, folder in folders.items():
+        _check_free(folder, force, [*OUTPUT_FILES, *(f"{n}.npz" for n in PAPER_CONTROLLERS
+                                                     if save_runs)])
+    robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
+    definitions = {case: scenario(case, duration) for case in folders}
+    count = workers or os.cpu_count() or 1
+    jobs = sorted(((case, name) for case in folders for name in PAPER_CONTROLLERS),
+                  key=lambda job: -definitions[job[0]].duration)
+    if count < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return [reproduce_case(case, folder, duration=duration, force=force,
+                               save_runs=save_runs, robot=robot, workers=1)
+                for case, folder in folders.items()]
+    context = multiprocessing.get_context("fork")
+    _SHARED.update(robot=robot, definitions=definitions)
+    try:
+        with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
+            references = dict(zip(folders, pool.map(_solve_shared, list(folders)),
+                                  strict=True))
+            _SHARED["trajectories"] = references
+        with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
+            runs = dict(zip(jobs, pool.map(_run_job, jobs), strict=True))
+    finally:
+        _SHARED.clear()
+    return [reproduce_case(case, folder, duration=duration, force=force, save_runs=save_runs,
+                           robot=robot,
+                           results={name: runs[(case, name)] for name in PAPER_CONTROLLERS})
+            for case, folder in folders.items()]
+
+
 _SHARED: dict[str, Any] = {}
 """What forked workers of :func:`reproduce_case` inherit (set just before the fork)."""
+
+
+def _solve_shared(case: int) -> Any:
+    definition = _SHARED["definitions"][case]
+    return solve_joint_trajectory(_SHARED["robot"], definition.task, plant_times(definition))
+
+
+def _run_job(job: tuple[int, str]) -> SimulationResult:
+    case, name = job
+    return run_scenario(_SHARED["robot"], _SHARED["definitions"][case], name,
+                        trajectory=_SHARED["trajectories"][case])
 
 
 def _run_shared(name: str) -> SimulationResult:
