@@ -20,9 +20,9 @@ from typing import Any
 from sulpes.errors import ResultFileError
 from sulpes.metrics import compute_metrics
 from sulpes.report import case2_claims, case_claims, render_report, write_figures
+from sulpes.result import SimulationResult
 from sulpes.robot import Robot, load_robot, shipped_urdf
 from sulpes.scenarios import PAPER_CONTROLLERS, Scenario, plant_times, run_scenario, scenario
-from sulpes.result import SimulationResult
 from sulpes.task import solve_joint_trajectory
 
 __all__ = ["CaseOutput", "reproduce_case", "reproduce_cases", "metrics_document",
@@ -162,7 +162,7 @@ def reproduce_cases(folders: dict[int, Path], *, duration: float | None = None,
     Raises:
         ResultFileError: An output exists and ``force`` is False.
     """
-    for case, folder in folders.items():
+    for folder in folders.values():
         _check_free(folder, force, [*OUTPUT_FILES, *(f"{n}.npz" for n in PAPER_CONTROLLERS
                                                      if save_runs)])
     robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
