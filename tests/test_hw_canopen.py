@@ -43,7 +43,7 @@ from sulpes.signals import Command, Measurement, Reference  # noqa: E402
 from sulpes.task import solve_joint_trajectory  # noqa: E402
 
 H = 5e-4
-RATE = 200.0
+RATE = 100.0
 T = 1.0 / RATE
 SLACK = 0.05
 """Scheduling allowance of a shared machine [s] (bare sleep loops stall up to ~12 ms here)."""
@@ -92,10 +92,10 @@ def _master(emulator: Any, **kwargs: Any) -> CanopenDrive:
 
 
 def _loop(emulator: Any, setup: dict[str, Any], controller: Controller,
-          duration: float = 0.4) -> tuple[RealTimeLoop, CanopenDrive]:
+          duration: float = 0.4, miss_limit: int = 3) -> tuple[RealTimeLoop, CanopenDrive]:
     drive = _master(emulator)
     loop = RealTimeLoop(drive, controller, setup["trajectory"],
-                        LoopParams(rate_hz=RATE, duration=duration))
+                        LoopParams(rate_hz=RATE, duration=duration, miss_limit=miss_limit))
     return loop, drive
 
 
@@ -148,14 +148,15 @@ def test_process_data_through_the_bus_is_the_plant_to_its_resolution(emulator: A
     drive = _master(emulator)
     drive.open(T)
     try:
-        drive.enable(time.perf_counter())
-        m = drive.read()  # first SYNC: the brake opens, nothing has moved yet
+        m = drive.read()  # not enabled yet: the brake holds the plant still
         truth = emulator.plant.measure()
         resolution = 2 * np.pi / (1 << 20)
         for name in ("theta_motor", "theta_link", "dtheta_motor", "dtheta_link"):
             np.testing.assert_allclose(getattr(m, name), getattr(truth, name), rtol=0,
                                        atol=resolution)
         np.testing.assert_allclose(m.spring_torque, truth.spring_torque, rtol=0, atol=1e-6)
+        assert not drive.operating
+        drive.enable(time.perf_counter())
         target = np.array([7.5, -3.25])
         drive.write(target)
         time.sleep(T)
@@ -251,18 +252,20 @@ def test_quick_stop_over_the_bus_ramps_to_switch_on_disabled(emulator: Any) -> N
 # --------------------------------------------------------------------------- faults via loop
 def test_a_dropped_measurement_pdo_is_one_miss_and_the_run_goes_on(
         emulator: Any, setup: dict[str, Any]) -> None:
-    loop, _drive = _loop(emulator, setup, Hold({20: lambda: emulator.drop_measurements(1)}))
+    loop, _drive = _loop(emulator, setup, Hold({10: lambda: emulator.drop_measurements(1)}))
     run = loop.run()
-    assert run.missed[21]  # the read of the next SYNC timed out; the last command was held
-    assert any(e["kind"] == "read_timeout" for e in run.events)
-    assert run.status in ("completed", "protective_stop"), run.reason
-    if run.status == "completed":
-        assert emulator.states == [State.SWITCH_ON_DISABLED] * 2  # closed: quick stopped
+    # The read of the next SYNC timed out: one miss, the last command written again.
+    timeouts = [e for e in run.events if e["kind"] == "read_timeout"]
+    assert len(timeouts) >= 1
+    first = round(timeouts[0]["t"] * RATE)
+    assert run.missed[first] and not run.ran[first]
+    assert run.status == "completed", run.reason
+    assert emulator.states == [State.SWITCH_ON_DISABLED] * 2  # closed: quick stopped
 
 
 def test_dropped_target_pdos_trip_the_drive_watchdog(emulator: Any,
                                                      setup: dict[str, Any]) -> None:
-    loop, _drive = _loop(emulator, setup, Hold({20: lambda: emulator.drop_targets(8)}))
+    loop, _drive = _loop(emulator, setup, Hold({10: lambda: emulator.drop_targets(8)}))
     run = loop.run()
     assert run.status in ("drive_fault", "protective_stop"), run.reason
     _wait_safe(emulator, 1.0)
@@ -281,7 +284,7 @@ def test_a_drive_that_stops_answering_ends_in_a_protective_stop(
         muted.append(emulator.now())
         emulator.mute()
 
-    loop, _drive = _loop(emulator, setup, Hold({20: mute}))
+    loop, _drive = _loop(emulator, setup, Hold({10: mute}))
     run = loop.run()
     assert run.status == "protective_stop", run.reason
     assert run.missed_count >= loop.params.miss_limit
@@ -300,7 +303,7 @@ def test_a_hung_controller_leaves_the_drive_safe_in_time(emulator: Any,
         hung.append(emulator.now())
         time.sleep(0.4)
 
-    loop, _drive = _loop(emulator, setup, Hold({20: hang}))
+    loop, _drive = _loop(emulator, setup, Hold({10: hang}))
     run = loop.run()
     assert run.status == "controller_hang", run.reason
     _wait_safe(emulator, 1.0)
@@ -319,7 +322,7 @@ def test_operator_quick_stop_through_the_loop(emulator: Any, setup: dict[str, An
         asked.append(emulator.now())
         holder["loop"].request_stop()
 
-    loop, _drive = _loop(emulator, setup, Hold({20: operator}))
+    loop, _drive = _loop(emulator, setup, Hold({10: operator}))
     holder["loop"] = loop
     run = loop.run()
     assert run.status == "operator_stop"

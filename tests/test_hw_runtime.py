@@ -30,7 +30,8 @@ from sulpes.task import solve_joint_trajectory
 
 H = 5e-4
 """Plant step of these tests [s]."""
-RATE = 200.0
+RATE = 100.0
+"""Control rate of these tests [Hz]: 3 missed periods take a 20 ms stall."""
 
 
 @pytest.fixture(scope="module")
@@ -144,14 +145,14 @@ def test_same_controller_through_simulate_and_the_loop(setup: dict[str, Any]) ->
 
 def test_three_late_cycles_in_a_row_make_a_protective_stop(setup: dict[str, Any]) -> None:
     slow = 1.3 / RATE
-    controller = Scripted(_pd(setup), {k: (lambda: time.sleep(slow)) for k in (20, 21, 22)})
+    controller = Scripted(_pd(setup), {k: (lambda: time.sleep(slow)) for k in (10, 11, 12)})
     loop, drive = _loop(setup, controller)
     run = loop.run()
     assert run.status == "protective_stop", run.reason
-    # The policy: the stop comes with the third miss in a row (here cycles 20-22, unless a
+    # The policy: the stop comes with the third miss in a row (here cycles 10-12, unless a
     # stall of the machine made three in a row earlier).
     stop = run.cycles_run
-    assert stop <= 23
+    assert stop <= 13
     assert run.missed[stop - 3:stop].all()
     assert not run.ran[stop:].any()
     assert drive.safe
@@ -159,10 +160,10 @@ def test_three_late_cycles_in_a_row_make_a_protective_stop(setup: dict[str, Any]
 
 
 def test_one_late_cycle_is_counted_and_the_run_goes_on(setup: dict[str, Any]) -> None:
-    controller = Scripted(_pd(setup), {20: lambda: time.sleep(1.3 / RATE)})
+    controller = Scripted(_pd(setup), {10: lambda: time.sleep(1.3 / RATE)})
     loop, drive = _loop(setup, controller, duration=0.3)
     run = loop.run()
-    assert run.missed[20]
+    assert run.missed[np.nonzero(run.ran)[0][10]]
     assert run.status in ("completed", "protective_stop")
     if run.status == "completed":  # (a CI stall elsewhere may add misses; never this one)
         assert run.cycles_run == run.params.cycles
@@ -170,11 +171,11 @@ def test_one_late_cycle_is_counted_and_the_run_goes_on(setup: dict[str, Any]) ->
 
 
 def test_a_hung_controller_ends_with_the_drive_safe_in_time(setup: dict[str, Any]) -> None:
-    controller = Scripted(_pd(setup), {20: lambda: time.sleep(0.4)})
-    loop, drive = _loop(setup, controller)
+    controller = Scripted(_pd(setup), {10: lambda: time.sleep(0.4)})
+    loop, drive = _loop(setup, controller, miss_limit=50)
     run = loop.run()
     assert run.status == "controller_hang", run.reason
-    hang_start = controller.called_at[20] - loop._t0
+    hang_start = controller.called_at[10] - loop._t0
     # The loop's watchdog saw it within its stated detection time (+ scheduling slack) ...
     assert run.stop_time - hang_start <= loop.params.hang_detection_time() + 0.05
     # ... and the drive's own watchdog had already ramped the torque to zero, on the plant's
@@ -192,7 +193,8 @@ def test_ctrl_c_quick_stops_the_drive(setup: dict[str, Any]) -> None:
         timers.append(threading.Timer(0.02, _thread.interrupt_main))
         timers[-1].start()
 
-    loop, drive = _loop(setup, Scripted(_pd(setup), {20: press_ctrl_c_soon}), duration=2.0)
+    loop, drive = _loop(setup, Scripted(_pd(setup), {10: press_ctrl_c_soon}), duration=2.0,
+                        miss_limit=50)
     try:
         run = loop.run()
     finally:
@@ -217,7 +219,8 @@ def test_operator_stop_makes_the_drive_safe_within_the_ramp(setup: dict[str, Any
         timers.append(threading.Timer(0.02, stop))
         timers[-1].start()
 
-    loop, drive = _loop(setup, Scripted(_pd(setup), {20: operator_soon}), duration=2.0)
+    loop, drive = _loop(setup, Scripted(_pd(setup), {10: operator_soon}), duration=2.0,
+                        miss_limit=50)
     holder.update(loop=loop, drive=drive)
     try:
         run = loop.run()
@@ -234,7 +237,7 @@ def test_a_controller_exception_stops_the_drive_and_is_kept(setup: dict[str, Any
     def boom() -> None:
         raise RuntimeError("controller bug")
 
-    loop, drive = _loop(setup, Scripted(_pd(setup), {10: boom}))
+    loop, drive = _loop(setup, Scripted(_pd(setup), {10: boom}), miss_limit=50)
     run = loop.run()
     assert run.status == "error" and isinstance(run.error, RuntimeError)
     assert drive.safe
@@ -242,10 +245,13 @@ def test_a_controller_exception_stops_the_drive_and_is_kept(setup: dict[str, Any
 
 def test_a_nan_command_never_reaches_the_motor(setup: dict[str, Any]) -> None:
     nan = Command(np.full(2, np.nan))
-    loop, _drive = _loop(setup, Scripted(_pd(setup), {10: lambda: nan}), duration=0.2)
+    loop, _drive = _loop(setup, Scripted(_pd(setup), {10: lambda: nan}), duration=0.2,
+                         miss_limit=50)
     run = loop.run()  # the plant would raise NonFiniteCommandError on a NaN
-    assert run.missed[10]
-    np.testing.assert_array_equal(run.drive_command[10], run.drive_command[9])
+    ran = np.nonzero(run.ran)[0]
+    cycle, before = ran[10], ran[9]  # the controller's 11th step (skipped cycles have none)
+    assert np.isnan(run.command[cycle]).all() and run.missed[cycle]
+    np.testing.assert_array_equal(run.drive_command[cycle], run.drive_command[before])
     assert run.status != "error", run.reason
 
 
@@ -280,7 +286,7 @@ def test_cli_hw_run_sim_writes_the_run_folder(tmp_path: Any) -> None:
     from sulpes.cli import main
 
     out = tmp_path / "run"
-    status = main(["hw", "run", "--backend", "sim", "--controller", "pd", "--rate", "200",
+    status = main(["hw", "run", "--backend", "sim", "--controller", "pd", "--rate", "100",
                    "--duration", "0.3", "--out", str(out)])
     for name in ("config.toml", "metrics.json", "result.npz", "timing.json", "timing.png"):
         assert (out / name).is_file(), name
@@ -288,10 +294,10 @@ def test_cli_hw_run_sim_writes_the_run_folder(tmp_path: Any) -> None:
     for key in ("rate_hz", "cycles", "missed", "latency_us", "jitter_us", "histogram"):
         assert key in timing
     assert set(timing["latency_us"]) >= {"p50", "p99", "max"}
-    assert timing["rate_hz"] == 200.0
+    assert timing["rate_hz"] == 100.0
     assert status == (1 if timing["status"] == "error" else 0)
     assert "[hw]" in (out / "config.toml").read_text()
-    assert main(["hw", "run", "--backend", "sim", "--controller", "pd", "--rate", "200",
+    assert main(["hw", "run", "--backend", "sim", "--controller", "pd", "--rate", "100",
                  "--duration", "0.3", "--out", str(out)]) == 2  # refuses to overwrite
 
 
