@@ -210,6 +210,35 @@ def test_assist_scale_scales_the_impedance_torque() -> None:
                                rtol=1e-12)
 
 
+def test_cue_load_makes_the_patient_follow_the_trainers_cue() -> None:
+    from sulpes.future.setup import CueLoad
+    from sulpes.patient import ConstantActivity, Patient
+    from sulpes.task import JointTrajectory
+
+    table = _warp_table()
+    trainer = Trainer(TrainerParams(assist=AssistParams(), speed=SpeedParams(period_max=8.0),
+                                    history=("phase", "period")), 2, phase_table=table)
+    h = 1e-4
+    t = h * np.arange(2001)
+    grid = JointTrajectory(t=t, theta=np.column_stack([np.sin(t), np.cos(t)]),
+                           dtheta=np.column_stack([np.cos(t), -np.sin(t)]),
+                           ddtheta=np.column_stack([-np.sin(t), -np.cos(t)]))
+    patient = Patient(activity=ConstantActivity(0.7))
+    load = CueLoad(trainer, patient, grid, h)
+    ref = Reference(t=0.0, theta=np.zeros(2), dtheta=np.zeros(2), ddtheta=np.zeros(2))
+    for k in range(50):
+        trainer.step(_measurement(k * h), ref, h)
+    at = 49.5 * h
+    theta, dtheta = np.array([0.1, 1.2]), np.array([0.2, -0.1])
+    on_grid = patient.torque(at, theta, dtheta, np.array([np.sin(at), np.cos(at)]),
+                             np.array([np.cos(at), -np.sin(at)]))
+    cue, dcue = trainer.cue(at)
+    np.testing.assert_allclose(on_grid + load.link_torque(at, theta, dtheta),
+                               patient.torque(at, theta, dtheta, cue, dcue), atol=1e-9)
+    assert trainer.history["phase"].shape == (50,)
+    assert np.all(np.diff(trainer.history["phase"]) > 0)
+
+
 def test_trainer_rejects_bad_settings() -> None:
     with pytest.raises(ConfigError):
         AssistParams(scale_min=0.0)

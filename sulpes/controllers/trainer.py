@@ -51,6 +51,7 @@ from sulpes.controllers.future_laws import (
     delay_predictor,
     position_filter,
     push_command,
+    table_sample,
     warp_step,
 )
 from sulpes.controllers.uppac import Uppac, UppacParams
@@ -210,6 +211,9 @@ class TrainerParams:
     speed: SpeedParams | None = None
     predictor: PredictorParams | None = None
     name: str = "trainer"
+    history: tuple[str, ...] = ()
+    """Diagnostics the trainer also keeps itself, every sample, in :attr:`Trainer.history`
+    (for loops that do not log a plain controller's diagnostics)."""
 
 
 class Trainer(Controller):
@@ -286,6 +290,44 @@ class Trainer(Controller):
                 prev_motor_velocity=np.zeros(n), prev_link_velocity=np.zeros(n),
                 prev_prediction=np.zeros(n))
         self._t_start: float | None = None
+        self._cue = (0.0, 0.0, p.speed.initial_rate if p.speed is not None else 1.0, 0.0)
+        self._history: dict[str, np.ndarray] = {}
+        self._history_count = 0
+
+    @property
+    def history(self) -> dict[str, np.ndarray]:
+        """The kept diagnostics (:attr:`TrainerParams.history`), one row per sample so far."""
+        return {k: v[:self._history_count] for k, v in self._history.items()}
+
+    def _keep(self, diagnostics: dict[str, np.ndarray]) -> None:
+        k = self._history_count
+        for key in self.params.history:
+            value = np.asarray(diagnostics[key], dtype=float)
+            store = self._history.get(key)
+            if store is None or len(store) <= k:
+                grown = np.full((max(2 * k, 1024), *value.shape), np.nan)
+                if store is not None:
+                    grown[:k] = store[:k]
+                self._history[key] = store = grown
+            store[k] = value
+        self._history_count = k + 1
+
+    def cue(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """What the patient is shown at time ``t`` [s] within the current period: θ_d(s(t)) and
+        θ̇_d = θ_d′(s) ṡ, with s(t) = s_k + ṡ_k τ + ½ s̈_k τ², τ = t − t_k.
+
+        Raises:
+            ConfigError: The trainer has no adaptive speed.
+        """
+        if self.table is None:
+            raise ConfigError("trainer.speed", None, "only an adaptive-speed trainer has a cue")
+        t_k, s_k, rate, accel = self._cue
+        tau = t - t_k
+        s = s_k + rate * tau + 0.5 * accel * tau * tau
+        n, tab = self.n, self.table
+        th, dth, ddth = np.empty(n), np.empty(n), np.empty(n)
+        table_sample(np.array([tab.step]), tab.theta, tab.dtheta, tab.ddtheta, s, th, dth, ddth)
+        return th, dth * (rate + accel * tau)
 
     @property
     def guard_events(self) -> int:
@@ -355,9 +397,11 @@ class Trainer(Controller):
             s, sdot = float(ph[0]), float(ph[1])
             ability = float(self._assist_state.ability[0])
             theta_d, dtheta_d, ddtheta_d = np.empty(self.n), np.empty(self.n), np.empty(self.n)
+            t_k = measurement.t - self._t_start
             period = warp_step(g.period_min, g.period_max, g.nominal_period, g.time_constant,
                                g.accel_max, g.step, g.theta, g.dtheta, g.ddtheta, g.rate_cap,
                                ph, ability, dt, theta_d, dtheta_d, ddtheta_d)
+            self._cue = (t_k, s, sdot, float(ph[2]))
             diag.update(phase=np.array(s), phase_rate=np.array(sdot),
                         phase_accel=np.array(float(ph[2])), period_target=np.array(period),
                         period=np.array(p.speed.nominal_period / sdot),
@@ -392,9 +436,11 @@ class Trainer(Controller):
             push_command(self._predictor_state.commands, np.asarray(command.motor_torque))
         diag["deflection"] = command.diagnostics["theta_r"] - m.theta_link
         diag["theta_link_used"] = np.asarray(m.theta_link, dtype=float).copy()
+        diagnostics = {**command.diagnostics, **diag}
+        if p.history:
+            self._keep(diagnostics)
         return Command(motor_torque=command.motor_torque,
-                       assist_torque_ref=command.assist_torque_ref,
-                       diagnostics={**command.diagnostics, **diag})
+                       assist_torque_ref=command.assist_torque_ref, diagnostics=diagnostics)
 
     def parameters(self) -> dict[str, Any]:
         out = super().parameters()

@@ -8,15 +8,13 @@
 """
 
 from sulpes.future.setup import (
+    CueLoad,
     error_allowance,
     make_trainer,
     phase_table,
-    predicted_phase,
     share_bound,
-    warped_trajectory,
 )
 from sulpes.future.study import FUTURE_KEYS, StudyOptions, run_future_work
 
-__all__ = ["error_allowance", "make_trainer", "phase_table", "predicted_phase", "share_bound",
-           "warped_trajectory",
+__all__ = ["CueLoad", "error_allowance", "make_trainer", "phase_table", "share_bound",
            "FUTURE_KEYS", "StudyOptions", "run_future_work"]

@@ -9,8 +9,7 @@ that the future-work laws use is therefore computed here, once, and handed to th
   velocity constraint allows from each s on;
 * :func:`error_allowance` — the joint error that keeps the hand within a clinical band;
 * :func:`share_bound` — the torque share a fully able patient can supply within that band;
-* :func:`warped_trajectory` and :func:`predicted_phase` — the patient's desired trajectory
-  under a phase history (the patient follows the trainer's cue, see docs/future-work.md).
+* :class:`CueLoad` — the patient following the trainer's warped cue online.
 """
 
 from __future__ import annotations
@@ -23,7 +22,7 @@ import numpy as np
 
 from sulpes.controllers import AdmittanceParams
 from sulpes.controllers.base import per_joint
-from sulpes.controllers.future_laws import table_sample, warp_step
+from sulpes.controllers.future_laws import table_sample
 from sulpes.controllers.trainer import (
     AngleFilterParams,
     AssistParams,
@@ -36,11 +35,13 @@ from sulpes.controllers.trainer import (
 from sulpes.errors import ConfigError
 from sulpes.patient import Patient
 from sulpes.robot import Robot
+from sulpes.safety.faults import FaultInjector
 from sulpes.scenarios import Scenario
 from sulpes.task import JointTrajectory, solve_joint_trajectory
 
-__all__ = ["error_allowance", "share_bound", "phase_table", "warped_trajectory",
-           "predicted_phase", "make_trainer", "hardware_gains", "HW_IMPEDANCE_DAMPING", "HW_C2"]
+__all__ = ["error_allowance", "share_bound", "phase_table", "make_trainer", "hardware_gains",
+           "CueLoad",
+           "HW_IMPEDANCE_DAMPING", "HW_C2"]
 
 HW_IMPEDANCE_DAMPING = 10.0
 """B_a of the hardware-timing variant [N·m·s/rad] (the paper's 300; see docs/future-work.md)."""
@@ -123,53 +124,52 @@ def share_bound(robot: Robot, theta: np.ndarray, patient: Patient,
     return float(np.sum(np.minimum(k_p * error, gravity)) / np.sum(gravity))
 
 
-def warped_trajectory(table: PhaseTable, t: np.ndarray, phase: np.ndarray, rate: np.ndarray,
-                      accel: np.ndarray) -> JointTrajectory:
-    """The joint reference θ_d(s(t)), θ_d′ṡ, θ_d″ṡ² + θ_d′s̈ on the times ``t`` [s] (N,), from
-    a phase history s, ṡ, s̈ (N,) each: what the patient is asked to follow."""
-    n = table.theta.shape[1]
-    theta, dtheta, ddtheta = (np.empty((len(t), n)) for _ in range(3))
-    step = np.array([table.step])
-    a, b, c = np.empty(n), np.empty(n), np.empty(n)
-    for k in range(len(t)):
-        table_sample(step, table.theta, table.dtheta, table.ddtheta, float(phase[k]), a, b, c)
-        theta[k] = a
-        dtheta[k] = b * rate[k]
-        ddtheta[k] = c * rate[k] ** 2 + b * accel[k]
-    return JointTrajectory(t=np.asarray(t, dtype=float), theta=theta, dtheta=dtheta,
-                           ddtheta=ddtheta)
-
-
-def predicted_phase(table: PhaseTable, speed: SpeedParams, ability: np.ndarray,
-                    dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The phase s, ṡ, s̈ (N + 1,) that the warp law gives for an ability history â_k (N,),
-    sampled every ``dt`` [s] (the last sample held): the same kernel as the trainer's."""
-    n = table.theta.shape[1]
-    g = [np.array([v]) for v in (speed.period_min, speed.period_max, speed.nominal_period,
-                                 speed.time_constant, speed.accel_max, table.step)]
-    state = np.array([0.0, speed.initial_rate, 0.0, 0.0])
-    out = [np.empty(n) for _ in range(3)]
-    count = len(ability)
-    s, sd, sdd = np.empty(count + 1), np.empty(count + 1), np.empty(count + 1)
-    for k in range(count):
-        s[k], sd[k] = state[0], state[1]
-        warp_step(*g, table.theta, table.dtheta, table.ddtheta, table.rate_cap, state,
-                  float(ability[k]), dt, *out)
-        sdd[k] = state[2]
-    s[count], sd[count], sdd[count] = state[0], state[1], 0.0
-    return s, sd, sdd
-
-
-def hardware_gains(scenario: Scenario) -> tuple[AdmittanceParams, Any]:
-    """The hardware-timing variant's outer loop and UPPAC gains: B_a = 10, c_2 = 250."""
-    adm = dataclasses.replace(scenario.admittance, impedance_damping=HW_IMPEDANCE_DAMPING)
+def hardware_gains(scenario: Scenario, delay: float = 0.0) -> tuple[AdmittanceParams, Any]:
+    """The hardware-timing variant's outer loop and UPPAC gains: c_2 = 250 and B_a = 20 without
+    a delay, 10 with one (the predictor's extrapolated link velocity doubles the gain of the
+    −(B_a/B_s)θ̇_l path at the Nyquist frequency, so B_a halves)."""
+    damping = HW_IMPEDANCE_DAMPING if delay > 0 else 2 * HW_IMPEDANCE_DAMPING
+    adm = dataclasses.replace(scenario.admittance, impedance_damping=damping)
     uppac = dataclasses.replace(scenario.uppac, outer=adm, c2=HW_C2)
     return adm, uppac
 
 
+class CueLoad(FaultInjector):
+    """The patient following the trainer's cue, through the loop's link-torque channel.
+
+    The loop evaluates the patient (5) on the trajectory it was given (the unwarped task); this
+    adds, at every RK4 stage, k_p(t)[K_p(θ_cue − θ_grid) + B_p(θ̇_cue − θ̇_grid)], so the total is
+    eq. (5) about the trainer's warped θ_d (:meth:`Trainer.cue`).  No fault is scheduled.
+    """
+
+    def __init__(self, trainer: Trainer, patient: Patient, trajectory: JointTrajectory,
+                 plant_dt: float) -> None:
+        super().__init__((), trainer.n, plant_dt)
+        self.trainer = trainer
+        self.patient = patient
+        self.trajectory = trajectory
+        self._step = np.array([plant_dt])
+        self._k = np.asarray(patient.stiffness, dtype=float)
+        self._b = np.asarray(patient.damping, dtype=float)
+        self._out = [np.empty(trainer.n) for _ in range(3)]
+
+    @property
+    def has_link_torque(self) -> bool:
+        return True
+
+    def link_torque(self, t: float, theta: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
+        cue, dcue = self.trainer.cue(t)
+        grid, dgrid, _ = self._out
+        tr = self.trajectory
+        table_sample(self._step, tr.theta, tr.dtheta, tr.ddtheta, t, *self._out)
+        k_p = self.patient.activity(t)
+        return np.asarray(k_p * (self._k * (cue - grid) + self._b * (dcue - dgrid)))
+
+
 def make_trainer(preset: str, scenario: Scenario, n: int, *,
                  assist: AssistParams | None = None, speed: SpeedParams | None = None,
-                 table: PhaseTable | None = None, delay: float = 0.0) -> Trainer:
+                 table: PhaseTable | None = None, delay: float = 0.0,
+                 history: tuple[str, ...] = ()) -> Trainer:
     """A :class:`Trainer` preset with the scenario's UPPAC gains.
 
     ``uppac_kf``: angle filters; ``uppac_aan``: + ability-adaptive impedance (``assist``);
@@ -178,18 +178,19 @@ def make_trainer(preset: str, scenario: Scenario, n: int, *,
     """
     uppac = scenario.controller_params("uppac")
     if preset == "uppac_kf":
-        params = TrainerParams(uppac=uppac, angle_filter=AngleFilterParams(), name=preset)
+        params = TrainerParams(uppac=uppac, angle_filter=AngleFilterParams(), name=preset,
+                               history=history)
     elif preset == "uppac_aan":
         params = TrainerParams(uppac=uppac, angle_filter=AngleFilterParams(),
-                               assist=assist or AssistParams(), name=preset)
+                               assist=assist or AssistParams(), name=preset, history=history)
     elif preset == "uppac_speed":
         params = TrainerParams(uppac=uppac, angle_filter=AngleFilterParams(),
                                assist=assist or AssistParams(), speed=speed or SpeedParams(),
-                               name=preset)
+                               name=preset, history=history)
     elif preset == "uppac_hw":
-        _, hw = hardware_gains(scenario)
+        _, hw = hardware_gains(scenario, delay)
         params = TrainerParams(uppac=hw, predictor=PredictorParams(delay=delay)
-                               if delay > 0 else None, name=preset)
+                               if delay > 0 else None, name=preset, history=history)
     else:
         raise ConfigError("preset", preset,
                           "unknown; available: uppac_kf, uppac_aan, uppac_speed, uppac_hw")

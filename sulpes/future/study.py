@@ -31,12 +31,11 @@ from sulpes.errors import ConfigError, SulpesError
 from sulpes.future.setup import (
     HW_C2,
     HW_IMPEDANCE_DAMPING,
+    CueLoad,
     error_allowance,
     make_trainer,
     phase_table,
-    predicted_phase,
     share_bound,
-    warped_trajectory,
 )
 from sulpes.patient import PiecewiseLinearActivity
 from sulpes.robot import Robot, load_robot, shipped_urdf
@@ -79,8 +78,6 @@ class StudyOptions:
     """[s]."""
     delays: tuple[float, ...] = (0.0, 5e-4, 1e-3, 2e-3)
     """[s]; realised as a whole number of control periods, rounded up."""
-    speed_iterations: int = 2
-    """Passes of the adaptive-speed run (the patient follows the previous pass's warp)."""
     figures: bool = True
 
     def __post_init__(self) -> None:
@@ -88,13 +85,11 @@ class StudyOptions:
             raise ConfigError("duration_scale", self.duration_scale, "must lie in (0, 10]")
         if not (math.isfinite(self.timing_duration) and self.timing_duration > 0):
             raise ConfigError("timing_duration", self.timing_duration, "must be > 0 s")
-        if self.speed_iterations < 1:
-            raise ConfigError("speed_iterations", self.speed_iterations, "must be >= 1")
 
     @classmethod
     def short(cls) -> StudyOptions:
-        """CI's version: 1.5 s of case 2 (schedule compressed), 50 ms timing runs, one pass."""
-        return cls(duration_scale=0.06, timing_duration=0.05, speed_iterations=1)
+        """CI's version: 1.5 s of case 2 (schedule compressed), 50 ms timing runs."""
+        return cls(duration_scale=0.06, timing_duration=0.05)
 
 
 # ---------------------------------------------------------------------------------- helpers
@@ -245,42 +240,41 @@ def study_assist(robot: Robot, sc: Scenario, traj: Any, band: float,
     return out, details
 
 
-def study_speed(robot: Robot, sc: Scenario, traj: Any, assist: AssistParams,
-                ability_guess: np.ndarray, iterations: int
+SPEED_HISTORY = ("phase", "phase_rate", "period", "period_target", "ability", "assist_scale",
+                 "deflection", "guard_events", "theta_r", "z1")
+"""What the adaptive-speed trainer keeps itself (the loop does not log a plain controller's
+diagnostics when a link-torque stage is in it)."""
+
+
+def study_speed(robot: Robot, sc: Scenario, traj: Any, assist: AssistParams
                 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """``uppac_speed`` on case 2; the patient follows the trainer's warp (fixed-point passes)."""
+    """``uppac_speed`` on case 2; the patient follows the trainer's warped cue online
+    (:class:`~sulpes.future.setup.CueLoad`)."""
     speed = SpeedParams(nominal_period=sc.task.cycle)
     horizon = sc.duration * speed.nominal_period / speed.period_min + 3.0
     table = phase_table(robot, sc.task, horizon, velocity_bound=sc.uppac.lens.amplitude,
                         spring_stiffness=sc.admittance.spring_stiffness)
-    times = plant_times(sc)
-    s, sd, sdd = predicted_phase(table, speed, ability_guess, sc.dt)
-    residuals: list[float] = []
-    result = None
-    for _ in range(iterations):
-        patient_traj = warped_trajectory(table, times, s[:len(times)], sd[:len(times)],
-                                         sdd[:len(times)])
-        trainer = make_trainer("uppac_speed", sc, robot.nq, assist=assist, speed=speed,
-                               table=table)
-        result = run_scenario(robot, sc, trainer, trajectory=patient_traj)
-        d = result.diagnostics
-        logged = np.concatenate([d["phase"], [d["phase"][-1] + sc.dt * d["phase_rate"][-1]]])
-        residuals.append(float(np.max(np.abs(logged - s[:len(logged)]))))
-        s = logged
-        sd = np.concatenate([d["phase_rate"], [d["phase_rate"][-1]]])
-        sdd = np.concatenate([d["phase_accel"], [0.0]])
-    assert result is not None
+    trainer = make_trainer("uppac_speed", sc, robot.nq, assist=assist, speed=speed, table=table,
+                           history=SPEED_HISTORY)
+    load = CueLoad(trainer, sc.patient, traj, sc.dt)
+    result = run_scenario(robot, sc, trainer, trajectory=traj, faults=load)
+    result.diagnostics.update(trainer.history)
     d = result.diagnostics
-    period = np.asarray(d["period"], dtype=float)
-    fr, _ = constraint_ratios(result, sc)
+    # the first lap starts at the nominal speed by design (the droop-equilibrium start) and
+    # calibrates the ability estimate: the period's range is taken after it
+    after = result.t >= min(sc.task.cycle, 0.5 * float(result.t[-1]))
+    period = np.asarray(d["period"], dtype=float)[after]
+    fr, vr = constraint_ratios(result, sc)
     out = {"period_min_s": float(np.min(period)), "period_max_s": float(np.max(period)),
            "max_hand_error_m": float(np.max(hand_error(result, sc, np.asarray(d["phase"])))),
            "max_funnel_ratio": fr, "guard_events": guard_total(result)}
-    _, vr = constraint_ratios(result, sc)
-    details = {"phase_residual_s": residuals, "rate_cap_max": float(np.max(table.rate_cap)),
+    details = {"rate_cap_max": float(np.max(table.rate_cap)),
                "rate_cap_min": float(np.min(table.rate_cap)),
                "period_floor_s": speed.nominal_period / float(np.min(table.rate_cap)),
                "max_velocity_ratio": vr, "spring_rate_max": spring_rate_max(result),
+               "ability_max": float(np.max(d["ability"])),
+               "ability_min_after_first_lap": float(np.min(np.asarray(d["ability"])[
+                   result.t > sc.task.cycle])) if np.any(result.t > sc.task.cycle) else None,
                "_runs": {"speed": result}, "_speed": speed}
     return out, details
 
@@ -323,7 +317,9 @@ def study_timing(robot: Robot, options: StudyOptions,
     out = {"control_period_s": list(options.control_periods), "delay_s": list(options.delays),
            "paper_holds": paper, "variant_holds": variant}
     return out, {"cells": cells, "duration_s": options.timing_duration,
-                 "variant_gains": {"impedance_damping": HW_IMPEDANCE_DAMPING, "c2": HW_C2}}
+                 "variant_gains": {"impedance_damping_with_delay": HW_IMPEDANCE_DAMPING,
+                                   "impedance_damping_without_delay": 2 * HW_IMPEDANCE_DAMPING,
+                                   "c2": HW_C2}}
 
 
 # ---------------------------------------------------------------------------------- report
@@ -540,9 +536,10 @@ def _report(fut: dict[str, Any], det: dict[str, Any], options: StudyOptions,
         "## 3. Adaptive training speed (uppac_speed)",
         "",
         f"Period {s['period_min_s']:.2f}–{s['period_max_s']:.2f} s; max hand error from the "
-        f"warped path {s['max_hand_error_m'] * 100:.2f} cm; phase residual between passes "
-        f"{np.round(det['adaptive_speed']['phase_residual_s'], 4).tolist()} s (the patient "
-        "follows the previous pass's warp).",
+        f"warped path {s['max_hand_error_m'] * 100:.2f} cm; the patient follows the trainer's "
+        "warped cue online; ability range "
+        f"{det['adaptive_speed']['ability_min_after_first_lap']}–"
+        f"{det['adaptive_speed']['ability_max']:.2f} after the first lap.",
         "",
         "![speed](fig_speed.png)" if "fig_speed.png" in figures else "",
         "",
@@ -556,8 +553,9 @@ def _report(fut: dict[str, Any], det: dict[str, Any], options: StudyOptions,
         "",
         *_grid_table(fut["timing"], "paper_holds"),
         "",
-        f"uppac_hw (B_a = {HW_IMPEDANCE_DAMPING:g} instead of 300, c_2 = {HW_C2:g} instead of "
-        "500, delay predictor; K_a, K_s, B_s, c_1, the funnels and the lens unchanged):",
+        f"uppac_hw (B_a = {2 * HW_IMPEDANCE_DAMPING:g} without delay and "
+        f"{HW_IMPEDANCE_DAMPING:g} with one, instead of 300; c_2 = {HW_C2:g} instead of 500; "
+        "delay predictor; K_a, K_s, B_s, c_1, the funnels and the lens unchanged):",
         "",
         *_grid_table(fut["timing"], "variant_holds"),
         "",
@@ -593,9 +591,7 @@ def run_future_work(out: str | Path, options: StudyOptions | None = None, *,
     assist, assist_d = study_assist(robot, sc2, traj, options.band,
                                     noise_d["_runs"]["baseline"])
     say("adaptive speed: uppac_speed on case 2")
-    ability = np.asarray(assist_d["_runs"]["assist"].diagnostics["ability"], dtype=float)
-    speed, speed_d = study_speed(robot, sc2, traj, assist_d["_assist"], ability,
-                                 options.speed_iterations)
+    speed, speed_d = study_speed(robot, sc2, traj, assist_d["_assist"])
     say("timing: UPPAC and uppac_hw over periods x delays")
     timing, timing_d = study_timing(robot, options, say)
     future = {"noise": noise, "adaptive_admittance": assist, "adaptive_speed": speed,
