@@ -307,3 +307,16 @@ def test_study_short_writes_the_schema(tmp_path) -> None:
     before = (out / "future.json").read_text()
     assert main(["study", "future-work", "--short", "--out", str(out), "--quiet"]) == 2
     assert (out / "future.json").read_text() == before
+
+
+def test_run_config_takes_control_period_and_measurement_delay() -> None:
+    from sulpes.config import parse_config
+
+    config = parse_config({"run": {"control_period": 1e-3, "measurement_delay": 2e-3}})
+    assert config.scenario.control_period == 1e-3
+    assert config.scenario.measurement_delay == 2e-3
+    assert parse_config({}).scenario.control_period is None
+    with pytest.raises(ConfigError, match="control_period"):
+        parse_config({"run": {"control_period": 1.0}})  # seconds given as ms
+    with pytest.raises(ConfigError, match="measurement_delay"):
+        parse_config({"run": {"measurement_delay": -1e-3}})
