@@ -229,13 +229,27 @@ def study_assist(robot: Robot, sc: Scenario, traj: Any, band: float,
            "max_hand_error_m": float(np.max(hand_error(result, sc))),
            "max_funnel_ratio": fr, "max_velocity_ratio": vr,
            "guard_events": guard_total(result)}
+    kp = _activity(sc, result.t)
+    half = result.t < 0.5 * float(result.t[-1])
+    tau = np.abs(result.assist_torque_ref)
+    early = (kp <= 0.2) & half
+    late = (kp <= 0.2) & ~half
+    trend = {"early_weak": float(np.sum(np.mean(tau[early], axis=0))) if early.any() else None,
+             "strong": float(np.sum(strong)) if np.all(np.isfinite(strong)) else None,
+             "late_weak": float(np.sum(np.mean(tau[late], axis=0))) if late.any() else None}
+    ability = np.asarray(result.diagnostics["ability"], dtype=float)
+    after = result.t > sc.task.cycle
+    corr = float(np.corrcoef(ability[after], kp[after])[0, 1]) if np.sum(after) > 2 and \
+        np.std(ability[after]) > 0 else None
     bw, bs, bratio = _assist_windows(baseline, sc)
     details = {"error_allowance_rad": e_max, "share_bound": bound,
                "baseline_assist_weak": bw, "baseline_assist_strong": bs,
                "baseline_assist_ratio": bratio,
                "baseline_max_hand_error_m": float(np.max(hand_error(baseline, sc))),
                "spring_rate_max": spring_rate_max(result), "spring_rate_bound": _I3_DEFAULT,
-               "ability_max": float(np.max(result.diagnostics["ability"])),
+               "ability_max": float(np.max(ability)),
+               "ability_kp_correlation_after_first_lap": corr,
+               "assist_sum_by_stretch": trend,
                "_runs": {"assist": result}, "_assist": assist}
     return out, details
 
@@ -354,6 +368,14 @@ def _verdicts(fut: dict[str, Any], det: dict[str, Any], options: StudyOptions
     out.append(("Adaptive admittance: assist_ratio <= 0.5", ratio <= 0.5,
                 f"{ratio:.3f} (UPPAC: {det['adaptive_admittance']['baseline_assist_ratio']:.3f})"
                 + why))
+    trend = det["adaptive_admittance"]["assist_sum_by_stretch"]
+    if None not in trend.values():
+        falls = trend["strong"] < trend["early_weak"] and trend["late_weak"] > trend["strong"]
+        out.append(("Adaptive admittance: share falls with recovery, rises with fatigue", falls,
+                     f"Σ mean |τ_r|: k_p ≤ 0.2 early {trend['early_weak']:.3g}, k_p ≥ 0.8 "
+                     f"{trend['strong']:.3g}, k_p ≤ 0.2 late {trend['late_weak']:.3g} N·m; "
+                     "ability–k_p correlation "
+                     f"{_fmt(det['adaptive_admittance']['ability_kp_correlation_after_first_lap'])}"))
     out.append(("Adaptive admittance: hand within the band", a["max_hand_error_m"] <= options.band,
                 f"max {a['max_hand_error_m'] * 100:.2f} cm (band {options.band * 100:g} cm)"))
     ok = bool(np.all(np.asarray(a["max_funnel_ratio"]) < 1)
@@ -396,6 +418,10 @@ def _verdicts(fut: dict[str, Any], det: dict[str, Any], options: StudyOptions
         ok, text = False, "the grid has no 1 ms / 1 ms cell"
     out.append(("Timing: the variant holds at 1 ms with a 1 ms delay", ok, text))
     return out
+
+
+def _fmt(value: Any) -> str:
+    return "n/a" if value is None else f"{value:.2f}"
 
 
 def _grid_table(t: dict[str, Any], key: str) -> list[str]:
