@@ -8,9 +8,11 @@ from .meshcat_view import (
     animation_html,
     close_viewer,
     export_html,
+    frame_camera,
     look_at_task,
     notebook_view,
     serve,
+    snapshot_html,
 )
 
 __all__ = [
@@ -20,8 +22,10 @@ __all__ = [
     "animation_html",
     "close_viewer",
     "export_html",
+    "frame_camera",
     "look_at_task",
     "notebook_view",
     "serve",
+    "snapshot_html",
     "TORQUE_ARROW_M_PER_NM",
 ]

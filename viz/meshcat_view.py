@@ -43,7 +43,8 @@ if TYPE_CHECKING:
     from sulpes import SimulationResult
 
 __all__ = ["ArmScene", "RecordingWindow", "export_html", "serve", "LiveView", "look_at_task",
-           "close_viewer", "animation_html", "notebook_view", "TORQUE_ARROW_M_PER_NM"]
+           "close_viewer", "animation_html", "notebook_view", "TORQUE_ARROW_M_PER_NM",
+           "frame_camera", "snapshot_html", "task_normal", "view_direction"]
 
 TORQUE_ARROW_M_PER_NM = 0.01
 """Arrow length per N·m of assistive torque [m]."""
@@ -74,12 +75,22 @@ class ArmScene:
 
     Args:
         robot: The loaded robot (its URDF gives the visuals, its model the link placements).
+        meshes: Draw the URDF's meshes (found through :meth:`~sulpes.robot.Robot.resolve_uri`:
+            the robot's ``package_dirs``, example-robot-data, ``ROS_PACKAGE_PATH``, then the
+            URDF's own folders); False draws capsules instead (a light page).
+
+    Attributes:
+        mesh_count: How many mesh visuals are drawn.
+        capsule_links: The links drawn as capsules (no visual, or a mesh that was not found).
     """
 
-    def __init__(self, robot: Robot) -> None:
+    def __init__(self, robot: Robot, *, meshes: bool = True) -> None:
         self.robot = robot
         self.model = robot.model
         self.data = robot.model.createData()
+        self.meshes = meshes
+        self.mesh_count = 0
+        self.capsule_links: list[str] = []
         self.visuals = self._read_visuals(robot.path)
         self.links = sorted({v.link for v in self.visuals})
         self._frame_ids = {link: self.model.getFrameId(link) for link in self.links}
@@ -102,6 +113,12 @@ class ArmScene:
                 origin = visual.origin if visual.origin is not None else np.eye(4)
                 if visual.geometry.cylinder is not None:
                     origin = origin @ _CYLINDER_FIX
+                if visual.geometry.mesh is not None:
+                    self.mesh_count += 1
+                    scale = visual.geometry.mesh.scale
+                    if scale is not None:
+                        origin = origin @ np.diag([*np.broadcast_to(
+                            np.asarray(scale, dtype=float), (3,)), 1.0])
                 material = visual.material
                 rgba = None
                 if material is not None:
@@ -110,12 +127,14 @@ class ArmScene:
                 color, opacity = _color(rgba)
                 visuals.append(_Visual(link.name, geometry, np.asarray(origin), color, opacity))
                 drawn = True
-            if not drawn and link.inertial is not None:
+            massive = link.inertial is not None and link.inertial.mass is not None and \
+                link.inertial.mass > 0
+            if not drawn and (massive or link.visuals):  # massless frames stay invisible
                 visuals.extend(self._capsule(link.name))
+                self.capsule_links.append(link.name)
         return visuals
 
-    @staticmethod
-    def _geometry(geometry: Any, urdf_path: Path) -> Any:
+    def _geometry(self, geometry: Any, urdf_path: Path) -> Any:
         if geometry.box is not None:
             return g.Box(list(geometry.box.size))
         if geometry.cylinder is not None:
@@ -123,15 +142,22 @@ class ArmScene:
         if geometry.sphere is not None:
             return g.Sphere(geometry.sphere.radius)
         if geometry.mesh is not None:
-            mesh_path = _resolve_mesh(geometry.mesh.filename, urdf_path)
+            if not self.meshes:
+                return None
+            uri = geometry.mesh.filename
+            mesh_path = self.robot.resolve_uri(uri) or _resolve_mesh(uri, urdf_path)
             if mesh_path is None:
-                warnings.warn(f"mesh {geometry.mesh.filename!r} not found; drawing a capsule",
-                              stacklevel=3)
+                warnings.warn(f"{urdf_path}: mesh {uri!r} not found (searched the robot's "
+                              "package_dirs, example-robot-data, ROS_PACKAGE_PATH and the "
+                              "URDF's folders); drawing a capsule", stacklevel=4)
                 return None
             loaders = {".stl": g.StlMeshGeometry, ".obj": g.ObjMeshGeometry,
                        ".dae": g.DaeMeshGeometry}
             loader = loaders.get(mesh_path.suffix.lower())
             if loader is None:
+                warnings.warn(f"{urdf_path}: mesh {uri!r}: meshcat cannot draw "
+                              f"{mesh_path.suffix!r} files (only .stl, .obj, .dae); drawing a "
+                              "capsule", stacklevel=4)
                 return None
             return loader.from_file(str(mesh_path))
         return None
@@ -194,9 +220,31 @@ class ArmScene:
             shaft = arrow["shaft"]
             shaft.set_object(g.Cylinder(1.0, 0.006), g.MeshLambertMaterial(color=0xD62728))
             shaft.set_transform(pin.SE3(np.eye(3), np.array([0.0, 0.5, 0.0])).homogeneous)
-            arrow.set_transform(self._arrow_pose(np.eye(4), axis, 0.0))
+            arrow.set_transform(self._arrow_pose(np.eye(4), axis, 0.0)
+                                @ np.diag([1.0, 1e-6, 1.0, 1.0]))  # no torque yet
         if result is not None:
             self._draw_paths(root, result)
+
+    def points(self, q: np.ndarray) -> np.ndarray:
+        """World positions of the drawn links and their visuals at ``q``, shape (N, 3) [m]
+        (what the camera must keep in view)."""
+        poses = self.link_poses(q)
+        points = [pose[:3, 3] for pose in poses.values()]
+        points += [(poses[v.link] @ v.origin)[:3, 3] for v in self.visuals]
+        points.append(self.robot.end_effector_position(q))
+        return np.array(points)
+
+    def draw_task(self, vis: meshcat.Visualizer, path: np.ndarray) -> None:
+        """Draw a desired path (N, 3) [m] in green, with markers for the desired point and
+        the hand."""
+        root = vis[_ROOT]
+        root["task"]["circle"].set_object(
+            g.Line(g.PointsGeometry(np.asarray(path, dtype=np.float32).T),
+                   g.LineBasicMaterial(color=0x2CA02C, linewidth=2)))
+        root["task"]["desired_point"].set_object(g.Sphere(0.012),
+                                                 g.MeshLambertMaterial(color=0x2CA02C))
+        root["task"]["hand_point"].set_object(g.Sphere(0.012),
+                                              g.MeshLambertMaterial(color=0xFF7F0E))
 
     def _draw_paths(self, root: meshcat.Visualizer, result: SimulationResult) -> None:
         stride = max(len(result.t) // 2000, 1)
@@ -230,13 +278,14 @@ class ArmScene:
         for j, axis in enumerate(self.joint_axes()):
             tau = 0.0 if torque is None or not np.isfinite(torque[j]) else float(torque[j])
             node = root["torque"][f"joint_{j}"]
-            node.set_transform(self._arrow_pose(frames[j], axis, tau))
+            pose = self._arrow_pose(frames[j], axis, tau)
             length = TORQUE_ARROW_M_PER_NM * tau
             scale = [1.0, length if abs(length) > 1e-6 else 1e-6, 1.0]
-            if hasattr(node, "current_frame"):
+            if hasattr(node, "current_frame"):  # an animation frame: scale is its own track
+                node.set_transform(pose)
                 node.set_property("scale", "vector3", scale)
-            else:
-                node.set_property("scale", scale)
+            else:  # one transform, so that a live server's replay cannot undo the scale
+                node.set_transform(pose @ np.diag([*scale, 1.0]))
         for name, point in (("desired_point", desired), ("hand_point", hand)):
             if point is not None:
                 root["task"][name].set_transform(pin.SE3(np.eye(3), point).homogeneous)
@@ -312,32 +361,121 @@ class RecordingWindow:
                 f"{calls}</script></body></html>\n")
 
 
-def look_at_task(vis: meshcat.Visualizer, result: SimulationResult,
-                 distance: float | None = None) -> None:
-    """Point the default camera at the task, from the side of the arm's plane.
+_CAMERA_FOV_DEG = 75.0
+"""meshcat's default perspective camera: vertical field of view [deg]."""
 
-    The camera looks along the normal of the plane that best fits the desired path, from
-    ``distance`` (default three times the path's size, at least 1 m).
-    """
-    points = result.p_desired
+_EYE_LIFT = 0.35
+"""Upward tilt of the view over a vertical task plane (tan of ~19°): the ground is never
+seen edge-on."""
+
+
+def task_normal(points: np.ndarray) -> np.ndarray:
+    """Unit normal of the plane that best fits ``points`` (N, 3); for points on a line, the
+    normal of the vertical plane through it (world −y for a line in x–z)."""
+    points = np.asarray(points, dtype=float)
     centre = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centre)
-    normal = vt[-1] if np.linalg.norm(points - centre) > 0 else np.array([0.0, 1.0, 0.0])
-    if normal @ np.array([0.0, -1.0, 0.0]) < 0 and abs(normal[1]) > 1e-9:
-        normal = -normal
-    size = float(np.ptp(points, axis=0).max())
-    distance = distance if distance is not None else max(3.0 * size, 1.0)
-    camera = pin.SE3(np.eye(3), centre).homogeneous
-    vis["/Cameras/default"].set_transform(camera)
+    _, sigma, vt = np.linalg.svd(points - centre, full_matrices=True)
+    if sigma[0] < 1e-9:
+        return np.array([0.0, -1.0, 0.0])
+    if sigma[1] < 1e-6 * sigma[0]:  # a line: look at it from the side, horizontally
+        direction = vt[0]
+        for hint in (np.array([0.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0])):
+            normal = hint - (hint @ direction) * direction
+            if np.linalg.norm(normal) > 1e-6:
+                return normal / np.linalg.norm(normal)
+    return vt[2] / np.linalg.norm(vt[2])
+
+
+def view_direction(normal: np.ndarray) -> np.ndarray:
+    """From where the camera looks at a plane of ``normal``: along the normal, from its upper
+    side (from the front, −y, for a vertical plane), raised to at least ~19° above the horizon
+    so that the ground is never seen edge-on, and tipped a little off the vertical for a
+    horizontal plane (the orbit controls cannot look straight down)."""
+    n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
+    if abs(n[2]) > 0.2:
+        n = n if n[2] > 0 else -n
+    else:
+        front = -n[1] if abs(n[1]) > 1e-9 else n[0]
+        n = n if front >= 0 else -n
+    lowest = np.sin(np.arctan(_EYE_LIFT))
+    highest = 0.95
+    horizontal = n[:2] if np.linalg.norm(n[:2]) > 1e-9 else np.array([0.0, -1.0])
+    horizontal = horizontal / np.linalg.norm(horizontal)
+    height = float(np.clip(n[2], lowest, highest))
+    eye = np.append(horizontal * np.sqrt(1 - height**2), height)
+    return eye / np.linalg.norm(eye)
+
+
+def frame_camera(vis: meshcat.Visualizer, points: np.ndarray, normal: np.ndarray,
+                 distance: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Point the default camera at the centre of ``points`` (N, 3) [m], far enough that they
+    all fit in view, looking at the plane of ``normal`` (see :func:`view_direction`).  Call it
+    after :meth:`ArmScene.draw`.
+
+    Returns:
+        The target (3,) and the camera position (3,), world frame [m].
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    low, high = points.min(axis=0), points.max(axis=0)
+    centre = 0.5 * (low + high)
+    radius = float(np.max(np.linalg.norm(points - centre, axis=1))) + 0.05
+    if distance is None:
+        distance = 1.1 * radius / np.sin(np.radians(_CAMERA_FOV_DEG) / 2)
+    offset = distance * view_direction(normal)
+    # meshcat's orbit controls always look at (and turn about) the world origin, so the scene,
+    # its ground grid and axes are shifted to put ``centre`` there.  Call this after drawing.
+    shift = pin.SE3(np.eye(3), -centre).homogeneous
+    for node in (_ROOT, "/Grid", "/Axes"):
+        vis[node].set_transform(shift)
+    vis["/Cameras/default"].set_transform(np.eye(4))
     # The camera's own frame is three.js's y-up frame, rotated +90° about world x.
-    offset = distance * normal
     vis["/Cameras/default/rotated/<object>"].set_property(
         "position", [float(offset[0]), float(offset[2]), float(-offset[1])])
+    return centre, centre + offset
+
+
+def look_at_task(vis: meshcat.Visualizer, result: SimulationResult,
+                 distance: float | None = None, *, scene: ArmScene | None = None) -> None:
+    """Point the default camera at the task and the robot, looking at the task's plane.
+
+    The view is centred on the desired path and (with ``scene``) the robot at the run's first
+    sample, from far enough that both fit, along the normal of the plane that best fits the
+    path, lifted so that the ground is not seen edge-on (:func:`frame_camera`).
+    """
+    points = np.asarray(result.p_desired, dtype=float)
+    normal = task_normal(points)
+    if scene is not None:
+        points = np.vstack([points, scene.points(result.theta_link[0])])
+    frame_camera(vis, points, normal, distance)
+
+
+def snapshot_html(robot: Robot, q: np.ndarray | None = None, task: Any = None, *,
+                  meshes: bool = True, distance: float | None = None) -> str:
+    """A self-contained page of the robot at joint angles ``q`` [rad] (default mid-range),
+    with ``task``'s path (a :class:`~sulpes.tasks.Task`) drawn in green and the camera on its
+    plane."""
+    scene = ArmScene(robot, meshes=meshes)
+    q = 0.5 * (robot.position_lower + robot.position_upper) if q is None else np.asarray(q)
+    window = RecordingWindow()
+    vis = meshcat.Visualizer(window=window)
+    points = scene.points(q)
+    normal = np.array([0.0, -1.0, 0.0])
+    if task is not None:
+        path = task.samples(400)
+        normal = task.normal
+        points = np.vstack([points, path])
+    scene.draw(vis)
+    hand = robot.end_effector_position(q)
+    if task is not None:
+        scene.draw_task(vis, path)
+    scene.pose_frame(vis, q, None, None if task is None else path[0], hand)
+    frame_camera(vis, points, normal, distance)
+    return window.html()
 
 
 def _show(vis: meshcat.Visualizer, scene: ArmScene, result: SimulationResult, fps: int) -> None:
-    look_at_task(vis, result)
     scene.draw(vis, result)
+    look_at_task(vis, result, scene=scene)
     scene.pose_frame(vis, result.theta_link[0], result.assist_torque_ref[0],
                      result.p_desired[0], result.p_endpoint[0])
     vis.set_animation(scene.animation(result, fps), play=True, repetitions=1)
@@ -377,8 +515,11 @@ def export_html(robot: Robot, result: SimulationResult, path: str | Path, *, fps
 
 
 def serve(robot: Robot, result: SimulationResult | None = None, *, fps: int = 30,
-          host: str = DEFAULT_HOST) -> tuple[meshcat.Visualizer, str]:
+          host: str = DEFAULT_HOST, task: Any = None) -> tuple[meshcat.Visualizer, str]:
     """Start a meshcat server with the scene; returns (vis, url).
+
+    With ``result``, the run's animation; otherwise the robot (and ``task``'s path, a
+    :class:`~sulpes.tasks.Task`, with the camera on its plane) for a live view.
 
     The server listens on ``host`` only (127.0.0.1, port 7000 and up, by default; another host
     warns) and ends with this process, even when it is killed (:mod:`sulpes.viz.server`).
@@ -397,7 +538,16 @@ def serve(robot: Robot, result: SimulationResult | None = None, *, fps: int = 30
     if result is not None:
         _show(vis, scene, result, fps)
     else:
+        mid = 0.5 * (robot.position_lower + robot.position_upper)
+        points, normal = scene.points(mid), np.array([0.0, -1.0, 0.0])
+        if task is not None:
+            path = task.samples(400)
+            points, normal = np.vstack([points, path]), task.normal
         scene.draw(vis)
+        scene.pose_frame(vis, mid, None, None, None)
+        if task is not None:
+            scene.draw_task(vis, path)
+        frame_camera(vis, points, normal)
     return vis, server.web_url
 
 
