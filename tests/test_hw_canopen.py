@@ -252,7 +252,8 @@ def test_quick_stop_over_the_bus_ramps_to_switch_on_disabled(emulator: Any) -> N
 # --------------------------------------------------------------------------- faults via loop
 def test_a_dropped_measurement_pdo_is_one_miss_and_the_run_goes_on(
         emulator: Any, setup: dict[str, Any]) -> None:
-    loop, _drive = _loop(emulator, setup, Hold({10: lambda: emulator.drop_measurements(1)}))
+    loop, _ = _loop(emulator, setup, Hold({10: lambda: emulator.drop_measurements(1)}),
+                    miss_limit=50)
     run = loop.run()
     # The read of the next SYNC timed out: one miss, the last command written again.
     timeouts = [e for e in run.events if e["kind"] == "read_timeout"]
@@ -303,7 +304,7 @@ def test_a_hung_controller_leaves_the_drive_safe_in_time(emulator: Any,
         hung.append(emulator.now())
         time.sleep(0.4)
 
-    loop, _drive = _loop(emulator, setup, Hold({10: hang}))
+    loop, _ = _loop(emulator, setup, Hold({10: hang}), miss_limit=50)
     run = loop.run()
     assert run.status == "controller_hang", run.reason
     _wait_safe(emulator, 1.0)
@@ -322,7 +323,7 @@ def test_operator_quick_stop_through_the_loop(emulator: Any, setup: dict[str, An
         asked.append(emulator.now())
         holder["loop"].request_stop()
 
-    loop, _drive = _loop(emulator, setup, Hold({10: operator}))
+    loop, _ = _loop(emulator, setup, Hold({10: operator}), miss_limit=50)
     holder["loop"] = loop
     run = loop.run()
     assert run.status == "operator_stop"

@@ -326,9 +326,11 @@ class DriveEmulator:
             self._drop_measurements = int(syncs)
 
     def mute(self) -> None:
-        """Stop answering on the bus (SYNC, RPDO); the firmware and its watchdog go on."""
+        """Stop answering on the bus (SYNC, RPDO, SDO); the firmware and its watchdog go on."""
         with self._lock:
             self._muted = True
+            for node in self._nodes:
+                self._network.unsubscribe(node.sdo.rx_cobid)
 
     # ----------------------------------------------------------------- inspection
     @property

@@ -15,6 +15,7 @@ import json
 import math
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,7 @@ from sulpes.controllers.base import Controller
 from sulpes.errors import ConfigError, ResultFileError
 from sulpes.hw.cia402 import DriveParams
 from sulpes.hw.drive import Drive
-from sulpes.hw.runtime import LoopParams, LoopRun, RealTimeLoop, timing_summary
+from sulpes.hw.runtime import LoopParams, LoopRun, RealTimeLoop, enter_realtime, timing_summary
 from sulpes.robot import Robot
 from sulpes.scenarios import Scenario
 from sulpes.task import JointTrajectory, solve_joint_trajectory
@@ -103,6 +104,7 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
 
         sup = Supervisor(SupervisorParams.for_robot(robot), robot.nq)
     emulator: Any = None
+    restore: Callable[[], None] = _nothing
     drive: Drive
     if backend == "sim":
         from sulpes.hw.sim import SimDrive
@@ -115,6 +117,10 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
         if interface == "virtual":
             from sulpes.hw.emulator import DriveEmulator
 
+            # The emulator stands in for a drive, which has a CPU of its own: its threads get
+            # the loop's scheduling class (they inherit it from this thread).
+            _, restore = enter_realtime(realtime)
+
             emulator = DriveEmulator(robot, scenario, trajectory, channel=channel,
                                      interface=interface, plant_dt=plant_dt,
                                      params=drive_params).start()
@@ -126,6 +132,7 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
     finally:
         if emulator is not None:
             emulator.stop()
+        restore()
     wall = time.perf_counter() - started
     drive_events = _drive_events(drive, emulator)
     timing = timing_summary(run)
@@ -151,6 +158,10 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
     write_timing(folder, run, timing)
     return HwRunOutput(folder, run, timing, metrics)
+
+
+def _nothing() -> None:
+    pass
 
 
 def _no_histogram(timing: dict[str, Any]) -> dict[str, Any]:

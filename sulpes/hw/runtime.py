@@ -42,7 +42,8 @@ from sulpes.hw.drive import Drive
 from sulpes.signals import Measurement, Reference
 from sulpes.task import JointTrajectory
 
-__all__ = ["LoopParams", "LoopRun", "RealTimeLoop", "timing_summary", "STATUSES"]
+__all__ = ["LoopParams", "LoopRun", "RealTimeLoop", "enter_realtime", "timing_summary",
+           "STATUSES"]
 
 STATUSES = ("completed", "protective_stop", "operator_stop", "interrupted", "controller_hang",
             "error", "drive_fault")
@@ -67,6 +68,9 @@ class LoopParams:
     the drive (a hung controller).  The drive's own watchdog (3 periods) acts first; this one
     is the loop's second line, and it is longer so that a scheduler stall of a few ms on a
     shared machine is not taken for a hang."""
+    hang_min: float = 0.05
+    """... and at least this long [s]: bare sleep loops on a loaded shared machine stall for
+    up to ~14 ms (``python -m sulpes.hw.floor``)."""
     hang_check: float = 2e-3
     """How often the watchdog thread looks [s] (it adds to the detection time)."""
     start_delay: float = 5e-3
@@ -98,7 +102,7 @@ class LoopParams:
         if not (math.isfinite(self.switch_interval) and self.switch_interval > 0):
             raise ConfigError("hw.switch_interval", self.switch_interval,
                               "must be finite and > 0")
-        for key in ("spin", "hang_check", "start_delay"):
+        for key in ("spin", "hang_check", "start_delay", "hang_min"):
             value = getattr(self, key)
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"hw.{key}", value, "must be finite and >= 0")
@@ -116,7 +120,12 @@ class LoopParams:
         """Worst time from a controller hanging to the watchdog's quick stop [s]: the hang
         limit, one check interval, and one interpreter switch interval (the watchdog thread
         needs the GIL)."""
-        return self.hang_periods * self.period + self.hang_check + self.switch_interval
+        return self.hang_limit + self.hang_check + self.switch_interval
+
+    @property
+    def hang_limit(self) -> float:
+        """Time without a completed cycle that counts as a hang [s]."""
+        return max(self.hang_periods * self.period, self.hang_min)
 
 
 @dataclass
@@ -238,7 +247,7 @@ class RealTimeLoop:
 
     # ----------------------------------------------------------------- watchdog
     def _watch(self) -> None:
-        limit = self.params.hang_periods * self.params.period
+        limit = self.params.hang_limit
         while not self._done.wait(self.params.hang_check):
             now = self.clock()
             if now - self._heartbeat > limit:
@@ -286,7 +295,7 @@ class RealTimeLoop:
         sup = self.supervisor
         watchdog = threading.Thread(target=self._watch, name="sulpes-hw-watchdog",
                                     daemon=True)
-        scheduler, restore_scheduler = _enter_realtime(p.realtime)
+        scheduler, restore_scheduler = enter_realtime(p.realtime)
         switch = sys.getswitchinterval()
         sys.setswitchinterval(p.switch_interval)
 
@@ -325,7 +334,7 @@ class RealTimeLoop:
                     break
                 if self._hung.is_set():
                     status, reason = "controller_hang", (
-                        f"no cycle completed for {p.hang_periods} periods; the watchdog "
+                        f"no cycle completed for {p.hang_limit * 1e3:.0f} ms; the watchdog "
                         f"quick-stopped the drive at {self._hang_time:.4f} s")
                     stop_time = self._hang_time
                     break
@@ -440,7 +449,7 @@ class RealTimeLoop:
                        events=events, stop_time=stop_time, error=error, scheduler=scheduler)
 
 
-def _enter_realtime(priority: int) -> tuple[str, Callable[[], None]]:
+def enter_realtime(priority: int) -> tuple[str, Callable[[], None]]:
     """Switch this thread to SCHED_FIFO ``priority``; returns a label and the undo."""
     if priority == 0 or not hasattr(os, "sched_setscheduler"):
         return "normal", lambda: None
