@@ -124,34 +124,40 @@ def test_assist_update_keeps_bounds_and_rate_limits_on_random_input() -> None:
     dt = 1e-3
     gains = _assist_gains()
     clock, error, window = np.zeros(4), np.zeros(2), np.zeros((500, 4))
-    sums, reference, log_scale = np.zeros(4), np.zeros(2), np.zeros(2)
+    sums, lap, reference, log_scale = np.zeros(4), np.zeros(4), np.zeros(2), np.zeros(2)
     ability, target = np.zeros(1), gains[0].copy()
-    for _ in range(5000):
+    inputs = []
+    for k in range(5000):
         before_scale, before_ability = log_scale.copy(), ability.copy()
-        assist_update(*gains, clock, error, window, sums, reference, log_scale, ability, target,
-                      np.abs(rng.normal(0, 0.05, 2)), np.abs(rng.normal(5, 5, 2)), dt)
+        e, tau = np.abs(rng.normal(0, 0.05, 2)), np.abs(rng.normal(5, 5, 2))
+        inputs.append(np.concatenate([e, tau]))
+        length = 100 + (k // 50) % 300  # a lap length that varies, as under the time warp
+        assist_update(*gains, clock, error, window, sums, lap, reference, log_scale, ability,
+                      target, e, tau, float(length), dt)
+        if k % 97 == 0:
+            recent = np.array(inputs[-min(length, len(inputs)):])
+            np.testing.assert_allclose(lap, recent.mean(axis=0), rtol=1e-9, atol=1e-12)
         assert np.all(log_scale <= 0.0 + 1e-12) and np.all(log_scale >= math.log(0.01) - 1e-12)
         assert np.all(np.abs(log_scale - before_scale) <= 1.0 * dt + 1e-12)
         assert 0.0 <= ability[0] <= 1.0
         assert abs(ability[0] - before_ability[0]) <= 0.2 * dt + 1e-12
         assert np.all(target >= gains[0] - 1e-12) and np.all(target <= gains[1] + 1e-12)
-    np.testing.assert_allclose(sums, window.sum(axis=0), rtol=1e-9, atol=1e-9)
 
 
 def test_assist_ability_rises_when_the_assistive_torque_falls() -> None:
     dt = 1e-2
     gains = _assist_gains()
-    clock, error, window = np.zeros(4), np.zeros(2), np.zeros((30, 4))
-    sums, reference, log_scale = np.zeros(4), np.zeros(2), np.zeros(2)
+    clock, error, window = np.zeros(4), np.zeros(2), np.zeros((31, 4))
+    sums, lap, reference, log_scale = np.zeros(4), np.zeros(4), np.zeros(2), np.zeros(2)
     ability, target = np.zeros(1), gains[0].copy()
     small = np.array([0.001, 0.001])
     for _ in range(100):  # calibration at 6 N·m
-        assist_update(*gains, clock, error, window, sums, reference, log_scale, ability, target,
-                      small, np.array([6.0, 1.0]), dt)
+        assist_update(*gains, clock, error, window, sums, lap, reference, log_scale, ability,
+                      target, small, np.array([6.0, 1.0]), 30.0, dt)
     assert ability[0] == 0.0
     for _ in range(1000):  # the patient takes over 40 % of the torque, error within target
-        assist_update(*gains, clock, error, window, sums, reference, log_scale, ability, target,
-                      small, 0.6 * np.array([6.0, 1.0]), dt)
+        assist_update(*gains, clock, error, window, sums, lap, reference, log_scale, ability,
+                      target, small, 0.6 * np.array([6.0, 1.0]), 30.0, dt)
     assert ability[0] == pytest.approx(1.0)  # 0.4 share / s_full 0.3, clipped
     assert np.all(target == pytest.approx(gains[1]))
 

@@ -18,7 +18,7 @@ Laws (docs/future-work.md derives and cites each):
   tracking error, and an assist-as-needed impedance K_a σ, B_a σ that follows it (error-based
   assistance as in Emken et al. 2005 and Wolbrecht et al. 2008), with bounds and rate limits::
 
-      ē ← LPF_Te(|θ_d − θ_l|);  lap means (one nominal lap) ⟨|e|⟩, ⟨|τ_r|⟩;  τ̄_ref = the first lap's
+      ē ← LPF_Te(|θ_d − θ_l|);  lap means (the current lap) ⟨|e|⟩, ⟨|τ_r|⟩;  τ̄_ref = the first lap's
       â* = sat_[0,1]((1 − Σ⟨|τ_r|⟩/Στ̄_ref)/s_full) · sat_[0,1](2 − max_i ⟨|e_i|⟩/e*_i)
       |dâ/dt| ≤ ȧ_max
       e*_i = e*_min,i + â (e*_max,i − e*_min,i)
@@ -96,21 +96,23 @@ AssistGains = namedtuple("AssistGains", [
 (one lap), the torque share s_full of a fully able patient, ln σ_min, ln σ_max, ρ [1/s], the
 largest |dâ/dt| [1/s]."""
 AssistState = namedtuple("AssistState", [
-    "clock", "error", "window", "sums", "reference", "log_scale", "ability", "target"])
+    "clock", "error", "window", "sums", "lap", "reference", "log_scale", "ability", "target"])
 """``clock`` (4,): time since start [s], started flag, ring index, samples held; per joint
 (n,): ē [rad] (first-order, T_e), τ̄_ref [N·m] (the calibration lap's mean |τ_r|), ln σ,
-e* [rad]; ``window`` (W, 2n): the last lap of |e| and |τ_r|; ``sums`` (2n,) their sums;
+e* [rad]; ``window`` (W, 2n): the running sums of |e| and |τ_r| after each of the last W
+samples; ``sums`` (2n,) the running sums now; ``lap`` (2n,) the lap means ⟨|e|⟩, ⟨|τ_r|⟩;
 ``ability`` (1,) â."""
 
 
 @numba_jit
 def assist_update(error_min, error_max, gain_error, error_time, calibration_time, share_full,  # type: ignore[no-untyped-def]
-                  log_min, log_max, rate_max, ability_rate, clock, error, window, sums,
-                  reference, log_scale, ability, target, abs_error, abs_torque, dt):
-    # One control period.  Lap means (a moving window of one nominal lap, W samples) of |e|
-    # and |τ_r| give the ability â: the assistive torque against the calibration lap's, gated
-    # by the tracking error.  â sets the error allowance e*(â); ln σ moves so that the
-    # first-order mean ē holds e*, within bounds and rate limits.
+                  log_min, log_max, rate_max, ability_rate, clock, error, window, sums, lap,
+                  reference, log_scale, ability, target, abs_error, abs_torque, lap_samples,
+                  dt):
+    # One control period.  Lap means (a moving window over the current lap, ``lap_samples``
+    # samples, at most W) of |e| and |τ_r| give the ability â: the assistive torque against
+    # the calibration lap's, gated by the tracking error.  â sets the error allowance e*(â);
+    # ln σ moves so that the first-order mean ē holds e*, within bounds and rate limits.
     n = abs_error.shape[0]
     capacity = window.shape[0]
     started = clock[1] != 0.0
@@ -118,29 +120,32 @@ def assist_update(error_min, error_max, gain_error, error_time, calibration_time
     t = clock[0]
     k = int(clock[2])
     held = int(clock[3])
-    if held == capacity:
-        for c in range(2 * n):
-            sums[c] -= window[k, c]
     for i in range(n):
-        window[k, i] = abs_error[i]
-        window[k, n + i] = abs_torque[i]
         sums[i] += abs_error[i]
         sums[n + i] += abs_torque[i]
         error[i] = abs_error[i] if not started else error[i] + be * (abs_error[i] - error[i])
+    for c in range(2 * n):
+        window[k, c] = sums[c]
     if held < capacity:
         held += 1
+    length = min(max(int(lap_samples), 1), held)
+    for c in range(2 * n):
+        if length == held and held < capacity:
+            lap[c] = sums[c] / held  # everything since the start
+        else:
+            length = min(length, capacity - 1)
+            lap[c] = (sums[c] - window[(k - length) % capacity, c]) / length
     k = (k + 1) % capacity
     calibrating = t < calibration_time[0]
     total = 0.0
     total_ref = 0.0
     worst = 0.0
     for i in range(n):
-        lap_torque = sums[n + i] / held
         if calibrating:
-            reference[i] = lap_torque
-        total += lap_torque
+            reference[i] = lap[n + i]
+        total += lap[n + i]
         total_ref += reference[i]
-        ratio = (sums[i] / held) / target[i]
+        ratio = lap[i] / target[i]
         if ratio > worst:
             worst = ratio
     if calibrating or total_ref <= 0.0:

@@ -279,7 +279,7 @@ class Trainer(Controller):
         if p.assist is not None:
             self._assist_state = AssistState(
                 clock=np.zeros(4), error=np.zeros(n), window=np.zeros((1, 2 * n)),
-                sums=np.zeros(2 * n), reference=np.zeros(n),
+                sums=np.zeros(2 * n), lap=np.zeros(2 * n), reference=np.zeros(n),
                 log_scale=np.full(n, math.log(p.assist.scale_initial)), ability=np.zeros(1),
                 target=self._assist_gains.error_min.copy())
         if p.speed is not None:
@@ -421,15 +421,21 @@ class Trainer(Controller):
         if p.assist is not None:
             a, st = self._assist_gains, self._assist_state
             tau_r = np.asarray(command.assist_torque_ref, dtype=float)
+            longest = p.assist.lap_time if p.speed is None else \
+                p.speed.period_max * p.assist.lap_time / p.speed.nominal_period
             if st.clock[1] == 0.0:
-                # the lap window, sized for this control period
-                st = st._replace(window=np.zeros((max(round(p.assist.lap_time / dt), 1),
-                                                  2 * self.n)))
+                # the lap window, sized for this control period and the slowest lap
+                st = st._replace(window=np.zeros((max(round(longest / dt), 2), 2 * self.n)))
                 self._assist_state = st
+            # one lap: the nominal one, or with the time warp the current one (T_0/ṡ scaled)
+            lap_time = p.assist.lap_time if p.speed is None else \
+                p.assist.lap_time / max(float(self._warp_state.phase[1]), 1e-6)
+            lap_samples = min(round(lap_time / dt), st.window.shape[0] - 1)
             assist_update(a.error_min, a.error_max, a.gain_error, a.error_time,
                           a.calibration_time, a.share_full, a.log_min, a.log_max, a.rate_max,
-                          a.ability_rate, st.clock, st.error, st.window, st.sums, st.reference,
-                          st.log_scale, st.ability, st.target, np.abs(error), np.abs(tau_r), dt)
+                          a.ability_rate, st.clock, st.error, st.window, st.sums, st.lap,
+                          st.reference, st.log_scale, st.ability, st.target, np.abs(error),
+                          np.abs(tau_r), float(lap_samples), dt)
             diag.update(assist_scale=sigma, ability=np.array(float(st.ability[0])),
                         error_filtered=st.error.copy(), error_target=st.target.copy())
         if p.predictor is not None:
