@@ -405,7 +405,7 @@ def _task(table: Any, base: Path, source: Path | None, default: Any) -> Any:
     special: dict[str, Any] = {}
     try:
         if "normal" in fields:
-            if "axis_u" not in {f.name for f in dataclasses.fields(cls)}:
+            if "axis_u" not in getattr(cls, "__dataclass_fields__", {}):
                 raise _fail(source, "task.normal", fields["normal"],
                             f"not a key of a {kind} task")
             if "axis_v" in fields:
@@ -433,8 +433,8 @@ def _task(table: Any, base: Path, source: Path | None, default: Any) -> Any:
                     raise _fail(source, "task.points", points, "must be a list of [x, y, z]")
                 special["points"] = tuple(_numbers(p, f"task.points[{i}]", source)
                                           for i, p in enumerate(points))
-        start = dataclasses.replace(default, **special) if isinstance(default, cls) \
-            else cls(**special)
+        start = dataclasses.replace(typing.cast(Any, default), **special) \
+            if isinstance(default, cls) else cls(**special)
     except ConfigError as err:
         if source is None or str(err).startswith(str(source)):
             raise

@@ -146,7 +146,7 @@ def _bridge(host: str) -> Any:
     """meshcat's bridge with its web server on ``host`` and its ZeroMQ socket on loopback."""
     from meshcat.servers.zmqserver import ZMQWebSocketBridge
 
-    class Bridge(ZMQWebSocketBridge):  # type: ignore[misc]
+    class Bridge(ZMQWebSocketBridge):
         def make_app(self) -> Any:
             app = super().make_app()
             listen = app.listen

@@ -33,7 +33,7 @@ import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -252,8 +252,9 @@ class CircleTask(_PlanarCurve):
         (world frame); it turns counter-clockwise about the normal, from ``axis_u``
         (see :func:`plane_axes`)."""
         u, v = plane_axes(normal, axis_u)
-        return cls(center=tuple(_vector3("task.center", center).tolist()),  # type: ignore[arg-type]
-                   radius=radius, axis_u=u, axis_v=v, **kwargs)
+        c = _vector3("task.center", center)
+        return cls(center=(float(c[0]), float(c[1]), float(c[2])), radius=radius, axis_u=u,
+                   axis_v=v, **kwargs)
 
     def position(self, t: float | np.ndarray) -> np.ndarray:
         """P_d(t) in the world frame [m], shape (3,) or (N, 3)."""
@@ -520,6 +521,19 @@ def _rest_spline(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     return knots, c + d[:, None] * m, m
 
 
+class _Spline(NamedTuple):
+    t: np.ndarray
+    """Sample times (N,) [s]."""
+    p: np.ndarray
+    """Samples (N, 3) [m]."""
+    knots: np.ndarray
+    """Spline knots (N + 2,) [s]."""
+    values: np.ndarray
+    """Values at the knots (N + 2, 3) [m]."""
+    m: np.ndarray
+    """Second derivatives at the knots (N + 2, 3) [m/s²]."""
+
+
 @dataclass(frozen=True)
 class SampledPathTask(Task):
     """A sampled hand path, resampled smoothly: a cubic spline through the samples.
@@ -538,13 +552,6 @@ class SampledPathTask(Task):
     csv: str = ""
     """A CSV file of the samples (absolute, or relative to the working folder)."""
     kind: str = field(default="path", init=False)
-
-    if TYPE_CHECKING:  # set in __post_init__, not fields (asdict gives the description only)
-        _t: np.ndarray
-        _p: np.ndarray
-        _knots: np.ndarray
-        _values: np.ndarray
-        _m: np.ndarray
 
     def __post_init__(self) -> None:
         if self.csv and (self.times or self.points):
@@ -571,20 +578,19 @@ class SampledPathTask(Task):
             raise ConfigError(where, float(t[k]), f"sample times must increase strictly "
                               f"(sample {k + 1} at {t[k]:g} s follows {t[k - 1]:g} s)")
         knots, values, second = _rest_spline(t, p)
-        for name, value in (("_t", t), ("_p", p), ("_knots", knots), ("_values", values),
-                            ("_m", second)):
-            object.__setattr__(self, name, value)
+        # Not fields: asdict(task) is the description (a CSV path, or the samples), not these.
+        object.__setattr__(self, "_fit", _Spline(t, p, knots, values, second))
         self._warn_if_not_at_rest(where)
 
     def _warn_if_not_at_rest(self, where: str) -> None:
         """Warn when the samples start or end moving: the spline then stops the hand within
         half a sample interval, with an acceleration far above the path's own."""
-        if len(self._t) < 4:
+        if len(self._s.t) < 4:
             return
-        peak = np.linalg.norm(self._m, axis=1)
+        peak = np.linalg.norm(self._s.m, axis=1)
         inner = float(peak[3:-3].max()) if len(peak) > 6 else float(peak[2:-2].max())
-        for end, index, span in (("start", 1, self._t[1] - self._t[0]),
-                                 ("end", -2, self._t[-1] - self._t[-2])):
+        for end, index, span in (("start", 1, self._s.t[1] - self._s.t[0]),
+                                 ("end", -2, self._s.t[-1] - self._s.t[-2])):
             if peak[index] > 3 * inner + 1e-9:
                 warnings.warn(
                     f"{where}: the sampled path does not {end} at rest; the spline brings the "
@@ -592,6 +598,11 @@ class SampledPathTask(Task):
                     f"{peak[index]:.3g} m/s² ({peak[index] / max(inner, 1e-12):.0f}× the "
                     "path's own). Record it from rest to rest, or add samples that slow it "
                     "down.", UserWarning, stacklevel=4)
+
+    @property
+    def _s(self) -> _Spline:
+        spline: _Spline = self.__dict__["_fit"]
+        return spline
 
     @classmethod
     def from_arrays(cls, times: Any, points: Any) -> SampledPathTask:
@@ -603,15 +614,15 @@ class SampledPathTask(Task):
     @property
     def sample_times(self) -> np.ndarray:
         """The samples' times [s], shape (N,)."""
-        return self._t
+        return self._s.t
 
     @property
     def sample_points(self) -> np.ndarray:
         """The samples [m], shape (N, 3)."""
-        return self._p
+        return self._s.p
 
     def _spline(self, t: float | np.ndarray, order: int) -> np.ndarray:
-        knots, y, m = self._knots, self._values, self._m
+        knots, y, m = self._s.knots, self._s.values, self._s.m
         t = np.asarray(t, dtype=float)
         scalar = t.ndim == 0
         tt = np.atleast_1d(t)
@@ -635,7 +646,7 @@ class SampledPathTask(Task):
 
     def breakpoints(self, start: float, stop: float) -> np.ndarray:
         """The spline's knots (the sample times, and one free knot near each end)."""
-        return self._knots[(self._knots >= start) & (self._knots <= stop)]
+        return self._s.knots[(self._s.knots >= start) & (self._s.knots <= stop)]
 
     def position(self, t: float | np.ndarray) -> np.ndarray:
         return self._spline(t, 0)
