@@ -450,26 +450,29 @@ def look_at_task(vis: meshcat.Visualizer, result: SimulationResult,
 
 
 def snapshot_html(robot: Robot, q: np.ndarray | None = None, task: Any = None, *,
-                  meshes: bool = True, distance: float | None = None) -> str:
+                  t: float = 0.0, meshes: bool = True, distance: float | None = None,
+                  view: Any = None) -> str:
     """A self-contained page of the robot at joint angles ``q`` [rad] (default mid-range),
-    with ``task``'s path (a :class:`~sulpes.tasks.Task`) drawn in green and the camera on its
-    plane."""
+    with ``task``'s path (a :class:`~sulpes.tasks.Task`) in green, its point at time ``t`` [s]
+    and the hand, and the camera on the task's plane (or along ``view``, a direction (3,) to
+    look from, world frame)."""
     scene = ArmScene(robot, meshes=meshes)
     q = 0.5 * (robot.position_lower + robot.position_upper) if q is None else np.asarray(q)
     window = RecordingWindow()
     vis = meshcat.Visualizer(window=window)
     points = scene.points(q)
     normal = np.array([0.0, -1.0, 0.0])
+    desired = None
+    scene.draw(vis)
     if task is not None:
         path = task.samples(400)
         normal = task.normal
         points = np.vstack([points, path])
-    scene.draw(vis)
-    hand = robot.end_effector_position(q)
-    if task is not None:
+        desired = task.position(t)
         scene.draw_task(vis, path)
-    scene.pose_frame(vis, q, None, None if task is None else path[0], hand)
-    frame_camera(vis, points, normal, distance)
+    scene.pose_frame(vis, q, None, desired, robot.end_effector_position(q))
+    frame_camera(vis, points, normal if view is None else np.asarray(view, dtype=float),
+                 distance)
     return window.html()
 
 
