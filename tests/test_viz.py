@@ -368,3 +368,29 @@ def test_live_view_draws_package_meshes(arm_text, write_urdf, tmp_path, chromium
     meshed, capsules = (_robot_pixels(shots[m], background) for m in (True, False))
     assert capsules > 300 and meshed > 0.8 * capsules, (meshed, capsules)
     assert _robot_pixels(shots[True], shots[False]) > 0.5 * capsules
+
+
+# --------------------------------------------------------------------------- packaging
+def test_viz_is_sulpes_viz_and_no_import_cycle(tmp_path):
+    """``viz/`` installs as ``sulpes.viz`` (no top-level ``viz``), and importing either side
+    first works: sulpes never imports the viewer, the viewer imports sulpes' modules only."""
+    import sys
+
+    code = """
+import sys
+import sulpes
+assert VIEWER_FIRST or "sulpes.viz" not in sys.modules
+import sulpes.viz, sulpes.viz.server
+try:
+    import viz
+except ImportError:
+    pass
+else:
+    raise SystemExit("a top-level viz package is installed: " + viz.__file__)
+print("ok")
+"""
+    for first in ("VIEWER_FIRST = False\n",
+                  "VIEWER_FIRST = True\nimport sulpes.viz.meshcat_view\n"):
+        done = subprocess.run([sys.executable, "-c", first + code], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=120, check=False)
+        assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
