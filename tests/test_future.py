@@ -133,7 +133,7 @@ def test_assist_update_keeps_bounds_and_rate_limits_on_random_input() -> None:
         inputs.append(np.concatenate([e, tau]))
         length = 100 + (k // 50) % 300  # a lap length that varies, as under the time warp
         assist_update(*gains, clock, error, window, sums, lap, reference, log_scale, ability,
-                      target, e, tau, float(length), dt)
+                      target, e, tau, float(length), clock[0], dt)
         if k % 97 == 0:
             recent = np.array(inputs[-min(length, len(inputs)):])
             np.testing.assert_allclose(lap, recent.mean(axis=0), rtol=1e-9, atol=1e-12)
@@ -153,11 +153,11 @@ def test_assist_ability_rises_when_the_assistive_torque_falls() -> None:
     small = np.array([0.001, 0.001])
     for _ in range(100):  # calibration at 6 N·m
         assist_update(*gains, clock, error, window, sums, lap, reference, log_scale, ability,
-                      target, small, np.array([6.0, 1.0]), 30.0, dt)
+                      target, small, np.array([6.0, 1.0]), 30.0, clock[0], dt)
     assert ability[0] == 0.0
     for _ in range(1000):  # the patient takes over 40 % of the torque, error within target
         assist_update(*gains, clock, error, window, sums, lap, reference, log_scale, ability,
-                      target, small, 0.6 * np.array([6.0, 1.0]), 30.0, dt)
+                      target, small, 0.6 * np.array([6.0, 1.0]), 30.0, clock[0], dt)
     assert ability[0] == pytest.approx(1.0)  # 0.4 share / s_full 0.3, clipped
     assert np.all(target == pytest.approx(gains[1]))
 

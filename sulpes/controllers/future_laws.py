@@ -108,10 +108,11 @@ samples; ``sums`` (2n,) the running sums now; ``lap`` (2n,) the lap means ⟨|e|
 def assist_update(error_min, error_max, gain_error, error_time, calibration_time, share_full,  # type: ignore[no-untyped-def]
                   log_min, log_max, rate_max, ability_rate, clock, error, window, sums, lap,
                   reference, log_scale, ability, target, abs_error, abs_torque, lap_samples,
-                  dt):
+                  progress, dt):
     # One control period.  Lap means (a moving window over the current lap, ``lap_samples``
     # samples, at most W) of |e| and |τ_r| give the ability â: the assistive torque against
-    # the calibration lap's, gated by the tracking error.  â sets the error allowance e*(â);
+    # the calibration lap's (while ``progress``, the task's own time — the phase under a time
+    # warp — is below T_cal), gated by the tracking error.  â sets the error allowance e*(â);
     # ln σ moves so that the first-order mean ē holds e*, within bounds and rate limits.
     n = abs_error.shape[0]
     capacity = window.shape[0]
@@ -136,7 +137,7 @@ def assist_update(error_min, error_max, gain_error, error_time, calibration_time
             length = min(length, capacity - 1)
             lap[c] = (sums[c] - window[(k - length) % capacity, c]) / length
     k = (k + 1) % capacity
-    calibrating = t < calibration_time[0]
+    calibrating = progress < calibration_time[0]
     total = 0.0
     total_ref = 0.0
     worst = 0.0

@@ -431,11 +431,13 @@ class Trainer(Controller):
             lap_time = p.assist.lap_time if p.speed is None else \
                 p.assist.lap_time / max(float(self._warp_state.phase[1]), 1e-6)
             lap_samples = min(round(lap_time / dt), st.window.shape[0] - 1)
+            # the calibration lap is one lap of the task: in time, or in phase under the warp
+            progress = float(st.clock[0]) if p.speed is None else float(self._warp_state.phase[0])
             assist_update(a.error_min, a.error_max, a.gain_error, a.error_time,
                           a.calibration_time, a.share_full, a.log_min, a.log_max, a.rate_max,
                           a.ability_rate, st.clock, st.error, st.window, st.sums, st.lap,
                           st.reference, st.log_scale, st.ability, st.target, np.abs(error),
-                          np.abs(tau_r), float(lap_samples), dt)
+                          np.abs(tau_r), float(lap_samples), progress, dt)
             diag.update(assist_scale=sigma, ability=np.array(float(st.ability[0])),
                         error_filtered=st.error.copy(), error_target=st.target.copy())
         if p.predictor is not None:

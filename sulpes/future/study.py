@@ -255,6 +255,7 @@ def study_assist(robot: Robot, sc: Scenario, traj: Any, band: float,
 
 
 SPEED_HISTORY = ("phase", "phase_rate", "period", "period_target", "ability", "assist_scale",
+                 "error_filtered", "error_target",
                  "deflection", "guard_events", "theta_r", "z1")
 """What the adaptive-speed trainer keeps itself (the loop does not log a plain controller's
 diagnostics when a link-torque stage is in it)."""
@@ -392,9 +393,13 @@ def _verdicts(fut: dict[str, Any], det: dict[str, Any], options: StudyOptions
     if not spans:
         parts = []
         if s["period_min_s"] > sp.period_min + 0.05:
+            a_max = det["adaptive_speed"]["ability_max"]
             parts.append(f"the velocity constraint μ_a of (~50) caps the phase rate, so the "
                          f"period cannot fall below about {floor:.2f} s on this arm "
-                         f"(the motor already uses ~77 % of μ_a at the nominal 5 s)")
+                         f"(the motor already uses ~77 % of μ_a at the nominal 5 s); and the "
+                         f"ability estimate reached at most {a_max:.2f}, which asks for "
+                         f"T = {sp.period_max - a_max * (sp.period_max - sp.period_min):.2f} s "
+                         "(the patient's share is bounded, see the adaptive admittance)")
         if s["period_max_s"] < sp.period_max - 0.05:
             parts.append("the estimated ability never fell to 0 for long enough to reach "
                          "the slowest period")
