@@ -188,3 +188,11 @@ def test_two_joints_that_are_not_planar_are_refused(tmp_path):
     assert robot.nq == 2
     with pytest.raises(ConfigError, match=r"does not move in a plane.*three or more"):
         solve_joint_trajectory(robot, CircleTask(), np.arange(0.0, 0.1, 1e-2))
+
+
+def test_panda_out_of_reach_names_the_3d_reach(panda4):
+    task = CircleTask.in_plane(center=(1.2, 0.0, 0.5), normal=(1.0, 0.0, 0.0), radius=0.1)
+    with pytest.raises(WorkspaceError, match=r"t = 0\.0000 s.*cannot be reached.*reaches about "
+                       r"\d\.\d+–\d\.\d+ m from its first joint in 3D") as info:
+        solve_joint_trajectory(panda4, task, np.arange(0.0, 0.1, 1e-2))
+    assert info.value.reach[1] < 1.0  # the Panda's reach, less than the circle's 1.2 m
