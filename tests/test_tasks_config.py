@@ -98,3 +98,33 @@ def test_a_short_run_of_each_new_kind_writes_its_task(tmp_path):
         assert written["kind"] == ("figure_eight" if name == "eight" else "path")
         metrics = json.loads((output.folder / "metrics.json").read_text())
         assert metrics  # the run went through the metrics
+
+
+def test_fuzzed_task_tables_end_in_a_config_error_or_a_task(tmp_path):
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from sulpes.tasks import Task
+
+    write_csv(tmp_path / "hand.csv")
+    scalars = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
+                        st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8))
+    values = st.recursive(scalars, lambda inner: st.lists(inner, max_size=4), max_leaves=12)
+    keys = st.sampled_from(["kind", "center", "radius", "period", "normal", "axis_u", "axis_v",
+                            "width", "height", "start", "goal", "move_time", "dwell_start",
+                            "dwell_goal", "csv", "times", "points", "counter_clockwise",
+                            "start_angle", "bogus"])
+    kinds = st.sampled_from(["circle", "figure_eight", "reach", "path", "spiral", 3])
+
+    @settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(kind=kinds, table=st.dictionaries(keys, values, max_size=5))
+    def check(kind, table):
+        table = {k: v for k, v in table.items() if v is not None}
+        table["kind"] = kind
+        try:
+            config = parse_config({"task": table}, base=tmp_path)
+        except ConfigError:
+            return
+        assert isinstance(config.scenario.task, Task)
+
+    check()
