@@ -102,8 +102,8 @@ def _live_viewer(config: RunConfig, host: str = "127.0.0.1") -> Any:
 
 
 def _cmd_animate(args: argparse.Namespace) -> int:
-    from sulpes.robot import load_robot
     from sulpes.result import SimulationResult
+    from sulpes.robot import load_robot
 
     folder = Path(args.run_dir)
     result = SimulationResult.load(folder / "result.npz" if folder.is_dir() else folder)
