@@ -31,6 +31,7 @@ from sulpes.hw.cia402 import (  # noqa: E402
     CW_QUICK_STOP,
     CW_SHUTDOWN,
     CW_SWITCH_ON,
+    DriveParams,
     State,
     state_from_statusword,
 )
@@ -57,10 +58,26 @@ def setup() -> dict[str, Any]:
     return {"robot": robot, "scenario": scenario, "trajectory": trajectory}
 
 
+def _emulator(setup: dict[str, Any], watchdog: int) -> Any:
+    params = DriveParams(torque_limit=tuple(setup["robot"].torque_limit),
+                         watchdog_periods=watchdog)
+    return DriveEmulator(setup["robot"], setup["scenario"], setup["trajectory"],
+                         channel=f"test-{uuid.uuid4().hex[:8]}", params=params).start()
+
+
 @pytest.fixture
 def emulator(setup: dict[str, Any]) -> Any:
-    emu = DriveEmulator(setup["robot"], setup["scenario"], setup["trajectory"],
-                        channel=f"test-{uuid.uuid4().hex[:8]}").start()
+    """The emulator with the shipped watchdog (3 periods)."""
+    emu = _emulator(setup, 3)
+    yield emu
+    emu.stop()
+
+
+@pytest.fixture
+def lenient(setup: dict[str, Any]) -> Any:
+    """The emulator with a 20-period watchdog, for tests not about the watchdog (a stall of a
+    loaded CI machine must not decide them)."""
+    emu = _emulator(setup, 20)
     yield emu
     emu.stop()
 
@@ -251,7 +268,8 @@ def test_quick_stop_over_the_bus_ramps_to_switch_on_disabled(emulator: Any) -> N
 
 # --------------------------------------------------------------------------- faults via loop
 def test_a_dropped_measurement_pdo_is_one_miss_and_the_run_goes_on(
-        emulator: Any, setup: dict[str, Any]) -> None:
+        lenient: Any, setup: dict[str, Any]) -> None:
+    emulator = lenient
     loop, _ = _loop(emulator, setup, Hold({10: lambda: emulator.drop_measurements(1)}),
                     miss_limit=50)
     run = loop.run()
@@ -315,7 +333,8 @@ def test_a_hung_controller_leaves_the_drive_safe_in_time(emulator: Any,
     assert emulator.safe_time() <= bound
 
 
-def test_operator_quick_stop_through_the_loop(emulator: Any, setup: dict[str, Any]) -> None:
+def test_operator_quick_stop_through_the_loop(lenient: Any, setup: dict[str, Any]) -> None:
+    emulator = lenient
     holder: dict[str, Any] = {}
     asked: list[float] = []
 

@@ -70,10 +70,14 @@ class Scripted(Controller):
 
 
 def _loop(setup: dict[str, Any], controller: Controller, duration: float = 0.5,
-          **params: Any) -> tuple[RealTimeLoop, SimDrive]:
-    drive = SimDrive(setup["robot"], setup["scenario"], setup["trajectory"])
+          watchdog: int = 3, rate: float = RATE, **params: Any) -> tuple[RealTimeLoop, SimDrive]:
+    """The loop on the sim backend; ``watchdog`` > 3 where the drive watchdog is not what
+    the test is about (a stall of a loaded CI machine must not decide it)."""
+    drive = SimDrive(setup["robot"], setup["scenario"], setup["trajectory"],
+                     params=DriveParams(torque_limit=tuple(setup["robot"].torque_limit),
+                                        watchdog_periods=watchdog))
     loop = RealTimeLoop(drive, controller, setup["trajectory"],
-                        LoopParams(rate_hz=RATE, duration=duration, **params))
+                        LoopParams(rate_hz=rate, duration=duration, **params))
     return loop, drive
 
 
@@ -82,12 +86,13 @@ def _pd(setup: dict[str, Any]) -> Controller:
 
 
 def _replay(setup: dict[str, Any], controller: Controller, reads: list[int],
-            writes: list[int], cycles: list[int]) -> dict[str, np.ndarray]:
+            writes: list[int], cycles: list[int], rate: float,
+            params: DriveParams) -> dict[str, np.ndarray]:
     """Run the sim drive and the controller off the clock, at the given plant steps."""
     now = [0.0]
     drive = SimDrive(setup["robot"], setup["scenario"], setup["trajectory"],
-                     clock=lambda: now[0])
-    period = 1.0 / RATE
+                     params=params, clock=lambda: now[0])
+    period = 1.0 / rate
     substeps = round(period / H)
     drive.open(period)
     drive.enable(0.0)
@@ -112,35 +117,44 @@ def test_same_controller_through_simulate_and_the_loop(setup: dict[str, Any]) ->
     same plant and controller reproduces the loop, and replaying ideal timing reproduces
     ``simulate``.  The deviation loop − simulate is then bounded by the replay of the measured
     timing, and it is zero where no read or write was late by a plant step."""
-    robot, scenario = setup["robot"], setup["scenario"]
-    controller = _pd(setup)
+    rate = 500.0
+    robot = setup["robot"]
+    scenario = dataclasses.replace(setup["scenario"], control_period=1.0 / rate)
+    local = {**setup, "scenario": scenario}
+    controller = _pd(local)
     reference = run_scenario(robot, scenario, controller, trajectory=setup["trajectory"])
-    loop, drive = _loop(setup, controller, duration=scenario.duration)
+    loop, drive = _loop(local, controller, duration=scenario.duration, watchdog=20,
+                        rate=rate, miss_limit=50)
     run = loop.run()
     ran = np.nonzero(run.ran)[0]
     assert len(ran) >= 0.5 * run.params.cycles, run.reason  # a CI stall must not end it early
     substeps = round(run.params.period / H)
     reads = drive.read_steps[:len(ran)]
     writes = drive.write_steps[:len(ran)]
-    timed = _replay(setup, controller, reads, writes, list(ran))
+    timed = _replay(local, controller, reads, writes, list(ran), rate, drive.params)
     np.testing.assert_allclose(timed["theta_link"], run.measurement["theta_link"][ran],
                                rtol=0, atol=1e-12)
     np.testing.assert_allclose(timed["command"], run.command[ran], rtol=0, atol=1e-9)
-    ideal = _replay(setup, controller, [k * substeps for k in ran],
-                    [k * substeps for k in ran], list(ran))
+    ideal = _replay(local, controller, [k * substeps for k in ran],
+                    [k * substeps for k in ran], list(ran), rate, drive.params)
     if len(ran) == run.params.cycles:
         np.testing.assert_allclose(ideal["theta_link"], reference.meas_theta_link,
                                    rtol=0, atol=1e-12)
         np.testing.assert_allclose(ideal["command"], reference.motor_torque_cmd,
                                    rtol=0, atol=1e-9)
     delay = np.array(writes) - ran * substeps
+    late_reads = np.array(reads) - ran * substeps
     deviation = np.max(np.abs(run.measurement["theta_link"][ran] -
                               reference.meas_theta_link[ran]))
-    if np.all(delay == 0) and np.all(np.array(reads) == ran * substeps):
+    if np.all(delay == 0) and np.all(late_reads == 0):
         assert deviation <= 1e-12
-    print(f"\nloop vs simulate at {RATE:g} Hz: max |Δθ_l| {deviation:.3g} rad; command delay "
-          f"max {delay.max() * H * 1e6:.0f} µs; jitter p99 "
-          f"{timing_summary(run)['jitter_us']['p99']} µs")
+    error_loop = np.mean(np.abs(run.measurement["theta_link"][ran] - run.reference["theta"][ran]))
+    error_sim = np.mean(np.abs(reference.theta_link - reference.theta_d))
+    print(f"\nloop vs simulate at {rate:g} Hz ({len(ran)}/{run.params.cycles} cycles ran): "
+          f"max |Δθ_l| {deviation:.3g} rad; tracking MAE |θ_l − θ_d| loop {error_loop:.3g} vs "
+          f"simulate {error_sim:.3g} rad; commands on time {np.mean(delay == 0):.0%}, "
+          f"max delay {delay.max() * H * 1e6:.0f} µs; jitter p99 "
+          f"{timing_summary(run)['jitter_us']['p99']:.0f} µs")
 
 
 def test_three_late_cycles_in_a_row_make_a_protective_stop(setup: dict[str, Any]) -> None:
@@ -163,7 +177,7 @@ def test_three_late_cycles_in_a_row_make_a_protective_stop(setup: dict[str, Any]
 
 def test_one_late_cycle_is_counted_and_the_run_goes_on(setup: dict[str, Any]) -> None:
     controller = Scripted(_pd(setup), {10: lambda: time.sleep(1.3 / RATE)})
-    loop, drive = _loop(setup, controller, duration=0.3)
+    loop, drive = _loop(setup, controller, duration=0.3, watchdog=20)
     run = loop.run()
     assert run.missed[np.nonzero(run.ran)[0][10]]
     assert run.status in ("completed", "protective_stop")
@@ -196,7 +210,7 @@ def test_ctrl_c_quick_stops_the_drive(setup: dict[str, Any]) -> None:
         timers[-1].start()
 
     loop, drive = _loop(setup, Scripted(_pd(setup), {10: press_ctrl_c_soon}), duration=2.0,
-                        miss_limit=50)
+                        miss_limit=50, watchdog=20)
     try:
         run = loop.run()
     finally:
@@ -222,7 +236,7 @@ def test_operator_stop_makes_the_drive_safe_within_the_ramp(setup: dict[str, Any
         timers[-1].start()
 
     loop, drive = _loop(setup, Scripted(_pd(setup), {10: operator_soon}), duration=2.0,
-                        miss_limit=50)
+                        miss_limit=50, watchdog=20)
     holder.update(loop=loop, drive=drive)
     try:
         run = loop.run()
@@ -239,7 +253,8 @@ def test_a_controller_exception_stops_the_drive_and_is_kept(setup: dict[str, Any
     def boom() -> None:
         raise RuntimeError("controller bug")
 
-    loop, drive = _loop(setup, Scripted(_pd(setup), {10: boom}), miss_limit=50)
+    loop, drive = _loop(setup, Scripted(_pd(setup), {10: boom}), miss_limit=50,
+                        watchdog=20)
     run = loop.run()
     assert run.status == "error" and isinstance(run.error, RuntimeError)
     assert drive.safe
@@ -248,7 +263,7 @@ def test_a_controller_exception_stops_the_drive_and_is_kept(setup: dict[str, Any
 def test_a_nan_command_never_reaches_the_motor(setup: dict[str, Any]) -> None:
     nan = Command(np.full(2, np.nan))
     loop, _drive = _loop(setup, Scripted(_pd(setup), {10: lambda: nan}), duration=0.2,
-                         miss_limit=50)
+                         miss_limit=50, watchdog=20)
     run = loop.run()  # the plant would raise NonFiniteCommandError on a NaN
     ran = np.nonzero(run.ran)[0]
     cycle, before = ran[10], ran[9]  # the controller's 11th step (skipped cycles have none)

@@ -164,9 +164,12 @@ class SimDrive(Drive):
 
     def _advance(self, now: float) -> None:
         """Step the plant to clock time ``now`` with the firmware's torque at each step."""
+        self._step_to(math.floor((now - self._t0) / self.plant_dt + 1e-6))
+
+    def _step_to(self, target: int) -> None:
+        """Step the plant until it has taken ``target`` steps."""
         plant = self._plant()
         h = self.plant_dt
-        target = math.floor((now - self._t0) / h + 1e-9)
         logic, tau = self.logic, self._tau
         while self._steps < target:
             t = self._steps * h
@@ -229,7 +232,7 @@ class SimDrive(Drive):
             # ... and run it through the ramp: the drive is left with its power stage off.
             ramp_end = self.time + self.params.worst_stop_time() + self.plant_dt
             while not self.safe and self.time < ramp_end:
-                self._advance(self._t0 + self.time + self.plant_dt)
+                self._step_to(self._steps + 1)
         for axis in range(self.n):
             self.logic.controlword(axis, CW_DISABLE_VOLTAGE, self.time)
 
