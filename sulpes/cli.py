@@ -210,7 +210,12 @@ def _cmd_faults(args: argparse.Namespace) -> int:
     robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
     cases = fault_cases(after=args.after)
     if args.only:
-        cases = [c for c in cases if c.name in set(args.only.split(","))]
+        wanted = [name.strip() for name in args.only.split(",") if name.strip()]
+        unknown = [name for name in wanted if name not in {c.name for c in cases}]
+        if unknown or not wanted:
+            raise SulpesError(f"--only: unknown case {unknown[0] if unknown else args.only!r}; "
+                              f"cases: {', '.join(c.name for c in cases)}")
+        cases = [c for c in cases if c.name in set(wanted)]
     show = _show_progress(args)
     outcomes = run_campaign(robot, controllers, cases=cases,
                             progress=(lambda label: print(f"  {label}", file=sys.stderr))
