@@ -136,3 +136,10 @@ def test_faults_md_lists_only_the_rows_that_ran_and_what_was_skipped(tmp_path):
     assert "**encoder_spike**:" in text and "**nominal**" not in text
     assert "freeze_long" not in text
     assert "## Skipped" in text and "--skip-margins" in text and "--only" in text
+
+
+def test_faults_only_with_an_unknown_case_names_the_real_ones(tmp_path, capsys):
+    assert main(["faults", "--only", "dropout_eleven", "--out", str(tmp_path), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "dropout_eleven" in err and "dropout_ten" in err
+    assert not (tmp_path / "faults.md").exists()
