@@ -266,8 +266,6 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
-    import json
-
     from sulpes.future.study import StudyOptions, run_future_work
 
     options = StudyOptions.short() if args.short else StudyOptions(
@@ -278,10 +276,11 @@ def _cmd_study(args: argparse.Namespace) -> int:
         if show:
             print(message, file=sys.stderr, flush=True)
 
-    document = run_future_work(args.out, options, force=args.force, progress=say)
-    print(f"wrote {Path(args.out) / 'report.md'} and future.json")
-    print(json.dumps({k: {kk: vv for kk, vv in v.items() if not isinstance(vv, list)
-                          or len(vv) <= 2} for k, v in document.items()}, indent=1))
+    run_future_work(args.out, options, force=args.force, progress=say)
+    report = (Path(args.out) / "report.md").read_text()
+    start = report.index("## Verdicts")
+    print(report[start:report.index("\n## ", start + 1)].strip())
+    print(f"wrote {Path(args.out) / 'report.md'}, future.json and details.json")
     return 0
 
 
