@@ -136,6 +136,11 @@ def test_faults_md_lists_only_the_rows_that_ran_and_what_was_skipped(tmp_path):
     assert "**encoder_spike**:" in text and "**nominal**" not in text
     assert "freeze_long" not in text
     assert "## Skipped" in text and "--skip-margins" in text and "--only" in text
+    import json
+
+    document = json.loads((tmp_path / "faults.json").read_text(),
+                          parse_constant=lambda name: pytest.fail(f"non-strict JSON {name}"))
+    assert {o["case"] for o in document["outcomes"]} == {"dropout_ten", "encoder_spike"}
 
 
 def test_faults_only_with_an_unknown_case_names_the_real_ones(tmp_path, capsys):

@@ -645,8 +645,20 @@ def write_campaign(out: Path, outcomes: Sequence[CaseOutcome], extras: dict[str,
     if any(p.exists() for p in targets) and not force:
         raise ResultFileError(f"{out} already holds a campaign; pass --force to overwrite it.")
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "faults.json", json.dumps(
+    atomic_write_text(out / "faults.json", json.dumps(_strict(
         {"outcomes": [o.as_dict() for o in outcomes], "extras": extras,
-         "skipped": list(skipped)}, indent=2, default=str) + "\n")
+         "skipped": list(skipped)}), indent=2, default=str, allow_nan=False) + "\n")
     atomic_write_text(out / "faults.md", campaign_markdown(outcomes, extras, cases=cases,
                                                            skipped=skipped))
+
+
+def _strict(value: Any) -> Any:
+    """``value`` for strict JSON: a non-finite number becomes its name (``"nan"``, ``"inf"``,
+    ``"-inf"``), keys become strings."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return repr(value)
+    if isinstance(value, dict):
+        return {str(k): _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    return value
