@@ -82,17 +82,28 @@ def test_live_run_log_is_bit_identical_and_headless_fallback(tmp_path, monkeypat
 
 
 def _screenshot(target: str, out: Path, profile: Path, budget_ms: int = 4000) -> np.ndarray:
+    """A headless-Chromium screenshot of ``target``.  Chromium sometimes hangs on a heavy page
+    on a loaded machine; such a try is ended after 150 s and made once more, fresh."""
     from PIL import Image
 
-    done = subprocess.run(
-        [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu",
-         "--disable-background-networking", "--no-first-run", "--disable-component-update",
-         "--disable-sync", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
-         f"--user-data-dir={profile}", "--window-size=800,600", f"--virtual-time-budget={budget_ms}",
-         f"--screenshot={out}", target],
-        capture_output=True, text=True, timeout=300, check=False)
-    assert done.returncode == 0 and out.exists(), done.stderr[-2000:]
-    return np.asarray(Image.open(out).convert("RGB"), dtype=float)
+    for attempt in range(2):
+        command = [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu",
+                   "--disable-background-networking", "--no-first-run",
+                   "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader",
+                   "--use-angle=swiftshader", f"--user-data-dir={profile}-{attempt}",
+                   "--window-size=800,600", f"--virtual-time-budget={budget_ms}",
+                   f"--screenshot={out}", target]
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                   text=True, start_new_session=True)
+        try:
+            _, errors = process.communicate(timeout=150)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)  # chromium and its own child processes
+            process.communicate()
+            continue
+        assert process.returncode == 0 and out.exists(), errors[-2000:]
+        return np.asarray(Image.open(out).convert("RGB"), dtype=float)
+    pytest.fail(f"headless chromium hung twice on {target}")
 
 
 def _skin_pixels(image: np.ndarray) -> int:
