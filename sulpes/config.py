@@ -35,13 +35,13 @@ from sulpes.patient import (
 from sulpes.plant import SensorNoise
 from sulpes.resources import shipped_urdf
 from sulpes.robot import Robot, load_robot
-from sulpes.scenarios import CONTROLLERS, Scenario, scenario
+from sulpes.scenarios import CONTROLLERS, GAIN_TABLES, Scenario, scenario
 from sulpes.tasks import TASK_KINDS, SampledPathTask, plane_axes
 
 __all__ = ["RunConfig", "load_config", "parse_config", "read_toml", "resolved_config",
            "to_toml"]
 
-_TOP_LEVEL = ("robot", "run", "ik", "task", "patient", "noise", "admittance", *CONTROLLERS)
+_TOP_LEVEL = ("robot", "run", "ik", "task", "patient", "noise", "admittance", *GAIN_TABLES)
 _PLAUSIBLE = {
     "run.dt": (1e-6, 1e-2, "s", "a plant step outside 1 µs … 10 ms; did you give milliseconds?"),
     "run.duration": (1e-4, 3600.0, "s", "a duration outside 0.1 ms … 1 h"),
@@ -197,7 +197,7 @@ def parse_config(document: Mapping[str, Any], *, base: Path = Path("."),
     if adm_table:
         changes["admittance"] = _dataclass(type(sc.admittance), adm_table, "admittance", source,
                                            sc.admittance)
-    for name in CONTROLLERS:
+    for name in GAIN_TABLES:
         if name in document:
             table = document[name]
             if "outer" in table:
@@ -239,7 +239,7 @@ def _given_keys(document: Mapping[str, Any]) -> frozenset[str]:
             else:
                 keys.add(f"{prefix}.{key}")
 
-    for name in ("patient", "admittance", *CONTROLLERS):
+    for name in ("patient", "admittance", *GAIN_TABLES):
         if isinstance(document.get(name), dict):
             walk(name, document[name])
     return frozenset(keys)
@@ -511,7 +511,7 @@ def resolved_config(config: RunConfig, robot: Robot) -> dict[str, Any]:
         doc.setdefault("ik", {})["posture"] = list(config.posture)
     if config.posture_weights is not None:
         doc.setdefault("ik", {})["posture_weights"] = list(config.posture_weights)
-    for name in CONTROLLERS:
+    for name in GAIN_TABLES:
         table = _plain(dataclasses.asdict(getattr(sc, name)))
         table.pop("outer", None)
         doc[name] = table

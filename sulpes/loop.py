@@ -178,8 +178,9 @@ def simulate(
         plant_dt: RK4 step h [s]; SPEC §12: 1e-4.
         control_period: Controller period [s], a whole multiple of ``plant_dt``; default
             ``plant_dt``.
-        measurement_delay: Transport delay of every measurement [s], a whole multiple of the
-            control period (0: none).
+        measurement_delay: Transport delay of every sensor reading [s], a whole multiple of
+            the control period (0: none).  The drive's applied-torque report is not delayed:
+            it is the drive's own setpoint of the last period, which the controller knows.
         initial_state: True state at t = 0; default the droop equilibrium of SPEC §11 with
             K_a = 3000 N·m/rad.
         noise: Sensor noise; default none.
@@ -514,7 +515,10 @@ def _tick_with_stages(i: int, j: int, b: int, k: int, t: float, period: float, w
     if observer is not None:
         observer(i, PlantState.from_vector(w[0:4].ravel()))
     if supervisor is not None or faults is not None:
-        drive = _safety_stages(t, period, io, w, controller, supervisor, faults, resets)
+        drive, diagnostics = _safety_stages(t, period, io, w, controller, supervisor, faults,
+                                            resets)
+        if diagnostics:
+            _log_python_diagnostics(extra_diag, diagnostics, k, logged)
     else:
         diagnostics = controller.compute(io, t, period)
         if diagnostics:
@@ -546,10 +550,11 @@ def _measurement(t: float, io: np.ndarray) -> Measurement:
 
 def _safety_stages(t: float, period: float, io: np.ndarray, w: np.ndarray,
                    controller: Controller, supervisor: Any, faults: Any,
-                   resets: list[float]) -> np.ndarray:
+                   resets: list[float]) -> tuple[np.ndarray, dict[str, Any] | None]:
     """Steps 2–4 of the loop with the fault injector and/or the supervisor in it: corrupt and
     check the measurement, run the controller (unless a timing fault skips it), shape the
-    command.  Returns what goes to the drive (before saturation)."""
+    command.  Returns what goes to the drive (before saturation) and a plain controller's
+    diagnostics."""
     true_measurement = _measurement(t, io)
     seen = true_measurement if faults is None else faults.corrupt(true_measurement)
     if supervisor is not None:
@@ -562,8 +567,9 @@ def _safety_stages(t: float, period: float, io: np.ndarray, w: np.ndarray,
     io[TAU_S] = seen.spring_torque
     io[APPLIED] = math.nan if seen.applied_torque is None else seen.applied_torque
     runs = faults is None or faults.controller_runs(t)
+    diagnostics = None
     if runs:
-        controller.compute(io, t, period)
+        diagnostics = controller.compute(io, t, period)
         wanted: np.ndarray | None = io[MOTOR_TORQUE].copy()
     else:
         io[MOTOR_TORQUE] = math.nan
@@ -575,7 +581,7 @@ def _safety_stages(t: float, period: float, io: np.ndarray, w: np.ndarray,
         drive = wanted if wanted is not None else w[TAU_M].copy()
     if faults is not None:
         drive = np.asarray(faults.actuate(t, drive), dtype=float)
-    return np.ascontiguousarray(drive, dtype=float)
+    return np.ascontiguousarray(drive, dtype=float), diagnostics
 
 
 def endpoint_positions(robot: Robot, theta_link: np.ndarray) -> np.ndarray:

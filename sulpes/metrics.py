@@ -31,8 +31,8 @@ import numpy as np
 from sulpes.controllers import Funnel, Lens
 from sulpes.controllers.base import per_joint
 from sulpes.errors import ConfigError
-from sulpes.scenarios import Scenario
 from sulpes.result import SimulationResult
+from sulpes.scenarios import Scenario
 
 __all__ = ["STEADY_AFTER_S", "METRIC_KEYS", "compute_metrics", "signals_for_metrics"]
 

@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 
 from sulpes.metrics import STEADY_AFTER_S, signals_for_metrics
-from sulpes.scenarios import Scenario
 from sulpes.result import SimulationResult
+from sulpes.scenarios import Scenario
 
 __all__ = [
     "Claim",

@@ -28,17 +28,19 @@ from sulpes.controllers import (
     UppacParams,
 )
 from sulpes.errors import ConfigError
+from sulpes.loop import simulate
 from sulpes.patient import ConstantActivity, Patient, case2_activity, case2_tremor
 from sulpes.plant import PlantState, SensorNoise, droop_equilibrium
-from sulpes.robot import Robot
-from sulpes.loop import simulate
 from sulpes.result import SimulationResult
+from sulpes.robot import Robot
 from sulpes.task import CircleTask, JointTrajectory, solve_joint_trajectory
 
 __all__ = [
     "Scenario",
     "PAPER_CONTROLLERS",
     "CONTROLLERS",
+    "EXTENSIONS",
+    "GAIN_TABLES",
     "case1",
     "case2",
     "scenario",
@@ -49,7 +51,14 @@ __all__ = [
 
 PAPER_CONTROLLERS = ("uppac", "nnsmc", "blftc")
 """The controllers compared in the paper, UPPAC first."""
-CONTROLLERS = (*PAPER_CONTROLLERS, "pd")
+EXTENSIONS = ("uppac_kf", "uppac_aan", "uppac_hw")
+"""The paper's future work built around UPPAC (:mod:`sulpes.controllers.trainer`): noise
+filters, ability-adaptive assistance, and the 1 kHz hardware-timing variant (``uppac_speed``
+needs the robot for its phase table: :mod:`sulpes.future`)."""
+GAIN_TABLES = (*PAPER_CONTROLLERS, "pd")
+"""The controllers whose gains a scenario (and a run config) holds; the extensions take
+UPPAC's."""
+CONTROLLERS = (*GAIN_TABLES, *EXTENSIONS)
 """Every controller a scenario can build."""
 
 
@@ -89,7 +98,7 @@ class Scenario:
 
     def controller_params(self, name: str) -> Any:
         """The parameter set of controller ``name``, with the scenario's outer loop."""
-        if name not in CONTROLLERS:
+        if name not in CONTROLLERS or name in EXTENSIONS:
             raise ConfigError("controller", name, f"unknown; available: {', '.join(CONTROLLERS)}")
         params = getattr(self, name)
         return dataclasses.replace(params, outer=self.admittance)
@@ -124,7 +133,11 @@ def scenario(case: int, duration: float | None = None) -> Scenario:
 
 
 def make_controller(scenario: Scenario, name: str, n: int) -> Controller:
-    """Build controller ``name`` (uppac, nnsmc, blftc or pd) with the scenario's gains."""
+    """Build controller ``name`` (:data:`CONTROLLERS`) with the scenario's gains."""
+    if name in EXTENSIONS:
+        from sulpes.future.setup import make_trainer  # imported here: it imports this module
+
+        return make_trainer(name, scenario, n, delay=scenario.measurement_delay)
     params = scenario.controller_params(name)
     classes: dict[str, Callable[[Any, int], Controller]] = {
         "uppac": Uppac, "nnsmc": NnSmc, "blftc": Blftc, "pd": MotorPD}

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from sulpes.controllers import MotorPD, MotorPDParams
+from sulpes.loop import simulate
 from sulpes.plant import SeaPlant
 from sulpes.robot import Robot
-from sulpes.loop import simulate
 from tests.conftest import ROOT
 
 FORBIDDEN_TOP = {"pinocchio", "yourdfpy", "meshcat", "example_robot_data", "hppfcl", "coal"}

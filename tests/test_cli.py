@@ -8,7 +8,8 @@ def test_run_writes_a_result_and_refuses_to_overwrite(tmp_path, capsys):
     out = tmp_path / "pd"
     assert main(["run", "--controller", "pd", "--duration", "0.02", "--out", str(out)]) == 0
     result = SimulationResult.load(out / "result.npz")
-    assert result.t.shape == (200,)
+    assert result.t.shape == (20,)  # result.npz keeps every 10th sample by default
+    assert result.metadata["log_every"] == 10
     assert main(["run", "--duration", "0.02", "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err
     assert main(["run", "--duration", "0.02", "--out", str(out), "--force"]) == 0

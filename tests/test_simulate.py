@@ -7,8 +7,8 @@ import pytest
 
 from sulpes.controllers import MotorPD, MotorPDParams
 from sulpes.errors import ConfigError, ResultFileError, TimeStepError
-from sulpes.patient import Patient
 from sulpes.loop import simulate
+from sulpes.patient import Patient
 from sulpes.result import SimulationResult
 
 

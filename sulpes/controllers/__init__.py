@@ -11,6 +11,16 @@ from sulpes.controllers.nnsmc import NnSmc, NnSmcParams
 from sulpes.controllers.outer import AdmittanceParams, ImpedanceAdmittance, OuterLoopOutput
 from sulpes.controllers.pd import MotorPD, MotorPDParams
 from sulpes.controllers.rbf import GaussianRbf
+from sulpes.controllers.trainer import (
+    TRAINER_PRESETS,
+    AngleFilterParams,
+    AssistParams,
+    PhaseTable,
+    PredictorParams,
+    SpeedParams,
+    Trainer,
+    TrainerParams,
+)
 from sulpes.controllers.ulm import TimeDelayEstimator
 from sulpes.controllers.uppac import GUARD_KINDS, Uppac, UppacParams
 
@@ -40,4 +50,12 @@ __all__ = [
     "BlftcParams",
     "MotorPD",
     "MotorPDParams",
+    "Trainer",
+    "TrainerParams",
+    "AngleFilterParams",
+    "AssistParams",
+    "SpeedParams",
+    "PredictorParams",
+    "PhaseTable",
+    "TRAINER_PRESETS",
 ]
