@@ -86,8 +86,8 @@ def _command(line: str) -> str:
                 assert "python -m pytest -q" in ci, f".ci/run must run {step!r}"
             elif tail.startswith("pip install"):
                 extras = re.findall(r"\[([^\]]*)\]", tail)
-                assert "pip install --quiet -e '.[dev,ray]'" in ci, ".ci/run must install"
-                assert all(set(e.split(",")) <= {"dev", "ray"} for e in extras)
+                assert "pip install --quiet -e '.[dev,ray,hw]'" in ci, ".ci/run must install"
+                assert all(set(e.split(",")) <= {"dev", "ray", "hw"} for e in extras)
             else:
                 assert "python3 -m venv .venv" in ci
             continue
