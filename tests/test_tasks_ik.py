@@ -196,3 +196,16 @@ def test_panda_out_of_reach_names_the_3d_reach(panda4):
                        r"\d\.\d+–\d\.\d+ m from its first joint in 3D") as info:
         solve_joint_trajectory(panda4, task, np.arange(0.0, 0.1, 1e-2))
     assert info.value.reach[1] < 1.0  # the Panda's reach, less than the circle's 1.2 m
+
+
+def test_a_continuous_joint_has_no_limits_to_sample(arm_text, write_urdf, arm):
+    text = arm_text.replace('<joint name="shoulder" type="revolute">',
+                            '<joint name="shoulder" type="continuous">', 1)
+    robot = load_robot(write_urdf(text))
+    assert np.isinf(robot.position_lower[0]) and np.isinf(robot.position_upper[0])
+    task = CircleTask()
+    times = np.arange(0.0, 1.0, 1e-4)
+    traj = solve_joint_trajectory(robot, task, times)
+    check_trajectory(robot, task, traj)
+    np.testing.assert_allclose(traj.theta, solve_joint_trajectory(arm, task, times).theta,
+                               atol=1e-9)  # the same elbow-down branch as the limited arm

@@ -405,3 +405,14 @@ print("ok")
         done = subprocess.run([sys.executable, "-c", first + code], cwd=tmp_path,
                               capture_output=True, text=True, timeout=120, check=False)
         assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
+
+
+def test_camera_on_a_long_run_needs_no_huge_matrices():
+    from sulpes.viz.meshcat_view import task_normal
+
+    t = np.linspace(0, 20, 200_001)  # a 20 s run logged at 1e-4 s
+    path = np.column_stack([0.35 + 0.15 * np.cos(t), 0 * t, 0.15 * np.sin(t)])
+    np.testing.assert_allclose(np.abs(task_normal(path)), [0, 1, 0], atol=1e-9)
+    line = np.column_stack([t, 0 * t, 0.5 * t])
+    normal = task_normal(line)
+    assert abs(normal @ np.array([1.0, 0.0, 0.5])) < 1e-9 and abs(normal[2]) < 0.5

@@ -310,6 +310,12 @@ class _FrameTarget:
     path = meshcat.path.Path(("meshcat",))
 
 
+def _mid_range(robot: Robot) -> np.ndarray:
+    """Mid-range joint angles [rad] (0 for a joint without limits)."""
+    mid = 0.5 * (robot.position_lower + robot.position_upper)
+    return np.where(np.isfinite(mid), mid, 0.0)
+
+
 def _rotation_from_y(axis: np.ndarray) -> np.ndarray:
     """A rotation taking the local y axis onto ``axis`` (unit or not)."""
     y = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
@@ -372,9 +378,12 @@ seen edge-on."""
 def task_normal(points: np.ndarray) -> np.ndarray:
     """Unit normal of the plane that best fits ``points`` (N, 3); for points on a line, the
     normal of the vertical plane through it (world −y for a line in x–z)."""
-    points = np.asarray(points, dtype=float)
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    points = points[::max(len(points) // 4000, 1)]  # a path of 200k samples: 4000 will do
     centre = points.mean(axis=0)
-    _, sigma, vt = np.linalg.svd(points - centre, full_matrices=True)
+    if len(points) < 3:
+        return np.array([0.0, -1.0, 0.0])
+    _, sigma, vt = np.linalg.svd(points - centre, full_matrices=False)  # vt: (3, 3)
     if sigma[0] < 1e-9:
         return np.array([0.0, -1.0, 0.0])
     if sigma[1] < 1e-6 * sigma[0]:  # a line: look at it from the side, horizontally
@@ -457,7 +466,7 @@ def snapshot_html(robot: Robot, q: np.ndarray | None = None, task: Any = None, *
     and the hand, and the camera on the task's plane (or along ``view``, a direction (3,) to
     look from, world frame)."""
     scene = ArmScene(robot, meshes=meshes)
-    q = 0.5 * (robot.position_lower + robot.position_upper) if q is None else np.asarray(q)
+    q = _mid_range(robot) if q is None else np.asarray(q)
     window = RecordingWindow()
     vis = meshcat.Visualizer(window=window)
     points = scene.points(q)
@@ -541,7 +550,7 @@ def serve(robot: Robot, result: SimulationResult | None = None, *, fps: int = 30
     if result is not None:
         _show(vis, scene, result, fps)
     else:
-        mid = 0.5 * (robot.position_lower + robot.position_upper)
+        mid = _mid_range(robot)
         points, normal = scene.points(mid), np.array([0.0, -1.0, 0.0])
         if task is not None:
             path = task.samples(400)

@@ -79,9 +79,20 @@ class JointTrajectory:
 # ===================================================================== the arm's plane
 
 
-def _sample_configurations(robot: Robot, count: int, seed: int) -> np.ndarray:
+def _limits(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """The joint limits [rad], with ±π where a joint has none (a continuous joint's ±inf)."""
     lo = np.where(np.isfinite(robot.position_lower), robot.position_lower, -math.pi)
     hi = np.where(np.isfinite(robot.position_upper), robot.position_upper, math.pi)
+    return lo, hi
+
+
+def _mid_range(robot: Robot) -> np.ndarray:
+    lo, hi = _limits(robot)
+    return 0.5 * (lo + hi)
+
+
+def _sample_configurations(robot: Robot, count: int, seed: int) -> np.ndarray:
+    lo, hi = _limits(robot)
     return np.random.default_rng(seed).uniform(lo, hi, size=(count, robot.nq))
 
 
@@ -97,10 +108,9 @@ def arm_plane(robot: Robot) -> tuple[np.ndarray, float] | None:
         plane x–z gets n = (0, −1, 0), the normal of its default circle).
     """
     configurations = _sample_configurations(robot, 8, seed=1)
-    mid = 0.5 * (robot.position_lower + robot.position_upper)
-    mid = np.where(np.isfinite(mid), mid, 0.0)
+    mid = _mid_range(robot)
     stacked = np.hstack([robot.end_effector_jacobian(q) for q in [mid, *configurations]])
-    left, sigma, _ = np.linalg.svd(stacked)
+    left, sigma, _ = np.linalg.svd(stacked, full_matrices=False)
     if sigma[0] == 0 or sigma[2] > _PLANAR_RANK_TOLERANCE * sigma[0]:
         return None
     normal = left[:, 2]
@@ -194,7 +204,7 @@ def _reach(robot: Robot, rows: np.ndarray, samples: int = 4000, seed: int = 0
            ) -> tuple[float, float]:
     rng = np.random.default_rng(seed)
     base = robot.model.jointPlacements[1].translation
-    lo, hi = robot.position_lower, robot.position_upper
+    lo, hi = _limits(robot)
     distances = [np.linalg.norm(rows @ (robot.end_effector_position(q) - base))
                  for q in rng.uniform(lo, hi, size=(samples, robot.nq))]
     return float(min(distances)), float(max(distances))
@@ -385,7 +395,7 @@ class _TaskIk:
         self._minors = np.array([[c for c in range(n) if c != i] for i in range(n)])
         self._signs = np.array([(-1.0) ** i for i in range(n)])
         self._cached: tuple[np.ndarray, np.ndarray] | None = None
-        mid = 0.5 * (robot.position_lower + robot.position_upper)
+        mid = _mid_range(robot)
         self.posture = mid if posture is None else np.asarray(posture, dtype=float)
         self.weights = np.ones(n) if posture_weights is None else \
             np.asarray(posture_weights, dtype=float)
@@ -501,7 +511,7 @@ _RANDOM_STARTS = 96
 
 def _first_solution(robot: Robot, solver: _TaskIk, target: np.ndarray,
                     t0: float, seed: np.ndarray | None) -> np.ndarray:
-    lo, hi = robot.position_lower, robot.position_upper
+    lo, hi = _limits(robot)
     mid = 0.5 * (lo + hi)
     if seed is not None:
         starts = [np.asarray(seed, dtype=float)]

@@ -661,7 +661,7 @@ class SampledPathTask(Task):
         points = self.position(np.linspace(self.sample_times[0], self.sample_times[-1],
                                            max(4 * len(self.sample_times), 200)))
         centre = points.mean(axis=0)
-        vt = np.linalg.svd(points - centre, full_matrices=True)[2]
+        vt = np.linalg.svd(points - centre, full_matrices=False)[2]  # (3, 3): N >= 200
         axes = vt.copy()
         for k in range(3):  # deterministic signs: largest component positive
             if axes[k][np.argmax(np.abs(axes[k]))] < 0:
