@@ -17,7 +17,8 @@ are the same objects, shown the global time (the loop's reset at a chunk start i
 on to the controller: only the operator resets it).
 
 ``soak.json`` holds ``simulated_s``, ``faults_injected`` by kind, ``supervisor_events`` by kind,
-``stops``, ``resets``, ``invariants`` (I1–I5: held, worst value, first violation time),
+``stops``, ``resets``, ``invariants`` (I1–I5: held, worst value, first violation time; and
+``invariant_layers``: I1 and I2 on the controller's command and on the drive command),
 ``log_complete`` (every scheduled fault and every event is in the record, and every chunk
 logged every sample) and timing.
 """
@@ -39,7 +40,7 @@ import numpy as np
 from sulpes.errors import ConfigError, ResultFileError
 from sulpes.robot import Robot
 from sulpes.safety.faults import Fault, FaultInjector
-from sulpes.safety.invariants import INVARIANTS, check_invariants
+from sulpes.safety.invariants import INVARIANTS, LAYERS, check_invariants
 from sulpes.safety.supervisor import STOPPED, Supervisor, SupervisorParams
 
 __all__ = ["SOAK_FAULTS", "SoakParams", "run_soak", "write_soak", "draw_faults"]
@@ -241,9 +242,10 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
     operator = _Operator(Supervisor(supervisor_params, robot.nq), controller,
                          params.reset_after)
     scheduled: list[Fault] = []
-    worst = {k: -math.inf for k in INVARIANTS}
-    held = dict.fromkeys(INVARIANTS, True)
-    first: dict[str, float | None] = dict.fromkeys(INVARIANTS, None)
+    keys = (*INVARIANTS, *LAYERS)
+    worst = {k: -math.inf for k in keys}
+    held = dict.fromkeys(keys, True)
+    first: dict[str, float | None] = dict.fromkeys(keys, None)
     complete = True
     state = None
     offset = 0.0
@@ -270,8 +272,9 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
                                   position_lower=robot.position_lower,
                                   position_upper=robot.position_upper,
                                   range_margin=supervisor_params.range_margin)
-        for key in INVARIANTS:
-            worst[key] = max(worst[key], report.worst[key]) if key not in ("I1", "I5") \
+        for key in keys:
+            counted = key in ("I1", "I5", "I1.command", "I1.drive")  # counts of bad samples
+            worst[key] = max(worst[key], report.worst[key]) if not counted \
                 else (0.0 if worst[key] == -math.inf else worst[key]) + report.worst[key]
             if not report.held[key]:
                 held[key] = False
@@ -307,6 +310,8 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
         "resets": len(operator.resets),
         "invariants": {k: {"held": held[k], "worst": _finite(worst[k]),
                            "first_violation_s": first[k]} for k in INVARIANTS},
+        "invariant_layers": {k: {"held": held[k], "worst": _finite(worst[k]),
+                                 "first_violation_s": first[k]} for k in LAYERS},
         "log_complete": bool(complete),
         "samples": samples_logged,
         "wall_time_s": wall,

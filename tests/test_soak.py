@@ -32,6 +32,7 @@ def test_soak_json_holds_what_was_asked(short):
     assert d["supervisor_events"] == {k: kinds.count(k) for k in set(kinds)}
     assert d["stops"] == kinds.count("stop") and d["resets"] == kinds.count("reset")
     assert set(d["invariants"]) == {"I1", "I2", "I3", "I4", "I5"}
+    assert set(d["invariant_layers"]) == {"I1.command", "I1.drive", "I2.command", "I2.drive"}
     for entry in d["invariants"].values():
         assert isinstance(entry["held"], bool) and "worst" in entry
     assert d["log_complete"] is True
