@@ -43,7 +43,7 @@ METRIC_KEYS = (
     "motor_error_mae", "motor_error_std", "torque_error_mae", "torque_error_std",
     "endpoint_error_mae", "endpoint_error_std", "input_std", "input_rate_std",
     "max_funnel_ratio", "max_velocity_ratio", "funnel_violations", "velocity_violations",
-    "saturated_samples", "guard_events",
+    "saturated_samples", "guard_events", "endpoint_distance_mae", "endpoint_distance_max",
 )
 
 
@@ -71,6 +71,7 @@ def signals_for_metrics(result: SimulationResult, scenario: Scenario) -> dict[st
         "z1": z1,
         "torque_error": tau_r_true - result.spring_torque,
         "endpoint_error": result.endpoint_error @ plane.T,
+        "endpoint_distance": np.linalg.norm(result.endpoint_error, axis=1),
         "u": result.motor_torque,
         "saturated": np.isfinite(result.motor_torque_cmd)
         & (result.motor_torque_cmd != result.motor_torque),
@@ -108,6 +109,9 @@ def _window(signals: dict[str, np.ndarray], mask: np.ndarray, dt: float) -> dict
                                 np.sum(signals["velocity_ratio"][mask] >= 1, axis=0)],
         "saturated_samples": [int(v) for v in np.sum(signals["saturated"][mask], axis=0)],
         "guard_events": int(guards[mask][-1] - before) if np.any(mask) else 0,
+        # The hand's 3-D distance from P_d, out-of-plane error included (3-D tasks) [m].
+        "endpoint_distance_mae": _finite(np.mean(signals["endpoint_distance"][mask]))[0],
+        "endpoint_distance_max": _finite(np.max(signals["endpoint_distance"][mask]))[0],
     }
 
 

@@ -139,6 +139,8 @@ def package_search_path(package_dirs: tuple[Path, ...] | list[Path] = ()) -> lis
     root = example_robot_data_root()
     if root is not None:
         folders.append(root)
+        # package://example-robot-data/robots/... names the share folder's parent's child.
+        folders.append(root.parents[1])
     folders += [Path(p) for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]
     return folders
 
