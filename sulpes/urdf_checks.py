@@ -74,6 +74,10 @@ def parse_xml(path: Path) -> ET.Element:
         raise UrdfParseError(path, f"line {line}, column {column}", _line(text, line),
                              f"not well-formed XML: {err}",
                              "Fix the XML at that position.") from err
+    except (LookupError, ValueError, UnicodeError) as err:  # e.g. encoding="nan"
+        raise UrdfParseError(path, "XML declaration", _line(text, 1),
+                             f"cannot be decoded: {err}",
+                             "Declare encoding=\"UTF-8\" (or leave the encoding out).") from err
     if root.tag != "robot":
         raise UrdfParseError(path, "root element", root.tag, "the root element must be <robot>",
                              "A URDF file starts with <robot name=\"...\">.")
