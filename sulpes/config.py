@@ -104,7 +104,20 @@ class RunConfig:
             spring_stiffness=tuple(robot.spring_stiffness.tolist()) if k_s
             else adm.spring_stiffness,
             spring_damping=tuple(robot.spring_damping.tolist()) if b_s else adm.spring_damping)
-        return dataclasses.replace(sc, admittance=adm)
+        sc = dataclasses.replace(sc, admittance=adm)
+        # Build every controller once, so that a gain that does not fit this robot (one entry
+        # per joint) fails here, naming the config file, rather than later in a run.
+        from sulpes.scenarios import GAIN_TABLES, make_controller
+
+        for name in GAIN_TABLES:
+            try:
+                make_controller(sc, name, robot.nq)
+            except ConfigError as err:
+                where = f"{self.source}: " if self.source is not None else ""
+                raise ConfigError(f"{where}[{name}] or [admittance] {err.key}", err.value,
+                                  f"does not fit {robot.name}'s {robot.nq} joints: "
+                                  f"{str(err).split(': ', 1)[-1]}") from err
+        return sc
 
 
 def load_config(path: str | Path) -> RunConfig:
@@ -140,6 +153,9 @@ def read_toml(path: Path) -> dict[str, Any]:
         return tomllib.loads(path.read_text())
     except OSError as err:
         raise ConfigError(str(path), str(path), f"cannot be read: {err.strerror}") from err
+    except UnicodeDecodeError as err:
+        raise ConfigError(str(path), str(path), f"is not UTF-8 text ({err.reason} at byte "
+                                                f"{err.start}); save it as UTF-8") from err
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(str(path), str(path), f"not valid TOML: {err}") from err
 

@@ -59,6 +59,9 @@ def read_sidecar(path: Path) -> Sidecar:
     except OSError as err:
         raise SeaDriveError(path, "file", str(path), f"cannot be read: {err.strerror}",
                             "Check the --sea path.") from err
+    except UnicodeDecodeError as err:
+        raise SeaDriveError(path, "file", str(path), f"is not UTF-8 text ({err.reason} at byte "
+                            f"{err.start})", "Save the sidecar as UTF-8.") from err
     except tomllib.TOMLDecodeError as err:
         raise SeaDriveError(path, "document", str(path), f"not valid TOML: {err}",
                             "Fix the TOML syntax.") from err
@@ -85,7 +88,11 @@ def read_sidecar(path: Path) -> Sidecar:
         if offset.shape != (3,) or not np.all(np.isfinite(offset)):
             raise SeaDriveError(path, "end_effector.offset", ee.get("offset"),
                                 "must be three finite numbers", "Give x, y, z in metres.")
-        sidecar.end_effector = (str(ee["frame"]), offset)
+        if not isinstance(ee["frame"], str) or not ee["frame"]:
+            raise SeaDriveError(path, "end_effector.frame", ee["frame"],
+                                "must be the name of a frame of the URDF (a string)",
+                                "Write frame = \"link_name\".")
+        sidecar.end_effector = (ee["frame"], offset)
     locked = document.get("locked", {})
     if not isinstance(locked, dict):
         raise SeaDriveError(path, "locked", locked, "must be a table",

@@ -119,7 +119,11 @@ def _inertia_problem(mass: float, inertia: np.ndarray) -> str:
         return "mass or inertia is not finite"
     if mass < 0:
         return f"negative mass {mass:g} kg"
-    principal = np.linalg.eigvalsh(0.5 * (inertia + inertia.T))
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            principal = np.linalg.eigvalsh(0.5 * (inertia + inertia.T))
+    except np.linalg.LinAlgError:  # e.g. entries near the float range
+        return "the inertia matrix has no principal moments (its entries are out of range)"
     scale = float(np.max(np.abs(principal)))
     if scale <= _INERTIA_ATOL:
         return ""

@@ -178,7 +178,10 @@ class Lens:
         self.params = params
         self.amplitude = per_joint("lens.amplitude", params.amplitude, n, positive=True)
         self.width = per_joint("lens.width", params.width, n, positive=True)
-        self.scale = (math.pi / 2 if params.shape == "A" else 1.0) / self.width
+        with np.errstate(over="ignore"):
+            self.scale = (math.pi / 2 if params.shape == "A" else 1.0) / self.width
+        if not np.all(np.isfinite(self.scale)):
+            raise ConfigError("lens.width", params.width, "is too small to divide by")
         """Argument scale: μ_x = μ_a cos(scale · z)."""
         self.argument_limit = ARGUMENT_LIMIT
         """Largest |scale · z| used (SPEC §8 guard); beyond it the bound is clamped."""
