@@ -40,6 +40,7 @@ _EXPORTS = {
 __all__ = [*_EXPORTS, "__version__"]
 
 if TYPE_CHECKING:
+    from sulpes.loop import simulate
     from sulpes.patient import (
         ConstantActivity,
         Patient,
@@ -49,10 +50,9 @@ if TYPE_CHECKING:
         case2_tremor,
     )
     from sulpes.plant import PlantState, SeaPlant, SensorNoise, droop_equilibrium, max_stable_step
+    from sulpes.result import SimulationResult
     from sulpes.robot import SULPES_NAMESPACE, Robot, SeaDrive, load_robot
     from sulpes.signals import Command, Measurement, Reference
-    from sulpes.loop import simulate
-    from sulpes.result import SimulationResult
     from sulpes.task import CircleTask, JointTrajectory, solve_joint_trajectory
 
 
