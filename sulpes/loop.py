@@ -411,6 +411,7 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int =
         accel_cols = accel_runs.T
         accel_flat = accel_runs.reshape(m)
     link_fault = faults is not None and faults.has_link_torque
+    plain = pool is None and not link_fault
     resets = sorted(float(r) for r in supervisor_resets)
     kernel = getattr(first, "kernel", None)
     tick = None
@@ -446,6 +447,15 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int =
             if sub > 0:
                 rk4_stage(4, h, w, accel, pat, 0)
                 rk4_stage(0, h, w, accel, pat, jj)
+            if plain:  # one run, no link faults: the four ABA calls RK4 needs, unrolled
+                accel = aba(model, data, q_stage, v_stage, tau_link, world)
+                rk4_stage(1, h, w, accel, pat, jj + 1)
+                accel = aba(model, data, q_stage, v_stage, tau_link, world)
+                rk4_stage(2, h, w, accel, pat, jj + 1)
+                accel = aba(model, data, q_stage, v_stage, tau_link, world)
+                rk4_stage(3, h, w, accel, pat, jj + 2)
+                accel = aba(model, data, q_stage, v_stage, tau_link, world)
+                continue
             for stage, index, offset in ((1, jj + 1, 0.0), (2, jj + 1, 0.5), (3, jj + 2, 0.5),
                                          (4, 0, 1.0)):
                 if link_fault:
