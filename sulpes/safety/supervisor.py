@@ -29,13 +29,15 @@ reason.  The supervisor sees measurements only, like a controller.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections import namedtuple
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from sulpes.controllers.base import per_joint
 from sulpes.errors import ConfigError
+from sulpes.jit import njit, pack_rows
 from sulpes.signals import Measurement
 
 __all__ = ["SupervisorParams", "Supervisor", "SafetyEvent", "NORMAL", "STOPPING", "STOPPED"]
@@ -120,17 +122,6 @@ class SafetyEvent:
         return {"t": self.t, "kind": self.kind, "joint": self.joint, "reason": self.reason}
 
 
-@dataclass
-class _Channel:
-    """Plausibility state of one measured channel (all joints)."""
-
-    last: np.ndarray | None = None
-    held: np.ndarray | None = None
-    bad_run: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
-    unchanged_since: np.ndarray | None = None
-    raw_previous: np.ndarray | None = None
-
-
 def unbounded_per_joint(key: str, value: Any, n: int, *, allow: float) -> np.ndarray:
     """A per-joint limit that may be ``allow`` (−inf or +inf: a continuous joint has no range,
     an unlimited one no speed bound; its monitor then never fires), else finite; never NaN."""
@@ -143,6 +134,401 @@ def unbounded_per_joint(key: str, value: Any, n: int, *, allow: float) -> np.nda
     finite = np.where(arr == allow, 0.0, arr)
     per_joint(key, finite, n)  # shape, type, NaN and the other infinity are refused here
     return arr
+
+
+
+# ------------------------------------------------------------------ compiled per-sample logic
+# The per-sample work of ``check`` and ``command`` runs in two numba kernels over plain arrays
+# (STYLE §15, sulpes/jit.py): the limits as rows of ``SupervisorLimits`` (one column per
+# joint), the per-joint memory as the rows below, the scalar memory as one vector, and the
+# "reported once per stop" set as a (kind, joint + 1) table.  The kernels write what happened
+# as event codes (kind, joint, reason template, channel, number) into a preallocated table;
+# :meth:`Supervisor._record` turns them into :class:`SafetyEvent`s with their reason strings,
+# only when an event occurred.  ``NUMBA_DISABLE_JIT=1`` runs the same code as plain Python.
+
+SupervisorLimits = namedtuple(
+    "SupervisorLimits",
+    "torque_limit lower upper speed rate spring_rate stop_rate ramp_rate range_margin "
+    "spike_threshold velocity_jump max_hold_samples reacquire_samples freeze_time "
+    "freeze_torque watchdog_stop_cycles rate_violation_samples standstill_speed")
+"""The limits of :class:`SupervisorParams` as rows (m,), scalars broadcast; units there."""
+
+CHANNELS = ("theta_motor", "theta_link", "dtheta_motor", "dtheta_link", "spring_torque")
+"""Checked channels, in the order of the kernel's memory rows and of ``check``'s output rows."""
+_TM, _TL, _DTM, _DTL, _TS = range(5)
+
+# Per-joint memory rows (columns = joints).
+_LAST = 0          # 5 rows: last good value of each channel
+_HELD = 5          # 5 rows: held (output) value of the position channels
+_BAD = 10          # 5 rows: rejected samples in a row
+_UNCHANGED = 15    # 2 rows: since when theta_motor / theta_link repeat [s]
+_RAW_PREV = 17     # 2 rows: previous raw theta_motor / theta_link
+_RATE_VIOL = 19    # spring-rate violations in a row
+_LAST_SPRING = 20  # last checked spring torque [N·m]
+_ENVELOPE = 21     # ramp-in half-width [N·m]
+_CENTER = 22       # ramp-in centre [N·m]
+_OUTSIDE = 23      # joint outside its range at the first sample after a reset (1/0)
+_LAST_CMD = 24     # last command sent [N·m]
+_HELD_CMD = 25     # command the drive held at the reset [N·m]
+_MEMORY_ROWS = 26
+
+# Scalar memory (one vector).
+_STATE = 0
+_MISSED = 1
+_HAS_LAST = 2          # 5 flags: the channel has a last value
+_HAS_UNCHANGED = 7     # 2 flags
+_HAS_RAW_PREV = 9      # 2 flags
+_HAS_LAST_SPRING = 11
+_HAS_ENVELOPE = 12
+_HAS_CENTER = 13
+_HAS_OUTSIDE = 14
+_HAS_LAST_CMD = 15
+_HAS_HELD_CMD = 16
+_STOP_STARTED = 17
+_STANDSTILL = 18
+_EVENTS = 19           # events written by the last kernel call
+_SCALARS = 20
+
+EVENT_KINDS = ("dropout", "spike", "frozen", "range", "overspeed", "spring_rate", "watchdog",
+               "reacquire", "missed_cycle", "nonfinite_command", "stop", "stopped",
+               "standstill")
+"""Event kinds by code; the first seven can stop (rows of the reported table)."""
+(_K_DROPOUT, _K_SPIKE, _K_FROZEN, _K_RANGE, _K_OVERSPEED, _K_SPRING_RATE, _K_WATCHDOG,
+ _K_REACQUIRE, _K_MISSED, _K_NONFINITE, _K_STOP, _K_STOPPED, _K_STANDSTILL) = range(13)
+_STOP_KINDS = 7
+# Reason templates (see Supervisor._reason).
+(_T_NO_FIRST, _T_REACQUIRE, _T_REJECTED_HELD, _T_RUN, _T_REJECTED, _T_FROZEN, _T_RANGE,
+ _T_SPEED, _T_RATE, _T_MISSED, _T_WATCHDOG, _T_NONFINITE, _T_STOP, _T_STOPPED,
+ _T_STANDSTILL) = range(15)
+_EVENT_COLUMNS = 5  # kind, joint (−1: none), template, channel, number
+
+
+@njit
+def limits_view(rows):  # type: ignore[no-untyped-def]
+    """The :class:`SupervisorLimits` view of ``rows`` (shape (18, n))."""
+    return SupervisorLimits(rows[0], rows[1], rows[2], rows[3], rows[4], rows[5], rows[6],
+                            rows[7], rows[8], rows[9], rows[10], rows[11], rows[12], rows[13],
+                            rows[14], rows[15], rows[16], rows[17])
+
+
+@njit
+def _clip(x, low, high):  # type: ignore[no-untyped-def]
+    """``np.clip`` of one float: NaN stays NaN, ``high`` wins over ``low``."""
+    if x != x:
+        return x
+    y = x if x > low else low
+    if y != y:
+        return y
+    return y if y < high else high
+
+
+@njit
+def _emit(sc, ev, kind, joint, template, channel, number):  # type: ignore[no-untyped-def]
+    r = int(sc[_EVENTS])
+    if r < ev.shape[0]:
+        ev[r, 0] = kind
+        ev[r, 1] = joint
+        ev[r, 2] = template
+        ev[r, 3] = channel
+        ev[r, 4] = number
+    sc[_EVENTS] = r + 1
+
+
+@njit
+def _stop(sc, rep, ev, kind, joint, template, channel, number):  # type: ignore[no-untyped-def]
+    """A protective stop for ``kind`` on ``joint`` (−1: none), reported once per stop."""
+    if sc[_STATE] != NORMAL and rep[kind, joint + 1] != 0.0:
+        return
+    rep[kind, joint + 1] = 1.0
+    _emit(sc, ev, kind, joint, template, channel, number)
+    if sc[_STATE] == NORMAL:
+        sc[_STATE] = STOPPING
+        _emit(sc, ev, _K_STOP, joint, _T_STOP, channel, kind)
+
+
+@njit
+def _check_position(g, mem, sc, rep, ev, ch, value, velocity, dt, out):  # type: ignore[no-untyped-def]
+    n = value.shape[0]
+    if sc[_HAS_LAST + ch] == 0.0:
+        sc[_HAS_LAST + ch] = 1.0
+        finite = True
+        for j in range(n):
+            if not math.isfinite(value[j]):
+                finite = False
+        if not finite:
+            _stop(sc, rep, ev, _K_DROPOUT, -1, _T_NO_FIRST, ch, 0.0)
+            for j in range(n):
+                mem[_LAST + ch, j] = 0.0
+                mem[_HELD + ch, j] = 0.0
+                out[j] = 0.0
+            return
+        for j in range(n):
+            mem[_LAST + ch, j] = value[j]
+            mem[_HELD + ch, j] = value[j]
+            out[j] = value[j]
+        return
+    threshold = g.spike_threshold[0]
+    for j in range(n):
+        v = velocity[j]
+        if not math.isfinite(v):
+            v = 0.0
+        prediction = mem[_HELD + ch, j] + _clip(v, -10.0 * g.speed[j], 10.0 * g.speed[j]) * dt
+        x = value[j]
+        finite = math.isfinite(x) and abs(x) < 1e3
+        plausible = finite and abs(x - prediction) <= threshold
+        o = x if plausible else prediction
+        if plausible:
+            mem[_BAD + ch, j] = 0.0
+        else:
+            mem[_BAD + ch, j] += 1.0
+            bad = mem[_BAD + ch, j]
+            last = mem[_LAST + ch, j]
+            # A small step that the following samples confirm is a real change of the signal
+            # (a bias); a large one (a stuck-at-zero encoder) never is.
+            consistent = (finite and math.isfinite(last) and abs(x - last) <= threshold
+                          and abs(x - prediction) <= 4.0 * threshold)
+            kind = _K_DROPOUT if not finite else _K_SPIKE
+            if consistent and bad >= g.reacquire_samples[0]:
+                o = x  # a step the sensor really made (bias): accept it
+                mem[_BAD + ch, j] = 0.0
+                _emit(sc, ev, _K_REACQUIRE, j, _T_REACQUIRE, ch, 0.0)
+            else:
+                if bad == 1.0:
+                    _emit(sc, ev, kind, j, _T_REJECTED_HELD, ch, x)
+                if bad > g.max_hold_samples[0]:
+                    _stop(sc, rep, ev, kind, j, _T_RUN, ch, bad)
+        if finite:
+            mem[_LAST + ch, j] = x
+        mem[_HELD + ch, j] = o
+        out[j] = o
+
+
+@njit
+def _check_velocity(g, mem, sc, rep, ev, ch, value, out):  # type: ignore[no-untyped-def]
+    n = value.shape[0]
+    if sc[_HAS_LAST + ch] == 0.0:
+        sc[_HAS_LAST + ch] = 1.0
+        for j in range(n):
+            x = value[j]
+            o = x if (math.isfinite(x) and abs(x) < 1e3) else 0.0
+            mem[_LAST + ch, j] = o
+            out[j] = o
+        return
+    for j in range(n):
+        x = value[j]
+        last = mem[_LAST + ch, j]
+        finite = math.isfinite(x) and abs(x) < 1e3
+        plausible = finite and abs(x - last) <= g.velocity_jump[0]
+        o = x if plausible else last
+        if plausible:
+            mem[_BAD + ch, j] = 0.0
+        else:
+            mem[_BAD + ch, j] += 1.0
+            bad = mem[_BAD + ch, j]
+            kind = _K_DROPOUT if not finite else _K_SPIKE
+            if bad == 1.0:
+                _emit(sc, ev, kind, j, _T_REJECTED, ch, x)
+            if bad > g.max_hold_samples[0]:
+                _stop(sc, rep, ev, kind, j, _T_RUN, ch, bad)
+        mem[_LAST + ch, j] = o
+        out[j] = o
+
+
+@njit
+def _check_spring(g, mem, sc, rep, ev, value, out):  # type: ignore[no-untyped-def]
+    has_last = sc[_HAS_LAST + _TS] != 0.0
+    for j in range(value.shape[0]):
+        x = value[j]
+        o = x
+        if not math.isfinite(x) or abs(x) > 1e6:
+            mem[_BAD + _TS, j] += 1.0
+            bad = mem[_BAD + _TS, j]
+            _emit(sc, ev, _K_DROPOUT, j, _T_REJECTED, _TS, x)
+            if bad > g.max_hold_samples[0]:
+                _stop(sc, rep, ev, _K_DROPOUT, j, _T_RUN, _TS, bad)
+            o = mem[_LAST + _TS, j] if has_last else 0.0
+        else:
+            mem[_BAD + _TS, j] = 0.0
+        mem[_LAST + _TS, j] = o
+        out[j] = o
+    sc[_HAS_LAST + _TS] = 1.0
+
+
+@njit
+def _monitor(g, mem, sc, rep, ev, theta_l, dtheta_l, spring, dt):  # type: ignore[no-untyped-def]
+    n = theta_l.shape[0]
+    margin = g.range_margin[0]
+    still = g.standstill_speed[0]
+    # Outside the range a joint stops, except one that a reset found outside (the arm fell,
+    # unassisted, during the stop): the ramping-in assist may lift it back in, and it stops
+    # only if it moves further out (faster than standstill).
+    first = sc[_STATE] == NORMAL and sc[_HAS_OUTSIDE] == 0.0
+    known = sc[_HAS_OUTSIDE] != 0.0
+    sc[_HAS_OUTSIDE] = 1.0
+    for j in range(n):
+        below = theta_l[j] < g.lower[j] - margin
+        above = theta_l[j] > g.upper[j] + margin
+        outside = below or above
+        leaving = (below and dtheta_l[j] < -still) or (above and dtheta_l[j] > still)
+        if first:
+            returning = outside
+        elif known:
+            returning = mem[_OUTSIDE, j] != 0.0
+        else:
+            returning = False
+        mem[_OUTSIDE, j] = 1.0 if (returning and outside) else 0.0  # back in once: normal
+        if outside and (leaving or not returning):
+            _stop(sc, rep, ev, _K_RANGE, j, _T_RANGE, 0, theta_l[j])
+    for j in range(n):
+        if abs(dtheta_l[j]) > g.speed[j]:
+            _stop(sc, rep, ev, _K_OVERSPEED, j, _T_SPEED, 0, dtheta_l[j])
+    if sc[_HAS_LAST_SPRING] != 0.0:
+        for j in range(n):
+            rate = abs(spring[j] - mem[_LAST_SPRING, j]) / dt
+            if rate > g.spring_rate[j]:
+                mem[_RATE_VIOL, j] += 1.0
+            else:
+                mem[_RATE_VIOL, j] = 0.0
+            if mem[_RATE_VIOL, j] >= g.rate_violation_samples[0]:
+                _stop(sc, rep, ev, _K_SPRING_RATE, j, _T_RATE, 0, rate)
+                mem[_RATE_VIOL, j] = 0.0
+    for j in range(n):
+        mem[_LAST_SPRING, j] = spring[j]
+    sc[_HAS_LAST_SPRING] = 1.0
+
+
+@njit
+def _freeze(g, mem, sc, rep, ev, ch, raw, spring, t):  # type: ignore[no-untyped-def]
+    n = raw.shape[0]
+    if sc[_HAS_UNCHANGED + ch] == 0.0:
+        sc[_HAS_UNCHANGED + ch] = 1.0
+        for j in range(n):
+            mem[_UNCHANGED + ch, j] = t
+    if sc[_HAS_RAW_PREV + ch] != 0.0:
+        for j in range(n):
+            if not (raw[j] == mem[_RAW_PREV + ch, j] and math.isfinite(raw[j])):
+                mem[_UNCHANGED + ch, j] = t
+    sc[_HAS_RAW_PREV + ch] = 1.0
+    window = g.freeze_time[0]
+    for j in range(n):
+        mem[_RAW_PREV + ch, j] = raw[j]
+        since = t - mem[_UNCHANGED + ch, j]
+        if since >= window and abs(spring[j]) > g.freeze_torque[0]:
+            _stop(sc, rep, ev, _K_FROZEN, j, _T_FROZEN, ch, since)
+            mem[_UNCHANGED + ch, j] = t  # report once per window
+
+
+@njit
+def supervisor_check(g_rows, mem, sc, rep, ev, theta_m, theta_l, dtheta_m, dtheta_l, spring, t,  # type: ignore[no-untyped-def]
+                     dt, out):
+    """One plausibility check and monitor pass (``Supervisor.check``): the raw channels in,
+    the checked ones written to the rows of ``out`` (order of :data:`CHANNELS`); returns the
+    number of events written to ``ev``."""
+    g = limits_view(g_rows)
+    sc[_EVENTS] = 0.0
+    _check_position(g, mem, sc, rep, ev, _TM, theta_m, dtheta_m, dt, out[_TM])
+    _check_position(g, mem, sc, rep, ev, _TL, theta_l, dtheta_l, dt, out[_TL])
+    _check_velocity(g, mem, sc, rep, ev, _DTM, dtheta_m, out[_DTM])
+    _check_velocity(g, mem, sc, rep, ev, _DTL, dtheta_l, out[_DTL])
+    _check_spring(g, mem, sc, rep, ev, spring, out[_TS])
+    _monitor(g, mem, sc, rep, ev, out[_TL], out[_DTL], out[_TS], dt)
+    _freeze(g, mem, sc, rep, ev, _TM, theta_m, out[_TS], t)
+    _freeze(g, mem, sc, rep, ev, _TL, theta_l, out[_TS], t)
+    return int(sc[_EVENTS])
+
+
+@njit
+def supervisor_command(g_rows, mem, sc, rep, ev, torque, has_torque, spring, dtheta_m, dt,  # type: ignore[no-untyped-def]
+                       out):
+    """One command shaping (``Supervisor.command``): ``torque`` (ignored unless
+    ``has_torque``), the checked spring torque and motor speed in, the drive command written to
+    ``out``; returns the number of events written to ``ev``."""
+    g = limits_view(g_rows)
+    sc[_EVENTS] = 0.0
+    n = out.shape[0]
+    if sc[_HAS_LAST_CMD] == 0.0:
+        # The drive already holds a torque: after a reset the one it held (zero after a
+        # stop), at the start the spring's.  Start from it, never with a step.
+        for j in range(n):
+            if sc[_HAS_HELD_CMD] != 0.0:
+                mem[_LAST_CMD, j] = mem[_HELD_CMD, j]
+            else:
+                x = spring[j] if math.isfinite(spring[j]) else 0.0
+                mem[_LAST_CMD, j] = _clip(x, -g.torque_limit[j], g.torque_limit[j])
+            if sc[_HAS_ENVELOPE] != 0.0:
+                mem[_CENTER, j] = mem[_LAST_CMD, j]
+        sc[_HAS_LAST_CMD] = 1.0
+        sc[_HAS_HELD_CMD] = 0.0
+        if sc[_HAS_ENVELOPE] != 0.0:
+            sc[_HAS_CENTER] = 1.0
+    zero_target = False
+    stop_step = False
+    finite = True
+    if not has_torque:
+        sc[_MISSED] += 1.0
+        _emit(sc, ev, _K_MISSED, -1, _T_MISSED, 0, sc[_MISSED])
+        if sc[_MISSED] >= g.watchdog_stop_cycles[0]:
+            _stop(sc, rep, ev, _K_WATCHDOG, -1, _T_WATCHDOG, 0, sc[_MISSED])
+        zero_target = True
+        stop_step = True
+    else:
+        sc[_MISSED] = 0.0
+        for j in range(n):
+            if not math.isfinite(torque[j]):
+                finite = False
+        if not finite:
+            _emit(sc, ev, _K_NONFINITE, -1, _T_NONFINITE, 0, 0.0)
+    restart_ramp = sc[_STATE] == STOPPING and sc[_STOP_STARTED] == 0.0
+    if restart_ramp:
+        # Start the ramp from the torque the patient feels (the spring's), not from what the
+        # controller last asked for: the assist is continuous, the motor stops pushing.
+        sc[_STOP_STARTED] = 1.0
+    if sc[_STATE] != NORMAL:
+        zero_target = True
+        stop_step = True
+    ramping = sc[_HAS_ENVELOPE] != 0.0 and sc[_HAS_CENTER] != 0.0
+    all_zero = True
+    envelope_done = True
+    for j in range(n):
+        last = mem[_LAST_CMD, j]
+        target = 0.0 if zero_target else (torque[j] if math.isfinite(torque[j]) else last)
+        if restart_ramp:
+            last = _clip(spring[j], -g.torque_limit[j], g.torque_limit[j]) \
+                if math.isfinite(spring[j]) else 0.0
+        step = (g.stop_rate[j] if stop_step else g.rate[j]) * dt
+        o = last + _clip(target - last, -step, step)
+        limit = g.torque_limit[j]
+        low, high = -limit, limit
+        if ramping:
+            # Ramp-in: the command leaves the torque the drive held at no more than
+            # ramp_in_rate, |τ − τ_held| ≤ ramp_in_rate·(t − t_start + dt).
+            envelope = mem[_ENVELOPE, j] + g.ramp_rate[j] * dt
+            mem[_ENVELOPE, j] = envelope
+            lo = mem[_CENTER, j] - envelope
+            hi = mem[_CENTER, j] + envelope
+            low = low if (low >= lo or low != low) else lo      # np.maximum
+            high = high if (high <= hi or high != high) else hi  # np.minimum
+            if not envelope >= 2.0 * limit:
+                envelope_done = False
+        o = _clip(o, low, high)
+        if o != 0.0:
+            all_zero = False
+        mem[_LAST_CMD, j] = o
+        out[j] = o
+    if ramping and envelope_done:
+        sc[_HAS_ENVELOPE] = 0.0
+    if sc[_STATE] == STOPPING and all_zero:
+        sc[_STATE] = STOPPED
+        _emit(sc, ev, _K_STOPPED, -1, _T_STOPPED, 0, 0.0)
+    if sc[_STATE] == STOPPED and sc[_STANDSTILL] == 0.0:
+        standstill = True
+        for j in range(n):
+            if not abs(dtheta_m[j]) < g.standstill_speed[0]:
+                standstill = False
+        if standstill:
+            sc[_STANDSTILL] = 1.0
+            _emit(sc, ev, _K_STANDSTILL, -1, _T_STANDSTILL, 0, 0.0)
+    return int(sc[_EVENTS])
 
 
 class Supervisor:
@@ -182,36 +568,53 @@ class Supervisor:
         if np.any(self.lower >= self.upper):
             raise ConfigError("supervisor.position_lower", self.lower.tolist(),
                               "must be below position_upper")
+        self._limits = pack_rows(SupervisorLimits._fields, {
+            "torque_limit": self.torque_limit, "lower": self.lower, "upper": self.upper,
+            "speed": self.speed, "rate": self.rate, "spring_rate": self.spring_rate,
+            "stop_rate": self.stop_rate, "ramp_rate": self.ramp_rate,
+            **{key: getattr(params, key) for key in SupervisorLimits._fields[8:]}}, n)
+        self._memory = np.zeros((_MEMORY_ROWS, n))
+        self._scalars = np.zeros(_SCALARS)
+        self._reported = np.zeros((_STOP_KINDS, n + 1))
+        self._codes = np.zeros((32 * n + 16, _EVENT_COLUMNS))
+        """Event codes written by the last kernel call (bounded per call: see the kernels)."""
+        self._no_torque = np.zeros(n)
         self.events: list[SafetyEvent] = []
-        self._held: np.ndarray | None = None
+        self._stop_reason = ""
         self._start_fresh(ramp_in=params.ramp_in_at_start)
 
     # ----------------------------------------------------------------- state
+    @property
+    def state(self) -> int:
+        """NORMAL, STOPPING or STOPPED."""
+        return int(self._scalars[_STATE])
+
+    @state.setter
+    def state(self, value: int) -> None:
+        self._scalars[_STATE] = value
+
     def _start_fresh(self, ramp_in: bool, after_reset: bool = False) -> None:
-        self.state = NORMAL
-        self._channels = {name: _Channel(bad_run=np.zeros(self.n, dtype=int))
-                          for name in ("theta_motor", "theta_link", "dtheta_motor",
-                                       "dtheta_link", "spring_torque")}
-        self._last_command: np.ndarray | None = None
-        self._missed = 0
-        self._rate_violations = np.zeros(self.n, dtype=int)
-        self._last_spring: np.ndarray | None = None
-        self._envelope: np.ndarray | None = None if not ramp_in else np.zeros(self.n)
-        """Half-width of the ramp-in window about ``_center`` [N·m]; None: no ramp-in."""
-        self._center: np.ndarray | None = None
+        """Every memory afresh, except the command the drive held (``_HELD_CMD``)."""
+        mem, sc = self._memory, self._scalars
+        held, has_held = mem[_HELD_CMD].copy(), sc[_HAS_HELD_CMD]
+        mem[:] = 0.0
+        sc[:] = 0.0
+        mem[_HELD_CMD], sc[_HAS_HELD_CMD] = held, has_held
+        sc[_STATE] = NORMAL
+        sc[_HAS_ENVELOPE] = 1.0 if ramp_in else 0.0  # ramp-in window, from zero half-width
+        # Joints outside the range at the first sample after a reset, not yet back: unknown
+        # until that sample after a reset, none at the start.
+        sc[_HAS_OUTSIDE] = 0.0 if after_reset else 1.0
+        self._reported[:] = 0.0
         self._stop_reason = ""
-        self._reported: set[tuple[str, int | None]] = set()
-        self._restarted_outside: np.ndarray | None = None if after_reset else \
-            np.zeros(self.n, dtype=bool)
-        """Joints outside the range at the first sample after a reset, not yet back."""
-        self._stop_started = False
-        self._standstill_reported = False
 
     def reset(self, t: float) -> None:
         """Explicit restart after a protective stop: the assist ramps in from the torque the
         drive held (zero after a completed stop)."""
         self.events.append(SafetyEvent(t, "reset", None, "explicit reset; assist ramps in"))
-        self._held = None if self._last_command is None else self._last_command.copy()
+        mem, sc = self._memory, self._scalars
+        mem[_HELD_CMD] = mem[_LAST_CMD]
+        sc[_HAS_HELD_CMD] = sc[_HAS_LAST_CMD]
         self._start_fresh(ramp_in=True, after_reset=True)
 
     @property
@@ -219,160 +622,69 @@ class Supervisor:
         """Whether a protective stop is in progress or holding."""
         return self.state != NORMAL
 
-    def _stop(self, t: float, kind: str, joint: int | None, reason: str) -> None:
-        if self.state != NORMAL and (kind, joint) in self._reported:
-            return  # already stopping for this: once per stop, so the record stays bounded
-        self._reported.add((kind, joint))
-        self.events.append(SafetyEvent(t, kind, joint, reason))
-        if self.state == NORMAL:
-            self.state = STOPPING
-            self._stop_reason = f"{kind}: {reason}"
-            self.events.append(SafetyEvent(t, "stop", joint, f"protective stop ({kind})"))
+    def _reason(self, template: int, name: str, joint: int, number: Any,
+                torque: np.ndarray | None) -> str:
+        margin = self.params.range_margin
+        if template == _T_NO_FIRST:
+            return f"{name} has no valid first sample"
+        if template == _T_REACQUIRE:
+            return f"{name} settled at a new level; accepted"
+        if template == _T_REJECTED_HELD:
+            return f"{name} sample {number!r} rejected; held"
+        if template == _T_RUN:
+            return f"{name}: {int(number)} bad samples in a row"
+        if template == _T_REJECTED:
+            return f"{name} sample {number!r} rejected"
+        if template == _T_FROZEN:
+            return f"{name} has not changed for {number:.3f} s while driven"
+        if template == _T_RANGE:
+            return (f"link angle {number:.4f} rad outside "
+                    f"[{self.lower[joint]:g}, {self.upper[joint]:g}] ± {margin:g}")
+        if template == _T_SPEED:
+            return f"link speed {number:.3f} rad/s beyond {self.speed[joint]:g} rad/s"
+        if template == _T_RATE:
+            return f"spring-torque rate {number:.1f} N·m/s beyond {self.spring_rate[joint]:g} N·m/s"
+        if template == _T_MISSED:
+            return f"no command ({int(number)} in a row); ramping down"
+        if template == _T_WATCHDOG:
+            return f"{int(number)} missed cycles in a row"
+        if template == _T_NONFINITE:
+            return f"command {np.asarray(torque).tolist()} rejected; held"
+        if template == _T_STOP:
+            return f"protective stop ({EVENT_KINDS[int(number)]})"
+        if template == _T_STOPPED:
+            return "assist at zero; holding"
+        return "motors at standstill"
+
+    def _record(self, t: float, count: int, torque: np.ndarray | None = None) -> None:
+        """Turn the kernel's ``count`` event codes into :class:`SafetyEvent`s at time ``t``."""
+        if count > self._codes.shape[0]:
+            raise RuntimeError(f"supervisor: {count} events in one sample overflow the table "
+                               f"of {self._codes.shape[0]}")
+        for kind_code, joint_code, template, channel, number in self._codes[:count]:
+            kind = EVENT_KINDS[int(kind_code)]
+            joint = None if joint_code < 0 else int(joint_code)
+            reason = self._reason(int(template), CHANNELS[int(channel)], int(joint_code),
+                                  number, torque)
+            if kind == "stop":
+                previous = self.events[-1]
+                self._stop_reason = f"{previous.kind}: {previous.reason}"
+            self.events.append(SafetyEvent(t, kind, joint, reason))
 
     # ----------------------------------------------------------------- sensors
     def check(self, m: Measurement, dt: float) -> Measurement:
         """A plausible measurement: bad samples replaced by the held prediction."""
-        p = self.params
-        theta_m = self._position("theta_motor", m.theta_motor, m.dtheta_motor, m.t, dt)
-        theta_l = self._position("theta_link", m.theta_link, m.dtheta_link, m.t, dt)
-        dtheta_m = self._velocity("dtheta_motor", m.dtheta_motor, m.t)
-        dtheta_l = self._velocity("dtheta_link", m.dtheta_link, m.t)
-        spring = np.asarray(m.spring_torque, dtype=float)
-        chan = self._channels["spring_torque"]
-        bad = ~np.isfinite(spring) | (np.abs(np.nan_to_num(spring)) > 1e6)
-        if np.any(bad):
-            for j in np.flatnonzero(bad):
-                chan.bad_run[j] += 1
-                self.events.append(SafetyEvent(m.t, "dropout", int(j),
-                                               f"spring_torque sample {spring[j]!r} rejected"))
-                if chan.bad_run[j] > p.max_hold_samples:
-                    self._stop(m.t, "dropout", int(j),
-                               f"spring_torque: {chan.bad_run[j]} bad samples in a row")
-            held = chan.last if chan.last is not None else np.zeros(self.n)
-            spring = np.where(bad, held, spring)
-        chan.bad_run[~bad] = 0
-        chan.last = spring.copy()
-        self._monitor(m.t, dt, theta_l, dtheta_l, spring)
-        self._freeze(m.t, "theta_motor", m.theta_motor, spring, p.freeze_time)
-        self._freeze(m.t, "theta_link", m.theta_link, spring, p.freeze_time)
-        return Measurement(t=m.t, theta_motor=theta_m, dtheta_motor=dtheta_m, theta_link=theta_l,
-                           dtheta_link=dtheta_l, spring_torque=spring,
+        out = np.empty((5, self.n))
+        count = supervisor_check(
+            self._limits, self._memory, self._scalars, self._reported, self._codes,
+            np.asarray(m.theta_motor, dtype=float), np.asarray(m.theta_link, dtype=float),
+            np.asarray(m.dtheta_motor, dtype=float), np.asarray(m.dtheta_link, dtype=float),
+            np.asarray(m.spring_torque, dtype=float), float(m.t), float(dt), out)
+        if count:
+            self._record(m.t, count)
+        return Measurement(t=m.t, theta_motor=out[_TM], dtheta_motor=out[_DTM],
+                           theta_link=out[_TL], dtheta_link=out[_DTL], spring_torque=out[_TS],
                            applied_torque=m.applied_torque)
-
-    def _position(self, name: str, value: np.ndarray, velocity: np.ndarray, t: float,
-                  dt: float) -> np.ndarray:
-        chan = self._channels[name]
-        value = np.asarray(value, dtype=float)
-        if chan.last is None:
-            if not np.all(np.isfinite(value)):
-                self._stop(t, "dropout", None, f"{name} has no valid first sample")
-                chan.last = np.zeros(self.n)
-                chan.held = chan.last.copy()
-                return chan.last.copy()
-            chan.last = value.copy()
-            chan.held = value.copy()
-            return value.copy()
-        held = chan.held if chan.held is not None else chan.last
-        v = np.where(np.isfinite(velocity), velocity, 0.0)
-        prediction = held + np.clip(v, -10 * self.speed, 10 * self.speed) * dt
-        finite = np.isfinite(value) & (np.abs(value) < 1e3)
-        plausible = finite & (np.abs(np.where(finite, value, 0.0) - prediction)
-                              <= self.params.spike_threshold)
-        out = np.where(plausible, value, prediction)
-        for j in np.flatnonzero(~plausible):
-            chan.bad_run[j] += 1
-            # A small step that the following samples confirm is a real change of the signal
-            # (a bias); a large one (a stuck-at-zero encoder) never is.
-            consistent = (finite[j] and chan.last is not None and np.isfinite(chan.last[j])
-                          and abs(value[j] - chan.last[j]) <= self.params.spike_threshold
-                          and abs(value[j] - prediction[j]) <= 4 * self.params.spike_threshold)
-            kind = "dropout" if not finite[j] else "spike"
-            if consistent and chan.bad_run[j] >= self.params.reacquire_samples:
-                out[j] = value[j]  # a step the sensor really made (bias): accept it
-                chan.bad_run[j] = 0
-                self.events.append(SafetyEvent(t, "reacquire", int(j),
-                                               f"{name} settled at a new level; accepted"))
-                continue
-            if chan.bad_run[j] == 1:
-                self.events.append(SafetyEvent(t, kind, int(j),
-                                               f"{name} sample {value[j]!r} rejected; held"))
-            if chan.bad_run[j] > self.params.max_hold_samples:
-                self._stop(t, kind, int(j), f"{name}: {chan.bad_run[j]} bad samples in a row")
-        chan.bad_run[plausible] = 0
-        chan.last = np.where(finite, value, chan.last)
-        chan.held = out.copy()
-        return out
-
-    def _velocity(self, name: str, value: np.ndarray, t: float) -> np.ndarray:
-        chan = self._channels[name]
-        value = np.asarray(value, dtype=float)
-        finite = np.isfinite(value) & (np.abs(value) < 1e3)
-        if chan.last is None:
-            chan.last = np.where(finite, value, 0.0)
-            return chan.last.copy()
-        plausible = finite & (np.abs(np.where(finite, value, 0.0) - chan.last)
-                              <= self.params.velocity_jump)
-        out = np.where(plausible, value, chan.last)
-        for j in np.flatnonzero(~plausible):
-            chan.bad_run[j] += 1
-            if chan.bad_run[j] == 1:
-                self.events.append(SafetyEvent(t, "dropout" if not finite[j] else "spike",
-                                               int(j), f"{name} sample {value[j]!r} rejected"))
-            if chan.bad_run[j] > self.params.max_hold_samples:
-                self._stop(t, "dropout" if not finite[j] else "spike", int(j),
-                           f"{name}: {chan.bad_run[j]} bad samples in a row")
-        chan.bad_run[plausible] = 0
-        chan.last = out.copy()
-        return out
-
-    def _freeze(self, t: float, name: str, raw: np.ndarray, spring: np.ndarray,
-                window: float) -> None:
-        chan = self._channels[name]
-        raw = np.asarray(raw, dtype=float)
-        previous = chan.raw_previous
-        if chan.unchanged_since is None:
-            chan.unchanged_since = np.full(self.n, t)
-        if previous is not None:
-            same = (raw == previous) & np.isfinite(raw)
-            chan.unchanged_since = np.where(same, chan.unchanged_since, t)
-        chan.raw_previous = raw.copy()
-        driven = np.abs(spring) > self.params.freeze_torque
-        frozen = (t - chan.unchanged_since >= window) & driven
-        for j in np.flatnonzero(frozen):
-            self._stop(t, "frozen", int(j), f"{name} has not changed for "
-                       f"{t - chan.unchanged_since[j]:.3f} s while driven")
-            chan.unchanged_since[j] = t  # report once per window
-
-    def _monitor(self, t: float, dt: float, theta_l: np.ndarray, dtheta_l: np.ndarray,
-                 spring: np.ndarray) -> None:
-        margin = self.params.range_margin
-        below, above = theta_l < self.lower - margin, theta_l > self.upper + margin
-        # Outside the range a joint stops, except one that a reset found outside (the arm fell,
-        # unassisted, during the stop): the ramping-in assist may lift it back in, and it stops
-        # only if it moves further out (faster than standstill).
-        still = self.params.standstill_speed
-        leaving = (below & (dtheta_l < -still)) | (above & (dtheta_l > still))
-        if self.state == NORMAL and self._restarted_outside is None:
-            self._restarted_outside = below | above
-        outside = below | above
-        returning = self._restarted_outside if self._restarted_outside is not None else \
-            np.zeros(self.n, dtype=bool)
-        self._restarted_outside = returning & outside  # back in range once: normal rules
-        for j in np.flatnonzero(outside & (leaving | ~returning)):
-            self._stop(t, "range", int(j), f"link angle {theta_l[j]:.4f} rad outside "
-                       f"[{self.lower[j]:g}, {self.upper[j]:g}] ± {margin:g}")
-        for j in np.flatnonzero(np.abs(dtheta_l) > self.speed):
-            self._stop(t, "overspeed", int(j), f"link speed {dtheta_l[j]:.3f} rad/s beyond "
-                       f"{self.speed[j]:g} rad/s")
-        if self._last_spring is not None:
-            rate = np.abs(spring - self._last_spring) / dt
-            over = rate > self.spring_rate
-            self._rate_violations = np.where(over, self._rate_violations + 1, 0)
-            for j in np.flatnonzero(self._rate_violations >= self.params.rate_violation_samples):
-                self._stop(t, "spring_rate", int(j), f"spring-torque rate {rate[j]:.1f} N·m/s "
-                           f"beyond {self.spring_rate[j]:g} N·m/s")
-                self._rate_violations[j] = 0
-        self._last_spring = spring.copy()
 
     # ----------------------------------------------------------------- command
     def command(self, t: float, dt: float, torque: np.ndarray | None,
@@ -385,60 +697,12 @@ class Supervisor:
             torque: The controller's command, or ``None`` for a missed cycle.
             measurement: The checked measurement of this period.
         """
-        if self._last_command is None:
-            # The drive already holds a torque: after a reset the one it held (zero after a
-            # stop), at the start the spring's.  Start from it, never with a step.
-            start = np.asarray(measurement.spring_torque, dtype=float)
-            start = np.clip(np.where(np.isfinite(start), start, 0.0), -self.torque_limit,
-                            self.torque_limit)
-            self._last_command = start if self._held is None else self._held
-            self._held = None
-            if self._envelope is not None:
-                self._center = self._last_command.copy()
-        last = self._last_command
-        if torque is None:
-            self._missed += 1
-            self.events.append(SafetyEvent(t, "missed_cycle", None,
-                                           f"no command ({self._missed} in a row); ramping down"))
-            if self._missed >= self.params.watchdog_stop_cycles:
-                self._stop(t, "watchdog", None, f"{self._missed} missed cycles in a row")
-            target = np.zeros(self.n)
-            step = self.stop_rate * dt
-        else:
-            self._missed = 0
-            torque = np.asarray(torque, dtype=float)
-            if not np.all(np.isfinite(torque)):
-                self.events.append(SafetyEvent(t, "nonfinite_command", None,
-                                               f"command {torque.tolist()} rejected; held"))
-                torque = np.where(np.isfinite(torque), torque, last)
-            target, step = torque, self.rate * dt
-        if self.state == STOPPING and not self._stop_started:
-            # Start the ramp from the torque the patient feels (the spring's), not from what the
-            # controller last asked for: the assist is continuous, the motor stops pushing.
-            self._stop_started = True
-            spring = np.asarray(measurement.spring_torque, dtype=float)
-            last = np.where(np.isfinite(spring), np.clip(spring, -self.torque_limit,
-                                                         self.torque_limit), 0.0)
-        if self.state != NORMAL:
-            target, step = np.zeros(self.n), self.stop_rate * dt
-        out = last + np.clip(target - last, -step, step)
-        limit = self.torque_limit
-        low, high = -limit, limit
-        if self._envelope is not None and self._center is not None:
-            # Ramp-in: the command leaves the torque the drive held at no more than
-            # ramp_in_rate, |τ − τ_held| ≤ ramp_in_rate·(t − t_start + dt).
-            self._envelope = self._envelope + self.ramp_rate * dt
-            low = np.maximum(low, self._center - self._envelope)
-            high = np.minimum(high, self._center + self._envelope)
-            if np.all(self._envelope >= 2 * self.torque_limit):
-                self._envelope = None
-        out = np.clip(out, low, high)
-        if self.state == STOPPING and np.all(out == 0):
-            self.state = STOPPED
-            self.events.append(SafetyEvent(t, "stopped", None, "assist at zero; holding"))
-        if self.state == STOPPED and not self._standstill_reported and \
-                np.all(np.abs(measurement.dtheta_motor) < self.params.standstill_speed):
-            self._standstill_reported = True
-            self.events.append(SafetyEvent(t, "standstill", None, "motors at standstill"))
-        self._last_command = out
+        out = np.empty(self.n)
+        wanted = self._no_torque if torque is None else np.asarray(torque, dtype=float)
+        count = supervisor_command(
+            self._limits, self._memory, self._scalars, self._reported, self._codes, wanted,
+            torque is not None, np.asarray(measurement.spring_torque, dtype=float),
+            np.asarray(measurement.dtheta_motor, dtype=float), float(dt), out)
+        if count:
+            self._record(t, count, wanted)
         return out
