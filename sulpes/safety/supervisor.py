@@ -139,7 +139,7 @@ def unbounded_per_joint(key: str, value: Any, n: int, *, allow: float) -> np.nda
 
 # ------------------------------------------------------------------ compiled per-sample logic
 # The per-sample work of ``check`` and ``command`` runs in two numba kernels over plain arrays
-# (STYLE §15, sulpes/jit.py): the limits as rows of ``SupervisorLimits`` (one column per
+# (STYLE §15, sulpes/jit.py): the limits as the rows of ``SupervisorLimits`` (one column per
 # joint), the per-joint memory as the rows below, the scalar memory as one vector, and the
 # "reported once per stop" set as a (kind, joint + 1) table.  The kernels write what happened
 # as event codes (kind, joint, reason template, channel, number) into a preallocated table;
@@ -152,6 +152,27 @@ SupervisorLimits = namedtuple(
     "spike_threshold velocity_jump max_hold_samples reacquire_samples freeze_time "
     "freeze_torque watchdog_stop_cycles rate_violation_samples standstill_speed")
 """The limits of :class:`SupervisorParams` as rows (m,), scalars broadcast; units there."""
+# Their rows (the order of ``SupervisorLimits._fields``), read inside the kernels as
+# ``g[_G_SPEED, j]``: numba passes one 2-D array to each helper far more cheaply than a
+# namedtuple of 18 row views (5.1 against 2.1 µs for a check, measured).
+_G_TORQUE_LIMIT = 0
+_G_LOWER = 1
+_G_UPPER = 2
+_G_SPEED = 3
+_G_RATE = 4
+_G_SPRING_RATE = 5
+_G_STOP_RATE = 6
+_G_RAMP_RATE = 7
+_G_RANGE_MARGIN = 8
+_G_SPIKE_THRESHOLD = 9
+_G_VELOCITY_JUMP = 10
+_G_MAX_HOLD_SAMPLES = 11
+_G_REACQUIRE_SAMPLES = 12
+_G_FREEZE_TIME = 13
+_G_FREEZE_TORQUE = 14
+_G_WATCHDOG_STOP_CYCLES = 15
+_G_RATE_VIOLATION_SAMPLES = 16
+_G_STANDSTILL_SPEED = 17
 
 CHANNELS = ("theta_motor", "theta_link", "dtheta_motor", "dtheta_link", "spring_torque")
 """Checked channels, in the order of the kernel's memory rows and of ``check``'s output rows."""
@@ -201,14 +222,6 @@ _STOP_KINDS = 7
  _T_SPEED, _T_RATE, _T_MISSED, _T_WATCHDOG, _T_NONFINITE, _T_STOP, _T_STOPPED,
  _T_STANDSTILL) = range(15)
 _EVENT_COLUMNS = 5  # kind, joint (−1: none), template, channel, number
-
-
-@njit
-def limits_view(rows):  # type: ignore[no-untyped-def]
-    """The :class:`SupervisorLimits` view of ``rows`` (shape (18, n))."""
-    return SupervisorLimits(rows[0], rows[1], rows[2], rows[3], rows[4], rows[5], rows[6],
-                            rows[7], rows[8], rows[9], rows[10], rows[11], rows[12], rows[13],
-                            rows[14], rows[15], rows[16], rows[17])
 
 
 @njit
@@ -267,12 +280,13 @@ def _check_position(g, mem, sc, rep, ev, ch, value, velocity, dt, out):  # type:
             mem[_HELD + ch, j] = value[j]
             out[j] = value[j]
         return
-    threshold = g.spike_threshold[0]
+    threshold = g[_G_SPIKE_THRESHOLD, 0]
     for j in range(n):
         v = velocity[j]
         if not math.isfinite(v):
             v = 0.0
-        prediction = mem[_HELD + ch, j] + _clip(v, -10.0 * g.speed[j], 10.0 * g.speed[j]) * dt
+        bound = 10.0 * g[_G_SPEED, j]
+        prediction = mem[_HELD + ch, j] + _clip(v, -bound, bound) * dt
         x = value[j]
         finite = math.isfinite(x) and abs(x) < 1e3
         plausible = finite and abs(x - prediction) <= threshold
@@ -288,14 +302,14 @@ def _check_position(g, mem, sc, rep, ev, ch, value, velocity, dt, out):  # type:
             consistent = (finite and math.isfinite(last) and abs(x - last) <= threshold
                           and abs(x - prediction) <= 4.0 * threshold)
             kind = _K_DROPOUT if not finite else _K_SPIKE
-            if consistent and bad >= g.reacquire_samples[0]:
+            if consistent and bad >= g[_G_REACQUIRE_SAMPLES, 0]:
                 o = x  # a step the sensor really made (bias): accept it
                 mem[_BAD + ch, j] = 0.0
                 _emit(sc, ev, _K_REACQUIRE, j, _T_REACQUIRE, ch, 0.0)
             else:
                 if bad == 1.0:
                     _emit(sc, ev, kind, j, _T_REJECTED_HELD, ch, x)
-                if bad > g.max_hold_samples[0]:
+                if bad > g[_G_MAX_HOLD_SAMPLES, 0]:
                     _stop(sc, rep, ev, kind, j, _T_RUN, ch, bad)
         if finite:
             mem[_LAST + ch, j] = x
@@ -318,7 +332,7 @@ def _check_velocity(g, mem, sc, rep, ev, ch, value, out):  # type: ignore[no-unt
         x = value[j]
         last = mem[_LAST + ch, j]
         finite = math.isfinite(x) and abs(x) < 1e3
-        plausible = finite and abs(x - last) <= g.velocity_jump[0]
+        plausible = finite and abs(x - last) <= g[_G_VELOCITY_JUMP, 0]
         o = x if plausible else last
         if plausible:
             mem[_BAD + ch, j] = 0.0
@@ -328,7 +342,7 @@ def _check_velocity(g, mem, sc, rep, ev, ch, value, out):  # type: ignore[no-unt
             kind = _K_DROPOUT if not finite else _K_SPIKE
             if bad == 1.0:
                 _emit(sc, ev, kind, j, _T_REJECTED, ch, x)
-            if bad > g.max_hold_samples[0]:
+            if bad > g[_G_MAX_HOLD_SAMPLES, 0]:
                 _stop(sc, rep, ev, kind, j, _T_RUN, ch, bad)
         mem[_LAST + ch, j] = o
         out[j] = o
@@ -344,7 +358,7 @@ def _check_spring(g, mem, sc, rep, ev, value, out):  # type: ignore[no-untyped-d
             mem[_BAD + _TS, j] += 1.0
             bad = mem[_BAD + _TS, j]
             _emit(sc, ev, _K_DROPOUT, j, _T_REJECTED, _TS, x)
-            if bad > g.max_hold_samples[0]:
+            if bad > g[_G_MAX_HOLD_SAMPLES, 0]:
                 _stop(sc, rep, ev, _K_DROPOUT, j, _T_RUN, _TS, bad)
             o = mem[_LAST + _TS, j] if has_last else 0.0
         else:
@@ -357,8 +371,8 @@ def _check_spring(g, mem, sc, rep, ev, value, out):  # type: ignore[no-untyped-d
 @njit
 def _monitor(g, mem, sc, rep, ev, theta_l, dtheta_l, spring, dt):  # type: ignore[no-untyped-def]
     n = theta_l.shape[0]
-    margin = g.range_margin[0]
-    still = g.standstill_speed[0]
+    margin = g[_G_RANGE_MARGIN, 0]
+    still = g[_G_STANDSTILL_SPEED, 0]
     # Outside the range a joint stops, except one that a reset found outside (the arm fell,
     # unassisted, during the stop): the ramping-in assist may lift it back in, and it stops
     # only if it moves further out (faster than standstill).
@@ -366,8 +380,8 @@ def _monitor(g, mem, sc, rep, ev, theta_l, dtheta_l, spring, dt):  # type: ignor
     known = sc[_HAS_OUTSIDE] != 0.0
     sc[_HAS_OUTSIDE] = 1.0
     for j in range(n):
-        below = theta_l[j] < g.lower[j] - margin
-        above = theta_l[j] > g.upper[j] + margin
+        below = theta_l[j] < g[_G_LOWER, j] - margin
+        above = theta_l[j] > g[_G_UPPER, j] + margin
         outside = below or above
         leaving = (below and dtheta_l[j] < -still) or (above and dtheta_l[j] > still)
         if first:
@@ -380,16 +394,16 @@ def _monitor(g, mem, sc, rep, ev, theta_l, dtheta_l, spring, dt):  # type: ignor
         if outside and (leaving or not returning):
             _stop(sc, rep, ev, _K_RANGE, j, _T_RANGE, 0, theta_l[j])
     for j in range(n):
-        if abs(dtheta_l[j]) > g.speed[j]:
+        if abs(dtheta_l[j]) > g[_G_SPEED, j]:
             _stop(sc, rep, ev, _K_OVERSPEED, j, _T_SPEED, 0, dtheta_l[j])
     if sc[_HAS_LAST_SPRING] != 0.0:
         for j in range(n):
             rate = abs(spring[j] - mem[_LAST_SPRING, j]) / dt
-            if rate > g.spring_rate[j]:
+            if rate > g[_G_SPRING_RATE, j]:
                 mem[_RATE_VIOL, j] += 1.0
             else:
                 mem[_RATE_VIOL, j] = 0.0
-            if mem[_RATE_VIOL, j] >= g.rate_violation_samples[0]:
+            if mem[_RATE_VIOL, j] >= g[_G_RATE_VIOLATION_SAMPLES, 0]:
                 _stop(sc, rep, ev, _K_SPRING_RATE, j, _T_RATE, 0, rate)
                 mem[_RATE_VIOL, j] = 0.0
     for j in range(n):
@@ -409,22 +423,21 @@ def _freeze(g, mem, sc, rep, ev, ch, raw, spring, t):  # type: ignore[no-untyped
             if not (raw[j] == mem[_RAW_PREV + ch, j] and math.isfinite(raw[j])):
                 mem[_UNCHANGED + ch, j] = t
     sc[_HAS_RAW_PREV + ch] = 1.0
-    window = g.freeze_time[0]
+    window = g[_G_FREEZE_TIME, 0]
     for j in range(n):
         mem[_RAW_PREV + ch, j] = raw[j]
         since = t - mem[_UNCHANGED + ch, j]
-        if since >= window and abs(spring[j]) > g.freeze_torque[0]:
+        if since >= window and abs(spring[j]) > g[_G_FREEZE_TORQUE, 0]:
             _stop(sc, rep, ev, _K_FROZEN, j, _T_FROZEN, ch, since)
             mem[_UNCHANGED + ch, j] = t  # report once per window
 
 
 @njit
-def supervisor_check(g_rows, mem, sc, rep, ev, theta_m, theta_l, dtheta_m, dtheta_l, spring, t,  # type: ignore[no-untyped-def]
+def supervisor_check(g, mem, sc, rep, ev, theta_m, theta_l, dtheta_m, dtheta_l, spring, t,  # type: ignore[no-untyped-def]
                      dt, out):
     """One plausibility check and monitor pass (``Supervisor.check``): the raw channels in,
     the checked ones written to the rows of ``out`` (order of :data:`CHANNELS`); returns the
     number of events written to ``ev``."""
-    g = limits_view(g_rows)
     sc[_EVENTS] = 0.0
     _check_position(g, mem, sc, rep, ev, _TM, theta_m, dtheta_m, dt, out[_TM])
     _check_position(g, mem, sc, rep, ev, _TL, theta_l, dtheta_l, dt, out[_TL])
@@ -438,12 +451,11 @@ def supervisor_check(g_rows, mem, sc, rep, ev, theta_m, theta_l, dtheta_m, dthet
 
 
 @njit
-def supervisor_command(g_rows, mem, sc, rep, ev, torque, has_torque, spring, dtheta_m, dt,  # type: ignore[no-untyped-def]
+def supervisor_command(g, mem, sc, rep, ev, torque, has_torque, spring, dtheta_m, dt,  # type: ignore[no-untyped-def]
                        out):
     """One command shaping (``Supervisor.command``): ``torque`` (ignored unless
     ``has_torque``), the checked spring torque and motor speed in, the drive command written to
     ``out``; returns the number of events written to ``ev``."""
-    g = limits_view(g_rows)
     sc[_EVENTS] = 0.0
     n = out.shape[0]
     if sc[_HAS_LAST_CMD] == 0.0:
@@ -454,7 +466,7 @@ def supervisor_command(g_rows, mem, sc, rep, ev, torque, has_torque, spring, dth
                 mem[_LAST_CMD, j] = mem[_HELD_CMD, j]
             else:
                 x = spring[j] if math.isfinite(spring[j]) else 0.0
-                mem[_LAST_CMD, j] = _clip(x, -g.torque_limit[j], g.torque_limit[j])
+                mem[_LAST_CMD, j] = _clip(x, -g[_G_TORQUE_LIMIT, j], g[_G_TORQUE_LIMIT, j])
             if sc[_HAS_ENVELOPE] != 0.0:
                 mem[_CENTER, j] = mem[_LAST_CMD, j]
         sc[_HAS_LAST_CMD] = 1.0
@@ -467,7 +479,7 @@ def supervisor_command(g_rows, mem, sc, rep, ev, torque, has_torque, spring, dth
     if not has_torque:
         sc[_MISSED] += 1.0
         _emit(sc, ev, _K_MISSED, -1, _T_MISSED, 0, sc[_MISSED])
-        if sc[_MISSED] >= g.watchdog_stop_cycles[0]:
+        if sc[_MISSED] >= g[_G_WATCHDOG_STOP_CYCLES, 0]:
             _stop(sc, rep, ev, _K_WATCHDOG, -1, _T_WATCHDOG, 0, sc[_MISSED])
         zero_target = True
         stop_step = True
@@ -493,16 +505,16 @@ def supervisor_command(g_rows, mem, sc, rep, ev, torque, has_torque, spring, dth
         last = mem[_LAST_CMD, j]
         target = 0.0 if zero_target else (torque[j] if math.isfinite(torque[j]) else last)
         if restart_ramp:
-            last = _clip(spring[j], -g.torque_limit[j], g.torque_limit[j]) \
+            last = _clip(spring[j], -g[_G_TORQUE_LIMIT, j], g[_G_TORQUE_LIMIT, j]) \
                 if math.isfinite(spring[j]) else 0.0
-        step = (g.stop_rate[j] if stop_step else g.rate[j]) * dt
+        step = (g[_G_STOP_RATE, j] if stop_step else g[_G_RATE, j]) * dt
         o = last + _clip(target - last, -step, step)
-        limit = g.torque_limit[j]
+        limit = g[_G_TORQUE_LIMIT, j]
         low, high = -limit, limit
         if ramping:
             # Ramp-in: the command leaves the torque the drive held at no more than
             # ramp_in_rate, |τ − τ_held| ≤ ramp_in_rate·(t − t_start + dt).
-            envelope = mem[_ENVELOPE, j] + g.ramp_rate[j] * dt
+            envelope = mem[_ENVELOPE, j] + g[_G_RAMP_RATE, j] * dt
             mem[_ENVELOPE, j] = envelope
             lo = mem[_CENTER, j] - envelope
             hi = mem[_CENTER, j] + envelope
@@ -523,7 +535,7 @@ def supervisor_command(g_rows, mem, sc, rep, ev, torque, has_torque, spring, dth
     if sc[_STATE] == STOPPED and sc[_STANDSTILL] == 0.0:
         standstill = True
         for j in range(n):
-            if not abs(dtheta_m[j]) < g.standstill_speed[0]:
+            if not abs(dtheta_m[j]) < g[_G_STANDSTILL_SPEED, 0]:
                 standstill = False
         if standstill:
             sc[_STANDSTILL] = 1.0
