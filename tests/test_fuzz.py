@@ -118,7 +118,8 @@ def xml_mutation(draw: Any, text: str) -> bytes:
     if kind == "attr":
         m = draw(st.sampled_from(attributes))
         value = draw(st.one_of(st.sampled_from(BAD_VALUES),
-                               st.text(alphabet=st.characters(blacklist_characters='"<&'),
+                               st.text(alphabet=st.characters(blacklist_characters='"<&',
+                                                              blacklist_categories=("Cs",)),
                                        max_size=8)))
         return (text[:m.start(2)] + value + text[m.end(2):]).encode()
     if kind == "drop":
@@ -315,3 +316,11 @@ def test_found_run_config_errors_from_building_name_no_file():
     # Without [robot] urdf the 2-DOF arm is loaded with the 3-DOF gains: today a ConfigError
     # "impedance_stiffness: needs one entry per joint (2)" that does not name run.toml.
     _sulpes_error_naming(path, lambda: _build(path), "impedance_stiffness")
+
+
+def test_found_run_config_with_an_empty_posture():
+    path = _write(RUN_CONFIG.replace("posture = [-0.25, 1.35, 0.0]", "posture = []").encode(),
+                  "run.toml")
+    # found by the long profile: a ConfigError "ik.posture: needs 3 finite joint angles
+    # (got [])" that does not name run.toml
+    _sulpes_error_naming(path, lambda: _build(path), "ik.posture")
