@@ -106,6 +106,19 @@ class Fault:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
+_SENSOR_KINDS = frozenset(("spike", "spike_train", "freeze", "stuck_zero", "dropout", "nonfinite",
+                           "bias", "drift", "noise"))
+
+
+def _window(fault: Fault, dt: float) -> tuple[float, float | None]:
+    """:meth:`Fault.active`'s bounds at period ``dt``: active iff ``not t < low`` and
+    (``high`` is None or ``t < high``), the same comparisons on the same numbers."""
+    low = fault.start - 1e-12
+    if fault.duration == 0.0:
+        return low, (fault.start + dt - 1e-12 if fault.kind == "spike" else None)
+    return low, fault.start + fault.duration - 1e-12
+
+
 class FaultInjector:
     """Applies a schedule of faults; the simulator calls its hooks each control period."""
 
@@ -120,20 +133,25 @@ class FaultInjector:
         self._frozen: dict[int, float] = {}
         self._locked: dict[int, float] = {}
         self._queue: deque[Measurement] = deque()
+        # Each hook walks only the faults of its kinds, with their active windows computed
+        # once (Fault.active's bounds for this dt): the per-sample path of the loop.
+        windows = [(index, fault, *_window(fault, dt)) for index, fault in enumerate(self.faults)]
+        self._sensor = tuple(w for w in windows if w[1].kind in _SENSOR_KINDS)
+        self._delays = tuple(w for w in windows if w[1].kind == "delay")
+        self._missed = tuple(w for w in windows if w[1].kind == "missed_cycles")
+        self._drive = tuple(w for w in windows if w[1].kind in ("actuator_loss", "partial_torque"))
+        self._link = tuple(w for w in windows if w[1].kind in ("link_torque", "resist"))
 
     def corrupt(self, m: Measurement) -> Measurement:
         """The measurement as the faulty sensors deliver it."""
+        t = m.t
         values = {name: np.array(getattr(m, name), dtype=float) for name in SENSOR_CHANNELS}
-        for index, fault in enumerate(self.faults):
-            if fault.kind not in ("spike", "spike_train", "freeze", "stuck_zero", "dropout",
-                                  "nonfinite", "bias", "drift", "noise"):
-                continue
-            active = fault.active(m.t, self.dt)
-            channel = values[fault.channel]
-            j = fault.joint
-            if not active:
+        for index, fault, low, high in self._sensor:
+            if t < low or (high is not None and not t < high):
                 self._frozen.pop(index, None)
                 continue
+            channel = values[fault.channel]
+            j = fault.joint
             kind = fault.kind
             if kind in ("spike", "bias"):
                 channel[j] += fault.magnitude
@@ -149,12 +167,12 @@ class FaultInjector:
             elif kind == "nonfinite":
                 channel[j] = fault.value
             elif kind == "drift":
-                channel[j] += fault.magnitude * (m.t - fault.start)
+                channel[j] += fault.magnitude * (t - fault.start)
             elif kind == "noise":
                 channel[j] += self.rng.normal(0.0, fault.magnitude)
-        out = Measurement(t=m.t, applied_torque=m.applied_torque, **values)
-        delay = max((f.magnitude for f in self.faults
-                     if f.kind == "delay" and f.active(m.t, self.dt)), default=0.0)
+        out = Measurement(t=t, applied_torque=m.applied_torque, **values)
+        delay = max((fault.magnitude for _, fault, low, high in self._delays
+                     if not (t < low or (high is not None and not t < high))), default=0.0)
         self._queue.append(out)
         lag = round(delay / self.dt)
         while len(self._queue) > lag + 1:
@@ -163,37 +181,38 @@ class FaultInjector:
 
     def controller_runs(self, t: float) -> bool:
         """False while a ``missed_cycles`` fault is active."""
-        return not any(f.kind == "missed_cycles" and f.active(t, self.dt) for f in self.faults)
+        return not any(not (t < low or (high is not None and not t < high))
+                       for _, _, low, high in self._missed)
 
     def actuate(self, t: float, torque: np.ndarray) -> np.ndarray:
         """The torque the faulty drive produces from ``torque``."""
         out = np.array(torque, dtype=float)
-        for fault in self.faults:
-            if fault.active(t, self.dt):
+        for _, fault, low, high in self._drive:
+            if not (t < low or (high is not None and not t < high)):
                 if fault.kind == "actuator_loss":
                     out[fault.joint] = 0.0
-                elif fault.kind == "partial_torque":
+                else:  # partial_torque
                     out[fault.joint] *= fault.magnitude
         return out
 
     def link_torque(self, t: float, theta: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
         """External link torque of the active ``link_torque`` and ``resist`` faults [N·m]."""
         out = np.zeros(self.n)
-        for index, fault in enumerate(self.faults):
-            if not fault.active(t, self.dt):
+        for index, fault, low, high in self._link:
+            if t < low or (high is not None and not t < high):
                 self._locked.pop(index, None)
                 continue
             j = fault.joint
             if fault.kind == "link_torque":
                 out[j] += fault.magnitude
-            elif fault.kind == "resist":
+            else:  # resist
                 anchor = self._locked.setdefault(index, float(theta[j]))
                 out[j] += fault.magnitude * (anchor - theta[j])
         return out
 
     @property
     def has_link_torque(self) -> bool:
-        return any(f.kind in ("link_torque", "resist") for f in self.faults)
+        return bool(self._link)
 
 
 def perturbed_robot(robot: Robot, *, mass_scale: float = 1.0, stiffness_scale: float = 1.0,
