@@ -90,6 +90,13 @@ class RunConfig:
         is *given* these numbers; it never reads the robot)."""
         from sulpes import gains as rule
 
+        for key, value in (("ik.posture", self.posture),
+                           ("ik.posture_weights", self.posture_weights)):
+            if value is not None and len(value) != robot.nq:
+                where = f"{self.source}: " if self.source is not None else ""
+                raise ConfigError(f"{where}{key}", list(value),
+                                  f"needs one entry per actuated joint of {robot.name} "
+                                  f"({robot.nq}: {', '.join(robot.joint_names)})")
         sc = self.scenario
         if self.gains == "scaled" or (self.gains == "auto" and not rule.is_shipped_arm(robot)):
             q0 = rule.start_posture(robot, sc, posture=_array(self.posture),

@@ -325,6 +325,8 @@ class Logs:
     """A plain controller's diagnostics (single runs only)."""
     supervisor_state: np.ndarray | None
     wall_time: float
+    final_state: np.ndarray
+    """The true state after the last step, rows θ_l, θ̇_l, θ_m, θ̇_m, shape (4, runs · n)."""
 
 
 def stack_kernel_args(controllers: Sequence[Controller]) -> tuple[np.ndarray, ...]:
@@ -395,6 +397,8 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int =
     log = np.full((len(LOG_SIGNALS) + len(diag_names), logged, m), np.nan)
     extra_diag: dict[str, np.ndarray] = {}
     supervisor_state = np.zeros(logged) if supervisor is not None else None
+    if faults is not None:  # a timing fault may skip the controller: say when it ran
+        extra_diag["controller_ran"] = np.zeros(logged)
 
     model, data = robot.model, robot.model.createData()
     # Pinocchio's ABA in the WORLD convention, the one abaInParallel uses, so that a run gives
@@ -470,7 +474,8 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int =
         if progress is not None and (i % report_every == 0 or i == samples - 1):
             progress((i + 1) / samples)
     rk4_stage(4, h, w, accel, pat, 0)
-    return Logs(log, diag_names, extra_diag, supervisor_state, time.perf_counter() - wall_start)
+    return Logs(log, diag_names, extra_diag, supervisor_state, time.perf_counter() - wall_start,
+                w[0:4].copy())
 
 
 def assemble(robot: Robot, run: Run, timing: Timing, logs: Logs, index: int, *,
@@ -502,7 +507,10 @@ def assemble(robot: Robot, run: Run, timing: Timing, logs: Logs, index: int, *,
                         faults=[f.as_dict() for f in faults.faults] if faults is not None
                         else [],
                         extra={"measurement_delay_s": timing.measurement_delay,
-                               "log_every": timing.log_every, **(run.metadata or {})})
+                               "log_every": timing.log_every,
+                               "final_state": jsonable(dataclasses.asdict(PlantState(
+                                   *logs.final_state[:, columns].copy()))),
+                               **(run.metadata or {})})
     return SimulationResult(t=t_log, p_desired=run.task.position(t_log), p_endpoint=p_endpoint,
                             diagnostics=diagnostics, metadata=meta, **signals)
 
@@ -525,10 +533,12 @@ def _tick_with_stages(i: int, j: int, b: int, k: int, t: float, period: float, w
     if observer is not None:
         observer(i, PlantState.from_vector(w[0:4].ravel()))
     if supervisor is not None or faults is not None:
-        drive, diagnostics = _safety_stages(t, period, io, w, controller, supervisor, faults,
-                                            resets)
+        drive, diagnostics, ran = _safety_stages(t, period, io, w, controller, supervisor,
+                                                 faults, resets)
         if diagnostics:
             _log_python_diagnostics(extra_diag, diagnostics, k, logged)
+        if faults is not None and k >= 0:
+            extra_diag["controller_ran"][k] = 1.0 if ran else 0.0
     else:
         diagnostics = controller.compute(io, t, period)
         if diagnostics:
@@ -560,11 +570,11 @@ def _measurement(t: float, io: np.ndarray) -> Measurement:
 
 def _safety_stages(t: float, period: float, io: np.ndarray, w: np.ndarray,
                    controller: Controller, supervisor: Any, faults: Any,
-                   resets: list[float]) -> tuple[np.ndarray, dict[str, Any] | None]:
+                   resets: list[float]) -> tuple[np.ndarray, dict[str, Any] | None, bool]:
     """Steps 2–4 of the loop with the fault injector and/or the supervisor in it: corrupt and
     check the measurement, run the controller (unless a timing fault skips it), shape the
-    command.  Returns what goes to the drive (before saturation) and a plain controller's
-    diagnostics."""
+    command.  Returns what goes to the drive (before saturation), a plain controller's
+    diagnostics, and whether the controller ran."""
     true_measurement = _measurement(t, io)
     seen = true_measurement if faults is None else faults.corrupt(true_measurement)
     if supervisor is not None:
@@ -591,7 +601,7 @@ def _safety_stages(t: float, period: float, io: np.ndarray, w: np.ndarray,
         drive = wanted if wanted is not None else w[TAU_M].copy()
     if faults is not None:
         drive = np.asarray(faults.actuate(t, drive), dtype=float)
-    return np.ascontiguousarray(drive, dtype=float), diagnostics
+    return np.ascontiguousarray(drive, dtype=float), diagnostics, runs
 
 
 def endpoint_positions(robot: Robot, theta_link: np.ndarray) -> np.ndarray:

@@ -311,17 +311,14 @@ def test_found_run_config_that_is_not_utf8():
 
 
 def test_found_run_config_errors_from_building_name_no_file():
-    lines = [line for line in RUN_CONFIG.splitlines() if not line.startswith("urdf = ")]
+    lines = [line for line in RUN_CONFIG.splitlines()
+             if not line.startswith(("urdf = ", "posture = "))]
     path = _write(("\n".join(lines) + "\n").encode(), "run.toml")
     # Without [robot] urdf the 2-DOF arm is loaded with the 3-DOF gains: today a ConfigError
     # "impedance_stiffness: needs one entry per joint (2)" that does not name run.toml.
     _sulpes_error_naming(path, lambda: _build(path), "impedance_stiffness")
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="config loading (not this module's): [ik] posture = [] raises "
-                          "ConfigError 'ik.posture: needs 3 finite joint angles (got [])' "
-                          "without the file's name")
 def test_found_run_config_with_an_empty_posture():
     path = _write(RUN_CONFIG.replace("posture = [-0.25, 1.35, 0.0]", "posture = []").encode(),
                   "run.toml")

@@ -82,6 +82,10 @@ def test_a_missed_cycle_or_a_stop_is_not_a_non_finite_command(clean):
     k = k_of(bad, START)
     bad.motor_torque_cmd[k:k + 3] = math.nan  # the controller was not called ...
     bad.metadata["faults"] = [Fault("missed_cycles", float(bad.t[k]), 3 * H).as_dict()]
+    if "controller_ran" in bad.diagnostics:  # ... as the loop records it
+        bad.diagnostics["controller_ran"][k:k + 3] = 0.0
+    assert invariants(bad, params).held["I1"]
+    bad.diagnostics.pop("controller_ran", None)  # without the record: from the fault schedule
     assert invariants(bad, params).held["I1"]
     later = k_of(bad, START + 0.05)
     bad.motor_torque_cmd[later] = 1e9  # ... or its command was ignored during a stop

@@ -64,8 +64,10 @@ def test_chunks_join_without_a_jump(arm):
     d = run_soak(arm, SoakParams(duration=0.6, seed=1, chunk=0.2, fault_rate=0.0))
     assert d["faults_injected"] == {} and d["stops"] == 0 and d["resets"] == 0
     assert all(v["held"] for v in d["invariants"].values()), d["invariants"]
-    assert d["samples"] == 6000  # three chunks of 2000 samples, each re-doing one instant ...
-    assert d["simulated_s"] == pytest.approx(0.6 - 3e-4)  # ... unless the loop keeps its end
+    # Three chunks of 2000 samples: the loop records its true end state, so each chunk starts
+    # where the last ended and no instant is simulated twice.
+    assert d["samples"] == 6000
+    assert d["simulated_s"] == pytest.approx(0.6)
 
 
 def test_drawn_faults_are_valid_and_inside_the_window():
