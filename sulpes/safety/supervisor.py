@@ -24,6 +24,11 @@ Each control period it
 Every limit is a parameter with units; :meth:`SupervisorParams.for_robot` takes the torque,
 range and speed limits from the robot's URDF.  Every event is recorded with its time, joint and
 reason.  The supervisor sees measurements only, like a controller.
+
+The per-sample work runs compiled (:func:`supervisor_check`, :func:`supervisor_command`, numba
+kernels over the state as arrays; about 7 µs for a check and a command of two joints, against
+120–200 µs for the plain-NumPy version they replaced, with the same events and numbers bit for
+bit: ``tests/test_supervisor_speed.py``).
 """
 
 from __future__ import annotations
