@@ -8,9 +8,9 @@ never asserted.
 
 from __future__ import annotations
 
-import _thread
 import dataclasses
 import json
+import signal
 import threading
 import time
 from typing import Any
@@ -203,19 +203,19 @@ def test_a_hung_controller_ends_with_the_drive_safe_in_time(setup: dict[str, Any
 
 
 def test_ctrl_c_quick_stops_the_drive(setup: dict[str, Any]) -> None:
-    timers: list[threading.Timer] = []
+    # SIGINT raised in the main thread at cycle 10 (as Ctrl-C delivers it), with Python's
+    # default handler: a timer thread that interrupts the main thread can come too late on a
+    # loaded machine, after a 2 s run has completed.
+    def press_ctrl_c() -> None:
+        signal.raise_signal(signal.SIGINT)
 
-    def press_ctrl_c_soon() -> None:
-        timers.append(threading.Timer(0.02, _thread.interrupt_main))
-        timers[-1].start()
-
-    loop, drive = _loop(setup, Scripted(_pd(setup), {10: press_ctrl_c_soon}), duration=2.0,
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    loop, drive = _loop(setup, Scripted(_pd(setup), {10: press_ctrl_c}), duration=2.0,
                         miss_limit=50, watchdog=20)
     try:
         run = loop.run()
     finally:
-        for timer in timers:
-            timer.cancel()
+        signal.signal(signal.SIGINT, previous)
     assert run.status == "interrupted"
     assert drive.safe
     assert "quick stop requested" in [e.reason for e in drive.logic.events]
