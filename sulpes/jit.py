@@ -10,18 +10,82 @@ Gains and state cross the Python–numba boundary as a few 2-D arrays (one row p
 one column per joint), because numba's call cost grows with every argument it has to type.
 Inside the compiled code each law reads them through a ``namedtuple`` view built by a small
 ``*_view`` function, so the law itself reads ``g.k_a[i]`` rather than ``p[0, i]``.
+
+**The disk cache is never stale.**  numba checks a cached function against its own file only,
+but a compiled function carries the code of every function it calls: a tick compiled into
+``ticks.py`` holds the controller's law, and the plant's RK4 stage holds the patient law.  For
+the functions of this package the cache is therefore stamped with one digest of every module
+of the package that compiles anything (:func:`kernel_sources_digest`): a change to any of them
+compiles them all again, once.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar, cast
 
 import numpy as np
 from numba import njit as _numba_njit
+from numba.core import caching as _caching
 
-__all__ = ["njit", "pack_rows"]
+__all__ = ["kernel_sources_digest", "njit", "pack_rows"]
+
+_PACKAGE = Path(__file__).resolve().parent
+
+
+@functools.lru_cache(maxsize=1)
+def kernel_sources_digest() -> str:
+    """SHA-256 over the modules of this package that compile with numba (their paths and
+    contents): the stamp of every cached compiled function of the package."""
+    digest = hashlib.sha256()
+    for path in sorted(_PACKAGE.rglob("*.py")):
+        data = path.read_bytes()
+        if b"njit" in data:
+            digest.update(path.relative_to(_PACKAGE).as_posix().encode())
+            digest.update(data)
+    return digest.hexdigest()
+
+
+def _in_package(py_file: str) -> bool:
+    try:
+        Path(py_file).resolve().relative_to(_PACKAGE)
+    except (ValueError, OSError):
+        return False
+    return True
+
+
+class _PackageStamp:
+    """A numba cache locator whose source stamp is :func:`kernel_sources_digest`, for the
+    functions of this package only (any other function goes to numba's own locators)."""
+
+    def get_source_stamp(self) -> Any:
+        return ("sulpes", kernel_sources_digest())
+
+    @classmethod
+    def from_function(cls, py_func: Any, py_file: str) -> Any:
+        if not _in_package(py_file):
+            return None
+        return super().from_function(py_func, py_file)  # type: ignore[misc]
+
+
+def _install_locators() -> None:
+    classes = _caching.CacheImpl._locator_classes
+    if any(issubclass(c, _PackageStamp) for c in classes):
+        return
+    ours: list[Any] = []
+    for base in classes:
+        if base.__name__ in ("UserProvidedCacheLocator", "InTreeCacheLocator",
+                             "UserWideCacheLocator"):
+            ours.append(type(f"Sulpes{base.__name__}", (_PackageStamp, base), {}))
+        ours.append(base)
+    classes[:] = ours
+
+
+_install_locators()
 
 F = TypeVar("F", bound=Callable[..., Any])
 

@@ -33,6 +33,7 @@ import numpy as np
 import pinocchio as pin
 
 from sulpes.controllers.base import Controller, jsonable
+from sulpes.dynamics import CompiledDynamics, compiled_dynamics
 from sulpes.errors import ConfigError, TimeStepError
 from sulpes.patient import Patient
 from sulpes.plant import (
@@ -51,6 +52,7 @@ from sulpes.plant import (
 )
 from sulpes.result import SimulationResult
 from sulpes.robot import Robot
+from sulpes.runner import integrate, run_for
 from sulpes.signals import (
     APPLIED,
     ASSIST_TORQUE,
@@ -339,6 +341,9 @@ class Logs:
     wall_time: float
     final_state: np.ndarray
     """The true state after the last step, rows θ_l, θ̇_l, θ_m, θ̇_m, shape (4, runs · n)."""
+    dynamics: str = "pinocchio"
+    """The forward dynamics the plant ran on: ``"compiled"`` (:mod:`sulpes.dynamics`, checked
+    against ``pin.aba``) or ``"pinocchio"`` (``pin.aba`` itself)."""
 
 
 def stack_kernel_args(controllers: Sequence[Controller]) -> tuple[np.ndarray, ...]:
@@ -413,12 +418,16 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int =
         extra_diag["controller_ran"] = np.zeros(logged)
 
     model, data = robot.model, robot.model.createData()
-    # Pinocchio's ABA in the WORLD convention, the one abaInParallel uses, so that a run gives
-    # the same numbers alone and in a batch.
+    link_fault = faults is not None and faults.has_link_torque
+    # The compiled ABA where the robot's dynamics passed their check against pin.aba (and no
+    # link fault needs Python at every RK4 stage); otherwise Pinocchio's ABA in the WORLD
+    # convention, the one abaInParallel uses, so that a run gives the same numbers alone and in
+    # a batch.
+    dynamics = None if link_fault else compiled_dynamics(model, label=robot.name)
     aba, world = pin.aba, ABA_CONVENTION
     q_stage, v_stage, tau_link = w[XS_ROW], w[XS_ROW + 1], w[TAU_LINK]
     pool = None
-    if count > 1:
+    if count > 1 and dynamics is None:
         pool = pin.ModelPool(model, threads)
         # (n, R) column views of the run-major rows, as abaInParallel wants them.
         q_cols, v_cols, tau_cols = (row.reshape(count, n).T for row in (q_stage, v_stage,
@@ -426,7 +435,6 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int =
         accel_runs = np.zeros((count, n))
         accel_cols = accel_runs.T
         accel_flat = accel_runs.reshape(m)
-    link_fault = faults is not None and faults.has_link_torque
     plain = pool is None and not link_fault
     resets = sorted(float(r) for r in supervisor_resets)
     kernel = getattr(first, "kernel", None)
@@ -440,25 +448,80 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int =
                                                     "(KernelController)")
     accel = np.zeros(m)
     report_every = max(samples // 100, 1)
+    used = "compiled" if dynamics is not None else "pinocchio"
     wall_start = time.perf_counter()
     try:
-        accel = _loop(samples, substeps, period, log_every, noise_block, sources, run_block, n,
-                      tick, w, pat, ring, lag, io, log, h, accel, kernel_args, first,
-                      supervisor, faults, resets, observer, extra_diag, logged,
-                      supervisor_state, plain, model, data, aba, world, q_stage, v_stage,
-                      tau_link, link_fault, pool, threads,
-                      (q_cols, v_cols, tau_cols, accel_cols, accel_flat) if pool is not None
-                      else None, progress, report_every)
+        if dynamics is not None:
+            accel = _compiled_loop(timing, noise_block, sources, run_block, n, tick, w, pat,
+                                   ring, io, log, accel, kernel_args, first, supervisor, faults,
+                                   resets, observer, extra_diag, supervisor_state,
+                                   dynamics.copy(), progress, report_every)
+        else:
+            accel = _loop(samples, substeps, period, log_every, noise_block, sources,
+                          run_block, n, tick, w, pat, ring, lag, io, log, h, accel, kernel_args,
+                          first, supervisor, faults, resets, observer, extra_diag, logged,
+                          supervisor_state, plain, model, data, aba, world, q_stage, v_stage,
+                          tau_link, link_fault, pool, threads,
+                          (q_cols, v_cols, tau_cols, accel_cols, accel_flat)
+                          if pool is not None else None, progress, report_every)
     except NonFiniteCommandError as error:
         rows = error.logged if error.logged is not None else 0
         error.logs = Logs(log[:, :rows].copy(), diag_names,
                           {key: value[:rows].copy() for key, value in extra_diag.items()},
                           None if supervisor_state is None else supervisor_state[:rows].copy(),
-                          time.perf_counter() - wall_start, w[0:4].copy())
+                          time.perf_counter() - wall_start, w[0:4].copy(), used)
         raise
     rk4_stage(4, h, w, accel, pat, 0)
     return Logs(log, diag_names, extra_diag, supervisor_state, time.perf_counter() - wall_start,
-                w[0:4].copy())
+                w[0:4].copy(), used)
+
+
+def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSource],
+                   run_block: np.ndarray, n: int, tick: Any, w: np.ndarray, pat: np.ndarray,
+                   ring: np.ndarray, io: np.ndarray, log: np.ndarray, accel: np.ndarray,
+                   kernel_args: tuple[np.ndarray, ...], first: Controller, supervisor: Any,
+                   faults: Any, resets: list[float],
+                   observer: Callable[[int, PlantState], None] | None,
+                   extra_diag: dict[str, np.ndarray], supervisor_state: np.ndarray | None,
+                   dynamics: CompiledDynamics, progress: Callable[[float], None] | None,
+                   report_every: int) -> np.ndarray:
+    """The samples of :func:`advance` with the compiled ABA (:mod:`sulpes.runner`).
+
+    A compiled tick runs a whole block of samples per call (a block of sensor noise, or the
+    samples between two progress reports); with Python stages (observer, supervisor, faults)
+    each sample runs its stages and then :func:`~sulpes.runner.integrate` in one call."""
+    h, period, substeps, lag = timing.plant_dt, timing.period, timing.substeps, timing.lag
+    samples, log_every = timing.samples, timing.log_every
+    const, work = dynamics.const, dynamics.work
+    buf = np.zeros((4, n))
+    block = noise_block.shape[0]
+    run = run_for(getattr(first, "kernel", None)) if tick is not None else None
+    i = 0
+    while i < samples:
+        if i % block == 0:
+            for r, source in enumerate(sources):
+                source.block(run_block)
+                noise_block[:, :, r * n:(r + 1) * n] = run_block
+        if run is not None:
+            end = min(samples, (i // block + 1) * block,
+                      (i // report_every + 1) * report_every)
+            stopped = run(i, end, substeps, period, log_every, noise_block, w, pat, ring, lag,
+                          io, log, h, accel, const, work, n, buf, kernel_args)
+            if stopped < end:
+                k = stopped // log_every if stopped % log_every == 0 else -1
+                _refuse(io[MOTOR_TORQUE], stopped * period, k, io, log)
+            i = end
+        else:
+            j = i * substeps
+            k = i // log_every if i % log_every == 0 else -1
+            _tick_with_stages(i, j, i % block, k, i * period, period, w, pat, noise_block, ring,
+                              lag, io, log, h, accel, first, supervisor, faults, resets,
+                              observer, extra_diag, timing.logged, supervisor_state)
+            integrate(substeps, j, h, w, pat, accel, const, work, n, buf)
+            i += 1
+        if progress is not None and (i % report_every == 0 or i == samples):
+            progress(i / samples)
+    return accel
 
 
 def _loop(samples: int, substeps: int, period: float, log_every: int, noise_block: np.ndarray,
@@ -552,7 +615,7 @@ def assemble(robot: Robot, run: Run, timing: Timing, logs: Logs, index: int, *,
                         faults=[f.as_dict() for f in faults.faults] if faults is not None
                         else [],
                         extra={"measurement_delay_s": timing.measurement_delay,
-                               "log_every": timing.log_every,
+                               "log_every": timing.log_every, "dynamics": logs.dynamics,
                                "final_state": jsonable(dataclasses.asdict(PlantState(
                                    *logs.final_state[:, columns].copy()))),
                                **(run.metadata or {})})
