@@ -2,9 +2,11 @@
 
 Controllers are per joint, so R runs of an n-joint arm are R·n independent joints: the compiled
 laws step all of them in one call (:func:`sulpes.loop.stack_kernel_args`), the plant's RK4
-bookkeeping works on R·n columns, and the link dynamics of all runs take one
-``pinocchio.abaInParallel`` call on a ``pinocchio.ModelPool`` per RK4 stage.  A batched run gives
-the numbers of the same run alone (``tests/test_batch.py``).
+bookkeeping works on R·n columns, and the compiled ABA (:mod:`sulpes.dynamics`) takes the
+link dynamics of each run in turn, in the same compiled call.  A batched run gives the numbers
+of the same run alone (``tests/test_batch.py``).  (``pinocchio.abaInParallel`` on a
+``ModelPool``, the batch path before the compiled ABA, is gone: a batch and a run alone take
+one path, ``benchmarks/bench.py`` (c) gives its figures.)
 
 Runs can share a batch when they share the robot (the plant's model, so no mass mismatch
 between them), the time grid (plant step, control period, delay, duration, log decimation) and
@@ -57,8 +59,8 @@ def batch_key(robot: Robot, controller: Controller, timing: Timing) -> tuple[Any
 
 def simulate_batch(robot: Robot, runs: Sequence[BatchRun], *, duration: float = 20.0,
                    plant_dt: float = 1e-4, control_period: float | None = None,
-                   measurement_delay: float = 0.0, log_every: int = 1,
-                   threads: int = 1) -> list[SimulationResult]:
+                   measurement_delay: float = 0.0, log_every: int = 1
+                   ) -> list[SimulationResult]:
     """Simulate ``runs`` together, one result per run, in order.
 
     Args:
@@ -67,7 +69,6 @@ def simulate_batch(robot: Robot, runs: Sequence[BatchRun], *, duration: float = 
             class.  Each controller is reset first; the batch steps copies of their state.
         duration, plant_dt, control_period, measurement_delay, log_every: The shared grid, as
             in :func:`sulpes.simulate`.
-        threads: Threads of ``pinocchio.abaInParallel``.
 
     Raises:
         ConfigError: No runs, a plain controller, mixed controller classes, or differing
@@ -76,8 +77,6 @@ def simulate_batch(robot: Robot, runs: Sequence[BatchRun], *, duration: float = 
     """
     if not runs:
         raise ConfigError("runs", [], "a batch needs at least one run")
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ConfigError("threads", threads, "must be a whole number >= 1")
     for spec in runs:
         if not isinstance(spec.controller, KernelController):
             raise ConfigError("controller", spec.controller.name,
@@ -88,7 +87,7 @@ def simulate_batch(robot: Robot, runs: Sequence[BatchRun], *, duration: float = 
         prepare_run(robot, r.controller, timing, task=r.task, patient=r.patient,
                     initial_state=r.initial_state, noise=r.noise, seed=r.seed,
                     trajectory=r.trajectory, metadata=r.metadata) for r in runs]
-    logs = advance(robot, prepared, timing, threads=threads)
+    logs = advance(robot, prepared, timing)
     results = []
     for index, run in enumerate(prepared):
         result = assemble(robot, run, timing, logs, index)

@@ -21,6 +21,7 @@ compiles them all again, once.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import os
@@ -32,7 +33,7 @@ import numpy as np
 from numba import njit as _numba_njit
 from numba.core import caching as _caching
 
-__all__ = ["kernel_sources_digest", "njit", "pack_rows"]
+__all__ = ["compile_notice", "kernel_sources_digest", "mark_compiled", "njit", "pack_rows"]
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -70,6 +71,46 @@ class _PackageStamp:
         if not _in_package(py_file):
             return None
         return super().from_function(py_func, py_file)  # type: ignore[misc]
+
+
+def _marker() -> Path | None:
+    """The file that says this install's kernels are compiled: beside numba's cache of this
+    package (``NUMBA_CACHE_DIR``, else the package's ``__pycache__`` where it is writable, else
+    the user's cache folder), named by :func:`kernel_sources_digest`."""
+    from numba.core import config
+
+    name = f"sulpes-kernels-{kernel_sources_digest()[:16]}.compiled"
+    candidates = []
+    if config.CACHE_DIR:
+        candidates.append(Path(config.CACHE_DIR))
+    candidates.append(_PACKAGE / "__pycache__")
+    candidates.append(Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "sulpes")
+    for folder in candidates:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(folder, os.W_OK):
+            return folder / name
+    return None
+
+
+def compile_notice() -> str | None:
+    """The one line a run prints before it compiles this install's kernels for the first
+    time (once: :func:`mark_compiled` records that it happened), or ``None``."""
+    marker = _marker()
+    if marker is None or marker.exists():
+        return None
+    return ("sulpes: compiling the controllers and the plant for this install (once; later "
+            "runs load them from numba's cache)...")
+
+
+def mark_compiled() -> None:
+    """Record that this install's kernels are compiled (see :func:`compile_notice`)."""
+    marker = _marker()
+    if marker is not None:
+        with contextlib.suppress(OSError):  # a read-only cache: the notice shows again
+            marker.touch()
 
 
 def _install_locators() -> None:

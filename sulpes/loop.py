@@ -376,15 +376,17 @@ def stack_kernel_args(controllers: Sequence[Controller]) -> tuple[np.ndarray, ..
     return tuple(stacked)
 
 
-def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int = 1,
+def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
             progress: Callable[[float], None] | None = None,
             observer: Callable[[int, PlantState], None] | None = None, supervisor: Any = None,
             faults: Any = None, supervisor_resets: Sequence[float] = ()) -> Logs:
     """The loop itself: advance every run of ``runs`` over the grid, in lockstep.
 
-    One run takes ``pin.aba`` per RK4 stage; several take one ``pin.abaInParallel`` on a
-    ``pin.ModelPool`` per stage, with ``threads`` threads.  The optional stages (observer,
-    supervisor, faults, resets) need a single run.
+    The plant runs on the compiled ABA (:mod:`sulpes.dynamics`) where the robot's dynamics
+    passed their check against ``pin.aba``, and on ``pin.aba`` otherwise (and while a fault
+    adds a link torque from Python at every RK4 stage): one call per run and stage, the runs
+    of a batch one after another.  The optional stages (observer, supervisor, faults, resets)
+    need a single run.
     """
     count = len(runs)
     if count > 1 and (observer is not None or supervisor is not None or faults is not None):
@@ -420,22 +422,11 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int =
     model, data = robot.model, robot.model.createData()
     link_fault = faults is not None and faults.has_link_torque
     # The compiled ABA where the robot's dynamics passed their check against pin.aba (and no
-    # link fault needs Python at every RK4 stage); otherwise Pinocchio's ABA in the WORLD
-    # convention, the one abaInParallel uses, so that a run gives the same numbers alone and in
-    # a batch.
+    # link fault needs Python at every RK4 stage); otherwise Pinocchio's ABA.
     dynamics = None if link_fault else compiled_dynamics(model, label=robot.name)
     aba, world = pin.aba, ABA_CONVENTION
     q_stage, v_stage, tau_link = w[XS_ROW], w[XS_ROW + 1], w[TAU_LINK]
-    pool = None
-    if count > 1 and dynamics is None:
-        pool = pin.ModelPool(model, threads)
-        # (n, R) column views of the run-major rows, as abaInParallel wants them.
-        q_cols, v_cols, tau_cols = (row.reshape(count, n).T for row in (q_stage, v_stage,
-                                                                       tau_link))
-        accel_runs = np.zeros((count, n))
-        accel_cols = accel_runs.T
-        accel_flat = accel_runs.reshape(m)
-    plain = pool is None and not link_fault
+    plain = count == 1 and not link_fault
     resets = sorted(float(r) for r in supervisor_resets)
     kernel = getattr(first, "kernel", None)
     tick = None
@@ -461,9 +452,7 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *, threads: int =
                           run_block, n, tick, w, pat, ring, lag, io, log, h, accel, kernel_args,
                           first, supervisor, faults, resets, observer, extra_diag, logged,
                           supervisor_state, plain, model, data, aba, world, q_stage, v_stage,
-                          tau_link, link_fault, pool, threads,
-                          (q_cols, v_cols, tau_cols, accel_cols, accel_flat)
-                          if pool is not None else None, progress, report_every)
+                          tau_link, link_fault, count, progress, report_every)
     except NonFiniteCommandError as error:
         rows = error.logged if error.logged is not None else 0
         error.logs = Logs(log[:, :rows].copy(), diag_names,
@@ -532,13 +521,11 @@ def _loop(samples: int, substeps: int, period: float, log_every: int, noise_bloc
           observer: Callable[[int, PlantState], None] | None,
           extra_diag: dict[str, np.ndarray], logged: int, supervisor_state: np.ndarray | None,
           plain: bool, model: Any, data: Any, aba: Any, world: Any, q_stage: np.ndarray,
-          v_stage: np.ndarray, tau_link: np.ndarray, link_fault: bool, pool: Any, threads: int,
-          columns: tuple[np.ndarray, ...] | None,
+          v_stage: np.ndarray, tau_link: np.ndarray, link_fault: bool, count: int,
           progress: Callable[[float], None] | None, report_every: int) -> np.ndarray:
-    """The samples of :func:`advance` (its arguments, unpacked once); returns the link
-    acceleration of the last RK4 stage, which finishes the last step."""
-    if columns is not None:
-        q_cols, v_cols, tau_cols, accel_cols, accel_flat = columns
+    """The samples of :func:`advance` on ``pin.aba`` (its arguments, unpacked once); returns
+    the link acceleration of the last RK4 stage, which finishes the last step."""
+    accel_runs = np.zeros(count * n)
     for i in range(samples):
         j = i * substeps
         t = i * period
@@ -574,11 +561,14 @@ def _loop(samples: int, substeps: int, period: float, log_every: int, noise_bloc
                                          (4, 0, 1.0)):
                 if link_fault:
                     tau_link += faults.link_torque((j + sub + offset) * h, q_stage, v_stage)
-                if pool is None:
+                if count == 1:
                     accel = aba(model, data, q_stage, v_stage, tau_link, world)
                 else:
-                    pin.abaInParallel(threads, pool, q_cols, v_cols, tau_cols, accel_cols)
-                    accel = accel_flat
+                    for r in range(count):
+                        cols = slice(r * n, (r + 1) * n)
+                        accel_runs[cols] = aba(model, data, q_stage[cols], v_stage[cols],
+                                               tau_link[cols], world)
+                    accel = accel_runs
                 if stage < 4:
                     rk4_stage(stage, h, w, accel, pat, index)
         if progress is not None and (i % report_every == 0 or i == samples - 1):
