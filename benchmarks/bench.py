@@ -10,22 +10,26 @@
     measurements, with and without diagnostics, beside one empty Python method call.
 (b) The closed loop, case 1, UPPAC, h = 1e-4 s: the whole ``run_scenario`` call (the loop,
     building the controller and the result, forward kinematics of the log) and the loop alone
-    (the run's own ``wall_time_s``), as real-time factors and µs per step, beside the ABA floor
-    measured in the same run (the four ``pin.aba`` calls per step that RK4 needs, alone, in a
-    Python loop).  Floor and loop are measured alternately, best of three each.  The loop's
+    (the run's own ``wall_time_s``), as real-time factors and µs per step, on the compiled ABA
+    (sulpes.dynamics, a whole block of samples per compiled call) beside the baseline of the
+    same run on ``pin.aba`` (``SULPES_DYNAMICS=pinocchio``: the four calls per step that RK4
+    needs, from Python), and the four ``pin.aba`` calls alone.  Best of three each.  The loop's
     cost per step is also given as p50/p99/p99.9 over the ~100 stretches between its progress
     reports (a stretch's time over its steps; single steps are not timed inside the loop).
+(b') The same for the Panda with 4 SEA joints on its tilted circle (configs/panda_circle.toml).
 (c) A gain sweep of R runs of 2 s: the single-run rate (runs one after another in this
     process) against ``sulpes sweep`` (lockstep batches in each pool worker), with the sweep's
     fixed start-up cost (pool, imports, cache loads, the IK) measured by the same sweep at a
     tiny duration and subtracted.
 (d) Wall time of ``sulpes reproduce --case all`` (a fresh process, as a user runs it).
 (e) Wall time of ``sulpes faults`` (the whole campaign, a fresh process).
+(f) Cold start: ``sulpes run`` in a fresh process with an empty numba cache (the first run
+    after an install), then again (every later run).
 
 Figures are printed, never asserted: this machine is shared and noisy.  Targets: (b) ≥ 50×
-real time for the whole call; (a) p50 ≤ 3 µs, p99 ≤ 10 µs; (c) ≥ 1.7× the single-run rate on
-2 cores, fixed cost ≤ 50 ms per run; (d) ≤ 10 s; (e) ≤ 30 s.  A sweep row whose runs failed
-is reported as FAILED, and the benchmark then exits 1.
+real time for the whole call, (b') ≥ 20×; (a) p50 ≤ 3 µs, p99 ≤ 10 µs; (c) ≥ 1.7× the
+single-run rate on 2 cores, fixed cost ≤ 50 ms per run; (d) ≤ 10 s; (e) ≤ 30 s; (f) ≤ 10 s.
+A sweep row whose runs failed is reported as FAILED, and the benchmark then exits 1.
 """
 
 from __future__ import annotations
@@ -94,13 +98,37 @@ def controller_latency(steps: int) -> None:
     print("    target: UPPAC p50 <= 3 µs, p99 <= 10 µs")
 
 
+def _dynamics(choice: str) -> None:
+    """Choose the plant's forward dynamics for the runs that follow (sulpes.dynamics)."""
+    os.environ["SULPES_DYNAMICS"] = choice
+
+
+def _timed_runs(robot: object, scenario: object, trajectory: object, repeats: int = 3
+                ) -> tuple[float, float, np.ndarray]:
+    """Best whole call [s], best loop [s] and the per-step cost of the best loop's stretches."""
+    steps = round(scenario.duration / scenario.dt)  # type: ignore[attr-defined]
+    loops, calls = [], []
+    stretches: list[np.ndarray] = []
+    for _ in range(repeats):
+        marks: list[tuple[float, float]] = []
+        begin = time.perf_counter()
+        result = run_scenario(robot, scenario, "uppac", trajectory=trajectory,  # type: ignore[arg-type]
+                              progress=lambda f, marks=marks: marks.append(
+                                  (f, time.perf_counter())))
+        calls.append(time.perf_counter() - begin)
+        loops.append(result.metadata["wall_time_s"])
+        fractions, times = np.array(marks).T
+        stretches.append(np.diff(times) / np.maximum(np.diff(fractions) * steps, 1) * 1e6)
+    best = int(np.argmin(loops))
+    return min(calls), loops[best], stretches[best]
+
+
 def closed_loop(duration: float) -> None:
     robot = load_robot(shipped_urdf())
     scenario = case1(duration=duration)
     started = time.perf_counter()
     trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
     ik = time.perf_counter() - started
-    run_scenario(robot, case1(0.01), "uppac")  # numba's cache loads
     steps = round(duration / scenario.dt)
     model, data = robot.model, robot.model.createData()
     q, v, tau = np.zeros(robot.nq), np.zeros(robot.nq), np.ones(robot.nq)
@@ -115,34 +143,73 @@ def closed_loop(duration: float) -> None:
             aba(model, data, q, v, tau, ABA_CONVENTION)
         return time.perf_counter() - begin
 
-    floors, loops, calls = [], [], []
-    stretches: list[np.ndarray] = []
-    for _ in range(3):
-        floors.append(floor())
-        marks: list[tuple[float, float]] = []
-        begin = time.perf_counter()
-        result = run_scenario(robot, scenario, "uppac", trajectory=trajectory,
-                              progress=lambda f, marks=marks: marks.append(
-                                  (f, time.perf_counter())))
-        calls.append(time.perf_counter() - begin)
-        loops.append(result.metadata["wall_time_s"])
-        fractions, times = np.array(marks).T
-        stretches.append(np.diff(times) / np.maximum(np.diff(fractions) * steps, 1) * 1e6)
-    best_floor, best_loop, best_call = min(floors), min(loops), min(calls)
-    per_step = stretches[int(np.argmin(loops))]
+    figures = {}
+    for choice in ("compiled", "pinocchio"):
+        _dynamics(choice)
+        run_scenario(robot, case1(0.01), "uppac")  # numba's cache loads
+        figures[choice] = _timed_runs(robot, scenario, trajectory)
+    _dynamics("compiled")
+    best_floor = min(floor() for _ in range(3))
     print(f"(b) closed loop, case 1, UPPAC, {duration:g} s at h = 1e-4 ({steps} steps), "
           "best of 3")
     print(f"    reference IK (solved once per task): {ik:7.2f} s")
-    print(f"    whole run_scenario call: {best_call:7.2f} s   real-time factor "
-          f"{duration / best_call:6.1f}×   {1e6 * best_call / steps:6.2f} µs/step")
-    print(f"    loop alone:              {best_loop:7.2f} s   real-time factor "
-          f"{duration / best_loop:6.1f}×   {1e6 * best_loop / steps:6.2f} µs/step")
-    print(f"    loop per step over its stretches, p50 / p99 / p99.9 [µs]: "
-          f"{_percentiles(per_step)}")
-    print(f"    ABA floor (4 pin.aba):   {best_floor:7.2f} s   real-time factor "
+    for choice, label in (("compiled", "compiled ABA"), ("pinocchio", "pin.aba (baseline)")):
+        call, loop, per_step = figures[choice]
+        print(f"    {label}:")
+        print(f"      whole run_scenario call: {call:7.2f} s   real-time factor "
+              f"{duration / call:6.1f}×   {1e6 * call / steps:6.2f} µs/step")
+        print(f"      loop alone:              {loop:7.2f} s   real-time factor "
+              f"{duration / loop:6.1f}×   {1e6 * loop / steps:6.2f} µs/step")
+        print(f"      loop per step over its stretches, p50 / p99 / p99.9 [µs]: "
+              f"{_percentiles(per_step)}")
+    print(f"    4 pin.aba from Python alone: {best_floor:7.2f} s   real-time factor "
           f"{duration / best_floor:6.1f}×   {1e6 * best_floor / steps:6.2f} µs/step")
-    print(f"    loop / floor = {best_loop / best_floor:.2f}, call / floor = "
-          f"{best_call / best_floor:.2f}   (target: >= 50× real time for the whole call)")
+    compiled_call, pin_call = figures["compiled"][0], figures["pinocchio"][0]
+    print(f"    compiled / pin.aba speed-up of the whole call: {pin_call / compiled_call:.2f}×"
+          f"   (target: >= 50× real time for the whole call: "
+          f"{'met' if duration / compiled_call >= 50 else 'not met'})")
+
+
+def panda_loop(duration: float) -> None:
+    """(b') The Panda with 4 SEA joints on its tilted circle (configs/panda_circle.toml)."""
+    from sulpes.config import load_config
+
+    config = load_config("panda_circle")
+    robot = config.load_robot()
+    resolved = config.resolve(robot)
+    scenario = resolved.scenario.with_duration(duration)
+    trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
+    print(f"(b') Panda, 4 SEA joints, tilted circle, UPPAC, {duration:g} s at h = "
+          f"{scenario.dt:g}, best of 3")
+    calls = {}
+    for choice in ("compiled", "pinocchio"):
+        _dynamics(choice)
+        run_scenario(robot, scenario.with_duration(0.01), "uppac")
+        calls[choice] = _timed_runs(robot, scenario, trajectory)[0]
+        print(f"    {choice:9s}: whole call {calls[choice]:6.2f} s   real-time factor "
+              f"{duration / calls[choice]:6.1f}×")
+    _dynamics("compiled")
+    print(f"    compiled / pin.aba = {calls['pinocchio'] / calls['compiled']:.2f}×   (target: "
+          f">= 20× real time: {'met' if duration / calls['compiled'] >= 20 else 'not met'})")
+
+
+def cold_start(duration: float) -> None:
+    """(f) `sulpes run` in a fresh process with an empty numba cache (the first run after an
+    install), then again with the cache it left (every later run)."""
+    with tempfile.TemporaryDirectory() as folder:
+        env = dict(os.environ, NUMBA_CACHE_DIR=str(Path(folder) / "numba"))
+        times = []
+        for attempt in ("cold", "warm"):
+            started = time.perf_counter()
+            done = subprocess.run([sys.executable, "-m", "sulpes.cli", "run", "--duration",
+                                   f"{duration:g}", "--out", str(Path(folder) / attempt),
+                                   "--quiet"], env=env, stdout=subprocess.DEVNULL)
+            times.append(time.perf_counter() - started)
+            if done.returncode != 0:
+                raise SystemExit(f"(f) sulpes run ({attempt}): exited {done.returncode}")
+    print(f"(f) sulpes run --duration {duration:g}, a fresh process: first after an install "
+          f"(empty numba cache) {times[0]:.1f} s, later {times[1]:.1f} s   (target: first "
+          f"<= 10 s: {'met' if times[0] <= 10 else 'not met'})")
 
 
 def sweep_speedup(runs: int, duration: float) -> bool:
@@ -211,12 +278,17 @@ def main() -> int:
     parser.add_argument("--sweep-runs", type=int, default=32, help="runs in (c); 0 skips it")
     parser.add_argument("--reproduce", action="store_true", help="also run (d)")
     parser.add_argument("--faults", action="store_true", help="also run (e)")
+    parser.add_argument("--quick", action="store_true",
+                        help="skip (b') the Panda and (f) the cold start")
     args = parser.parse_args()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"python {sys.version.split()[0]}, pinocchio {pin.__version__}, numpy {np.__version__},"
           f" {os.cpu_count()} cores, load average {load:.1f} at the start")
     controller_latency(args.steps)
     closed_loop(args.duration)
+    if not args.quick:
+        panda_loop(args.duration)
+        cold_start(args.duration)
     ok = True
     if args.sweep_runs:
         ok = sweep_speedup(args.sweep_runs, 2.0)
