@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from sulpes.errors import ConfigError, MissingExtraError, ResultFileError
+from sulpes.outputs import overwrite_refused, refuse_overwrite
 from sulpes.result import SimulationResult
 
 __all__ = ["FORMATS", "MAX_POSE_RATE_HZ", "export_run", "load_run"]
@@ -87,9 +88,7 @@ def export_run(run: str | Path, fmt: str, out: str | Path, *, force: bool = Fals
     if out.is_dir():
         raise ResultFileError(f"{out} is a folder; --out names the file to write, e.g. "
                               f"{out / ('run.' + fmt)}.")
-    if out.exists() and not force:
-        raise ResultFileError(f"{out} exists; choose another --out or pass --force to "
-                              "overwrite it.")
+    refuse_overwrite(out, force=force)
     library = _require(fmt)
     result = load_run(run)
     with _atomic_target(out, force=force) as partial:
@@ -165,12 +164,10 @@ def _atomic_target(path: Path, *, force: bool) -> Iterator[Path]:
                 try:
                     os.link(partial, path)  # fails if path exists: never clobbers
                 except FileExistsError as err:
-                    raise ResultFileError(f"{path} exists; choose another --out or pass "
-                                          "--force to overwrite it.") from err
+                    raise overwrite_refused(path) from err
                 except OSError:  # a file system without hard links
                     if path.exists():
-                        raise ResultFileError(f"{path} exists; choose another --out or pass "
-                                              "--force to overwrite it.") from None
+                        raise overwrite_refused(path) from None
                     os.replace(partial, path)
     finally:
         partial.unlink(missing_ok=True)

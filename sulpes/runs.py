@@ -29,8 +29,8 @@ import numpy as np
 from sulpes import SimulationResult
 from sulpes.config import RunConfig, to_toml
 from sulpes.controllers import Controller
-from sulpes.errors import ResultFileError
 from sulpes.metrics import compute_metrics
+from sulpes.outputs import refuse_overwrite
 from sulpes.reproduce import WARM_UP_S, metrics_document, write_metrics
 from sulpes.robot import Robot
 from sulpes.scenarios import Scenario, plant_times, run_scenario
@@ -82,10 +82,8 @@ def execute(config: RunConfig, out: str | Path, *, force: bool = False,
         WorkspaceError: The circle leaves the robot's workspace.
     """
     folder = Path(out)
-    taken = [folder / name for name in RUN_FILES if (folder / name).exists()]
-    if taken and not force:
-        raise ResultFileError(f"{taken[0]} exists; choose another output folder or pass "
-                              "--force to overwrite it.")
+    refuse_overwrite([folder / name for name in RUN_FILES], force=force,
+                     instead="another output folder")
     robot = config.load_robot()
     # Resolved and validated once: the scenario, the controller (built once) and the document.
     run = config.resolve(robot)

@@ -1,0 +1,66 @@
+"""What every command shares: the exit statuses (one meaning for every command, see
+:mod:`sulpes.cli`), whether to show progress, and the run config of ``run`` and ``hw run``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import TYPE_CHECKING
+
+from sulpes.errors import SulpesError
+
+if TYPE_CHECKING:
+    from sulpes.config import RunConfig
+
+__all__ = ["EXIT_FAILED", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_USAGE",
+           "run_config", "show_progress"]
+
+
+EXIT_OK = 0
+"""Everything held."""
+EXIT_FAILED = 1
+"""A verdict failed, an invariant broke, a protective stop ended a run, or a run ended early."""
+EXIT_USAGE = 2
+"""Bad input."""
+EXIT_INTERNAL = 3
+"""An internal error (a bug in sulpes)."""
+EXIT_INTERRUPTED = 130
+"""Ctrl-C."""
+
+
+def show_progress(args: argparse.Namespace) -> bool:
+    """Whether the command shows progress (a terminal, and no ``--quiet``)."""
+    from sulpes.progress import wanted
+
+    return wanted(getattr(args, "quiet", False))
+
+
+def run_config(args: argparse.Namespace) -> RunConfig:
+    """The run config of ``run`` and ``hw run``: ``--config``, else ``--urdf``/``--sea``/
+    ``--case``, with ``--controller`` and ``--duration`` applied."""
+    import dataclasses
+
+    from sulpes.config import load_config, parse_config
+    from sulpes.resources import resolve_config, resolve_sea, resolve_urdf
+    from sulpes.scenarios import check_controller_name
+
+    if args.config:
+        if args.urdf or args.sea or args.case is not None:
+            raise SulpesError("--config describes the robot and the case; put urdf, sea and "
+                              "case in the config file instead of on the command line.")
+        config = load_config(resolve_config(args.config))
+    else:
+        # A path that exists wins; otherwise a shipped robot or sidecar of that name.
+        robot: dict[str, str] = {}
+        if args.urdf:
+            robot["urdf"] = str(resolve_urdf(args.urdf))
+        if args.sea:
+            robot["sea"] = str(resolve_sea(args.sea))
+        config = parse_config({"robot": robot, "run": {"case": args.case or 1}})
+    if args.controller:
+        config = dataclasses.replace(
+            config, controller=check_controller_name(args.controller, "--controller"))
+    if args.duration is not None:
+        config = dataclasses.replace(
+            config, scenario=dataclasses.replace(config.scenario, duration=args.duration))
+    return config
