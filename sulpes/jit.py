@@ -12,11 +12,11 @@ Inside the compiled code each law reads them through a ``namedtuple`` view built
 ``*_view`` function, so the law itself reads ``g.k_a[i]`` rather than ``p[0, i]``.
 
 **The disk cache is never stale.**  numba checks a cached function against its own file only,
-but a compiled function carries the code of every function it calls: a tick compiled into
-``ticks.py`` holds the controller's law, and the plant's RK4 stage holds the patient law.  For
-the functions of this package the cache is therefore stamped with one digest of every module
-of the package that compiles anything (:func:`kernel_sources_digest`): a change to any of them
-compiles them all again, once.
+but a compiled function carries the code of every function it calls (and the constants it
+reads): the plant's RK4 stage holds the patient law, a compiled run holds the controller's
+law.  For the functions of this package the cache is therefore stamped with a digest of the
+function's module and of every module of the package it imports, directly or not
+(:func:`module_stamp`): a change to any of them compiles the function again, once.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import contextlib
 import functools
 import hashlib
 import os
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar, cast
@@ -33,7 +34,9 @@ import numpy as np
 from numba import njit as _numba_njit
 from numba.core import caching as _caching
 
-__all__ = ["compile_notice", "kernel_sources_digest", "mark_compiled", "njit", "pack_rows"]
+__all__ = ["compile_notice", "kernel_sources_digest", "mark_compiled", "module_closure",
+           "module_stamp", "njit",
+           "pack_rows"]
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -59,12 +62,79 @@ def _in_package(py_file: str) -> bool:
     return True
 
 
+_FROM_IMPORT = re.compile(rb"^[ \t]*from[ \t]+(sulpes(?:\.\w+)*)[ \t]+import[ \t]+"
+                          rb"(\([^)]*\)|[^\n]*)", re.M)
+_PLAIN_IMPORT = re.compile(rb"^[ \t]*import[ \t]+(sulpes(?:\.\w+)*)", re.M)
+
+
+def _module_file(name: str) -> Path | None:
+    parts = name.split(".")[1:]
+    base = _PACKAGE.joinpath(*parts)
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+@functools.cache
+def _imports_of(path: Path) -> tuple[Path, ...]:
+    """The package's modules that ``path`` imports (at its top or inside functions)."""
+    text = path.read_bytes()
+    found: set[Path] = set()
+    for match in _FROM_IMPORT.finditer(text):
+        module = match.group(1).decode()
+        target = _module_file(module)
+        if target is not None:
+            found.add(target)
+        names = match.group(2).decode().split("#")[0].strip("()\\ \t\n")
+        for name in names.replace("\n", ",").split(","):
+            word = name.strip().split(" ")[0]
+            if word.isidentifier():
+                sub = _module_file(f"{module}.{word}")
+                if sub is not None:
+                    found.add(sub)
+    for match in _PLAIN_IMPORT.finditer(text):
+        target = _module_file(match.group(1).decode())
+        if target is not None:
+            found.add(target)
+    found.discard(path)
+    return tuple(sorted(found))
+
+
+def module_closure(py_file: str) -> tuple[Path, ...]:
+    """``py_file`` and every module of this package it imports, directly or not (sorted)."""
+    start = Path(py_file).resolve()
+    seen = {start}
+    queue = [start]
+    while queue:
+        for target in _imports_of(queue.pop()):
+            if target not in seen:
+                seen.add(target)
+                queue.append(target)
+    return tuple(sorted(seen))
+
+
+@functools.cache
+def module_stamp(py_file: str) -> str:
+    """SHA-256 over a module of this package and every module of the package it imports,
+    directly or not: the stamp of its cached compiled functions, which carry the code (and the
+    constants) of what they call."""
+    digest = hashlib.sha256()
+    for path in module_closure(py_file):
+        digest.update(path.relative_to(_PACKAGE).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
 class _PackageStamp:
-    """A numba cache locator whose source stamp is :func:`kernel_sources_digest`, for the
-    functions of this package only (any other function goes to numba's own locators)."""
+    """A numba cache locator whose source stamp is :func:`module_stamp` (the module and all it
+    imports from the package), for the functions of this package only (any other function goes
+    to numba's own locators)."""
+
+    _py_file: str
 
     def get_source_stamp(self) -> Any:
-        return ("sulpes", kernel_sources_digest())
+        return ("sulpes", module_stamp(self._py_file))
 
     @classmethod
     def from_function(cls, py_func: Any, py_file: str) -> Any:
@@ -81,8 +151,9 @@ def _marker() -> Path | None:
 
     name = f"sulpes-kernels-{kernel_sources_digest()[:16]}.compiled"
     candidates = []
-    if config.CACHE_DIR:
-        candidates.append(Path(config.CACHE_DIR))
+    cache_dir = getattr(config, "CACHE_DIR", "")
+    if cache_dir:
+        candidates.append(Path(cache_dir))
     candidates.append(_PACKAGE / "__pycache__")
     candidates.append(Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "sulpes")
     for folder in candidates:

@@ -23,7 +23,7 @@ from typing import Any
 from numba import njit as _numba_njit
 
 from sulpes.dynamics import aba
-from sulpes.jit import njit
+from sulpes.jit import module_stamp, njit
 from sulpes.plant import TAU_LINK, XS_ROW, rk4_stage
 from sulpes.signals import MOTOR_TORQUE
 from sulpes.ticks import actuate, sense
@@ -98,9 +98,9 @@ def run_for(kernel: Any) -> Any:
 
     Each run is a copy of one function body whose global ``_KERNEL`` is the kernel.  A kernel
     defined at the top of a module of this package (the paper's controllers, the future work's
-    laws) gets a run cached on disk like every kernel (:mod:`sulpes.jit`'s stamp covers the
-    kernel's code too); any other (a user's compiled controller) gets one compiled once per
-    process.
+    laws) gets a run cached on disk like every kernel, named by the stamp of the kernel's
+    module, so that a changed law is never loaded stale; any other (a user's compiled
+    controller) gets one compiled once per process.
     """
     if kernel not in _RUNS:
         func = getattr(kernel, "py_func", kernel)
@@ -108,8 +108,10 @@ def run_for(kernel: Any) -> Any:
         cached = (module is not None and getattr(module, func.__name__, None) is kernel
                   and func.__module__.split(".")[0] == __name__.split(".")[0]
                   and "<locals>" not in func.__qualname__)
-        name = f"_run_of_{func.__module__.replace('.', '_')}_{func.__name__}" if cached \
-            else "_run"
+        # The run carries the kernel's code: its cache entry is named by the stamp of the
+        # kernel's module (sulpes.jit.module_stamp), so a changed law is compiled afresh.
+        name = (f"_run_of_{func.__module__.replace('.', '_')}_{func.__name__}_"
+                f"{module_stamp(func.__code__.co_filename)[:12]}") if cached else "_run"
         body = types.FunctionType(_run.__code__, {**globals(), "_KERNEL": kernel}, name)
         body.__qualname__ = name
         body.__doc__ = _run.__doc__

@@ -151,3 +151,20 @@ def test_supervised_run_uses_the_compiled_plant_too(monkeypatch):
     oracle = _case1_run(robot, duration=0.2, supervisor=supervisor)
     assert compiled.metadata["dynamics"] == "compiled"
     np.testing.assert_allclose(compiled.theta_link, oracle.theta_link, rtol=0, atol=1e-12)
+
+
+def test_cache_stamp_covers_what_a_compiled_function_carries():
+    # numba checks a cached function against its own file; a kernel carries the code of what it
+    # calls, so the stamp of plant.py must change with patient.py (the patient law inside the
+    # RK4 stage), and a compiled run's with the plant, the ticks and the dynamics
+    from pathlib import Path
+
+    from sulpes import jit, plant, runner
+
+    names = {p.name for p in jit.module_closure(plant.__file__)}
+    assert {"plant.py", "patient.py", "jit.py"} <= names
+    assert "uppac.py" not in names  # a change to a controller does not recompile the plant
+    run_names = {p.name for p in jit.module_closure(runner.__file__)}
+    assert {"runner.py", "plant.py", "patient.py", "ticks.py", "dynamics.py"} <= run_names
+    assert jit.module_stamp(plant.__file__) != jit.module_stamp(runner.__file__)
+    assert all(Path(p).is_file() for p in jit.module_closure(runner.__file__))
