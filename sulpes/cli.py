@@ -19,6 +19,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+import sulpes.future  # noqa: F401  (registers the future-work controllers by name)
 from sulpes.commands.common import EXIT_FAILED, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from sulpes.commands.hw import add_hw_parser
 from sulpes.commands.robot import add_robot_parser

@@ -29,8 +29,16 @@ from typing import Any
 import numpy as np
 import tomllib
 
+from sulpes import gains as rule
 from sulpes.controllers import Controller
+from sulpes.controllers.registry import (
+    controller_entry,
+    controller_names,
+    find_controller,
+    unknown_controller_hint,
+)
 from sulpes.errors import ConfigError, did_you_mean
+from sulpes.gains import PER_JOINT_KEYS
 from sulpes.patient import (
     PATIENT_LAW_KEYS,
     ConstantActivity,
@@ -42,9 +50,15 @@ from sulpes.patient import (
     patient_model_from_table,
 )
 from sulpes.plant import SensorNoise
-from sulpes.resources import shipped_urdf
+from sulpes.resources import (
+    example_robot_data_urdf,
+    resolve_config,
+    resolve_sea,
+    resolve_urdf,
+    shipped_urdf,
+)
 from sulpes.robot import Robot, load_robot
-from sulpes.scenarios import CONTROLLERS, EXTENSIONS, GAIN_TABLES, Scenario, scenario
+from sulpes.scenarios import GAIN_TABLES, Scenario, make_controller, scenario
 from sulpes.tasks import TASK_KINDS, SampledPathTask, plane_axes
 
 __all__ = ["ResolvedRun", "RunConfig", "load_config", "parse_config", "read_toml",
@@ -130,8 +144,6 @@ class RunConfig:
     def _controller(self, sc: Scenario, robot: Robot) -> Controller:
         """The configured controller, built with ``sc``'s gains; its refusal names the file
         and the key's path in it."""
-        from sulpes.scenarios import make_controller
-
         try:
             return make_controller(sc, self.controller, robot.nq, robot=robot)
         except ConfigError as err:
@@ -140,8 +152,6 @@ class RunConfig:
 
     def _sized(self, robot: Robot) -> Scenario:
         """The scenario sized and scaled for ``robot``, its per-joint values checked."""
-        from sulpes import gains as rule
-
         for key, value in (("ik.posture", self.posture),
                            ("ik.posture_weights", self.posture_weights)):
             if value is not None and len(value) != robot.nq:
@@ -185,8 +195,6 @@ class ResolvedRun:
 def _check_per_joint(sc: Scenario, robot: Robot, source: Path | None) -> None:
     """Every per-joint value of ``sc`` (:data:`sulpes.gains.PER_JOINT_KEYS`) is one finite
     number or one per joint of ``robot``."""
-    from sulpes.gains import PER_JOINT_KEYS
-
     for key in PER_JOINT_KEYS:
         value: Any = sc
         for part in key.split("."):
@@ -205,7 +213,7 @@ def _config_key(sc: Scenario, controller: str, key: str) -> str:
     """The config path of a key that controller ``controller``'s parameters name
     (``funnel.lower_rate`` of UPPAC is ``uppac.funnel.lower_rate``, the outer loop's
     ``impedance_stiffness`` is ``admittance.impedance_stiffness``)."""
-    table = "uppac" if controller in EXTENSIONS else controller
+    table = controller_entry(controller).gains
     if key.startswith((f"{table}.", "admittance.")):
         return key
     if key in {f.name for f in dataclasses.fields(sc.admittance)}:
@@ -249,8 +257,6 @@ def load_config(path: str | Path) -> RunConfig:
             them), cannot be read, is not TOML, or a key or value is invalid; the message names
             the file and the key.
     """
-    from sulpes.resources import resolve_config
-
     path = Path(path)
     if not path.is_file():
         path = resolve_config(path, key=str(path))
@@ -312,10 +318,10 @@ def parse_config(document: Mapping[str, Any], *, base: Path = Path("."),
         raise _fail(source, "run.case", case, "must be 1 or 2 (the paper case whose defaults "
                     "fill every key not given)")
     controller = run.get("controller", "uppac")
-    if controller not in CONTROLLERS:
+    if find_controller(controller) is None:
         raise _fail(source, "run.controller", controller,
-                    f"unknown controller; available: {', '.join(CONTROLLERS)}",
-                    did_you_mean(controller, CONTROLLERS).strip())
+                    f"unknown controller; available: {', '.join(controller_names())}",
+                    unknown_controller_hint(controller))
     gains = run.get("gains", "auto")
     if gains not in _GAIN_MODES:
         raise _fail(source, "run.gains", gains, f"must be one of {', '.join(_GAIN_MODES)}",
@@ -415,8 +421,6 @@ def _robot_paths(table: Mapping[str, Any], base: Path, source: Path | None
     _no_unknown(table, {"urdf", "example_robot_data", "sea"}, "robot", source)
     if "urdf" in table and "example_robot_data" in table:
         raise _fail(source, "robot", dict(table), "give either urdf or example_robot_data")
-    from sulpes.resources import resolve_sea, resolve_urdf
-
     base_is = ("the config file's folder" if source is not None else
                "the current folder" if base.resolve() == Path.cwd() else "the base folder")
     where = f"{source}: " if source is not None else ""
@@ -438,8 +442,6 @@ def _robot_paths(table: Mapping[str, Any], base: Path, source: Path | None
 
 def _example_robot_data_urdf(name: str, source: Path | None) -> Path:
     """The URDF that example-robot-data's loader ``name`` loads (e.g. ``ur5``, ``panda``)."""
-    from sulpes.resources import example_robot_data_urdf
-
     key = "robot.example_robot_data"
     return example_robot_data_urdf(name, key=f"{source}: {key}" if source is not None else key)
 

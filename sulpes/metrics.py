@@ -42,7 +42,8 @@ from sulpes.errors import ConfigError
 from sulpes.result import SimulationResult
 from sulpes.scenarios import Scenario
 
-__all__ = ["STEADY_AFTER_S", "METRIC_KEYS", "compute_metrics", "signals_for_metrics"]
+__all__ = ["STEADY_AFTER_S", "METRIC_KEYS", "compute_metrics", "signals_for_metrics",
+           "true_motor_error"]
 
 STEADY_AFTER_S = 2.0
 """Start of the steady window [s] (SPEC §13)."""
@@ -55,21 +56,39 @@ METRIC_KEYS = (
 )
 
 
+def true_motor_error(result: SimulationResult) -> np.ndarray:
+    """z_1 on the true state [rad], shape (N, n): θ_m − (θ_l + Δθ) with the true θ_m, θ_l and
+    the controller's admittance deflection Δθ of (8) (``deflection`` when the controller logs
+    it, else θ_r minus the link angle it received, ``meas_theta_link``).
+
+    The one recipe of the true z_1: the metrics, the fault campaign and the future-work study
+    use it.  With exact sensors it is the controller's own z_1.
+
+    Raises:
+        ConfigError: The controller logged neither ``deflection`` nor ``theta_r``.
+    """
+    d = result.diagnostics
+    if "deflection" in d:
+        deflection = np.asarray(d["deflection"])
+    elif "theta_r" in d:
+        deflection = d["theta_r"] - result.meas_theta_link
+    else:
+        raise ConfigError("result.diagnostics", sorted(d),
+                          "the controller logged no motor reference theta_r")
+    return np.asarray(result.theta_motor - (result.theta_link + deflection))
+
+
 def signals_for_metrics(result: SimulationResult, scenario: Scenario) -> dict[str, np.ndarray]:
     """The per-sample signals the metrics summarise: z_1, τ_r − τ_s, the end-point error on
     the task plane's axes u, v (N, 2), in the world frame (N, 3) and along the plane's normal
     (N,), u, the two constraint ratios and the cumulative guard count."""
     n = result.theta_link.shape[1]
-    if "theta_r" not in result.diagnostics:
-        raise ConfigError("result.diagnostics", sorted(result.diagnostics),
-                          "the controller logged no motor reference theta_r")
+    z1 = true_motor_error(result)
     adm = scenario.admittance
     k_a = per_joint("impedance_stiffness", adm.impedance_stiffness, n)
     b_a = per_joint("impedance_damping", adm.impedance_damping, n)
     tau_r_true = k_a * (result.theta_d - result.theta_link) + b_a * (result.dtheta_d -
                                                                      result.dtheta_link)
-    deflection = result.diagnostics["theta_r"] - result.meas_theta_link
-    z1 = result.theta_motor - (result.theta_link + deflection)
     uppac = scenario.uppac
     funnel = Funnel(uppac.funnel, n)
     lens = Lens(uppac.lens, n)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from sulpes.atomic import staging_folder
 from sulpes.errors import ResultFileError
 from sulpes.metrics import compute_metrics
 from sulpes.report import case2_claims, case_claims, render_report, write_figures
@@ -170,8 +171,6 @@ def reproduce_case(
         claims += case2_claims(results["uppac"], run_def)
     # Every output goes into a temporary folder next to ``folder`` and is then renamed into
     # place (metrics.json and report.md last): an interrupted reproduce leaves no partial case.
-    from sulpes.runs import staging_folder
-
     with staging_folder(folder, order=("metrics.json", "report.md")) as stage:
         if save_runs:
             for name, result in results.items():

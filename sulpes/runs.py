@@ -13,25 +13,21 @@ that reads as a result.  Left-overs of a killed process are hidden (``.<name>.pa
 
 from __future__ import annotations
 
-import contextlib
-import os
-import shutil
-import signal
-import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sulpes import SimulationResult
+from sulpes.atomic import atomic_write_bytes, atomic_write_text, staging_folder, uninterrupted
 from sulpes.config import RunConfig, to_toml
 from sulpes.controllers import Controller
 from sulpes.metrics import compute_metrics
 from sulpes.outputs import refuse_overwrite
 from sulpes.reproduce import WARM_UP_S, metrics_document, write_metrics
+from sulpes.result import SimulationResult
 from sulpes.robot import Robot
 from sulpes.scenarios import Scenario, plant_times, run_scenario
 from sulpes.task import solve_joint_trajectory
@@ -123,81 +119,3 @@ def _warm_up(robot: Robot, scenario: Scenario, controller: Controller) -> float:
 
 def _array(values: tuple[float, ...] | None) -> np.ndarray | None:
     return None if values is None else np.asarray(values, dtype=float)
-
-
-@contextlib.contextmanager
-def uninterrupted() -> Iterator[None]:
-    """Hold back SIGINT (Ctrl-C) for the few renames that commit an output (main thread, POSIX;
-    elsewhere a no-op).  A Ctrl-C pressed meanwhile is delivered when the block ends."""
-    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not \
-            threading.main_thread():
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-
-
-def _temporary_name(target: Path, kind: str) -> Path:
-    return target.with_name(f".{target.name}.{kind}-{os.getpid()}-{threading.get_ident()}")
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to a temporary file next to ``path``, flush it to disk, rename it into
-    place; on any error (a Ctrl-C included) the temporary file is removed and ``path`` is
-    untouched."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temporary_name(path, "partial")
-    try:
-        with tmp.open("wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        with uninterrupted():
-            os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
-
-
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    """:func:`atomic_write_bytes` for UTF-8 text."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
-
-
-@contextlib.contextmanager
-def staging_folder(target: str | Path, *, order: Sequence[str] = ()) -> Iterator[Path]:
-    """A hidden temporary folder next to ``target`` to write outputs into.
-
-    When the block ends normally, its files are renamed into ``target``: the whole folder at
-    once if ``target`` does not exist yet, else file by file (each rename atomic; ``order``
-    first, in that order, the rest before them), with Ctrl-C held back meanwhile.  When the
-    block raises (a Ctrl-C included), the temporary folder is removed and ``target`` is left
-    as it was.
-    """
-    target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    stage = _temporary_name(target, "partial")
-    if stage.exists():  # left by an earlier process with our pid
-        shutil.rmtree(stage)
-    stage.mkdir()  # (not mkdtemp: the folder gets the user's usual permissions)
-    try:
-        yield stage
-        with uninterrupted():
-            if not target.exists():
-                os.rename(stage, target)
-                return
-            names = sorted(p.name for p in stage.iterdir())
-            first = [n for n in names if n not in order]
-            for name in [*first, *[n for n in order if n in names]]:
-                destination = target / name
-                if destination.is_dir() and not destination.is_symlink():
-                    shutil.rmtree(destination)
-                os.replace(stage / name, destination)
-    finally:
-        if stage.exists():
-            shutil.rmtree(stage, ignore_errors=True)

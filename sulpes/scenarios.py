@@ -27,7 +27,14 @@ from sulpes.controllers import (
     Uppac,
     UppacParams,
 )
-from sulpes.errors import ConfigError, did_you_mean
+from sulpes.controllers.registry import (
+    ControllerEntry,
+    controller_entry,
+    controller_names,
+    find_controller,
+    register_controller,
+)
+from sulpes.errors import ConfigError
 from sulpes.loop import simulate
 from sulpes.patient import (
     ConstantActivity,
@@ -35,6 +42,7 @@ from sulpes.patient import (
     PatientModel,
     case2_activity,
     case2_tremor,
+    patient_stage,
 )
 from sulpes.plant import PlantState, SensorNoise, droop_equilibrium
 from sulpes.result import SimulationResult
@@ -44,9 +52,8 @@ from sulpes.task import CircleTask, JointTrajectory, solve_joint_trajectory
 __all__ = [
     "Scenario",
     "PAPER_CONTROLLERS",
-    "CONTROLLERS",
-    "EXTENSIONS",
     "GAIN_TABLES",
+    "extensions",
     "case1",
     "case2",
     "check_controller_name",
@@ -58,16 +65,29 @@ __all__ = [
 
 PAPER_CONTROLLERS = ("uppac", "nnsmc", "blftc")
 """The controllers compared in the paper, UPPAC first."""
-EXTENSIONS = ("uppac_kf", "uppac_aan", "uppac_speed", "uppac_hw")
-"""The paper's future work built around UPPAC (:mod:`sulpes.controllers.trainer`): noise
-filters, ability-adaptive assistance, adaptive training speed, and the 1 kHz hardware-timing
-variant.  ``uppac_speed`` needs the robot for its phase table (the task's IK over the phase):
-:func:`make_controller` takes ``robot=`` for it, and :func:`run_scenario` passes it."""
 GAIN_TABLES = (*PAPER_CONTROLLERS, "pd")
 """The controllers whose gains a scenario (and a run config) holds; the extensions take
 UPPAC's."""
-CONTROLLERS = (*GAIN_TABLES, *EXTENSIONS)
-"""Every controller a scenario can build."""
+
+
+def extensions() -> tuple[str, ...]:
+    """The registered controllers that hold no gain table of their own: the paper's future
+    work built around UPPAC, registered by :mod:`sulpes.future` (noise filters,
+    ability-adaptive assistance, adaptive training speed, the 1 kHz hardware-timing variant).
+    ``uppac_speed`` needs the robot for its phase table (the task's IK over the phase):
+    :func:`make_controller` takes ``robot=`` for it, and :func:`run_scenario` passes it."""
+    return tuple(name for name in controller_names() if name not in GAIN_TABLES)
+
+
+def __getattr__(name: str) -> tuple[str, ...]:
+    """``CONTROLLERS`` (every controller a scenario can build) and ``EXTENSIONS``
+    (:func:`extensions`): the names registered when they are read
+    (:mod:`sulpes.controllers.registry`)."""
+    if name == "CONTROLLERS":
+        return controller_names()
+    if name == "EXTENSIONS":
+        return extensions()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -109,10 +129,10 @@ class Scenario:
 
     def controller_params(self, name: str) -> Any:
         """The parameter set of controller ``name``, with the scenario's outer loop."""
-        if name not in CONTROLLERS or name in EXTENSIONS:
-            check_controller_name(name)
-            raise ConfigError("controller", name, "an extension of UPPAC: it takes UPPAC's "
-                              "gains", "Use controller_params(\"uppac\").")
+        if name not in GAIN_TABLES:
+            table = controller_entry(name).gains
+            raise ConfigError("controller", name, f"an extension of {table}: it takes "
+                              f"{table}'s gains", f"Use controller_params(\"{table}\").")
         params = getattr(self, name)
         return dataclasses.replace(params, outer=self.admittance)
 
@@ -146,29 +166,26 @@ def scenario(case: int, duration: float | None = None) -> Scenario:
 
 
 def check_controller_name(name: object, key: str = "controller") -> str:
-    """``name`` if it is a controller of :data:`CONTROLLERS`.
+    """``name`` if it is a registered controller (:data:`CONTROLLERS`).
 
     Raises:
         ConfigError: It is not; the message lists the controllers and suggests the nearest.
     """
-    if isinstance(name, str) and name in CONTROLLERS:
-        return name
-    raise ConfigError(key, name, f"unknown controller; available: {', '.join(CONTROLLERS)}",
-                      did_you_mean(name, CONTROLLERS).strip())
+    return controller_entry(name, key).name
 
 
 def make_controller(scenario: Scenario, name: str, n: int, *,
                     robot: Robot | None = None) -> Controller:
     """Build controller ``name`` (:data:`CONTROLLERS`) with the scenario's gains.
 
-    ``robot`` is needed by ``uppac_speed`` only: its phase table is the task's IK on the robot
-    (:func:`sulpes.future.phase_table`).
+    ``robot`` is needed by a controller whose entry says so (``uppac_speed``: its phase table
+    is the task's IK on the robot, :func:`sulpes.future.phase_table`).
 
     Raises:
-        ConfigError: Unknown name, or ``uppac_speed`` without ``robot``.
+        ConfigError: Unknown name, or a controller that needs the robot without ``robot``.
     """
-    check_controller_name(name)
-    if name == "uppac_speed":
+    entry = controller_entry(name)
+    if entry.needs_robot:
         if robot is None:
             raise ConfigError("controller", name, "needs the robot: its phase table is the "
                               "task's inverse kinematics on it",
@@ -176,32 +193,20 @@ def make_controller(scenario: Scenario, name: str, n: int, *,
                               "run_scenario.")
         if robot.nq != n:
             raise ConfigError("controller", name, f"robot has {robot.nq} joints, not {n}")
-        return _speed_trainer(scenario, robot)
-    if name in EXTENSIONS:
-        from sulpes.future.setup import make_trainer  # imported here: it imports this module
-
-        return make_trainer(name, scenario, n, delay=scenario.measurement_delay)
-    params = scenario.controller_params(name)
-    classes: dict[str, Callable[[Any, int], Controller]] = {
-        "uppac": Uppac, "nnsmc": NnSmc, "blftc": Blftc, "pd": MotorPD}
-    return classes[name](params, n)
+    return entry.build(scenario, n, robot if entry.needs_robot else None)
 
 
-def _speed_trainer(scenario: Scenario, robot: Robot) -> Controller:
-    """``uppac_speed`` as the future-work study builds it: the nominal period is the task's,
-    the phase table covers the run at the fastest period, and the trainer keeps the
-    diagnostics the metrics read (the loop does not log them with a patient cue)."""
-    from sulpes.controllers.trainer import SpeedParams
-    from sulpes.future.setup import make_trainer, phase_table
-    from sulpes.future.study import SPEED_HISTORY
+def _gain_table_builder(cls: Callable[[Any, int], Controller], name: str
+                        ) -> Callable[[Scenario, int, Robot | None], Controller]:
+    def build(scenario: Scenario, n: int, robot: Robot | None) -> Controller:
+        return cls(scenario.controller_params(name), n)
 
-    speed = SpeedParams(nominal_period=scenario.task.cycle)
-    horizon = scenario.duration * speed.nominal_period / speed.period_min + 3.0
-    table = phase_table(robot, scenario.task, horizon,
-                        velocity_bound=scenario.uppac.lens.amplitude,
-                        spring_stiffness=scenario.admittance.spring_stiffness)
-    return make_trainer("uppac_speed", scenario, robot.nq, speed=speed, table=table,
-                        history=SPEED_HISTORY)
+    build.__qualname__ = f"build_{name}"
+    return build
+
+
+for _name, _cls in (("uppac", Uppac), ("nnsmc", NnSmc), ("blftc", Blftc), ("pd", MotorPD)):
+    register_controller(ControllerEntry(_name, _gain_table_builder(_cls, _name), gains=_name))
 
 
 def plant_times(scenario: Scenario) -> np.ndarray:
@@ -235,33 +240,30 @@ def run_scenario(
         **safety: ``supervisor``, ``faults``, ``supervisor_resets`` and ``log_every`` for
             :func:`~sulpes.simulate`.
     """
-    speed = (controller if isinstance(controller, str)
-             else getattr(controller, "name", None)) == "uppac_speed"
+    name = controller if isinstance(controller, str) else getattr(controller, "name", None)
+    entry = find_controller(name)
+    cue_load = None if entry is None else entry.cue_load
     if isinstance(controller, str):
         controller = make_controller(scenario, controller, robot.nq, robot=robot)
     if trajectory is None:
         trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
-    if speed:
-        # The patient follows the trainer's warped cue (the study's CueLoad), through the
-        # loop's link-torque channel.
-        from sulpes.future.setup import CueLoad
-
+    if cue_load is not None:
+        # The patient follows the trainer's warped cue (the registered stage, the study's
+        # CueLoad), through the loop's link-torque channel.
         if safety.get("faults") is not None:
-            raise ConfigError("faults", safety["faults"], "uppac_speed's patient follows its "
+            raise ConfigError("faults", safety["faults"], f"{name}'s patient follows its "
                               "cue through the fault channel, so it runs without faults",
                               "Run another controller for a fault study.")
-        safety["faults"] = CueLoad(controller, scenario.patient,  # type: ignore[arg-type]
-                                   trajectory, scenario.dt)
+        safety["faults"] = cue_load(controller, scenario.patient, trajectory, scenario.dt)
     model = scenario.patient_model
     stage = None
     if model is not None and model.acts:
         # The acting patient's true state lives in its stage, which adds its torque at every
         # RK4 stage through the loop's link-torque channel (the controller never sees it).
-        from sulpes.patient import patient_stage
-
-        if speed or safety.get("faults") is not None:
+        if safety.get("faults") is not None:
             raise ConfigError("patient", model.name, "an acting patient uses the link-torque "
-                              "channel, so it runs without faults and without uppac_speed",
+                              "channel, so it runs without faults and without a controller "
+                              "whose patient follows its cue (uppac_speed)",
                               "For uppac_speed with an acting patient use sulpes study "
                               "future-work.")
         stage = patient_stage(dataclasses.replace(model, base=scenario.patient), robot,
@@ -287,7 +289,8 @@ def run_scenario(
                                            "description": scenario.description,
                                            "initial_offset": np.asarray(
                                                scenario.initial_offset).tolist()}})
-    if speed:  # the trainer's own record of every control sample, on the logged grid
+    if entry is not None and entry.keeps_history:
+        # the controller's own record of every control sample, on the logged grid
         every = int(result.metadata.get("log_every", safety.get("log_every", 1)))
         for key, values in controller.history.items():  # type: ignore[attr-defined]
             kept = np.asarray(values)[::every][:len(result.t)]

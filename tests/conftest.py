@@ -4,6 +4,7 @@ from pathlib import Path
 
 import pytest
 
+import sulpes.future  # noqa: F401  (registers the future-work controllers by name)
 from sulpes.robot import Robot, load_robot
 
 ROOT = Path(__file__).resolve().parents[1]

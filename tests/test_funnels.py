@@ -78,3 +78,21 @@ def test_rbf_layer():
         GaussianRbf([1.0, 0.0])
     with pytest.raises(ConfigError, match="rbf.nodes"):
         GaussianRbf([1.0], nodes=1)
+
+
+@pytest.mark.parametrize("shape", ["A", "B"])
+def test_lens_true_bound_is_the_guarded_bound_where_open_and_zero_where_closed(shape):
+    """The metrics' bound (no guard) is lens_bound's μ_x wherever the guard does not clamp,
+    follows μ_a cos(scale·z) up to the closing point, and is zero beyond it."""
+    n = 2
+    lens = Lens(LensParams(shape=shape), n)
+    closing = (np.pi / 2) / lens.scale  # |z_1| where the cosine reaches zero
+    z = np.linspace(-1.5, 1.5, 601)[:, None] * closing[None, :]
+    true = lens.true_bound(z)
+    mu, _, clamped = lens.bound(z)
+    np.testing.assert_array_equal(true[~clamped], mu[~clamped])
+    inside = np.abs(z) < closing
+    np.testing.assert_allclose(true[inside], (lens.amplitude * np.cos(lens.scale * z))[inside],
+                               rtol=0, atol=1e-15)
+    assert np.all(true[~inside] == 0.0) and np.any(~inside) and np.any(clamped & inside)
+    np.testing.assert_array_equal(lens.true_bound(z[7]), true[7])  # one sample, shape (n,)

@@ -52,3 +52,22 @@ def test_constraint_ratios_see_a_violation(short_run):
     signals = signals_for_metrics(broken, scenario)
     assert np.isinf(signals["velocity_ratio"][100, 0])
     json.dumps(m, allow_nan=False)
+
+
+def test_true_motor_error_takes_the_logged_deflection_first(short_run):
+    """z_1 on the true state: θ_m − (θ_l + Δθ), with the controller's own Δθ when it logs one
+    (a trainer, whose inner UPPAC sees filtered angles), else θ_r minus the link angle it got."""
+    from sulpes.errors import ConfigError
+    from sulpes.metrics import true_motor_error
+
+    result, _ = short_run
+    measured = result.diagnostics["theta_r"] - result.meas_theta_link
+    np.testing.assert_array_equal(true_motor_error(result),
+                                  result.theta_motor - (result.theta_link + measured))
+    logged = dataclasses.replace(result, diagnostics={**result.diagnostics,
+                                                      "deflection": measured + 1e-3})
+    np.testing.assert_allclose(true_motor_error(logged), true_motor_error(result) - 1e-3,
+                               rtol=0, atol=1e-12)
+    bare = dataclasses.replace(result, diagnostics={})
+    with pytest.raises(ConfigError, match="logged no motor reference theta_r"):
+        true_motor_error(bare)

@@ -187,6 +187,8 @@ class Lens:
         """Largest |scale · z| used (SPEC §8 guard); beyond it the bound is clamped."""
         self.gains = pack_rows(LensGains._fields, {
             "amplitude": self.amplitude, "scale": self.scale, "limit": ARGUMENT_LIMIT}, n)
+        self._closing_gains = pack_rows(LensGains._fields, {
+            "amplitude": self.amplitude, "scale": self.scale, "limit": math.pi / 2}, n)
 
     def bound(self, z1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """μ_x(z_1), dμ_x/dz and a mask of joints whose argument had to be clamped (see
@@ -201,10 +203,15 @@ class Lens:
     def true_bound(self, z1: np.ndarray) -> np.ndarray:
         """μ_x(z_1) without the guard, zero where the lens has closed [rad/s].
 
-        Option A closes at |z_1| = μ_b, option B at |z_1| = (π/2) μ_b.
+        Option A closes at |z_1| = μ_b, option B at |z_1| = (π/2) μ_b.  The bound is
+        :func:`lens_bound`'s, with the guard moved out to where the cosine reaches zero.
         """
-        arg = self.scale * z1
-        return np.where(np.abs(arg) < math.pi / 2, self.amplitude * np.cos(arg), 0.0)
+        z = np.asarray(z1, dtype=float)
+        table = np.atleast_2d(z)
+        out = np.empty((3, *table.shape))
+        _lens_table(self._closing_gains, table, out)
+        mu = out[0] if z.ndim == 2 else out[0, 0]
+        return np.where(np.abs(self.scale * z) < math.pi / 2, mu, 0.0)
 
     def ratio(self, z1: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         """|θ̇_m| / μ_x(z_1); ≥ 1 violates (inf where the bound has closed)."""

@@ -10,18 +10,11 @@ from typing import Any
 import numpy as np
 
 from sulpes.controllers import Funnel, Lens
+from sulpes.metrics import true_motor_error
 from sulpes.scenarios import Scenario
 
 __all__ = ["constraint_ratios", "guard_total", "hand_error", "holds", "lap_metrics", "lap_windows",
            "patient_effort", "patient_record", "robot_share", "spring_rate_max", "true_motor_error"]
-
-
-def true_motor_error(result: Any) -> np.ndarray:
-    """z_1 on the true state: θ_m − (θ_l + Δθ), Δθ the controller's admittance deflection
-    (``deflection`` when the controller logs it, else θ_r minus the link angle it received)."""
-    d = result.diagnostics
-    deflection = d["deflection"] if "deflection" in d else d["theta_r"] - result.meas_theta_link
-    return np.asarray(result.theta_motor - (result.theta_link + deflection))
 
 
 def guard_total(result: Any) -> int:

@@ -43,6 +43,7 @@ from sulpes.patient import (
     PatientStage,
     half_grid,
     intended_torque,
+    patient_law,
     patient_stage,
     schedule_on,
 )
@@ -175,8 +176,10 @@ class CueLoad(FaultInjector):
         grid, dgrid, _ = self._out
         tr = self.trajectory
         table_sample(self._step, tr.theta, tr.dtheta, tr.ddtheta, t, *self._out)
-        k_p = self.patient.activity(t)
-        return np.asarray(k_p * (self._k * (cue - grid) + self._b * (dcue - dgrid)))
+        # (5) with θ_d the cue and θ_l the grid: (5) about the cue less the (5) about the grid
+        # that the loop adds (the tremor cancels)
+        return np.asarray(patient_law(self.patient.activity(t), self._k, self._b, cue, dcue,
+                                      grid, dgrid, 0.0))
 
 
 def make_trainer(preset: str, scenario: Scenario, n: int, *,
@@ -268,8 +271,8 @@ def cue_intent(step, theta, dtheta, ddtheta, a, b, g, s, rate, accel, activity, 
         out_need[i] = ((1 - u) * a[j, i] + u * a[j + 1, i]) * rate * rate \
             + ((1 - u) * b[j, i] + u * b[j + 1, i]) * accel \
             + (1 - u) * g[j, i] + u * g[j + 1, i]
-        out_extra[i] = activity * (stiffness[i] * (out_theta[i] - grid[i])
-                                   + damping[i] * (scratch[0, i] * rate - dgrid[i]))
+        out_extra[i] = patient_law(activity, stiffness[i], damping[i], out_theta[i],
+                                   scratch[0, i] * rate, grid[i], dgrid[i], 0.0)
 
 
 class CueStage(PatientStage):

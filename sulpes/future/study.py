@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from sulpes.atomic import staging_folder
 from sulpes.errors import SulpesError
 from sulpes.future.measures import (
     constraint_ratios,
@@ -75,7 +76,6 @@ from sulpes.future.verdicts import (
     target_verdicts,
 )
 from sulpes.robot import Robot, load_robot, shipped_urdf
-from sulpes.runs import staging_folder
 from sulpes.scenarios import plant_times
 from sulpes.task import solve_joint_trajectory
 

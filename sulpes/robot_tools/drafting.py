@@ -411,7 +411,7 @@ def write_sidecar(urdf: str | Path, joints: Sequence[str], out: str | Path, *,
         ResultFileError: ``out`` exists and ``force`` is False, or it is a folder.
         As :func:`plan_sidecar` otherwise.
     """
-    from sulpes.runs import atomic_write_text
+    from sulpes.atomic import atomic_write_text
 
     target = Path(out)
     if target.is_dir():
