@@ -1,9 +1,11 @@
 """The real-time loop against the sim backend: the same controller as ``simulate``, the
 missed-deadline policy, and every way out ending with the drive safe.
 
-Rates are kept low (200 Hz) and runs short (≤ 1 s), so that a scheduler stall of a few ms on a
-shared CI machine does not decide a test; timing targets are measured by ``sulpes hw run``,
-never asserted.
+Rates are kept low (100-500 Hz) and runs short (≤ 1 s), so that a scheduler stall of a few ms on
+a shared CI machine does not decide a test.  The one test of the rate itself runs at 1 kHz and
+reads the run against the empty loop measured just before it in the same run (the floor), so
+that what the machine does to both cancels; the timing targets are measured by ``sulpes hw
+run``, never asserted.
 """
 
 from __future__ import annotations
@@ -179,7 +181,13 @@ def test_one_late_cycle_is_counted_and_the_run_goes_on(setup: dict[str, Any]) ->
     controller = Scripted(_pd(setup), {10: lambda: time.sleep(1.3 / RATE)})
     loop, drive = _loop(setup, controller, duration=0.3, watchdog=20)
     run = loop.run()
-    assert run.missed[np.nonzero(run.ran)[0][10]]
+    ran = np.nonzero(run.ran)[0]
+    # a stall of the machine before cycle 10 stops the run earlier (three misses in a row):
+    # then the late cycle never came, and that stop is what the run must say
+    assert ran.size > 10 or (run.status == "protective_stop" and run.missed[ran[-3:]].all()), \
+        (run.status, run.reason, ran.size)
+    if ran.size > 10:
+        assert run.missed[ran[10]]
     assert run.status in ("completed", "protective_stop")
     if run.status == "completed":  # (a CI stall elsewhere may add misses; never this one)
         assert run.cycles_run == run.params.cycles
@@ -445,7 +453,11 @@ def test_a_healthy_pd_run_completed_and_held(setup: dict[str, Any], tmp_path: An
 
     robot, scenario = setup["robot"], setup["scenario"]
     output = hw_run(robot, scenario, _pd(setup), tmp_path / "run", backend="sim",
-                    rate_hz=RATE, duration=0.3, miss_limit=50, watchdog_periods=50)
+                    rate_hz=RATE, duration=0.3, miss_limit=50, watchdog_periods=50,
+                    hang_periods=100, realtime=50)
+    # (SCHED_FIFO where the OS grants it: under the normal scheduler a loaded machine wakes
+    # the loop milliseconds late, and PD at 100 Hz with that much delay is not a healthy run;
+    # a stall of the machine is not a hang here)
     timing = json.loads((tmp_path / "run" / "timing.json").read_text())
     assert timing["status"] == "completed", timing["reason"]
     assert timing["status"] in STATUSES
@@ -457,7 +469,8 @@ def test_a_healthy_pd_run_completed_and_held(setup: dict[str, Any], tmp_path: An
     assert timing["held"] is True and run_held(timing)
     lines = summary_lines(timing)
     assert lines[0] == f"sim at {RATE:g} Hz, pd: completed: all 30 cycles"
-    assert lines[1].startswith("30 of 30 cycles") and len(lines) == 2
+    assert lines[1].startswith("30 of 30 cycles") and len(lines) == 3
+    assert lines[2].startswith("floor (an empty loop just before, 0.3 s): ")
     assert output.run.held
     # Any sign that it did not hold makes it not held; a document without the keys too.
     for key, value in (("status", "protective_stop"), ("cycles", 29),
@@ -475,3 +488,91 @@ def test_every_status_is_documented() -> None:
     text = (Path(__file__).parent.parent / "docs" / "hardware.md").read_text()
     for status in STATUSES:
         assert f"`{status}`" in text, status
+
+
+# ----------------------------------------------------------------- the rate, against the floor
+def test_timing_figures_count_misses_and_their_runs() -> None:
+    from sulpes.hw.floor import timing_figures
+
+    missed = np.array([False, True, True, True, False, True, False, False, True, True])
+    latency = np.array([1e-4, np.nan, np.nan, np.nan, 2e-4, 3e-4, 1e-4, 1e-4, np.nan, np.nan])
+    figures = timing_figures(latency, latency, missed, miss_limit=3)
+    assert figures["cycles"] == 10 and figures["missed"] == 6
+    assert figures["missed_per_10k"] == pytest.approx(6000.0)
+    assert figures["longest_miss_run"] == 3
+    assert figures["miss_runs_at_limit"] == 1  # the run of 3; not the runs of 1 and 2
+    assert figures["latency_us"]["max"] == pytest.approx(300.0)
+    assert figures["latency_us"]["p50"] == pytest.approx(100.0)
+    none = timing_figures(latency[:1], latency[:1], missed[:1], miss_limit=3)
+    assert none["longest_miss_run"] == 0 and none["miss_runs_at_limit"] == 0
+
+
+def test_the_floor_is_measured_in_the_same_run(setup: dict[str, Any]) -> None:
+    loop, _drive = _loop(setup, _pd(setup), duration=0.3, watchdog=20, floor_duration=0.2)
+    run = loop.run()
+    floor = run.floor
+    assert floor is not None and len(floor.missed) == round(0.2 * RATE)
+    assert floor.rate_hz == RATE and floor.spin == loop.params.spin
+    timing = timing_summary(run)
+    doc = timing["floor"]
+    assert doc["cycles"] == 20 and doc["missed"] == int(np.sum(floor.missed))
+    finite = floor.jitter[np.isfinite(floor.jitter)] * 1e6
+    assert doc["jitter_us"]["max"] == pytest.approx(float(np.max(finite)))
+    assert doc["duration_s"] == pytest.approx(0.2)
+    versus = timing["versus_floor"]
+    assert versus["extra_missed_per_10k"] == pytest.approx(
+        timing["missed_per_10k"] - doc["missed_per_10k"])
+    assert versus["within_1_per_10k"] == (versus["extra_missed_per_10k"] <= 1.0)
+    json.dumps(timing, allow_nan=False)
+    quiet, _ = _loop(setup, _pd(setup), duration=0.1, watchdog=20, floor_duration=0.0)
+    bare = quiet.run()
+    assert bare.floor is None
+    assert timing_summary(bare)["floor"] is None and timing_summary(bare)["versus_floor"] is None
+
+
+def test_the_rate_holds_against_the_floor_of_the_same_run(setup: dict[str, Any]) -> None:
+    """1 kHz, 2 s of PD on the sim backend after 2 s of the empty loop, in one run.
+
+    A loaded shared machine stalls both for milliseconds at random (on this project's machine
+    the hypervisor stalls even a SCHED_FIFO thread for up to 100 ms), so the run is read
+    against its floor: each stall counts once (a run of misses in a row), and the run may not
+    have more of them than the empty loop had, beyond what chance gives two equally long
+    samples of the same rare events (≤ 2F + 4: a Poisson count of mean F exceeds it with
+    probability < 10⁻³ for means up to 2).  With the normal scheduler (SCHED_FIFO refused) other
+    processes also preempt the cycle's work, which the empty loop has none of; the bound
+    is then 10 (F + 1).  The asserts always run: a late cycle is a figure here, not a skip.
+    """
+    from sulpes.hw.floor import miss_runs
+    from sulpes.hw.run import reference_for
+
+    rate, duration = 1000.0, 2.0
+    robot = setup["robot"]
+    scenario = dataclasses.replace(setup["scenario"], control_period=1.0 / rate,
+                                   duration=duration)
+    trajectory = reference_for(robot, scenario, duration, H)
+    drive = SimDrive(robot, scenario, trajectory,
+                     params=DriveParams(torque_limit=tuple(robot.torque_limit),
+                                        watchdog_periods=255))
+    params = LoopParams(rate_hz=rate, duration=duration, floor_duration=duration, realtime=50,
+                        miss_limit=10**6, hang_periods=10**4)
+    loop = RealTimeLoop(drive, make_controller(scenario, "pd", robot.nq), trajectory, params)
+    before = {t.name for t in threading.enumerate()}
+    run = loop.run()
+    assert run.loop_status == "completed", run.loop_reason
+    assert run.cycles_run == params.cycles and run.floor is not None
+    # Only the loop and its watchdog run in this interpreter, and the watchdog sleeps: it woke
+    # about once per hang limit, not every few ms.
+    assert set(run.threads) - before == {"sulpes-hw-watchdog"}
+    assert run.watchdog_wakes <= duration / params.hang_limit + 2
+    # The cycle's work and the physics fit the period, with room (median over the cycles).
+    assert float(np.nanmedian(run.busy)) < 0.75 / rate
+    stalls_run = len(miss_runs(run.missed))
+    stalls_floor = len(miss_runs(run.floor.missed))
+    timing = timing_summary(run)
+    fifo = run.scheduler.startswith("SCHED_FIFO")
+    bound = 2 * stalls_floor + 4 if fifo else 10 * (stalls_floor + 1)
+    print(f"\n1 kHz ({run.scheduler}): run {timing['missed']} missed in {stalls_run} runs, "
+          f"floor {timing['floor']['missed']} in {stalls_floor}; latency p50/p99 "
+          f"{timing['latency_us']['p50']:.0f}/{timing['latency_us']['p99']:.0f} µs, floor "
+          f"jitter p99 {timing['floor']['jitter_us']['p99']:.0f} µs")
+    assert stalls_run <= bound, (stalls_run, stalls_floor, run.scheduler)

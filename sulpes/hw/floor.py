@@ -1,51 +1,176 @@
-"""The machine's timing floor: the loop's sleep-then-spin with no work at all.
+"""The machine's timing floor: the loop's own wait with no work at all.
 
-``python -m sulpes.hw.floor --rate 1000 --duration 10 [--realtime 50]`` prints how late an
-empty loop wakes (p50, p99, max) and how many wake-ups are a whole period late.  A backend
-cannot do better than this; on a shared machine it is set by the other processes and by the
-hypervisor, not by sulpes.  A benchmark that prints figures, not a test.
+:func:`wait_until` is the one wait of the hardware loop (sleep, then an active wait on the
+clock for the last ``spin`` seconds); :func:`empty_loop` runs it with nothing in the cycle,
+with the loop's own missed-deadline rules, and :func:`timing_figures` states the figures of
+either (misses, the longest run of misses, latency and jitter percentiles) the same way.
+:class:`~sulpes.hw.runtime.RealTimeLoop` measures this floor just before every run, so that a
+run's misses are read against what the machine gave an empty loop at that moment.
+
+``python -m sulpes.hw.floor --rate 1000 --duration 10 [--realtime 50]`` prints the floor alone.
+A backend cannot do better than this; on a shared machine it is set by the other processes and
+by the hypervisor, not by sulpes.  A benchmark that prints figures, not a test.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
+import ctypes.util
 import json
+import math
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-__all__ = ["floor"]
+__all__ = ["FloorRun", "empty_loop", "floor", "miss_runs", "percentiles", "set_timer_slack",
+           "timing_figures", "wait_until"]
+
+_PR_SET_TIMERSLACK = 29
+_PR_GET_TIMERSLACK = 30
 
 
-def floor(rate_hz: float, duration: float, *, spin: float = 150e-6, realtime: int = 0
-          ) -> dict[str, object]:
-    """Wake-up lateness of an empty loop with absolute deadlines [µs]."""
+def wait_until(deadline: float, spin: float, clock: Callable[[], float] = time.perf_counter
+               ) -> float:
+    """Sleep until ``spin`` seconds before ``deadline``, then wait actively on ``clock`` until
+    it passes; returns the clock at wake-up.  The OS sleep overshoots by its timer slack and
+    the scheduler's wake-up latency: the active wait absorbs up to ``spin`` of that."""
+    ahead = deadline - clock() - spin
+    if ahead > 0:
+        time.sleep(ahead)
+    now = clock()
+    while now < deadline:
+        now = clock()
+    return now
+
+
+def set_timer_slack(nanoseconds: int) -> int | None:
+    """Set this thread's timer slack (``prctl(PR_SET_TIMERSLACK)``; Linux' default is 50 µs,
+    by which every sleep may overshoot); returns the previous value, or None where the call is
+    not available (not Linux) or refused.  0 restores the thread's default."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        before = int(libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
+        if before < 0 or libc.prctl(_PR_SET_TIMERSLACK, int(nanoseconds), 0, 0, 0) != 0:
+            return None
+        return before
+    except (OSError, AttributeError):
+        return None
+
+
+@dataclass
+class FloorRun:
+    """An empty loop's record, one entry per cycle, with the loop's rules: a wake-up a whole
+    period late skips the cycle (a miss; its jitter and latency are NaN, as in the loop)."""
+
+    rate_hz: float
+    spin: float
+    miss_limit: int
+    jitter: np.ndarray
+    """Wake-up minus deadline [s]."""
+    latency: np.ndarray
+    """Wake-up to the end of the (empty) cycle [s]."""
+    missed: np.ndarray
+    """Whether the cycle missed its deadline, bool."""
+
+
+def empty_loop(rate_hz: float, duration: float, *, spin: float = 250e-6, miss_limit: int = 3,
+               clock: Callable[[], float] = time.perf_counter, start_delay: float = 5e-3
+               ) -> FloorRun:
+    """The loop's wait and its missed-deadline rules with nothing in the cycle: no drive, no
+    controller, no watchdog.  The caller sets the scheduler, the timer slack and the collector
+    as the run will have them."""
     period = 1.0 / rate_hz
     cycles = max(round(duration * rate_hz), 1)
-    late = np.empty(cycles)
-    scheduler = "normal"
-    if realtime:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
-            scheduler = f"SCHED_FIFO {realtime}"
-        except (OSError, AttributeError) as err:
-            scheduler = f"normal (SCHED_FIFO refused: {err})"
-    t0 = time.perf_counter() + 0.01
+    jitter = np.full(cycles, np.nan)
+    latency = np.full(cycles, np.nan)
+    missed = np.zeros(cycles, dtype=bool)
+    t0 = clock() + start_delay
     for k in range(cycles):
         deadline = t0 + k * period
-        ahead = deadline - time.perf_counter() - spin
-        if ahead > 0:
-            time.sleep(ahead)
-        while time.perf_counter() < deadline:
-            pass
-        late[k] = time.perf_counter() - deadline
-    us = late * 1e6
-    return {"rate_hz": rate_hz, "cycles": cycles, "scheduler": scheduler,
-            "late_us": {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
-                        "max": float(us.max())},
-            "whole_period_late": int(np.sum(late >= period)),
+        wake = wait_until(deadline, spin, clock)
+        if wake - deadline >= period:
+            missed[k] = True
+            continue
+        done = clock()
+        jitter[k] = wake - deadline
+        latency[k] = done - wake
+        if done > deadline + period:
+            missed[k] = True
+    return FloorRun(rate_hz, spin, miss_limit, jitter, latency, missed)
+
+
+def percentiles(values: np.ndarray) -> dict[str, float | None]:
+    """p50, p99 and max of the finite entries of ``values`` (None where there are none)."""
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": float(np.percentile(finite, 50)), "p99": float(np.percentile(finite, 99)),
+            "max": float(np.max(finite))}
+
+
+def miss_runs(missed: np.ndarray) -> np.ndarray:
+    """Lengths of the runs of consecutive misses."""
+    if not missed.any():
+        return np.zeros(0, dtype=int)
+    edges = np.diff(np.concatenate([[0], missed.astype(np.int8), [0]]))
+    return np.nonzero(edges == -1)[0] - np.nonzero(edges == 1)[0]
+
+
+def timing_figures(jitter: np.ndarray, latency: np.ndarray, missed: np.ndarray,
+                   miss_limit: int) -> dict[str, Any]:
+    """Cycles, misses (and per 10⁴), the longest run of misses in a row, how many runs reached
+    ``miss_limit`` (each one a protective stop of the loop), and the latency and jitter
+    percentiles [µs] of a record (a run's cycles, or an empty loop's)."""
+    count = len(missed)
+    runs = miss_runs(np.asarray(missed, dtype=bool))
+    misses = int(np.sum(missed))
+    return {"cycles": count, "missed": misses,
+            "missed_per_10k": 1e4 * misses / count if count else None,
+            "longest_miss_run": int(runs.max()) if runs.size else 0,
+            "miss_runs_at_limit": int(np.sum(runs >= miss_limit)),
+            "latency_us": percentiles(np.asarray(latency) * 1e6),
+            "jitter_us": percentiles(np.asarray(jitter) * 1e6)}
+
+
+def enter_realtime(priority: int) -> tuple[str, Callable[[], None]]:
+    """Switch this thread to SCHED_FIFO ``priority``; returns a label and the undo."""
+    if priority == 0 or not hasattr(os, "sched_setscheduler"):
+        return "normal", lambda: None
+    try:
+        before = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as err:
+        return f"normal (SCHED_FIFO refused: {err.strerror})", lambda: None
+
+    def undo() -> None:
+        os.sched_setscheduler(0, before[0], before[1])
+
+    return f"SCHED_FIFO {priority}", undo
+
+
+def floor(rate_hz: float, duration: float, *, spin: float = 250e-6, realtime: int = 0,
+          miss_limit: int = 3) -> dict[str, Any]:
+    """The figures of an empty loop (:func:`timing_figures`), under ``realtime`` (SCHED_FIFO
+    priority, 0: the normal scheduler), with the loop's timer slack."""
+    if not (math.isfinite(rate_hz) and rate_hz > 0 and math.isfinite(duration) and duration > 0):
+        from sulpes.errors import ConfigError
+
+        raise ConfigError("floor", (rate_hz, duration), "rate and duration must be > 0")
+    scheduler, restore = enter_realtime(realtime)
+    slack = set_timer_slack(1)
+    try:
+        run = empty_loop(rate_hz, duration, spin=spin, miss_limit=miss_limit)
+    finally:
+        if slack is not None:
+            set_timer_slack(slack)
+        restore()
+    return {"rate_hz": rate_hz, "scheduler": scheduler,
+            **timing_figures(run.jitter, run.latency, run.missed, miss_limit),
             "load_average": [round(x, 2) for x in os.getloadavg()]}
 
 
@@ -54,8 +179,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--rate", type=float, default=1000.0)
     parser.add_argument("--duration", type=float, default=10.0)
     parser.add_argument("--realtime", type=int, default=0)
+    parser.add_argument("--spin", type=float, default=250e-6, help="active wait [s]")
     args = parser.parse_args(argv)
-    print(json.dumps(floor(args.rate, args.duration, realtime=args.realtime), indent=2))
+    print(json.dumps(floor(args.rate, args.duration, spin=args.spin, realtime=args.realtime),
+                     indent=2))
     return 0
 
 

@@ -79,6 +79,15 @@ def summary_lines(timing: dict[str, Any]) -> list[str]:
              f"{timing['cycles']} of {timing['cycles_planned']} cycles, {timing['missed']} "
              f"missed; latency p50/p99/max {us(lat['p50'])}/{us(lat['p99'])}/{us(lat['max'])} "
              f"µs"]
+    floor = timing.get("floor")
+    if floor:
+        jit, versus = floor["jitter_us"], timing.get("versus_floor") or {}
+        lines.append(f"floor (an empty loop just before, {floor['duration_s']:g} s): "
+                     f"{floor['missed']} of {floor['cycles']} missed, longest run "
+                     f"{floor['longest_miss_run']}; jitter p99/max {us(jit['p99'])}/"
+                     f"{us(jit['max'])} µs"
+                     + (f"; the run missed {versus['extra_missed_per_10k']:+.3g} per 10⁴ "
+                        f"against it" if versus else ""))
     planned = timing["cycles_planned"] / timing["rate_hz"]
     if timing["assist_held_s"]:
         lines.append(f"no assist for {timing['assist_held_s']:.3g} s of the planned "
@@ -149,7 +158,8 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
            plant_dt: float = 5e-4,
            supervisor: bool = True, realtime: int = 0, interface: str = "virtual",
            channel: str | None = None, actuation: str = "sync", force: bool = False,
-           miss_limit: int = 3, watchdog_periods: int = 3,
+           miss_limit: int = 3, watchdog_periods: int = 3, hang_periods: int = 10,
+           floor_duration: float = 10.0,
            config_document: dict[str, Any] | None = None) -> HwRunOutput:
     """Run ``controller`` against the backend in real time and write the run folder.
 
@@ -171,6 +181,10 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
         force: Overwrite an existing run folder.
         miss_limit: Missed deadlines in a row that make a protective stop.
         watchdog_periods: The drive watchdog's periods (sim backend and emulator).
+        hang_periods: Periods without a completed cycle that the loop's watchdog takes for a
+            hung controller (at least 50 ms; :class:`~sulpes.hw.runtime.LoopParams`).
+        floor_duration: The empty loop measured just before the run [s] (at most the run's
+            length; 0: none), reported as ``timing.json``'s ``floor``.
         config_document: The resolved run configuration for ``config.toml``; its
             ``[run] control_period`` and ``duration`` are written as the ones that ran.
 
@@ -189,7 +203,8 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
     if taken and not force:
         raise ResultFileError(f"{taken[0]} exists; choose another --out or pass --force.")
     params = LoopParams(rate_hz=rate_hz, duration=duration, realtime=realtime,
-                        miss_limit=miss_limit)
+                        miss_limit=miss_limit, hang_periods=hang_periods,
+                        floor_duration=floor_duration)
     scenario = dataclasses.replace(scenario, duration=duration)
     trajectory = reference_for(robot, scenario, duration, plant_dt)
     drive_params = DriveParams(torque_limit=tuple(robot.torque_limit.tolist()),
@@ -254,6 +269,7 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
     document["hw"] = {"backend": backend, "plant_dt": plant_dt, "supervisor": supervisor,
                       "realtime": realtime, "interface": interface, "actuation": actuation,
                       "miss_limit": params.miss_limit, "hang_periods": params.hang_periods,
+                      "floor_duration": params.floor_duration, "spin": params.spin,
                       "torque_slope": drive_params.torque_slope,
                       "watchdog_periods": drive_params.watchdog_periods}
     from sulpes.config import to_toml
@@ -377,36 +393,63 @@ def write_timing(folder: Path, run: LoopRun, timing: dict[str, Any]) -> None:
     latency = run.latency[:count] * 1e6
     jitter = run.jitter[:count] * 1e6
     period_us = run.params.period * 1e6
+    floor = run.floor
     fig, axes = plt.subplots(2, 2, figsize=(11, 6.5))
     for col, (name, values) in enumerate((("read→write latency", latency),
                                           ("wake-up jitter", jitter))):
         finite = values[np.isfinite(values)]
+        empty = np.zeros(0)
+        if floor is not None:
+            empty = (floor.latency if col == 0 else floor.jitter) * 1e6
+            empty = empty[np.isfinite(empty)]
+        both = np.concatenate([finite, empty])
+        edges = np.histogram_bin_edges(both, bins=60) if both.size else 60
         ax = axes[0, col]
         if finite.size:
-            ax.hist(finite, bins=60, log=True, color="C0" if col == 0 else "C1")
+            ax.hist(finite, bins=edges, log=True, color="C0" if col == 0 else "C1",
+                    label=f"run ({len(finite)} cycles)")
+        if empty.size:
+            ax.hist(empty, bins=edges, log=True, histtype="step", color="0.3",
+                    label=f"floor: empty loop ({len(empty)} cycles)")
         ax.axvline(period_us, color="k", ls="--", lw=0.8, label="period")
         ax.set_xlabel(f"{name} [µs]")
         ax.set_ylabel("cycles")
         ax.legend(loc="upper right")
         ax = axes[1, col]
+        if floor is not None:
+            # The floor's cycles before t = 0, on the same axis.
+            empty = (floor.latency if col == 0 else floor.jitter) * 1e6
+            t_floor = (np.arange(len(empty)) - len(empty)) / floor.rate_hz
+            ax.plot(t_floor, empty, ".", ms=1.5, color="0.5")
+            if np.any(floor.missed):
+                ax.plot(t_floor[floor.missed], np.full(int(np.sum(floor.missed)), period_us),
+                        "x", color="0.3", ms=4, label=f"floor missed ({int(np.sum(floor.missed))})")
+            ax.axvline(0.0, color="0.5", lw=0.6)
         ax.plot(t, values, ".", ms=1.5, color="C0" if col == 0 else "C1")
         missed = run.missed[:count]
         if np.any(missed):
             ax.plot(t[missed], np.full(int(np.sum(missed)), period_us), "rx", ms=4,
                     label=f"missed ({int(np.sum(missed))})")
+        if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper right")
-        ax.set_xlabel("t [s]")
+        ax.set_xlabel("t [s] (the floor before 0)" if floor is not None else "t [s]")
         ax.set_ylabel(f"{name} [µs]")
     lat, jit = timing["latency_us"], timing["jitter_us"]
 
     def fmt(v: float | None) -> str:
         return "–" if v is None else f"{v:.0f}"
 
+    floor_doc = timing.get("floor")
+    floor_line = "" if not floor_doc else (
+        f"\nfloor (empty loop just before): {floor_doc['missed']} of {floor_doc['cycles']} "
+        f"missed; jitter p99/max {fmt(floor_doc['jitter_us']['p99'])}/"
+        f"{fmt(floor_doc['jitter_us']['max'])} µs")
     fig.suptitle(f"{timing.get('backend', '')} at {run.params.rate_hz:g} Hz, {run.status}: "
                  f"{count} of {run.params.cycles} cycles, "
                  f"{timing['missed']} missed; latency p50/p99/max {fmt(lat['p50'])}/"
                  f"{fmt(lat['p99'])}/{fmt(lat['max'])} µs; jitter p99 {fmt(jit['p99'])} µs "
-                 f"({run.scheduler}, load {timing.get('load_average')})", fontsize=9)
+                 f"({run.scheduler}, load {timing.get('load_average')}){floor_line}",
+                 fontsize=9)
     fig.tight_layout()
     fig.savefig(folder / "timing.png", dpi=110)
     plt.close(fig)

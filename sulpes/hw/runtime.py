@@ -2,10 +2,21 @@
 supervisor) against a :class:`~sulpes.hw.drive.Drive` at a fixed period.
 
 Each cycle k has the absolute deadline ``t0 + k·T``.  The loop sleeps until ``spin`` before it,
-then spins on the clock to it, reads the drive, runs the supervisor's check, the controller and
-the supervisor's command shaping, and writes the torque.  It records into arrays allocated
-before the first cycle: the wake-up jitter (wake − deadline), the read→write latency (wake to
-write returned), and whether the cycle missed its deadline.
+then waits actively on the clock to it (:func:`~sulpes.hw.floor.wait_until`), reads the drive,
+runs the supervisor's check, the controller and the supervisor's command shaping, and writes the
+torque; then it hands the drive the time to the next deadline (``Drive.idle``: the sim backend
+steps its physics there, in the loop's own thread).  It records into arrays allocated before
+the first cycle: the wake-up jitter (wake − deadline), the read→write latency (wake to write
+returned), and whether the cycle missed its deadline.
+
+The loop owns the cycle: in this interpreter only the loop's thread runs during a cycle, beside
+a watchdog thread that sleeps until the loop's heartbeat could be ``hang_limit`` old (one
+wake-up per hang limit, not a poll that takes the GIL every few ms); the timer slack of the
+loop's thread is 1 ns during the run.  Just before the run, the same wait runs with nothing in
+the cycle for ``floor_duration`` (:func:`~sulpes.hw.floor.empty_loop`), under the same
+scheduler: the machine's floor at that moment, kept in :attr:`LoopRun.floor` and ``timing.json``
+beside the run's own figures, so that a run's misses can be read against what the machine gave
+an empty loop.
 
 Missed-deadline policy (stated, tested):
 
@@ -32,7 +43,6 @@ from __future__ import annotations
 
 import gc
 import math
-import os
 import sys
 import threading
 import time
@@ -45,6 +55,15 @@ import numpy as np
 from sulpes.controllers.base import Controller
 from sulpes.errors import ConfigError, DriveTimeoutError
 from sulpes.hw.drive import Drive
+from sulpes.hw.floor import (
+    FloorRun,
+    empty_loop,
+    enter_realtime,
+    percentiles,
+    set_timer_slack,
+    timing_figures,
+    wait_until,
+)
 from sulpes.safety.supervisor import NORMAL, STOPPED
 from sulpes.signals import Measurement, Reference
 from sulpes.task import JointTrajectory
@@ -88,8 +107,10 @@ class LoopParams:
     miss_limit: int = 3
     """Missed deadlines in a row that make a protective stop (N of the policy); 3 matches the
     drive watchdog's 3 periods, so the loop stops before the drive has to."""
-    spin: float = 150e-6
-    """Busy-wait before each deadline [s]: the OS sleep overshoots by tens of µs."""
+    spin: float = 250e-6
+    """Active wait before each deadline [s]: the OS sleep overshoots by its timer slack and by
+    the scheduler's wake-up latency (tens to hundreds of µs on a loaded machine); a wake-up
+    that late is still on time."""
     hang_periods: int = 10
     """Periods without a completed cycle after which the loop's watchdog thread quick-stops
     the drive (a hung controller).  The drive's own watchdog (3 periods) acts first; this one
@@ -99,7 +120,10 @@ class LoopParams:
     """... and at least this long [s]: bare sleep loops on a loaded shared machine stall for
     up to ~14 ms (``python -m sulpes.hw.floor``)."""
     hang_check: float = 2e-3
-    """How often the watchdog thread looks [s] (it adds to the detection time)."""
+    """The least time the watchdog thread sleeps between two looks [s].  It sleeps until the
+    loop's last heartbeat would be ``hang_limit`` old (at most this much later), so it wakes
+    about once per hang limit while the loop runs, and it adds at most this to the detection
+    time."""
     start_delay: float = 5e-3
     """Time from enabling the drive to the first deadline [s]."""
     switch_interval: float = 1e-4
@@ -110,6 +134,9 @@ class LoopParams:
     """SCHED_FIFO priority (1-99) for the loop's threads (and the drive's, which are started
     after it is set); 0 keeps the normal scheduler.  Needs root or CAP_SYS_NICE; where it is
     refused the run goes on and ``timing.json`` says so."""
+    floor_duration: float = 10.0
+    """Length of the empty loop measured just before the run [s] (at most the run's
+    ``duration``; 0: none): the floor the run's misses are read against."""
 
     def __post_init__(self) -> None:
         for key in ("rate_hz", "duration"):
@@ -129,7 +156,7 @@ class LoopParams:
         if not (math.isfinite(self.switch_interval) and self.switch_interval > 0):
             raise ConfigError("hw.switch_interval", self.switch_interval,
                               "must be finite and > 0")
-        for key in ("spin", "hang_check", "start_delay", "hang_min"):
+        for key in ("spin", "hang_check", "start_delay", "hang_min", "floor_duration"):
             value = getattr(self, key)
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"hw.{key}", value, "must be finite and >= 0")
@@ -154,6 +181,11 @@ class LoopParams:
         """Time without a completed cycle that counts as a hang [s]."""
         return max(self.hang_periods * self.period, self.hang_min)
 
+    @property
+    def floor_cycles(self) -> int:
+        """Cycles of the empty loop before the run (0: none)."""
+        return round(min(self.floor_duration, self.duration) * self.rate_hz)
+
 
 @dataclass
 class LoopRun:
@@ -174,6 +206,10 @@ class LoopRun:
     """Wake-up minus deadline [s] (NaN for skipped cycles)."""
     latency: np.ndarray
     """Wake-up to write returned [s] (NaN for skipped cycles)."""
+    busy: np.ndarray
+    """Wake-up to the end of the cycle's work, the drive's ``idle`` (the sim backend's physics)
+    included [s]: the share of the period the loop used (NaN where the cycle did not run to
+    its end)."""
     missed: np.ndarray
     """Whether the cycle missed its deadline, bool (N,)."""
     ran: np.ndarray
@@ -216,6 +252,13 @@ class LoopRun:
     supervisor (to its reset, if one came), and from an early end of the loop, to the planned
     end; one period's resolution."""
     controller_name: str = ""
+    floor: FloorRun | None = None
+    """The empty loop measured just before the run (same rate, wait and scheduler), or None
+    (``floor_duration`` 0)."""
+    threads: list[str] = field(default_factory=list)
+    """The Python threads alive in this interpreter while the loop ran (names)."""
+    watchdog_wakes: int = 0
+    """How often the loop's watchdog thread woke (each wake-up takes the GIL once)."""
 
     @property
     def missed_count(self) -> int:
@@ -227,14 +270,6 @@ class LoopRun:
         return (self.status == "completed" and self.loop_status == "completed"
                 and self.stop is None and self.cycles_run == self.params.cycles
                 and self.assist_held_s == 0.0)
-
-
-def _percentiles(values: np.ndarray) -> dict[str, float | None]:
-    finite = values[np.isfinite(values)]
-    if finite.size == 0:
-        return {"p50": None, "p99": None, "max": None}
-    return {"p50": float(np.percentile(finite, 50)), "p99": float(np.percentile(finite, 99)),
-            "max": float(np.max(finite))}
 
 
 def timing_summary(run: LoopRun, bins: int = 40) -> dict[str, Any]:
@@ -251,17 +286,40 @@ def timing_summary(run: LoopRun, bins: int = 40) -> dict[str, Any]:
         counts, edges = np.histogram(finite, bins=bins)
         return {"edges_us": [float(e) for e in edges], "counts": [int(c) for c in counts]}
 
+    p = run.params
+    figures = timing_figures(run.jitter[:count], run.latency[:count], run.missed[:count],
+                             p.miss_limit)
+    floor: dict[str, Any] | None = None
+    versus: dict[str, Any] | None = None
+    if run.floor is not None:
+        fl = run.floor
+        floor = {"duration_s": len(fl.missed) / fl.rate_hz,
+                 **timing_figures(fl.jitter, fl.latency, fl.missed, fl.miss_limit),
+                 "histogram": {"latency": histogram(fl.latency * 1e6),
+                               "jitter": histogram(fl.jitter * 1e6)}}
+        if count and floor["cycles"]:
+            extra = figures["missed_per_10k"] - floor["missed_per_10k"]
+            versus = {"extra_missed_per_10k": extra,
+                      "within_1_per_10k": bool(extra <= 1.0),
+                      "extra_latency_p99_us": _difference(figures["latency_us"]["p99"],
+                                                          floor["latency_us"]["p99"])}
     summary = {
-        "rate_hz": run.params.rate_hz,
-        "period_us": run.params.period * 1e6,
+        "rate_hz": p.rate_hz,
+        "period_us": p.period * 1e6,
         "cycles": count,
-        "cycles_planned": run.params.cycles,
+        "cycles_planned": p.cycles,
         "missed": run.missed_count,
-        "missed_per_10k": 1e4 * run.missed_count / count if count else None,
+        "missed_per_10k": figures["missed_per_10k"],
+        "longest_miss_run": figures["longest_miss_run"],
+        "miss_runs_at_limit": figures["miss_runs_at_limit"],
         "controller_ran": int(np.sum(run.ran[:count])),
-        "latency_us": _percentiles(latency_us),
-        "jitter_us": _percentiles(jitter_us),
+        "latency_us": figures["latency_us"],
+        "jitter_us": figures["jitter_us"],
+        "busy_us": percentiles(run.busy[:count] * 1e6),
+        "watchdog_wakes": run.watchdog_wakes,
         "histogram": {"latency": histogram(latency_us), "jitter": histogram(jitter_us)},
+        "floor": floor,
+        "versus_floor": versus,
         "status": run.status,
         "reason": run.reason,
         "stop": run.stop,
@@ -271,9 +329,15 @@ def timing_summary(run: LoopRun, bins: int = 40) -> dict[str, Any]:
         "supervisor": _supervisor_summary(run),
         "controller": controller_state(run),
         "scheduler": run.scheduler,
+        "spin_us": p.spin * 1e6,
+        "python_threads": run.threads,
     }
     summary["held"] = loop_held(summary)
     return summary
+
+
+def _difference(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b is None else a - b
 
 
 def loop_held(timing: dict[str, Any]) -> bool:
@@ -379,6 +443,9 @@ class RealTimeLoop:
         self._hang_time = math.nan
         self._t0 = math.nan
         self._done = threading.Event()
+        self.watchdog_wakes = 0
+        """How often the watchdog thread woke during the last run (it sleeps until the loop's
+        heartbeat could be ``hang_limit`` old)."""
 
     def request_stop(self) -> None:
         """An operator's stop: the drive is quick-stopped now, from the calling thread, and
@@ -388,14 +455,21 @@ class RealTimeLoop:
 
     # ----------------------------------------------------------------- watchdog
     def _watch(self) -> None:
-        limit = self.params.hang_limit
-        while not self._done.wait(self.params.hang_check):
+        """Sleep until the loop's heartbeat would be ``hang_limit`` old; if it is, the loop
+        hangs: quick-stop the drive.  While the loop runs this wakes about once per hang
+        limit, so it takes the GIL from the loop that rarely."""
+        limit, least = self.params.hang_limit, self.params.hang_check
+        wait = limit
+        while not self._done.wait(wait):
+            self.watchdog_wakes += 1
             now = self.clock()
-            if now - self._heartbeat > limit:
+            age = now - self._heartbeat
+            if age > limit:
                 self._hang_time = now - self._t0
                 self._hung.set()
                 self.drive.quick_stop()
                 return
+            wait = max(limit - age, least)
 
     # ----------------------------------------------------------------- the loop
     def run(self) -> LoopRun:
@@ -412,8 +486,11 @@ class RealTimeLoop:
         last_index = len(traj) - 1
         # Everything the loop writes is allocated here, before the first cycle.
         deadline_rel = period * np.arange(cycles)
+        # Cycle k's reference sample: the one nearest to k·T, held after the trajectory's end.
+        ref_index = [min(round(k * period / traj_dt), last_index) for k in range(cycles)]
         jitter = np.full(cycles, np.nan)
         latency = np.full(cycles, np.nan)
+        busy = np.full(cycles, np.nan)
         missed = np.zeros(cycles, dtype=bool)
         ran = np.zeros(cycles, dtype=bool)
         meas = {k: np.full((cycles, n), np.nan) for k in
@@ -431,6 +508,8 @@ class RealTimeLoop:
         stop_time = math.nan
         k = 0
         scheduled = 0
+        threads: list[str] = []
+        next_index, next_reference = 0, traj.reference(ref_index[0])
         consecutive = 0
         last_cmd: np.ndarray | None = None
         clock = self.clock
@@ -440,14 +519,28 @@ class RealTimeLoop:
         scheduler, restore_scheduler = enter_realtime(p.realtime)
         switch = sys.getswitchinterval()
         sys.setswitchinterval(p.switch_interval)
+        slack = set_timer_slack(1)
 
         def restore() -> None:
+            if slack is not None:
+                set_timer_slack(slack)
             sys.setswitchinterval(switch)
             restore_scheduler()
 
         gc_enabled = gc.isenabled()
         gc.collect()
+        floor: FloorRun | None = None
         try:
+            if p.floor_cycles:
+                # The machine's floor at this moment: the same wait, nothing in the cycle.
+                gc.disable()
+                try:
+                    floor = empty_loop(p.rate_hz, p.floor_cycles / p.rate_hz, spin=p.spin,
+                                       miss_limit=p.miss_limit, clock=clock,
+                                       start_delay=p.start_delay)
+                finally:
+                    if gc_enabled:
+                        gc.enable()
             self.drive.open(period)
         except BaseException:
             restore()
@@ -455,21 +548,21 @@ class RealTimeLoop:
         # No collector pauses inside the loop: everything it writes is preallocated.
         gc.disable()
         try:
-            _warm_up(self.controller, traj, period, n, sup)
+            for key, value in _warm_up(self.controller, traj, period, n, sup).items():
+                # The diagnostics' arrays too: allocating them in the first cycle (MBs for a
+                # long run) would make it late.
+                diagnostics[key] = np.full((cycles, *np.shape(value)), np.nan)
             self.controller.reset()
             self._t0 = t0 = clock() + p.start_delay
             self.drive.enable(t0)
             self._heartbeat = t0
+            self.watchdog_wakes = 0
             watchdog.start()
+            threads = [t.name for t in threading.enumerate()]
             spin = p.spin
             for k in range(cycles):
                 deadline = t0 + k * period
-                ahead = deadline - clock() - spin
-                if ahead > 0:
-                    time.sleep(ahead)
-                while clock() < deadline:
-                    pass
-                wake = clock()
+                wake = wait_until(deadline, spin, clock)
                 if self._stop_request.is_set():
                     status, reason = "operator_stop", "operator stop requested"
                     stop_time = wake - t0
@@ -518,8 +611,8 @@ class RealTimeLoop:
                     stop_time = clock() - t0
                     self.drive.quick_stop()
                     break
-                j = min(round(k * period / traj_dt), last_index)
-                reference = traj.reference(j)
+                j = ref_index[k]
+                reference = next_reference if next_index == j else traj.reference(j)
                 seen = sup.check(m, period) if sup is not None else m
                 cmd = self.controller.step(seen, reference, period)
                 wanted = np.asarray(cmd.motor_torque, dtype=float)
@@ -563,7 +656,12 @@ class RealTimeLoop:
                     self.drive.quick_stop()
                     break
                 self.drive.idle(deadline + period)
-                self._heartbeat = clock()
+                if k + 1 < cycles:
+                    # The next cycle's reference, built in the slack rather than in its cycle.
+                    next_index = ref_index[k + 1]
+                    next_reference = traj.reference(next_index)
+                self._heartbeat = idle_end = clock()
+                busy[k] = idle_end - wake
         except KeyboardInterrupt:
             status, reason = "interrupted", "Ctrl-C"
             stop_time = clock() - self._t0
@@ -588,14 +686,16 @@ class RealTimeLoop:
         measurement = {"t": meas_t, **meas}
         run = LoopRun(params=p, status=status, reason=reason,
                       cycles_run=scheduled,
-                      deadline=deadline_rel, jitter=jitter, latency=latency, missed=missed,
+                      deadline=deadline_rel, jitter=jitter, latency=latency, busy=busy,
+                      missed=missed,
                       ran=ran, measurement=measurement, command=command,
                       drive_command=drive_command, reference=ref, diagnostics=diagnostics,
                       events=events, stop_time=stop_time, error=error, scheduler=scheduler,
                       loop_status=status, loop_reason=reason,
                       supervisor_state=sup_state if sup is not None else None,
                       supervisor_events=[e.as_dict() for e in sup.events] if sup is not None
-                      else [], controller_name=str(getattr(self.controller, "name", "")))
+                      else [], controller_name=str(getattr(self.controller, "name", "")),
+                      floor=floor, threads=threads, watchdog_wakes=self.watchdog_wakes)
         _decide(run, self.joint_names)
         return run
 
@@ -688,27 +788,12 @@ def _decide(run: LoopRun, names: tuple[str, ...] | None) -> None:
     run.assist_held_s = float(max(cycles - assisted, 0) * period)
 
 
-def enter_realtime(priority: int) -> tuple[str, Callable[[], None]]:
-    """Switch this thread to SCHED_FIFO ``priority``; returns a label and the undo."""
-    if priority == 0 or not hasattr(os, "sched_setscheduler"):
-        return "normal", lambda: None
-    try:
-        before = os.sched_getscheduler(0), os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except OSError as err:
-        return f"normal (SCHED_FIFO refused: {err.strerror})", lambda: None
-
-    def undo() -> None:
-        os.sched_setscheduler(0, before[0], before[1])
-
-    return f"SCHED_FIFO {priority}", undo
-
-
 def _warm_up(controller: Controller, traj: JointTrajectory, period: float, n: int,
-             supervisor: Any) -> None:
+             supervisor: Any) -> dict[str, Any]:
     """A few steps on a made-up sample before the clock starts: a compiled controller compiles
     on its first call, which must not be a cycle.  The controller is reset afterwards; the
-    supervisor's first calls are taken by a throwaway copy (same parameters)."""
+    supervisor's first calls are taken by a throwaway copy (same parameters).  Returns the
+    last command's diagnostics (their names and shapes)."""
     controller.reset()
     theta = np.asarray(traj.theta[0], dtype=float)
     zero = np.zeros(n)
@@ -719,11 +804,14 @@ def _warm_up(controller: Controller, traj: JointTrajectory, period: float, n: in
                           ddtheta=np.asarray(traj.ddtheta[0]))
     spare = type(supervisor)(supervisor.params, supervisor.n) if supervisor is not None \
         else None
+    diagnostics: dict[str, Any] = {}
     for _ in range(3):
         command = controller.step(sample, reference, period)
+        diagnostics = dict(command.diagnostics)
         if spare is not None:
             seen = spare.check(sample, period)
             spare.command(0.0, period, np.asarray(command.motor_torque, dtype=float), seen)
+    return diagnostics
 
 
 def _record(k: int, m: Measurement, meas: dict[str, np.ndarray], meas_t: np.ndarray) -> None:

@@ -6,7 +6,11 @@ links, the scenario's sensor noise and seed).  It is stepped to wall-clock time 
 steps h: a read at clock time t sees the plant at step ⌊(t − t0)/h⌋, and a command written at
 clock time t acts from that step on (zero-order hold), so a late read or a slow controller shows
 up in the physics exactly as it would on a robot, quantised to h.  The integration itself runs
-in :meth:`SimDrive.idle` (the time the loop would sleep), so it is not counted as latency.
+in :meth:`SimDrive.idle` (the time the loop would sleep), in the loop's own thread, so it is not
+counted as latency and nothing competes with the loop for the interpreter.  Having stepped to the
+next deadline, ``idle`` also takes the sample a read at that deadline will see, as a drive samples
+its sensors at the SYNC and the master reads the buffered frame; a read at a later plant step
+(the loop woke late) takes a fresh one.
 
 The drive firmware is :class:`~sulpes.hw.cia402.DriveLogic`, the same as the CANopen emulator's:
 CiA 402 states, the torque limit, the quick-stop ramp and the drive watchdog (a command older
@@ -145,6 +149,7 @@ class SimDrive(Drive):
         self._steps = 0
         self._tau = np.zeros(self.n)
         self._stops: list[float] = []
+        self._sample: tuple[int, Measurement] | None = None
         self.read_steps: list[int] = []
         """Plant step of each read (the sample's instant is step · h)."""
         self.write_steps: list[int] = []
@@ -197,6 +202,9 @@ class SimDrive(Drive):
     def read(self) -> Measurement:
         self._advance(self._clock())
         self.read_steps.append(self._steps)
+        sample, self._sample = self._sample, None
+        if sample is not None and sample[0] == self._steps:
+            return sample[1]
         return self._plant().measure()
 
     def write(self, motor_torque: np.ndarray) -> None:
@@ -208,6 +216,9 @@ class SimDrive(Drive):
 
     def idle(self, until: float) -> None:
         self._advance(until)
+        # The sample at the step just reached: what a read at ``until`` sees (the same draws of
+        # the sensor noise, in the same order, as a read that measures it then).
+        self._sample = (self._steps, self._plant().measure())
 
     # ----------------------------------------------------------------- safety
     @property
@@ -227,7 +238,8 @@ class SimDrive(Drive):
 
     @property
     def operating(self) -> bool:
-        self.logic.torque(self.time)
+        # The firmware is evaluated at every plant step; finishing a ramp only moves an axis
+        # between states that are not OPERATION_ENABLED, so the states say it as they are.
         return self.logic.operating
 
     @property
