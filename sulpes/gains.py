@@ -35,6 +35,15 @@ from typing import Any
 
 import numpy as np
 
+from sulpes.controllers import (
+    AdmittanceParams,
+    BlftcParams,
+    FunnelParams,
+    MotorPDParams,
+    NnSmcParams,
+    UppacParams,
+)
+from sulpes.controllers.layout import per_joint_keys
 from sulpes.robot import Robot, SeaDrive, load_robot
 from sulpes.scenarios import Scenario, case1
 
@@ -47,16 +56,17 @@ SCALED_KEYS = ("admittance.impedance_stiffness", "admittance.impedance_damping",
 """Torque-like gains [N·m/rad, N·m·s/rad]: the arm's × r_i."""
 ALPHA_KEYS = ("uppac.alpha", "nnsmc.alpha", "blftc.alpha")
 """ULM input gains [1/(kg·m²)]: chosen so that β = 1/(α J_m) is the arm's."""
-PER_JOINT_KEYS = (
+PER_JOINT_KEYS = tuple(dict.fromkeys((
     *SCALED_KEYS, *ALPHA_KEYS, "initial_offset",
-    "admittance.spring_stiffness", "admittance.spring_damping",
-    "uppac.c1", "uppac.c2", "uppac.lambda1", "uppac.lambda2", "uppac.leakage1",
-    "uppac.leakage2", "uppac.funnel.lower_initial", "uppac.funnel.lower_final",
-    "uppac.funnel.upper_initial", "uppac.funnel.upper_final", "uppac.funnel.lower_rate",
-    "uppac.funnel.upper_rate", "uppac.lens.amplitude", "uppac.lens.width",
-    "nnsmc.r1", "nnsmc.r2", "nnsmc.r3", "blftc.error_bound", "blftc.k1", "blftc.k2",
-)
-"""Every scenario value that may be given per joint (a scalar broadcasts)."""
+    *per_joint_keys(AdmittanceParams, "admittance"), *per_joint_keys(UppacParams, "uppac"),
+    *(f"uppac.funnel.{f.name}" for f in dataclasses.fields(FunnelParams)),
+    "uppac.lens.amplitude", "uppac.lens.width",
+    *per_joint_keys(NnSmcParams, "nnsmc"), *per_joint_keys(BlftcParams, "blftc"),
+    *per_joint_keys(MotorPDParams, "pd"),
+)))
+"""Every scenario value that may be given per joint (a scalar broadcasts): the controllers'
+per-joint gains come from their Params declarations (:func:`~sulpes.controllers.layout.gain`
+metadata), the funnel's and the lens's from their fields."""
 _SHIPPED_ARM = "sulpes_arm.urdf"
 
 

@@ -3,10 +3,18 @@
 Nothing in this package imports Pinocchio, the plant or the robot model.
 """
 
-from sulpes.controllers.base import Controller, KernelController, jsonable, per_joint
+from sulpes.controllers.base import (
+    Controller,
+    KernelController,
+    UndeclaredRowError,
+    io_layout,
+    jsonable,
+    per_joint,
+)
 from sulpes.controllers.blftc import Blftc, BlftcParams
 from sulpes.controllers.feedforward import FEEDFORWARD_MODES, AccelerationFeedforward
 from sulpes.controllers.funnels import Funnel, FunnelParams, FunnelSample, Lens, LensParams
+from sulpes.controllers.layout import Gain, Layout, StaleKernelError, gain
 from sulpes.controllers.nnsmc import NnSmc, NnSmcParams
 from sulpes.controllers.outer import AdmittanceParams, ImpedanceAdmittance, OuterLoopOutput
 from sulpes.controllers.pd import MotorPD, MotorPDParams
@@ -27,6 +35,12 @@ from sulpes.controllers.uppac import GUARD_KINDS, Uppac, UppacParams
 __all__ = [
     "Controller",
     "KernelController",
+    "UndeclaredRowError",
+    "StaleKernelError",
+    "Layout",
+    "Gain",
+    "gain",
+    "io_layout",
     "jsonable",
     "per_joint",
     "AdmittanceParams",

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from abc import ABC, abstractmethod
+from abc import ABC, ABCMeta, abstractmethod
 from typing import Any
 
 import numpy as np
 
+from sulpes.controllers.layout import Layout, per_joint
 from sulpes.errors import ConfigError
 from sulpes.jit import njit
 from sulpes.signals import (
@@ -25,6 +26,7 @@ from sulpes.signals import (
     DTHETA_L,
     DTHETA_M,
     IO_ROWS,
+    IO_SIGNALS,
     MOTOR_TORQUE,
     TAU_S,
     THETA_D,
@@ -35,7 +37,8 @@ from sulpes.signals import (
     Reference,
 )
 
-__all__ = ["Controller", "KernelController", "jsonable", "per_joint"]
+__all__ = ["Controller", "GUARD_ROWS", "GUARD_VALUE", "KernelController", "UndeclaredRowError",
+           "check_guard_rows", "guarded_io", "io_layout", "jsonable", "per_joint"]
 
 
 class Controller(ABC):
@@ -101,47 +104,77 @@ def jsonable(value: Any) -> Any:
     return value
 
 
-def per_joint(key: str, value: Any, n: int | None = None, *, positive: bool = False,
-              nonnegative: bool = False) -> np.ndarray:
-    """A per-joint gain as a float array, checked.
+def io_layout(name: str, diagnostics: tuple[str, ...]) -> Layout:
+    """The rows of a kernel's I/O array: :data:`~sulpes.signals.IO_SIGNALS`, then one row per
+    name of ``diagnostics`` (a controller's :attr:`~Controller.diagnostic_names`)."""
+    return Layout(f"{name} io", *IO_SIGNALS, *diagnostics)
 
-    Args:
-        key: Name used in the error message.
-        value: Scalar or sequence.
-        n: Required length, if known (a scalar is then broadcast).
-        positive: Require every entry > 0.
-        nonnegative: Require every entry >= 0.
 
-    Raises:
-        ConfigError: Wrong shape, non-finite or out-of-range entries.
+GUARD_ROWS = 4
+"""Rows past the declared ones that :class:`KernelController` probes (and that a loop may
+allocate) to catch a kernel writing a row it did not declare."""
+GUARD_VALUE = -1.2345678910111213e300
+"""What the guard rows hold; a kernel never writes exactly this."""
+
+
+class UndeclaredRowError(ConfigError):
+    """A compiled controller's kernel writes an I/O row past the ones it declares (the I/O
+    rows and its :attr:`~Controller.diagnostic_names`)."""
+
+
+def guarded_io(rows: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(buffer, io)``: a zero I/O array ``io`` of ``rows`` rows and ``m`` columns that is the
+    start of ``buffer``, whose last :data:`GUARD_ROWS` rows hold :data:`GUARD_VALUE`.
+
+    ``io`` is C-contiguous, so a kernel compiled for a plain array takes it as it is; a row
+    written past its end lands in the guard rows (:func:`check_guard_rows` finds it) instead of
+    in memory that belongs to something else.
     """
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(key, value, "must be a number or a list of numbers") from None
-    if arr.ndim == 0 and n is not None:
-        arr = np.full(n, float(arr))
-    if arr.ndim > 1 or (n is not None and arr.shape != (n,)):
-        raise ConfigError(key, value, f"needs one entry per joint ({n})")
-    if not np.all(np.isfinite(arr)):
-        raise ConfigError(key, value, "must be finite")
-    if positive and np.any(arr <= 0):
-        raise ConfigError(key, value, "must be > 0")
-    if nonnegative and np.any(arr < 0):
-        raise ConfigError(key, value, "must be >= 0")
-    return np.atleast_1d(arr)
+    buffer = np.full((rows + GUARD_ROWS, m), GUARD_VALUE)
+    io = buffer[:rows]
+    io[:] = 0.0
+    return buffer, io
+
+
+def check_guard_rows(buffer: np.ndarray, rows: int, controller: Controller) -> None:
+    """Raise :class:`UndeclaredRowError` if ``controller``'s kernel wrote a guard row of
+    ``buffer`` (from :func:`guarded_io` with ``rows`` declared rows)."""
+    written = np.flatnonzero((buffer[rows:] != GUARD_VALUE).any(axis=1))
+    if not written.size:
+        return
+    row = rows + int(written[0])
+    kernel = getattr(controller, "kernel", None)
+    raise UndeclaredRowError(
+        f"{controller.name}.diagnostic_names", tuple(controller.diagnostic_names),
+        f"its kernel {getattr(kernel, '__name__', kernel)!r} writes I/O row {row}, but "
+        f"declares {rows} rows ({IO_ROWS} I/O rows and {rows - IO_ROWS} diagnostics, the "
+        f"last row {rows - 1})",
+        f"Declare every diagnostic the kernel writes in `diagnostic_names`, in row order "
+        f"(row {IO_ROWS} is the first), or stop writing row {row}.")
 
 
 @njit
 def _fill_io(io, theta_l, dtheta_l, theta_m, dtheta_m, tau_s, theta_d, dtheta_d, ddtheta_d,  # type: ignore[no-untyped-def]
              applied):
     for i in range(io.shape[1]):
-        io[0, i], io[1, i], io[2, i], io[3, i] = theta_l[i], dtheta_l[i], theta_m[i], dtheta_m[i]
-        io[4, i], io[5, i], io[6, i], io[7, i] = tau_s[i], theta_d[i], dtheta_d[i], ddtheta_d[i]
-        io[8, i] = applied[i]
+        io[THETA_L, i], io[DTHETA_L, i] = theta_l[i], dtheta_l[i]
+        io[THETA_M, i], io[DTHETA_M, i] = theta_m[i], dtheta_m[i]
+        io[TAU_S, i], io[THETA_D, i] = tau_s[i], theta_d[i]
+        io[DTHETA_D, i], io[DDTHETA_D, i] = dtheta_d[i], ddtheta_d[i]
+        io[APPLIED, i] = applied[i]
 
 
-class KernelController(Controller):
+class _Probed(ABCMeta):
+    """Checks a :class:`KernelController` once it is fully built (after the subclass's
+    ``__init__`` has packed its :attr:`~KernelController.kernel_args`)."""
+
+    def __call__(cls, *args: Any, **kwargs: Any) -> Any:
+        controller = super().__call__(*args, **kwargs)
+        controller.check_kernel()
+        return controller
+
+
+class KernelController(Controller, metaclass=_Probed):
     """A controller whose law is a compiled kernel (STYLE §15).
 
     A subclass validates its parameters, packs its gains and state into the arrays of
@@ -150,10 +183,17 @@ class KernelController(Controller):
     through :meth:`compute`; :meth:`step` is the same call behind the
     :class:`~sulpes.signals.Measurement` / :class:`~sulpes.signals.Command` interface.
 
+    Its I/O array has the rows of :data:`~sulpes.signals.IO_SIGNALS` and then one row per
+    name of :attr:`diagnostic_names`, in that order (:func:`io_layout` gives their constants);
+    a kernel must write no other row.  Building a controller checks it (:meth:`check_kernel`).
+
     Args:
         n: Number of joints.
         diagnostics: Return the internal signals with each :meth:`step` command (the metrics
             need them; a hardware loop need not pay for copying them).
+
+    Raises:
+        UndeclaredRowError: The kernel writes a row past its declared ones.
     """
 
     kernel: Any
@@ -165,8 +205,33 @@ class KernelController(Controller):
     def __init__(self, n: int, *, diagnostics: bool = True) -> None:
         self.n = n
         self.diagnostics = diagnostics
-        self._io = np.zeros((IO_ROWS + len(self.diagnostic_names), n))
+        self._io_buffer, self._io = guarded_io(self.io_rows, n)  # as check_kernel's
         self._no_feedback = np.full(n, math.nan)
+
+    @property
+    def io_rows(self) -> int:
+        """Rows of this controller's I/O array: the I/O signals and its diagnostics."""
+        return IO_ROWS + len(self.diagnostic_names)
+
+    def check_kernel(self, dt: float = 1e-3) -> None:
+        """Run the kernel on copies of its arguments for two samples of a joint set at rest
+        near a plausible posture, on an I/O array with :data:`GUARD_ROWS` rows of
+        :data:`GUARD_VALUE` past the declared ones; called once when the controller is built.
+
+        Raises:
+            UndeclaredRowError: The kernel wrote into a guard row.
+        """
+        rows = self.io_rows
+        buffer, io = guarded_io(rows, self.n)
+        args = tuple(np.array(a, copy=True) if isinstance(a, np.ndarray) else a
+                     for a in self.kernel_args)
+        for k, offset in enumerate((0.0, 1e-4)):
+            io[:] = 0.0
+            io[THETA_L] = io[THETA_M] = 0.2
+            io[THETA_D] = 0.2 + offset
+            io[APPLIED] = math.nan
+            self.kernel(*args, io, k * dt, dt)
+            check_guard_rows(buffer, rows, self)
 
     def compute(self, io: np.ndarray, t: float, dt: float) -> None:
         self.kernel(*self.kernel_args, io, t, dt)

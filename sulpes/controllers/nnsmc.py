@@ -14,106 +14,115 @@ textbook term with a backward-difference ÿ_d; SPEC §9 reports it diverges at h
 
 from __future__ import annotations
 
-from collections import namedtuple
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.base import KernelController, per_joint
+from sulpes.controllers.base import KernelController, io_layout
 from sulpes.controllers.feedforward import AccelerationFeedforward, FeedforwardMode, feedforward
+from sulpes.controllers.layout import Layout, check_rows, gain
 from sulpes.controllers.outer import (
+    OUTER_GAINS,
+    OUTER_MEMORY,
     AdmittanceParams,
     ImpedanceAdmittance,
-    outer_gains,
     outer_law,
-    outer_memory,
 )
 from sulpes.controllers.rbf import GaussianRbf, rbf_features
 from sulpes.errors import ConfigError
-from sulpes.jit import njit, pack_rows
+from sulpes.jit import njit
 
-__all__ = ["NnSmcParams", "NnSmc", "nnsmc_step"]
+__all__ = ["NnSmcParams", "NnSmc", "GAINS", "MEMORY", "IO", "nnsmc_step"]
 
-NnSmcGains = namedtuple("NnSmcGains", "outer alpha r1 r2 r3 ff_mode ff_time antiwindup")
-_OWN_GAINS = NnSmcGains._fields[1:]
-NnSmcMemory = namedtuple("NnSmcMemory", "outer ff_state u_prev started")
-MEMORY_ROWS = 5 + 3
 DIAGNOSTICS = ("theta_r", "dtheta_r", "ddtheta_r", "z1", "s", "weights_sum", "guard_events")
-
-
-@njit
-def nnsmc_gains(p):  # type: ignore[no-untyped-def]
-    """The :class:`NnSmcGains` view of the packed gains ``p`` (shape (11, m))."""
-    return NnSmcGains(outer_gains(p[0:4]), p[4], p[5], p[6], p[7], p[8], p[9], p[10])
-
-
-@njit
-def nnsmc_memory(s):  # type: ignore[no-untyped-def]
-    """The :class:`NnSmcMemory` view of the packed state ``s`` (shape (8, m))."""
-    return NnSmcMemory(outer_memory(s[0:5]), s[5], s[6], s[7])
-
-
-@njit
-def nnsmc_step(p, s, weights, r, io, t, dt):  # type: ignore[no-untyped-def]
-    """SPEC (~51) for every joint (column) of ``io``; ``weights`` Ŵ, shape (m, nodes)."""
-    g, mem = nnsmc_gains(p), nnsmc_memory(s)
-    nodes = weights.shape[1]
-    x, q = np.empty(5), np.empty(nodes)
-    for i in range(io.shape[1]):
-        theta_l, dtheta_l, y, dy = io[0, i], io[1, i], io[2, i], io[3, i]
-        tau_r, yd, dyd, ddyd = outer_law(g.outer, mem.outer, i, theta_l, dtheta_l, y, io[5, i],
-                                         io[6, i], dt)
-        e = y - yd
-        de = dy - dyd
-        sliding = de + g.r1[i] * e
-        x[0], x[1], x[2], x[3], x[4] = y, dy, yd, dyd, ddyd
-        rbf_features(r, x, q)
-        nn = 0.0
-        for j in range(nodes):
-            nn += weights[i, j] * q[j]
-        ff = feedforward(g.ff_mode[i], g.ff_time[i], mem.ff_state, i, ddyd, dt)
-        u = (ff - g.r1[i] * de - g.r2[i] * sliding - nn) / g.alpha[i]
-        # Anti-windup (if asked): the weights hold while the drive reports that it clipped the
-        # last command (the saturation signal of the I/O).
-        applied = io[8, i]
-        clipped = (mem.started[i] != 0.0 and applied == applied
-                   and abs(applied - mem.u_prev[i]) > 1e-9 * (1.0 + abs(mem.u_prev[i])))
-        adapt = g.antiwindup[i] == 0.0 or not clipped
-        total = 0.0
-        for j in range(nodes):
-            if adapt:
-                weights[i, j] += dt * g.r3[i] * sliding * q[j]
-            total += weights[i, j]
-        mem.u_prev[i] = u
-        mem.started[i] = 1.0
-        io[9, i], io[10, i] = u, tau_r
-        io[11, i], io[12, i], io[13, i], io[14, i] = yd, dyd, ddyd, e
-        io[15, i], io[16, i], io[17, i] = sliding, total, 0.0
+"""Rows :func:`nnsmc_step` writes after the I/O rows (``guard_events``: always 0)."""
 
 
 @dataclass(frozen=True)
 class NnSmcParams:
     """NN-SMC gains; SPEC §10: r = (50, 500, 10)."""
 
-    outer: AdmittanceParams = field(default_factory=AdmittanceParams)
-    alpha: Any = 1.0
+    outer: AdmittanceParams = field(default_factory=AdmittanceParams,
+                                    metadata={"layout": OUTER_GAINS})
+    alpha: Any = field(default=1.0, metadata=gain(unit="1/(kg·m²)", check="positive"))
     """α, input gain."""
-    r1: Any = 50.0
+    r1: Any = field(default=50.0, metadata=gain(unit="1/s", check="positive"))
     """Sliding-surface slope [1/s]."""
-    r2: Any = 500.0
+    r2: Any = field(default=500.0, metadata=gain(unit="1/s", check="positive"))
     """Reaching gain [1/s]."""
-    r3: Any = 10.0
+    r3: Any = field(default=10.0, metadata=gain(check="nonnegative"))
     """NN learning rate."""
-    feedforward: FeedforwardMode = "none"
-    """ÿ_d feed-forward variant."""
-    feedforward_time_constant: float = 5e-3
+    feedforward: FeedforwardMode = field(default="none", metadata=gain(per_joint=False))
+    """ÿ_d feed-forward variant (its row holds the mode's code)."""
+    feedforward_time_constant: float = field(default=5e-3, metadata=gain(unit="s", per_joint=False))
     """τ_f of the ``"lowpass"`` variant [s]."""
-    anti_windup: bool = False
+    anti_windup: bool = field(default=False, metadata=gain(per_joint=False))
     """Hold the NN adaptation while the drive reports that it clipped the last command (its
     applied torque differs from the command).  False is the paper's law (the default)."""
     rbf_nodes: int = 11
     x_scales: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 5.0)
+
+
+GAINS = Layout.of(NnSmcParams, "nnsmc gains")
+"""NN-SMC's gain rows: the outer loop's block, then one row per gain field of
+:class:`NnSmcParams` (the feed-forward mode as its code, flags as 0/1)."""
+MEMORY = Layout("nnsmc memory", ("outer", OUTER_MEMORY), "ff_state", "u_prev", "started")
+"""NN-SMC's state rows: the outer loop's memory, the feed-forward filter, u_{k−1} and a
+has-a-previous-sample flag."""
+IO = io_layout("nnsmc", DIAGNOSTICS)
+"""NN-SMC's I/O rows: :data:`~sulpes.signals.IO_SIGNALS`, then :data:`DIAGNOSTICS`."""
+MEMORY_ROWS = MEMORY.size
+G, M, R = GAINS.index, MEMORY.index, IO.index
+_ROWS = (GAINS.size, MEMORY.size, IO.size)
+
+
+@njit
+def nnsmc_step(p, s, weights, r, io, t, dt):  # type: ignore[no-untyped-def]
+    """SPEC (~51) for every joint (column) of ``io``; ``weights`` Ŵ, shape (m, nodes).
+
+    ``p``/``s``: packed gains and state (rows :data:`GAINS`, :data:`MEMORY`); ``io``: rows
+    :data:`IO`.
+    """
+    check_rows(p, s, io, _ROWS)
+    outer_g, outer_m, ff_state = p[G.outer], s[M.outer], s[M.ff_state]
+    nodes = weights.shape[1]
+    x, q = np.empty(5), np.empty(nodes)
+    for i in range(io.shape[1]):
+        theta_l, dtheta_l = io[R.theta_link, i], io[R.dtheta_link, i]
+        y, dy = io[R.theta_motor, i], io[R.dtheta_motor, i]
+        tau_r, yd, dyd, ddyd = outer_law(outer_g, outer_m, i, theta_l, dtheta_l, y,
+                                         io[R.theta_d, i], io[R.dtheta_d, i], dt)
+        e = y - yd
+        de = dy - dyd
+        r1 = p[G.r1, i]
+        sliding = de + r1 * e
+        x[0], x[1], x[2], x[3], x[4] = y, dy, yd, dyd, ddyd
+        rbf_features(r, x, q)
+        nn = 0.0
+        for j in range(nodes):
+            nn += weights[i, j] * q[j]
+        ff = feedforward(p[G.feedforward, i], p[G.feedforward_time_constant, i], ff_state, i,
+                         ddyd, dt)
+        u = (ff - r1 * de - p[G.r2, i] * sliding - nn) / p[G.alpha, i]
+        # Anti-windup (if asked): the weights hold while the drive reports that it clipped the
+        # last command (the saturation signal of the I/O).
+        applied = io[R.applied_torque, i]
+        u_last = s[M.u_prev, i]
+        clipped = (s[M.started, i] != 0.0 and applied == applied
+                   and abs(applied - u_last) > 1e-9 * (1.0 + abs(u_last)))
+        adapt = p[G.anti_windup, i] == 0.0 or not clipped
+        r3 = p[G.r3, i]
+        total = 0.0
+        for j in range(nodes):
+            if adapt:
+                weights[i, j] += dt * r3 * sliding * q[j]
+            total += weights[i, j]
+        s[M.u_prev, i] = u
+        s[M.started, i] = 1.0
+        io[R.motor_torque, i], io[R.assist_torque_ref, i] = u, tau_r
+        io[R.theta_r, i], io[R.dtheta_r, i], io[R.ddtheta_r, i], io[R.z1, i] = yd, dyd, ddyd, e
+        io[R.s, i], io[R.weights_sum, i], io[R.guard_events, i] = sliding, total, 0.0
 
 
 class NnSmc(KernelController):
@@ -130,18 +139,14 @@ class NnSmc(KernelController):
                                           params.feedforward_time_constant)
         self.params = params
         self.outer = ImpedanceAdmittance(params.outer, n)
-        self.alpha = per_joint("nnsmc.alpha", params.alpha, n, positive=True)
-        self.r1 = per_joint("nnsmc.r1", params.r1, n, positive=True)
-        self.r2 = per_joint("nnsmc.r2", params.r2, n, positive=True)
-        self.r3 = per_joint("nnsmc.r3", params.r3, n, nonnegative=True)
+        self.gains = GAINS.pack_params(params, n, "nnsmc.", outer=self.outer.gains,
+                                       feedforward=self.ff.code)
+        self.alpha, self.r1, self.r2, self.r3 = (self.gains[GAINS.row(key)].copy()
+                                                 for key in ("alpha", "r1", "r2", "r3"))
         self.rbf = GaussianRbf(params.x_scales, params.rbf_nodes)
         if self.rbf.dimension != 5:
             raise ConfigError("nnsmc.x_scales", params.x_scales, "X has 5 entries")
-        own = {"alpha": self.alpha, "r1": self.r1, "r2": self.r2, "r3": self.r3,
-               "ff_mode": self.ff.code, "ff_time": params.feedforward_time_constant,
-               "antiwindup": float(params.anti_windup)}
-        self.gains = np.vstack([self.outer.gains, pack_rows(_OWN_GAINS, own, n)])
-        self.memory = np.zeros((MEMORY_ROWS, n))
+        self.memory = MEMORY.zeros(n)
         self.weights = np.zeros((n, params.rbf_nodes))
         """Ŵ, shape (n, nodes)."""
         self.kernel_args = (self.gains, self.memory, self.weights, self.rbf.packed)

@@ -18,102 +18,92 @@ plant's true ones may differ.
 τ_r(0) and K_sΔθ(0) only sets a reference-velocity jump (τ_r − K_sΔθ)/B_s, never a position
 error outside the funnel.  θ̈_r starts at zero.
 
-:func:`outer_law` is the law, for one joint and one sample; every controller calls it.
+:func:`outer_law` is the law, for one joint and one sample; every controller calls it on its
+:data:`OUTER_GAINS` and :data:`OUTER_MEMORY` blocks.
 """
 
 from __future__ import annotations
 
 import math
-from collections import namedtuple
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.base import per_joint
-from sulpes.jit import njit, pack_rows
+from sulpes.controllers.layout import Layout, gain
+from sulpes.jit import njit
 from sulpes.signals import Measurement, Reference
 
-__all__ = ["AdmittanceParams", "ImpedanceAdmittance", "OuterGains", "OuterMemory",
-           "OuterLoopOutput", "outer_gains", "outer_law", "outer_memory"]
-
-OuterGains = namedtuple("OuterGains", "k_a b_a k_s b_s")
-"""K_a [N·m/rad], B_a [N·m·s/rad], nominal K_s [N·m/rad] and B_s [N·m·s/rad]; each (m,)."""
-OuterMemory = namedtuple("OuterMemory", "started deflection dtheta_r_prev decay decay_dt")
-"""Per joint: first-sample flag, Δθ [rad], previous θ̇_r [rad/s], e^{−K_s h/B_s} and its h."""
-OUTER_GAIN_ROWS = len(OuterGains._fields)
-OUTER_MEMORY_ROWS = len(OuterMemory._fields)
-
-
-@njit
-def outer_gains(rows):  # type: ignore[no-untyped-def]
-    """The :class:`OuterGains` view of ``rows`` (shape (4, m))."""
-    return OuterGains(rows[0], rows[1], rows[2], rows[3])
-
-
-@njit
-def outer_memory(rows):  # type: ignore[no-untyped-def]
-    """The :class:`OuterMemory` view of ``rows`` (shape (5, m)), mutated in place."""
-    return OuterMemory(rows[0], rows[1], rows[2], rows[3], rows[4])
+__all__ = ["AdmittanceParams", "ImpedanceAdmittance", "OUTER_GAINS", "OUTER_MEMORY",
+           "OuterLoopOutput", "outer_law"]
 
 
 @njit
 def outer_law(g, mem, i, theta_l, dtheta_l, theta_m, theta_d, dtheta_d, dt):  # type: ignore[no-untyped-def]
     """Eqs. (6)–(8) for joint ``i`` at one sample, from the measured θ_l, θ̇_l, θ_m [rad, rad/s].
 
+    ``g``: the :data:`OUTER_GAINS` rows, ``mem``: the :data:`OUTER_MEMORY` rows (mutated).
     Returns (τ_r [N·m], θ_r [rad], θ̇_r [rad/s], θ̈_r [rad/s²]) and advances Δθ by ``dt`` [s].
     """
-    tau_r = g.k_a[i] * (theta_d - theta_l) + g.b_a[i] * (dtheta_d - dtheta_l)
-    first = mem.started[i] == 0.0
+    k_s, b_s = g[_G.spring_stiffness, i], g[_G.spring_damping, i]
+    tau_r = (g[_G.impedance_stiffness, i] * (theta_d - theta_l)
+             + g[_G.impedance_damping, i] * (dtheta_d - dtheta_l))
+    first = mem[_M.started, i] == 0.0
     if first:
-        mem.deflection[i] = theta_m - theta_l  # bumpless: θ_r(0) = θ_m(0), SPEC §11
-    if mem.decay_dt[i] != dt:
-        mem.decay[i] = math.exp(-g.k_s[i] * dt / g.b_s[i])
-        mem.decay_dt[i] = dt
-    deflection = mem.deflection[i]
+        mem[_M.deflection, i] = theta_m - theta_l  # bumpless: θ_r(0) = θ_m(0), SPEC §11
+    if mem[_M.decay_dt, i] != dt:
+        mem[_M.decay, i] = math.exp(-k_s * dt / b_s)
+        mem[_M.decay_dt, i] = dt
+    deflection = mem[_M.deflection, i]
     theta_r = theta_l + deflection
-    dtheta_r = dtheta_l + (tau_r - g.k_s[i] * deflection) / g.b_s[i]
-    previous = dtheta_r if first else mem.dtheta_r_prev[i]
+    dtheta_r = dtheta_l + (tau_r - k_s * deflection) / b_s
+    previous = dtheta_r if first else mem[_M.dtheta_r_prev, i]
     ddtheta_r = (dtheta_r - previous) / dt
-    decay = mem.decay[i]
-    mem.deflection[i] = decay * deflection + (1.0 - decay) * tau_r / g.k_s[i]
-    mem.dtheta_r_prev[i] = dtheta_r
-    mem.started[i] = 1.0
+    decay = mem[_M.decay, i]
+    mem[_M.deflection, i] = decay * deflection + (1.0 - decay) * tau_r / k_s
+    mem[_M.dtheta_r_prev, i] = dtheta_r
+    mem[_M.started, i] = 1.0
     return tau_r, theta_r, dtheta_r, ddtheta_r
 
 
 @njit
 def _outer_step(p, s, theta_l, dtheta_l, theta_m, theta_d, dtheta_d, dt, out):  # type: ignore[no-untyped-def]
-    g, mem = outer_gains(p), outer_memory(s)
     for i in range(theta_l.shape[0]):
         out[0, i], out[1, i], out[2, i], out[3, i] = outer_law(
-            g, mem, i, theta_l[i], dtheta_l[i], theta_m[i], theta_d[i], dtheta_d[i], dt)
+            p, s, i, theta_l[i], dtheta_l[i], theta_m[i], theta_d[i], dtheta_d[i], dt)
 
 
 @dataclass(frozen=True)
 class AdmittanceParams:
     """Gains of the outer loop; per joint, scalars broadcast (SPEC §10 defaults)."""
 
-    impedance_stiffness: Any = 3000.0
+    impedance_stiffness: Any = field(default=3000.0,
+                                     metadata=gain(unit="N·m/rad", check="positive"))
     """K_a [N·m/rad]."""
-    impedance_damping: Any = 300.0
+    impedance_damping: Any = field(default=300.0,
+                                   metadata=gain(unit="N·m·s/rad", check="nonnegative"))
     """B_a [N·m·s/rad]."""
-    spring_stiffness: Any = 30.0
+    spring_stiffness: Any = field(default=30.0, metadata=gain(unit="N·m/rad", check="positive"))
     """Nominal K_s [N·m/rad]."""
-    spring_damping: Any = 2.0
+    spring_damping: Any = field(default=2.0, metadata=gain(unit="N·m·s/rad", check="positive"))
     """Nominal B_s [N·m·s/rad], > 0 (the admittance ODE needs it)."""
 
     def gain_rows(self, n: int) -> np.ndarray:
-        """The :class:`OuterGains` rows for ``n`` joints, checked.
+        """The :data:`OUTER_GAINS` rows for ``n`` joints, checked.
 
         Raises:
             ConfigError: A gain has the wrong length or is out of range.
         """
-        return pack_rows(OuterGains._fields, {
-            "k_a": per_joint("impedance_stiffness", self.impedance_stiffness, n, positive=True),
-            "b_a": per_joint("impedance_damping", self.impedance_damping, n, nonnegative=True),
-            "k_s": per_joint("spring_stiffness", self.spring_stiffness, n, positive=True),
-            "b_s": per_joint("spring_damping", self.spring_damping, n, positive=True)}, n)
+        return OUTER_GAINS.pack_params(self, n)
+
+
+OUTER_GAINS = Layout.of(AdmittanceParams, "outer gains")
+"""The outer loop's gain rows, one per :class:`AdmittanceParams` field: K_a [N·m/rad],
+B_a [N·m·s/rad], nominal K_s [N·m/rad] and B_s [N·m·s/rad]."""
+OUTER_MEMORY = Layout("outer memory", "started", "deflection", "dtheta_r_prev", "decay",
+                      "decay_dt")
+"""Per joint: first-sample flag, Δθ [rad], previous θ̇_r [rad/s], e^{−K_s h/B_s} and its h."""
+_G, _M = OUTER_GAINS.index, OUTER_MEMORY.index
 
 
 @dataclass(frozen=True)
@@ -138,9 +128,9 @@ class ImpedanceAdmittance:
         self.params = params
         self.n = n
         self.gains = params.gain_rows(n)
-        g = OuterGains(*self.gains)
-        self.k_a, self.b_a, self.k_s, self.b_s = g.k_a, g.b_a, g.k_s, g.b_s
-        self.memory = np.zeros((OUTER_MEMORY_ROWS, n))
+        self.k_a, self.b_a, self.k_s, self.b_s = (self.gains[OUTER_GAINS.row(key)] for key in (
+            "impedance_stiffness", "impedance_damping", "spring_stiffness", "spring_damping"))
+        self.memory = OUTER_MEMORY.zeros(n)
         self._out = np.zeros((4, n))
 
     def reset(self) -> None:

@@ -11,57 +11,71 @@ side (2) into an inertia the PD can place.  It is not one of the paper's control
 
 from __future__ import annotations
 
-from collections import namedtuple
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
-from sulpes.controllers.base import KernelController, per_joint
+from sulpes.controllers.base import KernelController, io_layout
+from sulpes.controllers.layout import Layout, check_rows, gain
 from sulpes.controllers.outer import (
+    OUTER_GAINS,
+    OUTER_MEMORY,
     AdmittanceParams,
     ImpedanceAdmittance,
-    outer_gains,
     outer_law,
-    outer_memory,
 )
-from sulpes.jit import njit, pack_rows
+from sulpes.jit import njit
 
-__all__ = ["MotorPD", "MotorPDParams", "pd_step"]
+__all__ = ["MotorPD", "MotorPDParams", "GAINS", "MEMORY", "IO", "pd_step"]
 
-PdGains = namedtuple("PdGains", "outer k_p k_d spring_feedforward")
-_OWN_GAINS = PdGains._fields[1:]
 DIAGNOSTICS = ("theta_r", "dtheta_r", "z1")
-
-
-@njit
-def pd_step(p, s, io, t, dt):  # type: ignore[no-untyped-def]
-    """τ_m = τ̂_s + K_p(θ_r − θ_m) + K_d(θ̇_r − θ̇_m) for every joint (column) of ``io``."""
-    g = PdGains(outer_gains(p[0:4]), p[4], p[5], p[6])
-    mem = outer_memory(s)
-    for i in range(io.shape[1]):
-        tau_r, yd, dyd, _ = outer_law(g.outer, mem, i, io[0, i], io[1, i], io[2, i], io[5, i],
-                                      io[6, i], dt)
-        z1 = io[2, i] - yd
-        u = -g.k_p[i] * z1 + g.k_d[i] * (dyd - io[3, i])
-        if g.spring_feedforward[i] != 0.0:
-            u += io[4, i]
-        io[9, i], io[10, i] = u, tau_r
-        io[11, i], io[12, i], io[13, i] = yd, dyd, z1
+"""Rows :func:`pd_step` writes after the I/O rows."""
 
 
 @dataclass(frozen=True)
 class MotorPDParams:
     """Gains of :class:`MotorPD`; per joint, scalars broadcast."""
 
-    stiffness: Any = 400.0
+    stiffness: Any = field(default=400.0, metadata=gain(unit="N·m/rad", check="nonnegative"))
     """K_p [N·m/rad] on the motor-angle error."""
-    damping: Any = 40.0
+    damping: Any = field(default=40.0, metadata=gain(unit="N·m·s/rad", check="nonnegative"))
     """K_d [N·m·s/rad] on the motor-velocity error."""
-    spring_feedforward: bool = True
+    spring_feedforward: bool = field(default=True, metadata=gain(per_joint=False))
     """Add the measured spring torque to the command."""
-    outer: AdmittanceParams = field(default_factory=AdmittanceParams)
+    outer: AdmittanceParams = field(default_factory=AdmittanceParams,
+                                    metadata={"layout": OUTER_GAINS})
     """Outer-loop gains and nominal SEA."""
+
+
+GAINS = Layout.of(MotorPDParams, "pd gains")
+"""The PD's gain rows, one per gain field of :class:`MotorPDParams` and the outer loop's block."""
+MEMORY = Layout("pd memory", ("outer", OUTER_MEMORY))
+"""The PD's state rows: the outer loop's memory."""
+IO = io_layout("pd", DIAGNOSTICS)
+"""The PD's I/O rows: :data:`~sulpes.signals.IO_SIGNALS`, then :data:`DIAGNOSTICS`."""
+G, M, R = GAINS.index, MEMORY.index, IO.index
+_ROWS = (GAINS.size, MEMORY.size, IO.size)
+
+
+@njit
+def pd_step(p, s, io, t, dt):  # type: ignore[no-untyped-def]
+    """τ_m = τ̂_s + K_p(θ_r − θ_m) + K_d(θ̇_r − θ̇_m) for every joint (column) of ``io``.
+
+    ``p``/``s``: packed gains and state (rows :data:`GAINS`, :data:`MEMORY`); ``io``: rows
+    :data:`IO`.
+    """
+    check_rows(p, s, io, _ROWS)
+    outer_g, outer_m = p[G.outer], s[M.outer]
+    for i in range(io.shape[1]):
+        y = io[R.theta_motor, i]
+        tau_r, yd, dyd, _ = outer_law(outer_g, outer_m, i, io[R.theta_link, i],
+                                      io[R.dtheta_link, i], y, io[R.theta_d, i],
+                                      io[R.dtheta_d, i], dt)
+        z1 = y - yd
+        u = -p[G.stiffness, i] * z1 + p[G.damping, i] * (dyd - io[R.dtheta_motor, i])
+        if p[G.spring_feedforward, i] != 0.0:
+            u += io[R.spring_torque, i]
+        io[R.motor_torque, i], io[R.assist_torque_ref, i] = u, tau_r
+        io[R.theta_r, i], io[R.dtheta_r, i], io[R.z1, i] = yd, dyd, z1
 
 
 class MotorPD(KernelController):
@@ -75,13 +89,12 @@ class MotorPD(KernelController):
     def __init__(self, params: MotorPDParams, n: int, *, diagnostics: bool = True) -> None:
         super().__init__(n, diagnostics=diagnostics)
         self.params = params
-        self.k_p = per_joint("pd.stiffness", params.stiffness, n, nonnegative=True)
-        self.k_d = per_joint("pd.damping", params.damping, n, nonnegative=True)
+        self.gains = GAINS.pack_params(params, n, "pd.", outer=0.0)  # K_p, K_d checked first
         self.outer = ImpedanceAdmittance(params.outer, n)
-        own = {"k_p": self.k_p, "k_d": self.k_d,
-               "spring_feedforward": float(params.spring_feedforward)}
-        self.gains = np.vstack([self.outer.gains, pack_rows(_OWN_GAINS, own, n)])
-        self.memory = np.zeros((5, n))
+        self.gains[G.outer] = self.outer.gains
+        self.k_p, self.k_d = (self.gains[GAINS.row(key)].copy()
+                              for key in ("stiffness", "damping"))
+        self.memory = MEMORY.zeros(n)
         self.kernel_args = (self.gains, self.memory)
 
     def reset(self) -> None:

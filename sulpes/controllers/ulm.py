@@ -19,59 +19,52 @@ up.  SPEC §11: u_{−1} = 0 and ẏ_{−1} = ẏ_0, so F̂_0 = 0.
 from __future__ import annotations
 
 import math
-from collections import namedtuple
 
 import numpy as np
 
+from sulpes.controllers.layout import Layout
 from sulpes.jit import njit
 
-__all__ = ["TdeMemory", "TimeDelayEstimator", "tde_commit", "tde_estimate", "tde_memory"]
+__all__ = ["TDE_MEMORY", "TimeDelayEstimator", "tde_commit", "tde_estimate"]
 
-TdeMemory = namedtuple("TdeMemory", "started v_prev u_prev")
+TDE_MEMORY = Layout("tde memory", "started", "v_prev", "u_prev")
 """Per joint: has a previous sample, ẏ_{k−1} [rad/s], u_{k−1} [N·m]."""
-TDE_MEMORY_ROWS = len(TdeMemory._fields)
-
-
-@njit
-def tde_memory(rows):  # type: ignore[no-untyped-def]
-    """The :class:`TdeMemory` view of ``rows`` (shape (3, m)), mutated in place."""
-    return TdeMemory(rows[0], rows[1], rows[2])
+_M = TDE_MEMORY.index
 
 
 @njit
 def tde_estimate(mem, i, alpha, dy, applied, use_feedback, dt):  # type: ignore[no-untyped-def]
     """F̂_k of (10) for joint ``i`` from ẏ_k [rad/s]; returns (F̂, u_{k−1}).
 
-    ``applied`` is the drive's report of u_{k−1} [N·m] (NaN when it gives none); with
-    ``use_feedback`` it replaces the remembered command.
+    ``mem``: the :data:`TDE_MEMORY` rows (mutated).  ``applied`` is the drive's report of
+    u_{k−1} [N·m] (NaN when it gives none); with ``use_feedback`` it replaces the remembered
+    command.
     """
-    if mem.started[i] == 0.0:
+    if mem[_M.started, i] == 0.0:
         return 0.0, 0.0
     if use_feedback and not math.isnan(applied):
-        mem.u_prev[i] = applied
-    return (dy - mem.v_prev[i]) / dt - alpha * mem.u_prev[i], mem.u_prev[i]
+        mem[_M.u_prev, i] = applied
+    return (dy - mem[_M.v_prev, i]) / dt - alpha * mem[_M.u_prev, i], mem[_M.u_prev, i]
 
 
 @njit
 def tde_commit(mem, i, dy, u):  # type: ignore[no-untyped-def]
-    """Remember ẏ_k [rad/s] and u_k [N·m] of joint ``i`` for the next sample."""
-    mem.v_prev[i] = dy
-    mem.u_prev[i] = u
-    mem.started[i] = 1.0
+    """Remember ẏ_k [rad/s] and u_k [N·m] of joint ``i`` in the :data:`TDE_MEMORY` rows."""
+    mem[_M.v_prev, i] = dy
+    mem[_M.u_prev, i] = u
+    mem[_M.started, i] = 1.0
 
 
 @njit
 def _estimate_all(s, alpha, dy, applied, use_feedback, dt, out):  # type: ignore[no-untyped-def]
-    mem = tde_memory(s)
     for i in range(dy.shape[0]):
-        out[i] = tde_estimate(mem, i, alpha[i], dy[i], applied[i], use_feedback, dt)[0]
+        out[i] = tde_estimate(s, i, alpha[i], dy[i], applied[i], use_feedback, dt)[0]
 
 
 @njit
 def _commit_all(s, dy, u):  # type: ignore[no-untyped-def]
-    mem = tde_memory(s)
     for i in range(dy.shape[0]):
-        tde_commit(mem, i, dy[i], u[i])
+        tde_commit(s, i, dy[i], u[i])
 
 
 class TimeDelayEstimator:
@@ -80,7 +73,7 @@ class TimeDelayEstimator:
 
     def __init__(self, alpha: np.ndarray) -> None:
         self.alpha = np.asarray(alpha, dtype=float)
-        self.memory = np.zeros((TDE_MEMORY_ROWS, self.alpha.shape[0]))
+        self.memory = TDE_MEMORY.zeros(self.alpha.shape[0])
         self._applied = np.full(self.alpha.shape[0], math.nan)
 
     def reset(self) -> None:
@@ -91,7 +84,7 @@ class TimeDelayEstimator:
     @property
     def previous_input(self) -> np.ndarray:
         """u_{k−1} [N·m]."""
-        return self.memory[2].copy()
+        return self.memory[_M.u_prev].copy()
 
     def use_feedback(self, applied: np.ndarray | None) -> None:
         """Use the drive's report of what it applied (if any) as u_{k−1} in the next estimate."""

@@ -24,17 +24,18 @@ joints); :class:`Uppac` validates the gains, packs them and calls it.
 from __future__ import annotations
 
 import math
-from collections import namedtuple
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.base import KernelController, per_joint
+from sulpes.controllers.base import KernelController, io_layout
 from sulpes.controllers.funnels import (
     Funnel,
+    FunnelGains,
     FunnelParams,
     Lens,
+    LensGains,
     LensParams,
     funnel_at,
     funnel_gains,
@@ -42,20 +43,21 @@ from sulpes.controllers.funnels import (
     lens_gains,
 )
 from sulpes.controllers.iblf import b_term, kernel
+from sulpes.controllers.layout import Layout, check_rows, gain
 from sulpes.controllers.outer import (
-    OUTER_MEMORY_ROWS,
+    OUTER_GAINS,
+    OUTER_MEMORY,
     AdmittanceParams,
     ImpedanceAdmittance,
-    outer_gains,
     outer_law,
-    outer_memory,
 )
 from sulpes.controllers.rbf import GaussianRbf, rbf_features
-from sulpes.controllers.ulm import TDE_MEMORY_ROWS, tde_commit, tde_estimate, tde_memory
+from sulpes.controllers.ulm import TDE_MEMORY, tde_commit, tde_estimate
 from sulpes.errors import ConfigError
-from sulpes.jit import njit, pack_rows
+from sulpes.jit import njit
 
-__all__ = ["UppacParams", "Uppac", "X1_SCALES", "X2_SCALES", "GUARD_KINDS", "uppac_step"]
+__all__ = ["UppacParams", "Uppac", "X1_SCALES", "X2_SCALES", "GUARD_KINDS", "GAINS", "MEMORY",
+           "IO", "uppac_step"]
 
 X1_SCALES = (1.0, 1.0, 0.01, 0.05, 0.01, 0.05)
 """SPEC §7.4: scales of X_1 = [y, y_d, μ_zl, μ̇_zl, μ_zu, μ̇_zu]."""
@@ -68,59 +70,106 @@ GUARD_KINDS = ("funnel", "lens", "velocity", "virtual_control")
 DIAGNOSTICS = ("theta_r", "dtheta_r", "ddtheta_r", "z1", "z2", "virtual_control", "mu_x",
                "mu_zl", "mu_zu", "K1", "K2", "F_hat", "zeta1_sum", "zeta2_sum", "guard_events")
 """Rows :func:`uppac_step` writes after the I/O rows (``guard_events``: cumulative, per joint)."""
-
-UppacGains = namedtuple("UppacGains", "outer funnel lens alpha c1 c2 lambda1 lambda2 leakage1 "
-                                      "leakage2 young eps feedback antiwindup")
-"""The outer loop's, the funnel's and the lens's gains, then UPPAC's own rows (flags as 0/1)."""
-_OWN_GAINS = UppacGains._fields[3:]
-UppacMemory = namedtuple("UppacMemory", "outer tde t0 guards")
-"""The outer loop's and the TDE's memory, the start time [s], guard counts (4, m)."""
-_T0_ROW = OUTER_MEMORY_ROWS + TDE_MEMORY_ROWS
-MEMORY_ROWS = _T0_ROW + 1 + len(GUARD_KINDS)
+FUNNEL_GAINS = Layout("funnel gains", *FunnelGains._fields)
+"""The rows :class:`~sulpes.controllers.funnels.Funnel` packs (its ``FunnelGains`` fields)."""
+LENS_GAINS = Layout("lens gains", *LensGains._fields)
+"""The rows :class:`~sulpes.controllers.funnels.Lens` packs (its ``LensGains`` fields)."""
+GUARDS = Layout("uppac guards", *GUARD_KINDS)
+"""One counter row per kind of guard."""
 
 
-@njit
-def uppac_gains(p):  # type: ignore[no-untyped-def]
-    """The :class:`UppacGains` view of the packed gains ``p`` (shape (24, m))."""
-    return UppacGains(outer_gains(p[0:4]), funnel_gains(p[4:10]), lens_gains(p[10:13]), p[13],
-                      p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22], p[23])
+@dataclass(frozen=True)
+class UppacParams:
+    """UPPAC gains; per joint where it matters, scalars broadcast.  SPEC §10 case-1 defaults."""
+
+    outer: AdmittanceParams = field(default_factory=AdmittanceParams,
+                                    metadata={"layout": OUTER_GAINS})
+    """Impedance (6) and admittance (7)–(8)."""
+    funnel: FunnelParams = field(default_factory=FunnelParams, metadata={"layout": FUNNEL_GAINS})
+    """Prescribed error bounds (13)–(14)."""
+    lens: LensParams = field(default_factory=LensParams, metadata={"layout": LENS_GAINS})
+    """Complex velocity constraint (~50)."""
+    alpha: Any = field(default=1.0, metadata=gain(unit="1/(kg·m²)", check="positive"))
+    """α, the ULM input gain [1/(kg·m²)]; needs J_m > 1/(2α)."""
+    c1: Any = field(default=100.0, metadata=gain(unit="1/s", check="positive"))
+    """c_1 [1/s]."""
+    c2: Any = field(default=500.0, metadata=gain(unit="1/s", check="positive"))
+    """c_2 [1/s]; case 2 uses 1000."""
+    lambda1: Any = field(default=10.0, metadata=gain(check="nonnegative"))
+    """λ_1, NN-1 learning rate (the parameter list's 10; Remark 5 says 20)."""
+    lambda2: Any = field(default=10.0, metadata=gain(check="nonnegative"))
+    """λ_2, NN-2 learning rate."""
+    leakage1: Any = field(default=10.0, metadata=gain(check="nonnegative"))
+    """ς_1, NN-1 leakage."""
+    leakage2: Any = field(default=100.0, metadata=gain(check="nonnegative"))
+    """ς_2, NN-2 leakage."""
+    young_terms: bool = field(default=True, metadata=gain(per_joint=False))
+    """Keep the −½ z_1 K_1 and −½ z_2 K_2 Young terms of (24) and (38) [ASSUMED, default on]."""
+    guard_margin: float = field(default=1e-3, metadata=gain(per_joint=False))
+    """ε of the domain guards (SPEC §8)."""
+    drive_feedback: bool = field(default=True, metadata=gain(per_joint=False))
+    """Use the drive's applied-torque report as u(t − Δ) in the TDE (10) when it is available,
+    so that saturation cannot wind up F̂.  False uses the controller's own previous command, as
+    the paper writes it; the two agree while the drive does not saturate."""
+    anti_windup: bool = field(default=False, metadata=gain(per_joint=False))
+    """Hold the NN adaptation (42)–(43) while the drive reports that it clipped the last
+    command (its applied torque differs from the command: the saturation signal of the I/O,
+    the supervisor's clip included).  False is the paper's law [default: the paper's
+    results stay as they are]."""
+    rbf_nodes: int = 11
+    """Gaussians per network (SPEC §7.4)."""
+    x1_scales: tuple[float, ...] = X1_SCALES
+    x2_scales: tuple[float, ...] = X2_SCALES
 
 
-@njit
-def uppac_memory(s):  # type: ignore[no-untyped-def]
-    """The :class:`UppacMemory` view of the packed state ``s`` (shape (13, m))."""
-    return UppacMemory(outer_memory(s[0:5]), tde_memory(s[5:8]), s[8], s[9:13])
+GAINS = Layout.of(UppacParams, "uppac gains")
+"""UPPAC's gain rows: the outer loop's, the funnel's and the lens's blocks, then one row per
+:func:`~sulpes.controllers.layout.gain` field of :class:`UppacParams` (flags as 0/1)."""
+MEMORY = Layout("uppac memory", ("outer", OUTER_MEMORY), ("tde", TDE_MEMORY), "t0",
+                ("guards", GUARDS))
+"""UPPAC's state rows: the outer loop's and the TDE's memory, the start time [s], the guard
+counters."""
+IO = io_layout("uppac", DIAGNOSTICS)
+"""UPPAC's I/O rows: :data:`~sulpes.signals.IO_SIGNALS`, then :data:`DIAGNOSTICS`."""
+MEMORY_ROWS = MEMORY.size
+G, M, R, GU = GAINS.index, MEMORY.index, IO.index, GUARDS.index
+_ROWS = (GAINS.size, MEMORY.size, IO.size)
+_OM, _TM = OUTER_MEMORY.index, TDE_MEMORY.index
 
 
 @njit
 def uppac_step(p, s, zeta, r1, r2, io, t, dt):  # type: ignore[no-untyped-def]
     """SPEC §14, steps 1–12, for every joint (column) of ``io`` at time ``t`` [s], period ``dt``.
 
-    ``p``/``s``: packed gains and state (:func:`uppac_gains`, :func:`uppac_memory`); ``zeta``:
+    ``p``/``s``: packed gains and state (rows :data:`GAINS`, :data:`MEMORY`); ``zeta``:
     NN weights ζ̂_1, ζ̂_2, shape (2, m, nodes); ``r1``/``r2``: the RBF layouts of X_1 and X_2.
-    Reads the measurement rows of ``io`` and writes τ_m, τ_r and :data:`DIAGNOSTICS`.
+    Reads the measurement rows of ``io`` and writes τ_m, τ_r and :data:`DIAGNOSTICS` (rows
+    :data:`IO`).
     """
-    g, mem = uppac_gains(p), uppac_memory(s)
+    check_rows(p, s, io, _ROWS)
+    outer_g, outer_m, tde, guards = p[G.outer], s[M.outer], s[M.tde], s[M.guards]
+    funnel, lens = funnel_gains(p[G.funnel]), lens_gains(p[G.lens])
     nodes = zeta.shape[2]
     x1, q1 = np.empty(6), np.empty(nodes)
     x2, q2 = np.empty(17), np.empty(nodes)
     for i in range(io.shape[1]):
-        theta_l, dtheta_l, y, dy = io[0, i], io[1, i], io[2, i], io[3, i]
-        eps = g.eps[i]
-        if mem.outer.started[i] == 0.0:
-            mem.t0[i] = t
-        tk = t - mem.t0[i]
+        theta_l, dtheta_l = io[R.theta_link, i], io[R.dtheta_link, i]
+        y, dy = io[R.theta_motor, i], io[R.dtheta_motor, i]
+        eps = p[G.guard_margin, i]
+        if outer_m[_OM.started, i] == 0.0:
+            s[M.t0, i] = t
+        tk = t - s[M.t0, i]
 
         # 1–2: outer loop, motor reference y_d = θ_r (6)–(8).
-        tau_r, yd, dyd, ddyd = outer_law(g.outer, mem.outer, i, theta_l, dtheta_l, y, io[5, i],
-                                         io[6, i], dt)
+        tau_r, yd, dyd, ddyd = outer_law(outer_g, outer_m, i, theta_l, dtheta_l, y,
+                                         io[R.theta_d, i], io[R.dtheta_d, i], dt)
 
         # 3: motor error and its funnel (12)–(14); guard z_1 strictly inside.
-        lower, dlower, ddlower, upper, dupper, ddupper = funnel_at(g.funnel, i, tk)
+        lower, dlower, ddlower, upper, dupper, ddupper = funnel_at(funnel, i, tk)
         z1_raw = y - yd
         z1 = min(max(z1_raw, -(1.0 - eps) * lower), (1.0 - eps) * upper)
         if z1 != z1_raw:
-            mem.guards[0, i] += 1.0
+            guards[GU.funnel, i] += 1.0
 
         # 4–5: step 1, virtual control (24).
         k1 = kernel(z1, lower, upper)
@@ -130,22 +179,22 @@ def uppac_step(p, s, zeta, r1, r2, io, t, dt):  # type: ignore[no-untyped-def]
         nn1 = 0.0
         for j in range(nodes):
             nn1 += zeta[0, i, j] * q1[j]
-        a = dyd - b1 - g.c1[i] * z1 - nn1
-        if g.young[i] != 0.0:
+        a = dyd - b1 - p[G.c1, i] * z1 - nn1
+        if p[G.young_terms, i] != 0.0:
             a -= 0.5 * z1 * k1
 
         # 6: complex velocity constraint (~50); guard ẏ and a strictly inside (−μ_x, μ_x).
-        mu_x, dmu_dz, lens_clamped = lens_bound(g.lens, i, z1)
+        mu_x, dmu_dz, lens_clamped = lens_bound(lens, i, z1)
         if lens_clamped:
-            mem.guards[1, i] += 1.0
+            guards[GU.lens, i] += 1.0
         dmu_x = dmu_dz * (dy - dyd)
         limit = (1.0 - eps) * mu_x
         dy_g = min(max(dy, -limit), limit)
         a_g = min(max(a, -limit), limit)
         if dy_g != dy:
-            mem.guards[2, i] += 1.0
+            guards[GU.velocity, i] += 1.0
         if a_g != a:
-            mem.guards[3, i] += 1.0
+            guards[GU.virtual_control, i] += 1.0
 
         # 7: step 2 quantities (27), (33), symmetric bounds μ_xl = μ_xu = μ_x.
         z2 = dy_g - a_g
@@ -155,11 +204,12 @@ def uppac_step(p, s, zeta, r1, r2, io, t, dt):  # type: ignore[no-untyped-def]
         # 8: time-delay estimate of F (10), with the drive's applied-torque feedback.  The
         # drive's report against the command sent tells whether it was clipped (the
         # saturation signal of the I/O, for the anti-windup of step 11).
-        applied = io[8, i]
-        clipped = (mem.tde.started[i] != 0.0 and not math.isnan(applied)
-                   and abs(applied - mem.tde.u_prev[i]) > 1e-9 * (1.0 + abs(mem.tde.u_prev[i])))
-        f_hat, u_prev = tde_estimate(mem.tde, i, g.alpha[i], dy, io[8, i], g.feedback[i] != 0.0,
-                                     dt)
+        applied = io[R.applied_torque, i]
+        started, u_last = tde[_TM.started, i], tde[_TM.u_prev, i]
+        clipped = (started != 0.0 and not math.isnan(applied)
+                   and abs(applied - u_last) > 1e-9 * (1.0 + abs(u_last)))
+        f_hat, u_prev = tde_estimate(tde, i, p[G.alpha, i], dy, applied,
+                                     p[G.drive_feedback, i] != 0.0, dt)
 
         # 9–10: NN-2 and the control law (38).
         x2[0], x2[1], x2[2], x2[3], x2[4] = y, dy, yd, dyd, ddyd
@@ -169,78 +219,35 @@ def uppac_step(p, s, zeta, r1, r2, io, t, dt):  # type: ignore[no-untyped-def]
         nn2 = 0.0
         for j in range(nodes):
             nn2 += zeta[1, i, j] * q2[j]
-        v = -f_hat - b2 - g.c2[i] * z2 - nn2 - z1 * k1 / k2
-        if g.young[i] != 0.0:
+        v = -f_hat - b2 - p[G.c2, i] * z2 - nn2 - z1 * k1 / k2
+        if p[G.young_terms, i] != 0.0:
             v -= 0.5 * z2 * k2
-        u = v / g.alpha[i]
+        u = v / p[G.alpha, i]
 
         # 11: adaptive laws (42)–(43), forward Euler; with anti-windup they hold while the
         # drive clipped the last command.
         sum1 = 0.0
         sum2 = 0.0
-        adapt = g.antiwindup[i] == 0.0 or not clipped
+        adapt = p[G.anti_windup, i] == 0.0 or not clipped
+        lambda1, lambda2 = p[G.lambda1, i], p[G.lambda2, i]
+        leakage1, leakage2 = p[G.leakage1, i], p[G.leakage2, i]
         for j in range(nodes):
             if adapt:
-                zeta[0, i, j] += dt * g.lambda1[i] * (z1 * k1 * q1[j]
-                                                      - g.leakage1[i] * zeta[0, i, j])
-                zeta[1, i, j] += dt * g.lambda2[i] * (z2 * k2 * q2[j]
-                                                      - g.leakage2[i] * zeta[1, i, j])
+                zeta[0, i, j] += dt * lambda1 * (z1 * k1 * q1[j] - leakage1 * zeta[0, i, j])
+                zeta[1, i, j] += dt * lambda2 * (z2 * k2 * q2[j] - leakage2 * zeta[1, i, j])
             sum1 += zeta[0, i, j]
             sum2 += zeta[1, i, j]
 
         # 12: remember u and ẏ for the TDE.
-        tde_commit(mem.tde, i, dy, u)
-        io[9, i], io[10, i] = u, tau_r
-        d = 11
-        io[d, i], io[d + 1, i], io[d + 2, i], io[d + 3, i] = yd, dyd, ddyd, z1_raw
-        io[d + 4, i], io[d + 5, i], io[d + 6, i], io[d + 7, i] = z2, a, mu_x, lower
-        io[d + 8, i], io[d + 9, i], io[d + 10, i], io[d + 11, i] = upper, k1, k2, f_hat
-        io[d + 12, i], io[d + 13, i] = sum1, sum2
-        io[d + 14, i] = (mem.guards[0, i] + mem.guards[1, i] + mem.guards[2, i]
-                         + mem.guards[3, i])
-
-
-@dataclass(frozen=True)
-class UppacParams:
-    """UPPAC gains; per joint where it matters, scalars broadcast.  SPEC §10 case-1 defaults."""
-
-    outer: AdmittanceParams = field(default_factory=AdmittanceParams)
-    """Impedance (6) and admittance (7)–(8)."""
-    funnel: FunnelParams = field(default_factory=FunnelParams)
-    """Prescribed error bounds (13)–(14)."""
-    lens: LensParams = field(default_factory=LensParams)
-    """Complex velocity constraint (~50)."""
-    alpha: Any = 1.0
-    """α, the ULM input gain [1/(kg·m²)]; needs J_m > 1/(2α)."""
-    c1: Any = 100.0
-    """c_1 [1/s]."""
-    c2: Any = 500.0
-    """c_2 [1/s]; case 2 uses 1000."""
-    lambda1: Any = 10.0
-    """λ_1, NN-1 learning rate (the parameter list's 10; Remark 5 says 20)."""
-    lambda2: Any = 10.0
-    """λ_2, NN-2 learning rate."""
-    leakage1: Any = 10.0
-    """ς_1, NN-1 leakage."""
-    leakage2: Any = 100.0
-    """ς_2, NN-2 leakage."""
-    young_terms: bool = True
-    """Keep the −½ z_1 K_1 and −½ z_2 K_2 Young terms of (24) and (38) [ASSUMED, default on]."""
-    guard_margin: float = 1e-3
-    """ε of the domain guards (SPEC §8)."""
-    drive_feedback: bool = True
-    """Use the drive's applied-torque report as u(t − Δ) in the TDE (10) when it is available,
-    so that saturation cannot wind up F̂.  False uses the controller's own previous command, as
-    the paper writes it; the two agree while the drive does not saturate."""
-    anti_windup: bool = False
-    """Hold the NN adaptation (42)–(43) while the drive reports that it clipped the last
-    command (its applied torque differs from the command: the saturation signal of the I/O,
-    the supervisor's clip included).  False is the paper's law [default: the paper's
-    results stay as they are]."""
-    rbf_nodes: int = 11
-    """Gaussians per network (SPEC §7.4)."""
-    x1_scales: tuple[float, ...] = X1_SCALES
-    x2_scales: tuple[float, ...] = X2_SCALES
+        tde_commit(tde, i, dy, u)
+        io[R.motor_torque, i], io[R.assist_torque_ref, i] = u, tau_r
+        io[R.theta_r, i], io[R.dtheta_r, i], io[R.ddtheta_r, i] = yd, dyd, ddyd
+        io[R.z1, i], io[R.z2, i], io[R.virtual_control, i] = z1_raw, z2, a
+        io[R.mu_x, i], io[R.mu_zl, i], io[R.mu_zu, i] = mu_x, lower, upper
+        io[R.K1, i], io[R.K2, i], io[R.F_hat, i] = k1, k2, f_hat
+        io[R.zeta1_sum, i], io[R.zeta2_sum, i] = sum1, sum2
+        io[R.guard_events, i] = (guards[GU.funnel, i] + guards[GU.lens, i]
+                                 + guards[GU.velocity, i] + guards[GU.virtual_control, i])
 
 
 class Uppac(KernelController):
@@ -257,17 +264,8 @@ class Uppac(KernelController):
         self.outer = ImpedanceAdmittance(params.outer, n)
         self.funnel = Funnel(params.funnel, n)
         self.lens = Lens(params.lens, n)
-        own = {
-            "alpha": per_joint("uppac.alpha", params.alpha, n, positive=True),
-            "c1": per_joint("uppac.c1", params.c1, n, positive=True),
-            "c2": per_joint("uppac.c2", params.c2, n, positive=True),
-            "lambda1": per_joint("uppac.lambda1", params.lambda1, n, nonnegative=True),
-            "lambda2": per_joint("uppac.lambda2", params.lambda2, n, nonnegative=True),
-            "leakage1": per_joint("uppac.leakage1", params.leakage1, n, nonnegative=True),
-            "leakage2": per_joint("uppac.leakage2", params.leakage2, n, nonnegative=True),
-            "young": float(params.young_terms), "eps": params.guard_margin,
-            "feedback": float(params.drive_feedback),
-            "antiwindup": float(params.anti_windup)}
+        gains = GAINS.pack_params(params, n, "uppac.", outer=self.outer.gains,
+                                  funnel=self.funnel.gains, lens=self.lens.gains)
         if not 0 < params.guard_margin < 0.5:
             raise ConfigError("uppac.guard_margin", params.guard_margin, "must lie in (0, 0.5)")
         if np.any(np.asarray(self.lens.width) > self.funnel.l0) or np.any(
@@ -281,10 +279,9 @@ class Uppac(KernelController):
                               (len(params.x1_scales), len(params.x2_scales)),
                               "X_1 has 6 entries and X_2 has 17 (SPEC §7.2–7.3)")
         for key in ("alpha", "c1", "c2", "lambda1", "lambda2", "leakage1", "leakage2"):
-            setattr(self, key, own[key])
-        self.gains = np.vstack([self.outer.gains, self.funnel.gains, self.lens.gains,
-                                pack_rows(_OWN_GAINS, own, n)])
-        self.memory = np.zeros((MEMORY_ROWS, n))
+            setattr(self, key, gains[GAINS.row(key)].copy())
+        self.gains = gains
+        self.memory = MEMORY.zeros(n)
         self.weights = np.zeros((2, n, params.rbf_nodes))
         """ζ̂_1 and ζ̂_2, shape (2, n, nodes)."""
         self.kernel_args = (self.gains, self.memory, self.weights, self.rbf1.packed,
@@ -308,7 +305,7 @@ class Uppac(KernelController):
     @property
     def guard_counts(self) -> dict[str, int]:
         """Guard activations since :meth:`reset`, per kind (joint-samples)."""
-        counts = self.memory[_T0_ROW + 1:].sum(axis=1)
+        counts = self.memory[M.guards].sum(axis=1)
         return {kind: int(c) for kind, c in zip(GUARD_KINDS, counts, strict=True)}
 
     @property
