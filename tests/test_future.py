@@ -433,3 +433,20 @@ def test_cue_stage_aims_the_acting_patient_at_the_trainers_cue() -> None:
     assert more is not None
     np.testing.assert_allclose(on_grid + more, model.base.torque(at, theta, dtheta, cue, dcue),
                                atol=1e-9)
+
+
+def test_uppac_hw_on_case_2_with_a_period_of_delay_never_commands_a_nan():
+    # SPEC case 2 (the paper's measurement noise) at a 1 ms control period with 1 ms of delay,
+    # 20 s: the predictor's history once held the asked-for torques, whose TDE estimate grew
+    # without bound while the drive saturated (inf − inf = NaN at 8.43 s).
+    import dataclasses
+
+    from sulpes.robot import load_robot
+    from sulpes.scenarios import case2, run_scenario
+
+    robot = load_robot("sulpes_arm")
+    scenario = dataclasses.replace(case2(20.0), control_period=1e-3, measurement_delay=1e-3)
+    result = run_scenario(robot, scenario, "uppac_hw")
+    assert np.all(np.isfinite(result.motor_torque_cmd))
+    assert np.all(np.isfinite(result.diagnostics["F_hat"]))
+    assert float(np.max(np.abs(result.diagnostics["F_hat"]))) < 1e4

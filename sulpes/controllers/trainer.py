@@ -370,6 +370,13 @@ class Trainer(Controller):
                               f"of control periods ({dt:g} s)")
         g.delay_steps[0] = steps
         n = self.n
+        if m.applied_torque is not None:
+            # The drive's report of the torque that acted over the last period is u_{k-1} after
+            # the drive's clip: the history holds what acted, not what was asked.  (Asked-for
+            # torques made the TDE's estimate grow without bound under saturation.)
+            applied = np.asarray(m.applied_torque, dtype=float)
+            known = np.isfinite(applied)
+            st.commands[0, known] = applied[known]
         out = [np.empty(n) for _ in range(5)]
         delay_predictor(g.alpha, g.delay_steps, st.started, st.commands,
                         st.prev_motor_velocity, st.prev_link_velocity, st.prev_prediction,
