@@ -1,10 +1,12 @@
 """What every command shares: the exit statuses (one meaning for every command, see
-:mod:`sulpes.cli`), whether to show progress, and the run config of ``run`` and ``hw run``.
+:mod:`sulpes.cli`), whether to show progress, the first run's compile notice, and the run
+config of ``run`` and ``hw run``.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import TYPE_CHECKING
 
 from sulpes.errors import SulpesError
@@ -13,7 +15,7 @@ if TYPE_CHECKING:
     from sulpes.config import RunConfig
 
 __all__ = ["EXIT_FAILED", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_USAGE",
-           "run_config", "show_progress"]
+           "announce_compile", "mark_compiled", "run_config", "show_progress"]
 
 
 EXIT_OK = 0
@@ -33,6 +35,25 @@ def show_progress(args: argparse.Namespace) -> bool:
     from sulpes.progress import wanted
 
     return wanted(getattr(args, "quiet", False))
+
+
+def announce_compile(args: argparse.Namespace) -> None:
+    """Print the first run's compile notice (:func:`sulpes.jit.compile_notice`) to stderr,
+    unless ``--quiet``: a command calls it before its first simulation, and
+    :func:`mark_compiled` once its runs succeeded, so that the line shows once per install."""
+    from sulpes.jit import compile_notice
+
+    line = compile_notice()
+    if line is not None and not getattr(args, "quiet", False):
+        print(line, file=sys.stderr, flush=True)
+
+
+def mark_compiled() -> None:
+    """Record that this install's kernels are compiled (:func:`sulpes.jit.mark_compiled`): the
+    compile notice is not printed again."""
+    from sulpes.jit import mark_compiled as _mark
+
+    _mark()
 
 
 def run_config(args: argparse.Namespace) -> RunConfig:

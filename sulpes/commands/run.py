@@ -12,7 +12,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sulpes.commands.common import EXIT_FAILED, EXIT_OK, run_config, show_progress
+from sulpes.commands.common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    announce_compile,
+    mark_compiled,
+    run_config,
+    show_progress,
+)
 from sulpes.errors import SulpesError
 
 if TYPE_CHECKING:
@@ -29,6 +36,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     config = run_config(args)
     label = f"{config.urdf.stem} case {config.scenario.case} {config.controller}"
     duration = config.scenario.duration
+    announce_compile(args)
     observer = _live_viewer(config, args.host) if args.viz else None
     with Progress(label, duration, unit="s", enabled=show_progress(args)) as bar:
         bar.note("solving the reference (IK), then compiling")
@@ -40,6 +48,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         finally:
             if observer is not None:
                 observer.close()
+    mark_compiled()
     m = output.metrics["controllers"][config.controller]
     if output.metrics.get("compile_time_s") is not None:
         print(f"numba kernels ready in {output.metrics['compile_time_s']:.1f} s (compiled, or "

@@ -11,7 +11,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from sulpes.commands.common import EXIT_FAILED, EXIT_OK, show_progress
+from sulpes.commands.common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    announce_compile,
+    mark_compiled,
+    show_progress,
+)
 from sulpes.errors import SulpesError
 
 if TYPE_CHECKING:
@@ -49,6 +55,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                 bars[key].close()
         return update
 
+    announce_compile(args)
     started = time.perf_counter()
     try:
         if len(folders) > 1:  # every run of every case side by side (no progress bars)
@@ -64,6 +71,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     finally:
         for bar in bars.values():
             bar.close()
+    mark_compiled()
     status = EXIT_OK
     for output in outputs:
         case, folder = output.case, output.folder
@@ -118,7 +126,6 @@ def cmd_faults(args: argparse.Namespace) -> int:
     if (out / "faults.md").exists() and not args.force:
         raise SulpesError(f"{out / 'faults.md'} exists; choose another --out or pass --force.")
     controllers = [args.controller] if args.controller else list(PAPER_CONTROLLERS)
-    robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
     cases = fault_cases(after=args.after)
     if args.only:
         wanted = [name.strip() for name in args.only.split(",") if name.strip()]
@@ -127,6 +134,8 @@ def cmd_faults(args: argparse.Namespace) -> int:
             raise SulpesError(f"--only: unknown case {unknown[0] if unknown else args.only!r}; "
                               f"cases: {', '.join(c.name for c in cases)}")
         cases = [c for c in cases if c.name in set(wanted)]
+    announce_compile(args)  # before the robot loads: its dynamics check compiles too
+    robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
     from sulpes.progress import Progress
 
     show = show_progress(args)
@@ -156,6 +165,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
                 extras[f"{controller} delays tried"] = {f"{d * 1e3:g} ms": ok
                                                         for d, ok in verdicts.items()}
                 bar.advance(1)
+    mark_compiled()
     write_campaign(out, outcomes, extras, force=args.force, cases=cases, skipped=skipped)
     print(campaign_table(outcomes))
     for key, value in extras.items():
@@ -174,6 +184,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     spec = with_duration(load_sweep(args.config), args.duration)
     from sulpes.progress import Progress
 
+    announce_compile(args)
     started = time.perf_counter()
     with Progress("sweep", None, unit="run", enabled=show_progress(args)) as bar:
         def progress(done: int, total: int) -> None:
@@ -185,6 +196,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                          resume=args.resume, force=args.force, progress=progress)
     elapsed = time.perf_counter() - started
     failed = sum(1 for r in rows if r.get("status") != "ok")
+    if failed < len(rows):  # a run that held compiled (or loaded) every kernel it needs
+        mark_compiled()
     print(f"{len(rows)} runs ({failed} failed) in {elapsed:.1f} s with {args.backend}; "
           f"wrote {Path(args.out) / 'sweep.csv'}, sweep.json and sweep.png")
     return EXIT_FAILED if failed else EXIT_OK
@@ -198,6 +211,7 @@ def cmd_study(args: argparse.Namespace) -> int:
         duration_scale=args.duration_scale, timing_duration=args.timing_duration)
     from sulpes.progress import Progress
 
+    announce_compile(args)
     with Progress("study", None, unit="step", enabled=show_progress(args)) as bar:
         def say(message: str) -> None:
             if bar.enabled:
@@ -206,6 +220,7 @@ def cmd_study(args: argparse.Namespace) -> int:
                 print(message, file=sys.stderr, flush=True)
 
         run_future_work(args.out, options, force=args.force, progress=say)
+    mark_compiled()
     report = (Path(args.out) / "report.md").read_text()
     start = report.index("## Verdicts")
     print(report[start:report.index("\n## ", start + 1)].strip())
@@ -234,6 +249,7 @@ def cmd_soak(args: argparse.Namespace) -> int:
                         chunk=args.chunk, fault_rate=args.fault_rate)
     from sulpes.progress import Progress
 
+    announce_compile(args)
     with Progress("soak", params.duration, unit="s", enabled=show_progress(args)) as bar:
         def progress(fraction: float, status: dict[str, Any]) -> None:
             bar.to(round(status["simulated_s"], 6),
@@ -241,6 +257,7 @@ def cmd_soak(args: argparse.Namespace) -> int:
 
         document = run_soak(load_robot(shipped_urdf("sulpes_arm.urdf")), params,
                             progress=progress if bar.enabled else None)
+    mark_compiled()
     path = write_soak(out, document, force=args.force)
     held = ", ".join(f"{k} {'held' if v['held'] else 'BROKEN'}"
                      for k, v in document["invariants"].items())

@@ -366,8 +366,8 @@ def _code_version() -> str:
             h.update(b"sulpes ?")
         h.update(f"numpy {np.__version__} pinocchio {pinocchio.__version__}".encode())
         here = Path(__file__).parent
-        for name in ("cache.py", "ik.py", "kinds.py", "posture.py", "trajectory.py"):
-            h.update((here / name).read_bytes())
+        for path in sorted(here.glob("*.py")):  # every module of sulpes.tasks
+            h.update(path.read_bytes())
         _CODE_VERSION.append(h.hexdigest())
     return _CODE_VERSION[0]
 
