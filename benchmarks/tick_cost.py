@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-import sulpes.loop as loop
+import sulpes.loop_advance as loop
 from sulpes import ticks
 from sulpes.robot import load_robot, shipped_urdf
 from sulpes.scenarios import case1, make_controller, plant_times, run_scenario

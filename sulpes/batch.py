@@ -24,7 +24,9 @@ from typing import Any
 
 from sulpes.controllers.base import Controller, KernelController
 from sulpes.errors import ConfigError
-from sulpes.loop import Run, Timing, advance, assemble, prepare_run
+from sulpes.loop_advance import advance
+from sulpes.loop_result import assemble
+from sulpes.loop_setup import Run, Timing, prepare_run
 from sulpes.plant import PlantState, SensorNoise
 from sulpes.result import SimulationResult
 from sulpes.robot import Robot

@@ -24,7 +24,7 @@ from numba import njit as _numba_njit
 
 from sulpes.dynamics import aba
 from sulpes.jit import module_stamp, njit
-from sulpes.plant import TAU_LINK, XS_ROW, rk4_stage
+from sulpes.plant_kernel import TAU_LINK, XS_ROW, rk4_stage
 from sulpes.signals import MOTOR_TORQUE
 from sulpes.ticks import actuate, sense
 

@@ -25,7 +25,7 @@ from sulpes.controllers.layout import Layout
 from sulpes.errors import ConfigError
 from sulpes.jit import njit
 from sulpes.patient import patient_law
-from sulpes.plant import (
+from sulpes.plant_kernel import (
     C_BP,
     C_BS,
     C_KP,
@@ -37,6 +37,7 @@ from sulpes.plant import (
     X_VL,
     X_VM,
     rk4_stage,
+    spring_torque,
 )
 from sulpes.signals import (
     APPLIED,
@@ -99,7 +100,7 @@ def sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel):  # type: ign
         mvm = vm + noise[b, _N.dtheta_motor, col]
         ring[slot, THETA_L, col], ring[slot, DTHETA_L, col] = mql, mvl
         ring[slot, THETA_M, col], ring[slot, DTHETA_M, col] = mqm, mvm
-        ring[slot, TAU_S, col] = w[C_KS, col] * (mqm - mql) + w[C_BS, col] * (mvm - mvl)
+        ring[slot, TAU_S, col] = spring_torque(w[C_KS, col], w[C_BS, col], mqm, mql, mvm, mvl)
     seen = max(i - lag, 0) % ring.shape[0]
     for col in range(m):
         for r in range(MEASURED):

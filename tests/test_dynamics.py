@@ -155,16 +155,24 @@ def test_supervised_run_uses_the_compiled_plant_too(monkeypatch):
 
 def test_cache_stamp_covers_what_a_compiled_function_carries():
     # numba checks a cached function against its own file; a kernel carries the code of what it
-    # calls, so the stamp of plant.py must change with patient.py (the patient law inside the
-    # RK4 stage), and a compiled run's with the plant, the ticks and the dynamics
+    # calls, so the stamp of the RK4 stage's module must cover the patient law's (the patient
+    # inside the RK4 stage), and a compiled run's the plant, the ticks and the dynamics
     from pathlib import Path
 
-    from sulpes import jit, plant, runner
+    from sulpes import jit, runner
+    from sulpes.patient import patient_law
+    from sulpes.plant import rk4_stage
+    from sulpes.ticks import sense
 
-    names = {p.name for p in jit.module_closure(plant.__file__)}
-    assert {"plant.py", "patient.py", "jit.py"} <= names
+    def home(kernel):
+        return Path(kernel.py_func.__code__.co_filename).name
+
+    stage_module = rk4_stage.py_func.__code__.co_filename
+    names = {p.name for p in jit.module_closure(stage_module)}
+    assert {home(rk4_stage), home(patient_law), "jit.py"} <= names
     assert "uppac.py" not in names  # a change to a controller does not recompile the plant
     run_names = {p.name for p in jit.module_closure(runner.__file__)}
-    assert {"runner.py", "plant.py", "patient.py", "ticks.py", "dynamics.py"} <= run_names
-    assert jit.module_stamp(plant.__file__) != jit.module_stamp(runner.__file__)
+    assert {"runner.py", home(rk4_stage), home(patient_law), home(sense), "dynamics.py"} \
+        <= run_names
+    assert jit.module_stamp(stage_module) != jit.module_stamp(runner.__file__)
     assert all(Path(p).is_file() for p in jit.module_closure(runner.__file__))

@@ -57,6 +57,21 @@ def test_damped_arm_never_gains_energy(arm):
     assert energy[-1] < energy[0] - 0.1  # and it really dissipates
 
 
+def test_spring_torque_is_eq3_for_a_joint_and_for_whole_logs():
+    """SPEC eq. (3) once (sulpes.plant_kernel.spring_torque): the RK4 stage calls it per joint,
+    the plant's sensors and the loop's log on arrays, the gains broadcast along a log's rows."""
+    from sulpes.plant import spring_torque
+
+    assert spring_torque(100.0, 2.0, 0.5, 0.25, 1.0, 3.0) == 21.0  # 100·0.25 + 2·(1 − 3)
+    k, b = np.array([100.0, 200.0]), np.array([2.0, 3.0])
+    theta_m = np.array([[0.5, 0.0], [0.0, 0.25]])
+    theta_l = np.array([[0.25, 0.0], [0.5, 0.0]])
+    dtheta_m = np.array([[1.0, 1.0], [0.0, 0.0]])
+    dtheta_l = np.array([[3.0, 0.0], [0.0, 2.0]])
+    np.testing.assert_array_equal(spring_torque(k, b, theta_m, theta_l, dtheta_m, dtheta_l),
+                                  [[21.0, 3.0], [-50.0, 44.0]])
+
+
 def test_zero_deflection_gives_zero_spring_torque(arm):
     state = PlantState(np.array([0.3, 1.0]), np.array([0.2, -0.1]), np.array([0.3, 1.0]),
                        np.array([0.2, -0.1]))
