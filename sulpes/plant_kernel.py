@@ -24,6 +24,7 @@ from sulpes.errors import ConfigError
 from sulpes.jit import njit
 from sulpes.patient import patient_law
 from sulpes.robot import Robot
+from sulpes.sea import END_STOP_DAMPING, END_STOP_STIFFNESS
 
 __all__ = [
     "C_BM", "C_BP", "C_BS", "C_JM", "C_KP", "C_KS", "C_LIMIT", "C_STOP_B", "C_STOP_HIGH",
@@ -52,16 +53,6 @@ C_STOP_LOW, C_STOP_HIGH, C_STOP_K, C_STOP_B = range(33, 37)
 K_e [N·m/rad] and damping B_e [N·m·s/rad] (:class:`EndStops`)."""
 
 WORK_ROWS = 37
-
-END_STOP_STIFFNESS = 5000.0
-"""Default stiffness K_e of a mechanical end stop [N·m/rad] [ASSUMED].  On the shipped arm the
-drive's full torque plus the arm's weight (200 + 9.4 N·m at the shoulder, 150 + 1.4 N·m at the
-elbow) press a stop in by at most 0.042 rad, inside the 0.05 rad margin of invariant I4; the
-stop's own mode (K_e with the elbow's 0.026 kg·m²) stays far inside RK4's stability at 0.1 ms."""
-
-END_STOP_DAMPING = 30.0
-"""Default damping B_e of a mechanical end stop [N·m·s/rad] [ASSUMED]: damping ratio 0.39 on
-the shoulder's 0.31 kg·m², 1.3 on the elbow's 0.026 kg·m² (a rubber buffer, not a bounce)."""
 
 PATIENT_ROWS = 5
 """Rows of the patient grid ``pat``, each on the half-step grid: θ_d, θ̇_d, τ_tremor, k_p, θ̈_d."""

@@ -16,14 +16,28 @@ import numpy as np
 
 from sulpes.errors import ConfigError, JointNotFoundError, SeaDriveError, UrdfError
 
-__all__ = ["SULPES_NAMESPACE", "SEA_ATTRIBUTES", "SeaDrive", "drive_hint", "drive_problem",
-           "read_end_effector", "read_sea_drives"]
+__all__ = ["SULPES_NAMESPACE", "SEA_ATTRIBUTES", "END_STOP_ATTRIBUTES", "END_STOP_STIFFNESS",
+           "END_STOP_DAMPING", "SeaDrive", "drive_hint", "drive_problem", "read_end_effector",
+           "read_sea_drives"]
 
 SULPES_NAMESPACE = "urn:sulpes:urdf:1"
 _SEA_TAG = f"{{{SULPES_NAMESPACE}}}sea"
 _EE_TAG = f"{{{SULPES_NAMESPACE}}}end_effector"
 SEA_ATTRIBUTES = ("motor_inertia", "motor_damping", "stiffness", "damping", "torque_limit")
-"""The numeric attributes of one drive, in declaration order."""
+"""The numeric attributes of one drive, in declaration order (all required)."""
+END_STOP_ATTRIBUTES = ("end_stop_stiffness", "end_stop_damping")
+"""The optional attributes of one drive: its joint's mechanical end stops (the plant's
+:class:`~sulpes.plant.EndStops`), defaulted where not given."""
+END_STOP_STIFFNESS = 5000.0
+"""Default stiffness K_e of a joint's mechanical end stops [N·m/rad] [ASSUMED].  On the shipped
+arm the drive's full torque plus the arm's weight (200 + 9.4 N·m at the shoulder, 150 + 1.4 N·m
+at the elbow) press a stop in by at most 0.042 rad, inside the 0.05 rad margin of invariant I4;
+the stop's own mode (K_e with the elbow's 0.026 kg·m²) stays far inside RK4's stability at
+0.1 ms."""
+END_STOP_DAMPING = 30.0
+"""Default damping B_e of a joint's mechanical end stops [N·m·s/rad] [ASSUMED]: damping ratio
+0.39 on the shoulder's 0.31 kg·m², 1.3 on the elbow's 0.026 kg·m² (a rubber buffer, not a
+bounce)."""
 
 
 @dataclass(frozen=True)
@@ -45,6 +59,11 @@ class SeaDrive:
     """B_s, spring damping [N·m·s/rad], ≥ 0."""
     torque_limit: float
     """Motor torque saturation, |τ_m| ≤ torque_limit [N·m], > 0."""
+    end_stop_stiffness: float = END_STOP_STIFFNESS
+    """K_e, stiffness of the joint's mechanical end stops at the ends of its range [N·m/rad],
+    > 0 (:class:`~sulpes.plant.EndStops`)."""
+    end_stop_damping: float = END_STOP_DAMPING
+    """B_e, damping of the joint's mechanical end stops [N·m·s/rad], ≥ 0."""
 
     def __post_init__(self) -> None:
         for name, value in self.parameters().items():
@@ -65,8 +84,13 @@ _DRIVE_HINTS = {
     "stiffness": "Give K_s in N·m/rad, positive (e.g. 30).",
     "damping": "Give B_s in N·m·s/rad, zero or positive.",
     "torque_limit": "Give the drive's peak torque in N·m, positive.",
+    "end_stop_stiffness": "Give the end stops' stiffness K_e in N·m/rad, positive (default "
+                          f"{END_STOP_STIFFNESS:g}); the drive's full torque over K_e is how far "
+                          "it presses a stop in.",
+    "end_stop_damping": "Give the end stops' damping B_e in N·m·s/rad, zero or positive "
+                        f"(default {END_STOP_DAMPING:g}).",
 }
-_DRIVE_STRICT = {"motor_inertia", "stiffness", "torque_limit"}
+_DRIVE_STRICT = {"motor_inertia", "stiffness", "torque_limit", "end_stop_stiffness"}
 
 
 def drive_hint(name: str) -> str:
@@ -107,14 +131,17 @@ def read_sea_drives(path: Path, root: ET.Element, joint_names: list[str]) -> dic
         if joint in drives:
             raise SeaDriveError(path, where, joint, "the joint has two SEA drives",
                                 "Keep one <sulpes:sea> per joint.")
-        unknown = sorted(set(element.keys()) - {"joint", *SEA_ATTRIBUTES})
+        unknown = sorted(set(element.keys()) - {"joint", *SEA_ATTRIBUTES, *END_STOP_ATTRIBUTES})
         if unknown:
             raise SeaDriveError(path, f"{where}/@{unknown[0]}", element.get(unknown[0]),
                                 "unknown attribute",
-                                f"Allowed attributes: joint, {', '.join(SEA_ATTRIBUTES)}.")
+                                f"Allowed attributes: joint, {', '.join(SEA_ATTRIBUTES)} "
+                                f"(and optionally {', '.join(END_STOP_ATTRIBUTES)}).")
         values = {}
-        for name in SEA_ATTRIBUTES:
+        for name in (*SEA_ATTRIBUTES, *END_STOP_ATTRIBUTES):
             raw = element.get(name)
+            if raw is None and name in END_STOP_ATTRIBUTES:
+                continue  # optional: the default end stop
             if raw is None:
                 raise SeaDriveError(path, f"{where}/@{name}", None, "the attribute is missing",
                                     _DRIVE_HINTS[name])

@@ -1,9 +1,10 @@
 """The SEA sidecar: a TOML file with what a URDF not written for sulpes lacks.
 
-Tables (see ``docs/urdf.md``): ``[joints.NAME]`` (the five drive numbers and optional limits
-that replace the URDF's), ``[end_effector]`` (the task point), ``[locked]`` (joints frozen at a
-position [rad] or [m]) and ``package_dirs`` (folders searched for ``package://`` URIs, relative
-to the sidecar).
+Tables (see ``docs/urdf.md``): ``[joints.NAME]`` (the five drive numbers, optionally the
+joint's end stops ``end_stop_stiffness`` [N·m/rad] and ``end_stop_damping`` [N·m·s/rad] with
+them, and optional limits that replace the URDF's), ``[end_effector]`` (the task point),
+``[locked]`` (joints frozen at a position [rad] or [m]) and ``package_dirs`` (folders searched
+for ``package://`` URIs, relative to the sidecar).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 import tomllib
 
 from sulpes.errors import SeaDriveError, did_you_mean
-from sulpes.sea import SEA_ATTRIBUTES, SeaDrive, drive_hint, drive_problem
+from sulpes.sea import END_STOP_ATTRIBUTES, SEA_ATTRIBUTES, SeaDrive, drive_hint, drive_problem
 
 __all__ = ["LIMIT_KEYS", "Sidecar", "read_sidecar"]
 
@@ -119,15 +120,27 @@ def _read_joint(sidecar: Sidecar, joint: str, table: Any) -> None:
     where = f"joints.{joint}"
     if not isinstance(table, dict):
         raise SeaDriveError(path, where, table, "must be a table", f"Write [{where}].")
-    unknown = sorted(set(table) - {*SEA_ATTRIBUTES, *LIMIT_KEYS})
+    allowed = (*SEA_ATTRIBUTES, *END_STOP_ATTRIBUTES, *LIMIT_KEYS)
+    unknown = sorted(set(table) - set(allowed))
     if unknown:
-        allowed = (*SEA_ATTRIBUTES, *LIMIT_KEYS)
         raise SeaDriveError(path, f"{where}.{unknown[0]}", table[unknown[0]], "unknown key",
                             f"{did_you_mean(unknown[0], allowed).strip()} "
                             f"Known keys of [{where}]: {', '.join(allowed)}.".lstrip())
     values = {key: _number(path, f"{where}.{key}", raw, drive_hint(key))
               for key, raw in table.items()}
     present = [k for k in SEA_ATTRIBUTES if k in values]
+    stops = [k for k in END_STOP_ATTRIBUTES if k in values]
+    if stops and not present:
+        # The end stops are part of the drive's numbers here: a table that gives them alone
+        # (its drive in the URDF's <sulpes:sea>) would otherwise be ignored without a word.
+        raise SeaDriveError(path, f"{where}.{stops[0]}", table[stops[0]],
+                            "an end stop needs the joint's drive in the same table",
+                            f"Give {', '.join(SEA_ATTRIBUTES)} in [{where}] too, or put "
+                            f"{stops[0]}=\"...\" on the URDF's <sulpes:sea joint=\"{joint}\">.")
+    for key in stops:
+        problem = drive_problem(key, values[key])
+        if problem:
+            raise SeaDriveError(path, f"{where}.{key}", table[key], problem, drive_hint(key))
     if present:
         missing = [k for k in SEA_ATTRIBUTES if k not in values]
         if missing:
@@ -137,5 +150,6 @@ def _read_joint(sidecar: Sidecar, joint: str, table: Any) -> None:
             problem = drive_problem(key, values[key])
             if problem:
                 raise SeaDriveError(path, f"{where}.{key}", table[key], problem, drive_hint(key))
-        sidecar.drives[joint] = SeaDrive(joint=joint, **{k: values[k] for k in SEA_ATTRIBUTES})
+        sidecar.drives[joint] = SeaDrive(joint=joint, **{k: values[k] for k in
+                                                         (*SEA_ATTRIBUTES, *stops)})
     sidecar.limits[joint] = {k: values[k] for k in LIMIT_KEYS if k in values}

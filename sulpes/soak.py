@@ -47,7 +47,7 @@ from sulpes.errors import ConfigError, ResultFileError
 from sulpes.robot import Robot
 from sulpes.safety.faults import Fault, FaultInjector
 from sulpes.safety.invariants import INVARIANTS, LAYERS, check_invariants
-from sulpes.safety.supervisor import NORMAL, STOPPED, Supervisor, SupervisorParams
+from sulpes.safety.supervisor import NORMAL, STOPPED, Rejoin, Supervisor, SupervisorParams
 
 __all__ = ["SOAK_FAULTS", "SoakParams", "run_soak", "write_soak", "draw_faults"]
 
@@ -245,7 +245,10 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
     chunks = max(round(params.duration / chunk), 1)
     chunk = params.duration / chunks
     rng = np.random.default_rng(params.seed)
-    controller = _Continuing(make_controller(base, params.controller, robot.nq))
+    # An operator's reset restarts the controller bumplessly: its reference rejoins the
+    # task's from where the arm is held (Rejoin).
+    controller = _Continuing(Rejoin(make_controller(base, params.controller, robot.nq,
+                                                    robot=robot)))
     supervisor_params = SupervisorParams.for_robot(robot)
     operator = _Operator(Supervisor(supervisor_params, robot.nq), controller,
                          params.reset_after)
@@ -442,7 +445,7 @@ def _final_state(result: Any, chunk: float, dt: float) -> tuple[Any, float]:
 
 def write_soak(out: str | Path, document: dict[str, Any], *, force: bool = False) -> Path:
     """Write ``soak.json`` into ``out`` (atomically; never over an old one without force)."""
-    from sulpes.runs import atomic_write_text
+    from sulpes.atomic import atomic_write_text
 
     path = Path(out) / "soak.json"
     if path.exists() and not force:

@@ -47,13 +47,19 @@ KNOWN_FAILURES: dict[str, tuple[set[str], str]] = {
     "motor_inertia_minus_50": ({"invariants", "spring_rate"},
                                "β = 1/(αJ_m) reaches 2–2.5: the TDE loop rings and dτ_s/dt "
                                "reaches 536 N·m/s (SPEC §6: J_m > 1/(2α))"),
-    "overspeed": ({"invariants", "resumed"},
-                  "after the operator's reset the restarted controller asks for 15× the limit "
-                  "and the command-limit monitor stops again 5 ms after the reset"),
-    "startup_error": ({"invariants", "stop", "tracking", "settled"},
-                      "a 1 rad start error: UPPAC asks for 2.9e3× the limit at once, the "
-                      "command-limit monitor stops at 4.9 ms, and the link is 0.67 rad off at "
-                      "the end"),
+    "overspeed": ({"invariants", "ramp_in", "resumed"},
+                  "I2.command: 4.9× the limit in the spasm's sample, before the stop; the reset "
+                  "comes 0.35 s after the stop with the link still swinging (0.3–0.4 rad/s): the "
+                  "restarted law damps it through B_a, the felt torque leaves the 50 N·m/s "
+                  "ramp-in by 0.61 N·m and the ramp-in monitor stops 2 ms after the reset (in "
+                  "the 3 s row, reset 1 s after the stop, UPPAC resumes)"),
+    "startup_error": ({"invariants", "stop", "tracking", "spring_rate", "ramp_in_start",
+                       "settled"},
+                      "a 1 rad start error, the state not at rest with gravity there: the elbow "
+                      "accelerates at 130 rad/s² from the first sample, UPPAC's start-up asks "
+                      "for −500 N·m at its second sample (3.3× the limit), the spring rate "
+                      "reaches 626 N·m/s and the spring-rate monitor stops at 0.4 ms; the link "
+                      "is 0.67 rad off at the end"),
 }
 
 

@@ -13,7 +13,8 @@ from sulpes.patient import ConstantActivity, Patient
 from sulpes.plant import PlantState, SensorNoise
 from sulpes.safety import STOPPED, Supervisor, SupervisorParams
 from sulpes.safety.faults import Fault, FaultInjector
-from sulpes.scenarios import case1, run_scenario
+from sulpes.safety.supervisor import Rejoin
+from sulpes.scenarios import case1, make_controller, run_scenario
 from sulpes.signals import Command
 from sulpes.task import CircleTask, solve_joint_trajectory
 
@@ -95,12 +96,14 @@ def test_a_stop_that_lets_go_drops_the_arm(arm):
 
 def test_a_stop_in_motion_holds_the_arm_and_the_restart_ramps_in_from_the_held_torque(arm):
     """UPPAC tracking the circle, stopped by a dropout at 0.5 s with the arm moving: the hand
-    comes to rest within 2 cm; an operator's reset at 1.5 s restarts the assist from the
-    torque that held the arm, without a step."""
+    comes to rest within 2 cm; an operator's reset at 1.5 s restarts the assist (through
+    ``Rejoin``) from the torque that held the arm: the felt torque leaves it within the
+    ramp-in, and the assist goes on."""
     scenario = dataclasses.replace(case1(duration=2.0), patient=PASSIVE)
     sup = Supervisor(SupervisorParams.for_robot(arm), 2)
     faults = FaultInjector((Fault("dropout", 0.5, 1e-3, "theta_motor", 0),), 2, 1e-4)
-    r = run_scenario(arm, scenario, "uppac", supervisor=sup, faults=faults,
+    law = Rejoin(make_controller(scenario, "uppac", 2))
+    r = run_scenario(arm, scenario, law, supervisor=sup, faults=faults,
                      supervisor_resets=(1.5,))
     kinds = [e["kind"] for e in r.metadata["events"]]
     assert kinds.index("stop") < kinds.index("stopped") < kinds.index("reset")
@@ -113,5 +116,8 @@ def test_a_stop_in_motion_holds_the_arm_and_the_restart_ramps_in_from_the_held_t
     drive = r.diagnostics["drive_command"]
     k = round(1.5 / 1e-4)
     assert abs(drive[k - 1][0]) > 5.0                   # the held torque is not zero ...
-    step = np.abs(drive[k] - drive[k - 1])
-    assert np.all(step <= 50.0 * 1e-4 + 1e-9)           # ... and the assist leaves it gently
+    felt = r.spring_torque[k:]                          # ... and the felt torque leaves it
+    envelope = 50.0 * (r.t[k:] - r.t[k] + 1e-4)[:, None]  # within the 50 N·m/s ramp-in
+    assert np.all(np.abs(felt - felt[0]) <= envelope + 1e-9), np.max(np.abs(felt - felt[0])
+                                                                      - envelope)
+    assert kinds.count("stop") == 1                      # and the assist goes on

@@ -284,12 +284,16 @@ def test_ramp_in_after_a_reset_is_checked(clean):
                      criterion="ramp_in")
     good = with_stop(result, START, 0.02, reset=0.2)
     r = k_of(good, 0.2)
-    drive = good.diagnostics["drive_command"]
-    drive[r:] = 50.0 * (good.t[r:] - good.t[r] + H)[:, None] * 0.5
+    felt = good.spring_torque  # the ramp-in is judged on the torque the patient feels
+    felt[r:] = felt[r] + 50.0 * (good.t[r:] - good.t[r] + H)[:, None] * 0.5
     assert verdict(case, good, params, scenario).passed
     burst = copy_of(good)
-    burst.diagnostics["drive_command"][r + 10, 1] = 5.0  # a step past the envelope
+    # the felt torque rises at 125 N·m/s: past the 50 N·m/s envelope, inside I3's 500
+    burst.spring_torque[r:, 1] += 100.0 * (good.t[r:] - good.t[r])
     assert verdict(case, burst, params, scenario).failed == ["ramp_in"]
+    motor = copy_of(good)
+    motor.diagnostics["drive_command"][r + 10, 1] += 5.0  # the motor's own torque: not judged
+    assert verdict(case, motor, params, scenario).passed
     restart = copy_of(good)
     restart.diagnostics["supervisor_state"][r - 20:r] = 0  # left the stop before the reset
     assert "held_until_reset" in verdict(case, restart, params, scenario).failed
@@ -300,7 +304,7 @@ def test_the_start_up_ramp_and_settling_are_checked(clean):
     case = FaultCase("startup", "x", duration=0.25, criterion="ramp_in_start",
                      settle_error=0.1)
     bad = copy_of(result)
-    bad.diagnostics["drive_command"][5, 0] += 2.0  # 2 N·m off the held torque at 0.5 ms
+    bad.spring_torque[5, 0] += 2.0  # the felt torque 2 N·m off the start's at 0.5 ms
     assert "ramp_in_start" in verdict(case, bad, params, scenario).failed
     far = copy_of(result)
     far.theta_d[-1] += 0.5

@@ -21,7 +21,7 @@ from sulpes.plant import NonFiniteCommandError
 from sulpes.safety import Fault, FaultInjector, Supervisor, SupervisorParams, check_invariants
 from sulpes.safety.campaign import FaultCase, fault_cases, judge
 from sulpes.scenarios import case1, make_controller, run_scenario
-from sulpes.signals import IO_ROWS, MOTOR_TORQUE
+from sulpes.signals import IO_ROWS, MOTOR_TORQUE, TAU_S
 
 START, AFTER = 0.2, 0.4
 CASES = {c.name: c for c in fault_cases(start=START, after=AFTER)}
@@ -73,6 +73,15 @@ def after_resets(torque: float):
     def plant(c: Planted, t: float, io: np.ndarray) -> None:
         if c.memory.get("resets", 0) >= 1:
             io[MOTOR_TORQUE, 0] += torque
+    return plant
+
+
+def felt_plus(torque: float, *, after_reset: bool):
+    """The felt spring torque + ``torque`` on joint 0 (open loop: the motor accelerates and
+    the spring winds up), from the start or once the operator has reset the controller."""
+    def plant(c: Planted, t: float, io: np.ndarray) -> None:
+        if not after_reset or c.memory.get("resets", 0) >= 1:
+            io[MOTOR_TORQUE, 0] = io[TAU_S, 0] + torque
     return plant
 
 
@@ -181,8 +190,13 @@ def setup(name: str, arm: Any) -> dict[str, Any]:
         "weights": {"case": CASES["nan"], "controller": poison_weights(0.3)},
         "step_on_resume": {"case": CASES["missed_cycles"],
                            "controller": once_after(START + 3e-4, 150.0)},
-        "ramp_in": {"case": overspeed, "params": {"ramp_in_rate": 5000.0}},
-        "ramp_in_start": {"case": CASES["startup_error"], "params": {"ramp_in_rate": 5000.0}},
+        # a supervisor whose ramp-in lets the felt torque rise at 5000 N·m/s (judged at 50),
+        # and nothing else that stops, against a drive pushing 60 N·m beyond the felt torque
+        "ramp_in": {"case": overspeed, "params": {**QUIET, "ramp_in_rate": 5000.0},
+                    "controller": felt_plus(60.0, after_reset=True)},
+        "ramp_in_start": {"case": CASES["startup_error"],
+                          "params": {**QUIET, "ramp_in_rate": 5000.0},
+                          "controller": felt_plus(60.0, after_reset=False)},
         "auto_restart": {"case": overspeed, "bug": restart_by_itself},
         "restart_fails": {"case": overspeed, "controller": after_resets(20.0)},
         "burst": {"case": CASES["saturation"], "params": QUIET},

@@ -154,13 +154,29 @@ def test_stop_holds_the_motor_where_it_began_and_needs_an_explicit_reset():
     sup.reset(0.3)
     assert sup.state == NORMAL
     m = sup.check(sample(0.3), H)
-    ramp = np.array([sup.command(0.3 + k * H, H, np.array([12.0, 3.0]), m)
-                     for k in range(1, 20000)])
-    # The assist ramps in from the held torque (8, 1), never from zero: nothing drops.
-    envelope = 50.0 * np.arange(1, 20000)[:, None] * H
-    assert np.all(np.abs(ramp - [8.0, 1.0]) <= envelope + 1e-9)
-    np.testing.assert_allclose(ramp[0], [8.0 + 50.0 * H, 1.0 + 50.0 * H])
-    np.testing.assert_allclose(ramp[-1], [12.0, 3.0])
+    first = sup.command(0.3, H, np.array([8.5, 1.2]), m)
+    # The drive starts from the held torque (8, 1), never from zero: nothing drops; it is
+    # not held to the ramp itself (the felt torque is, below).
+    np.testing.assert_allclose(first, [8.5, 1.2])
+    # While the felt spring torque stays within 50 N·m/s of the (8, 1) N·m it had at the
+    # reset (+ the 0.5 N·m tolerance), the assist goes on ...
+    for k in range(1, 200):
+        t = 0.3 + k * H
+        felt = (8.0 + 49.0 * k * H, 1.0 - 49.0 * k * H)
+        m = sup.check(sample(t, spring=felt, dtheta_m=(0.0, 0.0), dtheta_l=(0.0, 0.0)), H)
+        sup.command(t, H, np.array([8.5, 1.2]), m)
+    assert sup.state == NORMAL
+    # ... and one that leaves it faster is a protective stop (ramp_in) on that joint.
+    for k in range(200, 400):
+        t = 0.3 + k * H
+        felt = (8.0 + 49.0 * k * H, 1.0 - 49.0 * 0.02 - 300.0 * (k - 199) * H)
+        m = sup.check(sample(t, spring=felt, dtheta_m=(0.0, 0.0), dtheta_l=(0.0, 0.0)), H)
+        sup.command(t, H, np.array([8.5, 1.2]), m)
+    ramp = [e for e in sup.events if e.kind == "ramp_in"]
+    assert sup.stopped and len(ramp) == 1 and ramp[0].joint == 1
+    # 0.98 N·m away, then 300 N·m/s against the envelope's 50 (+ 0.5 N·m): beyond it once
+    # 250 N·m/s × τ > 0.52 N·m, the 21st sample
+    assert ramp[0].t == pytest.approx(0.3 + 220 * H)
     assert [e.kind for e in sup.events].count("reset") == 1
 
 
@@ -246,15 +262,24 @@ def test_limits_come_from_the_urdf(arm):
     assert p.position_lower == (-2.0, 0.0)
 
 
-def test_ramp_in_at_start_leaves_the_spring_torque_without_a_step():
+def test_ramp_in_at_start_holds_the_felt_spring_torque_to_its_ramp():
     # (A command this far beyond the limit would stop after 50 cycles: command_limit.)
     sup = Supervisor(params(ramp_in_at_start=True, ramp_in_rate=50.0, command_factor=1e3), 2)
     m = sup.check(sample(0.0), H)                     # the spring holds (8, 1) N·m
-    out = [sup.command(k * H, H, np.array([-900.0, 300.0]), m) for k in range(200)]
-    out = np.array(out)
-    envelope = 50.0 * (np.arange(200) + 1)[:, None] * H
-    assert np.all(np.abs(out - [8.0, 1.0]) <= envelope + 1e-12)
-    np.testing.assert_allclose(out[-1], [8.0 - 1.0, 1.0 + 1.0])   # 50 N·m/s × 20 ms
+    first = sup.command(0.0, H, np.array([-900.0, 300.0]), m)
+    # The drive starts from the spring's torque, rate-limited (100 N·m per sample) ...
+    np.testing.assert_allclose(first, [8.0 - 100.0, 1.0 + 100.0])
+    # ... and a felt torque that leaves (8, 1) faster than 50 N·m/s (+ 0.5 N·m) stops.
+    for k in range(1, 200):
+        felt = (8.0 - 500.0 * k * H, 1.0)
+        m = sup.check(sample(k * H, spring=felt, dtheta_m=(0.0, 0.0), dtheta_l=(0.0, 0.0)),
+                      H)
+        sup.command(k * H, H, np.array([-900.0, 300.0]), m)
+        if sup.stopped:
+            break
+    ramp = [e for e in sup.events if e.kind == "ramp_in"]
+    assert len(ramp) == 1 and ramp[0].joint == 0
+    assert ramp[0].t == pytest.approx(12 * H)         # 450 N·m/s × 12 samples > 0.5 + 50·H
 
 
 def test_a_reset_lets_a_fallen_arm_back_into_its_range_but_not_further_out():

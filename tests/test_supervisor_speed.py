@@ -16,7 +16,10 @@ honest without the old code:
   regenerated (``python tests/test_supervisor_speed.py --regenerate``) when the stop began to
   hold the arm and the monitors on the controller came in (issue 19): an intended change;
 * five campaign rows give the golden event sequences and drive commands (these also depend
-  on the controllers and the loop: regenerate them only for an intended change there);
+  on the controllers and the loop: regenerate them only for an intended change there; they
+  were regenerated when the ramp-in came to judge the felt spring torque and the restart
+  went through Rejoin, issue 19, and the drive commands are compared to 1e-6 relative, since
+  the compiled plant and numba's code for each CPU differ in the last bits);
 * ``NUMBA_DISABLE_JIT=1`` (plain Python) and the compiled kernels give the same numbers, bit
   for bit, on the stream and on a short supervised run with faults (except two of UPPAC's
   own diagnostics, see :data:`CONTROLLER_INTERNALS`).
@@ -185,11 +188,17 @@ def arm() -> Any:
 def test_campaign_row_gives_the_golden_events(arm: Any, row: dict[str, Any]) -> None:
     from sulpes.safety.campaign import fault_cases, simulate_case
 
+    # The events are compared exactly, the drive commands to 1e-6 relative: numba compiles for
+    # the CPU it runs on, and the compiled ABA agrees with pin.aba to 1e-10
+    # (tests/test_dynamics.py), so the commands differ in their last bits from one machine to
+    # another, which the closed loop amplifies to about 1e-8 in a second.
+
     case = {c.name: c for c in fault_cases(start=0.3, after=0.7)}[row["case"]]
     result, _, _ = simulate_case(arm, case, row["controller"])
     assert [[e["t"], e["kind"], e["joint"]] for e in result.metadata["events"]] == row["events"]
     for k, value in row["drive_command"].items():
-        assert result.diagnostics["drive_command"][int(k)].tolist() == value, f"sample {k}"
+        np.testing.assert_allclose(result.diagnostics["drive_command"][int(k)], value,
+                                   rtol=1e-6, atol=1e-9, err_msg=f"sample {k}")
     for k, value in row["supervisor_state"].items():
         assert float(result.diagnostics["supervisor_state"][int(k)]) == value, f"sample {k}"
 

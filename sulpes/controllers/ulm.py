@@ -41,6 +41,10 @@ def tde_estimate(mem, i, alpha, dy, applied, use_feedback, dt):  # type: ignore[
     command.
     """
     if mem[_M.started, i] == 0.0:
+        if use_feedback and not math.isnan(applied) and applied != 0.0:
+            # the first sample after a restart from a held torque: the drive's report is
+            # u_{k−1}, so the first command continues from it (a start at rest reports 0)
+            return -alpha * applied, applied
         return 0.0, 0.0
     if use_feedback and not math.isnan(applied):
         mem[_M.u_prev, i] = applied

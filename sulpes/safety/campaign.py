@@ -42,8 +42,8 @@ from sulpes.plant import SensorNoise
 from sulpes.robot import Robot
 from sulpes.safety.faults import Fault, FaultInjector, perturbed_robot
 from sulpes.safety.invariants import InvariantReport, check_invariants
-from sulpes.safety.supervisor import NORMAL, Supervisor, SupervisorParams
-from sulpes.scenarios import PAPER_CONTROLLERS, Scenario, case1, run_scenario
+from sulpes.safety.supervisor import NORMAL, Rejoin, Supervisor, SupervisorParams
+from sulpes.scenarios import PAPER_CONTROLLERS, Scenario, case1, make_controller, run_scenario
 
 if TYPE_CHECKING:
     from sulpes import SimulationResult
@@ -277,8 +277,11 @@ def simulate_case(robot: Robot, case: FaultCase, controller: str, *, seed: int =
     params = dataclasses.replace(params, ramp_in_at_start=case.ramp_in_at_start)
     supervisor = Supervisor(params, robot.nq)
     injector = FaultInjector(case.faults, robot.nq, scenario.dt, seed=seed)
-    # The device starts holding the real (possibly mismatched) arm in its droop equilibrium.
-    result = run_scenario(plant_robot, scenario, controller, supervisor=supervisor,
+    # The device starts holding the real (possibly mismatched) arm in its droop equilibrium;
+    # an operator's reset restarts the controller bumplessly (Rejoin).
+    law = Rejoin(make_controller(scenario, controller, robot.nq, robot=robot),
+                 at_start=case.ramp_in_at_start)
+    result = run_scenario(plant_robot, scenario, law, supervisor=supervisor,
                           faults=injector, supervisor_resets=case.resets)
     return result, supervisor, scenario
 
@@ -493,13 +496,16 @@ def _own_checks(case: FaultCase, result: SimulationResult, params: SupervisorPar
                       f"N·m (≤ {_fmt(float(np.max(bound)))} N·m: the watchdog's ramp-down "
                       "plus the largest step before the fault)")]
     if name in ("ramp_in", "ramp_in_start"):
+        # The assist ramps in: the spring torque the patient feels (true, from the log) leaves
+        # the one at the (re)start by at most ramp_in_rate × the time since.
         ramp = np.broadcast_to(np.asarray(params.ramp_in_rate, dtype=float), (n,))
+        felt = np.asarray(result.spring_torque, dtype=float)
         if name == "ramp_in":
             if not resets:
                 return [Check(name, False, "no operator reset in the log")]
             t0 = resets[0]
-            prior = np.flatnonzero(t < t0 - 1e-12)
-            center = drive[prior[-1]] if len(prior) else np.zeros(n)
+            at = np.flatnonzero(t >= t0 - 1e-12)
+            center = felt[at[0]] if len(at) else np.zeros(n)
             state = np.asarray(result.diagnostics.get("supervisor_state", np.zeros(len(t))))
             stops = [float(e["t"]) for e in result.metadata.get("events", [])
                      if e["kind"] == "stop"]
@@ -509,15 +515,14 @@ def _own_checks(case: FaultCase, result: SimulationResult, params: SupervisorPar
             held_zero = bool(stops) and bool(np.all(state[between] != NORMAL))
         else:
             t0 = 0.0
-            limit = np.broadcast_to(np.asarray(params.torque_limit, dtype=float), (n,))
-            center = np.clip(result.meas_spring_torque[0], -limit, limit)
+            center = felt[0]
             held_zero = True
         window = t >= t0 - 1e-12
         envelope = ramp * (t[window] - t0 + dt)[:, None] * (1 + 1e-9) + 1e-12
-        excess = _nanmax(np.abs(drive[window] - center) - envelope, default=0.0)
+        excess = _nanmax(np.abs(felt[window] - center) - envelope, default=0.0)
         inside = excess <= 0
-        text = (f"drive within the ramp-in envelope {float(np.max(ramp)):g} N·m/s "
-                f"(worst excess {max(excess, 0.0):.3g} N·m)")
+        text = (f"felt spring torque within the ramp-in envelope {float(np.max(ramp)):g} "
+                f"N·m/s (worst excess {max(excess, 0.0):.3g} N·m)")
         checks = [Check(name, inside, text)]
         if name == "ramp_in":
             later = [s for s in stops if s > t0 + 1e-12]
@@ -697,7 +702,7 @@ def write_campaign(out: Path, outcomes: Sequence[CaseOutcome], extras: dict[str,
                    skipped: Sequence[str] = ()) -> None:
     """``faults.md`` (table, verdict lines, extras) and ``faults.json`` into ``out``; each
     written to a temporary file next to it and renamed into place."""
-    from sulpes.runs import atomic_write_text
+    from sulpes.atomic import atomic_write_text
 
     targets = [out / "faults.md", out / "faults.json"]
     if any(p.exists() for p in targets) and not force:
