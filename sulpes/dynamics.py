@@ -42,7 +42,7 @@ from sulpes.errors import ConfigError
 from sulpes.jit import njit
 
 __all__ = ["AGREEMENT", "CompiledDynamics", "CompiledDynamicsWarning", "aba",
-           "compiled_dynamics", "dynamics_choice"]
+           "compiled_dynamics", "dynamics_choice", "frame_positions"]
 
 AGREEMENT = 1e-10
 """Largest difference allowed between the compiled ABA and ``pin.aba`` [relative to
@@ -157,6 +157,36 @@ class CompiledDynamics:
             np.ascontiguousarray(v, dtype=float), np.ascontiguousarray(tau, dtype=float), out)
         return out
 
+    def positions(self, theta: np.ndarray, joint: int, point: np.ndarray) -> np.ndarray:
+        """World positions [m], shape (N, 3), of ``point`` (fixed in the frame of Pinocchio's
+        joint ``joint``, 1-based) at each row of ``theta`` (N, nq): :func:`frame_positions`."""
+        theta = np.ascontiguousarray(np.atleast_2d(theta), dtype=float)
+        out = np.empty((theta.shape[0], 3))
+        frame_positions(self.const, self.work, theta, int(joint) - 1,
+                        np.ascontiguousarray(point, dtype=float), out)
+        return out
+
+    def kinematics_disagreement(self, model: Any, rng: np.random.Generator, states: int
+                                ) -> float:
+        """The largest difference [m] from Pinocchio's forward kinematics of every joint's
+        origin and of a point 0.1 m off it, over ``states`` random states."""
+        data = model.createData()
+        low = np.where(np.isfinite(model.lowerPositionLimit), model.lowerPositionLimit, -math.pi)
+        high = np.where(np.isfinite(model.upperPositionLimit), model.upperPositionLimit, math.pi)
+        theta = rng.uniform(low, high, size=(states, self.nq))
+        point = np.array([0.1, -0.05, 0.07])
+        worst = 0.0
+        for joint in range(1, model.njoints):
+            got = self.positions(theta, joint, point)
+            for k in range(states):
+                pin.forwardKinematics(model, data, theta[k])
+                expected = data.oMi[joint].act(point)
+                error = float(np.max(np.abs(got[k] - expected)))
+                if not math.isfinite(error):
+                    return math.inf
+                worst = max(worst, error)
+        return worst
+
     def disagreement(self, model: Any, rng: np.random.Generator, states: int) -> float:
         """The largest relative difference from ``pin.aba`` over ``states`` random states."""
         data = model.createData()
@@ -213,10 +243,12 @@ def compiled_dynamics(model: Any, *, label: str = "the robot") -> CompiledDynami
     built: CompiledDynamics | None
     try:
         candidate = CompiledDynamics.from_model(model)
-        error = candidate.disagreement(model, np.random.default_rng(20240917), CHECK_STATES)
+        rng = np.random.default_rng(20240917)
+        error = max(candidate.disagreement(model, rng, CHECK_STATES),
+                    candidate.kinematics_disagreement(model, rng, 8))
         if error > AGREEMENT:
-            reason = (f"it differs from pin.aba by {error:.3g} (relative) at a random state, "
-                      f"more than {AGREEMENT:g}")
+            reason = (f"it differs from pin.aba (or Pinocchio's kinematics) by {error:.3g} at "
+                      f"a random state, more than {AGREEMENT:g}")
             built = None
         else:
             built = CompiledDynamics(candidate.const, candidate.work, error)
@@ -465,3 +497,28 @@ def aba(const, ws, q, v, tau, out):  # type: ignore[no-untyped-def]
         ws[i, W_ACC + off] += const[i, C_AXIS] * qdd
         ws[i, W_ACC + off + 1] += const[i, C_AXIS + 1] * qdd
         ws[i, W_ACC + off + 2] += const[i, C_AXIS + 2] * qdd
+
+
+@njit
+def frame_positions(const, work, theta, joint, point, out):  # type: ignore[no-untyped-def]
+    """``out[k]`` ← the world position [m] of ``point`` (a point fixed in joint ``joint``'s
+    frame, e.g. the task point) at each row ``theta[k]`` of joint angles: forward kinematics on
+    the same constants as :func:`aba` (``work``'s rows are overwritten)."""
+    n = const.shape[0]
+    for k in range(theta.shape[0]):
+        q = theta[k]
+        for i in range(n):
+            _placement(const, work, q, i)
+        # walk from the joint to the base: world ← parent ← … ← joint, applied to the point
+        x, y, z = point[0], point[1], point[2]
+        i = joint
+        while i >= 0:
+            nx = (work[i, W_ROT] * x + work[i, W_ROT + 1] * y + work[i, W_ROT + 2] * z
+                  + work[i, W_POS])
+            ny = (work[i, W_ROT + 3] * x + work[i, W_ROT + 4] * y + work[i, W_ROT + 5] * z
+                  + work[i, W_POS + 1])
+            nz = (work[i, W_ROT + 6] * x + work[i, W_ROT + 7] * y + work[i, W_ROT + 8] * z
+                  + work[i, W_POS + 2])
+            x, y, z = nx, ny, nz
+            i = int(const[i, C_PARENT])
+        out[k, 0], out[k, 1], out[k, 2] = x, y, z

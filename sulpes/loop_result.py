@@ -18,6 +18,7 @@ import numpy as np
 import pinocchio as pin
 
 from sulpes.controllers.base import Controller, jsonable
+from sulpes.dynamics import compiled_dynamics
 from sulpes.loop_advance import Logs
 from sulpes.loop_setup import LOG_SIGNALS, Run, Timing
 from sulpes.patient import Patient
@@ -78,9 +79,17 @@ def assemble(robot: Robot, run: Run, timing: Timing, logs: Logs, index: int, *,
 
 def endpoint_positions(robot: Robot, theta_link: np.ndarray) -> np.ndarray:
     """FK of the task point for every row of ``theta_link`` (N, n), shape (N, 3) [m] in the
-    world frame: :meth:`~sulpes.robot.Robot.end_effector_position` in a tight loop."""
-    model, data = robot.model, robot.model.createData()
+    world frame: compiled (:func:`sulpes.dynamics.frame_positions`, checked against
+    Pinocchio's kinematics with the robot's dynamics), or
+    :meth:`~sulpes.robot.Robot.end_effector_position` in a tight loop."""
+    model = robot.model
     frame = robot.end_effector_frame_id
+    dynamics = compiled_dynamics(model, label=robot.name)
+    if dynamics is not None:
+        placement = model.frames[frame].placement
+        return dynamics.copy().positions(theta_link, model.frames[frame].parentJoint,
+                                         np.asarray(placement.translation, dtype=float))
+    data = model.createData()
     forward, update = pin.forwardKinematics, pin.updateFramePlacement
     out = np.empty((theta_link.shape[0], 3))
     for k, q in enumerate(np.ascontiguousarray(theta_link, dtype=float)):

@@ -62,7 +62,9 @@ def patient_grid(patient: Patient, trajectory: JointTrajectory, plant_dt: float)
     t_half = float(trajectory.t[0]) + 0.5 * plant_dt * np.arange(half)
     pat[2] = 0.0 if patient.tremor is None else np.array([patient.tremor(float(t))
                                                           for t in t_half])
-    pat[3] = np.array([patient.activity(float(t)) for t in t_half])[:, None]
+    at = getattr(patient.activity, "at", None)  # a schedule that evaluates a whole grid
+    pat[3] = (np.asarray(at(t_half), dtype=float) if at is not None else
+              np.array([patient.activity(float(t)) for t in t_half]))[:, None]
     pat[4, 0::2] = trajectory.ddtheta
     pat[4, 1::2] = 0.5 * (trajectory.ddtheta[1:] + trajectory.ddtheta[:-1])
     return pat

@@ -47,6 +47,10 @@ class ConstantActivity:
     def __call__(self, t: float) -> float:
         return self.value
 
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """k_p at every time of ``t`` (the same numbers as calling it at each)."""
+        return np.full(np.shape(t), float(self.value))
+
 
 @dataclass(frozen=True)
 class PiecewiseLinearActivity:
@@ -70,6 +74,10 @@ class PiecewiseLinearActivity:
 
     def __call__(self, t: float) -> float:
         return float(np.interp(t, self.times, self.values))
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """k_p at every time of ``t`` (the same numbers as calling it at each)."""
+        return np.interp(np.asarray(t, dtype=float), self.times, self.values)
 
 
 def case2_activity() -> PiecewiseLinearActivity:

@@ -176,3 +176,26 @@ def test_cache_stamp_covers_what_a_compiled_function_carries():
         <= run_names
     assert jit.module_stamp(stage_module) != jit.module_stamp(runner.__file__)
     assert all(Path(p).is_file() for p in jit.module_closure(runner.__file__))
+
+
+@pytest.mark.parametrize("name,robot", list(_shipped_robots()), ids=lambda v: v
+                         if isinstance(v, str) else "")
+def test_forward_kinematics_agrees_with_pinocchio(name, robot):
+    # the task point of every logged sample (SimulationResult.p_endpoint) comes from the
+    # compiled kinematics: the same as Robot.end_effector_position at random states
+    from sulpes.loop_result import endpoint_positions
+
+    compiled = CompiledDynamics.from_model(robot.model)
+    assert compiled.kinematics_disagreement(robot.model, np.random.default_rng(9), 40) < 1e-12
+    rng = np.random.default_rng(4)
+    low, high = robot.model.lowerPositionLimit, robot.model.upperPositionLimit
+    theta = rng.uniform(np.maximum(low, -3), np.minimum(high, 3), size=(25, robot.nq))
+    expected = np.array([robot.end_effector_position(q) for q in theta])
+    np.testing.assert_allclose(endpoint_positions(robot, theta), expected, rtol=0, atol=1e-12)
+
+
+def test_forward_kinematics_check_can_fail():
+    robot = load_robot("sulpes_arm")
+    compiled = CompiledDynamics.from_model(robot.model)
+    compiled.const[1, dynamics.C_P0] += 1e-6  # the elbow's placement, 1 µm off
+    assert compiled.kinematics_disagreement(robot.model, np.random.default_rng(0), 4) > 1e-7
