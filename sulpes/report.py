@@ -1,20 +1,8 @@
 """``report.md`` and the figures of a reproduced case: the paper's claims beside our numbers.
 
-Each claim of the paper (SPEC §13) gets the paper's value, ours, and a verdict:
-
-* a ratio "UPPAC is X % of the baseline" is *reproduced* when ours lies within a factor of two
-  of X (X/2 … 2X) and below 100 % (UPPAC really is better); a bound "less than X %" when ours is
-  below X;
-* an absolute number (UPPAC's own MAE, say) is reproduced within a factor of two;
-* a property (no constraint violated, a baseline violates at start-up, a band) when it holds.
-
-Ratios combine joints (or end-point axes) by summing each side's MAE/STD first, as SPEC §13
-recommends, and per-joint ratios are shown as well.  Nothing here is tuned towards the paper:
-the verdicts are computed from the metrics as they come.
-
 This module writes the text of ``report.md``; the claims and their checks are in
 :mod:`sulpes.claims`, the figures in :mod:`sulpes.case_figures`, and both are importable from
-here as well.
+here as well (:mod:`sulpes.claims` says how each claim is judged).
 """
 
 from __future__ import annotations
