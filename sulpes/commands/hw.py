@@ -59,9 +59,9 @@ def add_hw_parser(sub: Any) -> None:
                      help="send the controller's torque to the drive without the supervisor")
     run.add_argument("--realtime", type=int, default=0, metavar="PRIORITY",
                      help="SCHED_FIFO priority 1-99 for the loop (default 0: normal)")
-    run.add_argument("--interface", default="virtual",
-                     help="python-can interface (virtual: the drive emulator; socketcan: "
-                          "real drives)")
+    run.add_argument("--interface", default="udp",
+                     help="python-can interface (udp: the drive emulator in its own process "
+                          "on a loopback bus; virtual: in this process; socketcan: real drives)")
     run.add_argument("--channel", help="CAN channel (default: a fresh virtual channel)")
     run.add_argument("--actuation", choices=("sync", "receipt"), default="sync",
                      help="RPDO actuation: at the next SYNC (default) or on receipt")

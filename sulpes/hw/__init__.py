@@ -6,7 +6,9 @@
   missed-deadline policy, quick stop on every way out;
 * :class:`CanopenDrive` (:mod:`sulpes.hw.canopen_drive`) and :class:`DriveEmulator`
   (:mod:`sulpes.hw.emulator`): CiA 402 cyclic synchronous torque over CAN, with the shipped
-  EDS (:mod:`sulpes.hw.eds`); these need the ``hw`` extra (``pip install 'sulpes[hw]'``).
+  EDS (:mod:`sulpes.hw.eds`); :class:`EmulatorProcess` runs the emulator in a process of its
+  own on the loopback :class:`UdpBus` (:mod:`sulpes.hw.udpbus`); these need the ``hw`` extra
+  (``pip install 'sulpes[hw]'``).
 
 Names are imported lazily so that ``import sulpes.hw`` needs neither canopen nor python-can.
 """
@@ -28,6 +30,8 @@ _EXPORTS = {
     "State": "sulpes.hw.cia402",
     "CanopenDrive": "sulpes.hw.canopen_drive",
     "DriveEmulator": "sulpes.hw.emulator",
+    "EmulatorProcess": "sulpes.hw.emulator_process",
+    "UdpBus": "sulpes.hw.udpbus",
     "EDS_PATH": "sulpes.hw.eds",
     "hw_run": "sulpes.hw.run",
     "run_held": "sulpes.hw.run",
@@ -47,6 +51,8 @@ __all__ = [
     "State",
     "CanopenDrive",
     "DriveEmulator",
+    "EmulatorProcess",
+    "UdpBus",
     "EDS_PATH",
     "hw_run",
     "run_held",
@@ -60,9 +66,11 @@ if TYPE_CHECKING:
     from sulpes.hw.drive import Drive
     from sulpes.hw.eds import EDS_PATH
     from sulpes.hw.emulator import DriveEmulator
+    from sulpes.hw.emulator_process import EmulatorProcess
     from sulpes.hw.run import hw_run, run_held, summary_lines
     from sulpes.hw.runtime import STATUSES, LoopParams, LoopRun, RealTimeLoop, timing_summary
     from sulpes.hw.sim import SimDrive
+    from sulpes.hw.udpbus import UdpBus
 
 
 def __getattr__(name: str) -> Any:

@@ -13,8 +13,11 @@ OPERATIONAL: PDOs act only there).  :meth:`~CanopenDrive.enable` walks the CiA 4
 machine by SDO (shutdown → switch on → enable operation), checking the statusword at each
 step.
 
-Each cycle, :meth:`~CanopenDrive.read` sends a SYNC and waits for the three TPDOs of every
-node (at most ``read_timeout`` · T; then :class:`~sulpes.errors.DriveTimeoutError`), and
+The cyclic exchange runs on the loop's clock, in the loop's thread, on a bus of its own that
+hears only the TPDOs (canopen's bus, for SDO/NMT/EMCY/heartbeat, hears no PDO; no callback
+thread takes part).  Each cycle, :meth:`~CanopenDrive.read` drops TPDOs that came after an
+earlier read gave up, sends a SYNC and receives the three TPDOs of every node (at most
+``read_timeout`` · T; then :class:`~sulpes.errors.DriveTimeoutError`), and
 :meth:`~CanopenDrive.write` sends one RPDO per node (controlword "enable operation" and the
 target torque).  The drive actuates the target at the next SYNC, so a command computed from
 the sample of SYNC k acts from SYNC k+1: one period of transport delay, inherent to
@@ -55,6 +58,12 @@ _NOTIFIER_CYCLE = 0.05
 """Longest wait of the bus reader thread [s] (canopen's default, 1 s, delays every close)."""
 
 __all__ = ["CanopenDrive"]
+
+_SERVICE_FILTERS = ({"can_id": 0x000, "can_mask": 0x7FF},   # NMT
+                    {"can_id": 0x080, "can_mask": 0x780},   # SYNC, EMCY 0x81-0xFF
+                    {"can_id": 0x580, "can_mask": 0x780},   # SDO responses
+                    {"can_id": 0x700, "can_mask": 0x780})   # boot-up, heartbeat
+"""What canopen's own bus hears: no PDO (the cyclic exchange reads those itself)."""
 
 _SAFE = (State.SWITCH_ON_DISABLED, State.FAULT, State.NOT_READY_TO_SWITCH_ON)
 
@@ -106,10 +115,11 @@ class CanopenDrive(Drive):
         self._tpdo: dict[int, tuple[int, PdoCodec]] = {}
         self._rpdo: list[PdoCodec] = []
         self._expected = 0
-        self._received = 0
-        self._frames: dict[int, bytes] = {}
-        self._event = threading.Event()
-        self._rx_lock = threading.Lock()
+        self._frames: dict[int, Any] = {}
+        self._cyclic: Any = None
+        self._sync: Any = None
+        self.late_frames = 0
+        """TPDOs that arrived after their read had timed out (dropped at the next read)."""
         self._values: list[dict[tuple[int, int], int]] = [{} for _ in range(n)]
         self.period = math.nan
         self._t0 = math.nan
@@ -120,11 +130,16 @@ class CanopenDrive(Drive):
     # ----------------------------------------------------------------- configuration
     def open(self, period: float) -> None:
         canopen = require_extra("canopen")
+        require_extra("can")
+        from sulpes.hw.udpbus import open_bus
+
         self.period = float(period)
-        network = canopen.Network()
+        # canopen's bus (SDO, NMT, EMCY, heartbeat) hears no PDO: the cyclic exchange has a
+        # bus of its own, read by the loop's thread (a socketcan socket with kernel filters;
+        # the udp bus's hub filters the same way).
+        network = canopen.Network(open_bus(self.interface, self.channel, _SERVICE_FILTERS))
         network.NOTIFIER_CYCLE = _NOTIFIER_CYCLE  # so that disconnect() does not wait 1 s
-        network.connect(interface=self.interface, channel=self.channel,
-                        receive_own_messages=False)
+        network.connect()
         self._network = network
         try:
             nodes = [network.add_node(node_id, str(self.eds)) for node_id in self.node_ids]
@@ -138,15 +153,19 @@ class CanopenDrive(Drive):
                     if pdo.enabled and pdo.map:
                         codec = codec_for(pdo)
                         self._tpdo[codec.cob_id] = (axis, codec)
-                        # Our own decoder replaces canopen's per-map bookkeeping (hot path).
                         network.unsubscribe(codec.cob_id)
-                        network.subscribe(codec.cob_id, self._on_tpdo)
                 self._rpdo.append(codec_for(node.rpdo[1]))
             self._expected = len(self._tpdo)
+            self._cyclic = open_bus(self.interface, self.channel,
+                                    [{"can_id": c, "can_mask": 0x7FF} for c in self._tpdo])
+            self._sync = can_message(0x80, b"")
             for node in self._nodes:
                 node.nmt.state = "OPERATIONAL"
             self._warm_up()
         except BaseException:
+            if self._cyclic is not None:
+                self._cyclic.shutdown()
+                self._cyclic = None
             network.disconnect()
             self._network = None
             raise
@@ -259,31 +278,32 @@ class CanopenDrive(Drive):
             self._status[axis] = 0x0027
 
     # ----------------------------------------------------------------- cyclic exchange
-    def _on_tpdo(self, can_id: int, data: bytes, timestamp: float) -> None:
-        with self._rx_lock:
-            if can_id not in self._frames:
-                self._received += 1
-            self._frames[can_id] = bytes(data)
-            if self._received >= self._expected:
-                self._event.set()
+    def _drain(self) -> None:
+        """Drop frames that came after an earlier read gave up (they are a period old)."""
+        recv = self._cyclic.recv
+        while recv(0.0) is not None:
+            self.late_frames += 1
 
     def read(self) -> Measurement:
-        with self._rx_lock:
-            self._frames.clear()
-            self._received = 0
-            self._event.clear()
+        bus = self._cyclic
+        self._drain()
+        frames = self._frames
+        frames.clear()
         sent = self._clock()
-        self._network.send_message(0x80, b"")
+        bus.send(self._sync)
         wait = self.read_timeout * self.period
-        if not self._event.wait(wait):
-            with self._rx_lock:
-                got = self._received
-            raise DriveTimeoutError(f"{got} of {self._expected} TPDOs arrived within "
-                                    f"{wait * 1e3:.2f} ms of the SYNC", wait)
-        with self._rx_lock:
-            frames = dict(self._frames)
+        end = sent + wait
+        expected, tpdo = self._expected, self._tpdo
+        while len(frames) < expected:
+            left = end - self._clock()
+            msg = bus.recv(left) if left > 0 else None
+            if msg is None:
+                raise DriveTimeoutError(f"{len(frames)} of {expected} TPDOs arrived within "
+                                        f"{wait * 1e3:.2f} ms of the SYNC", wait)
+            if msg.arbitration_id in tpdo:
+                frames[msg.arbitration_id] = msg.data
         for cob_id, payload in frames.items():
-            axis, codec = self._tpdo[cob_id]
+            axis, codec = tpdo[cob_id]
             self._values[axis].update(zip(codec.objects, codec.unpack(payload), strict=True))
         n = self.n
         theta_m, dtheta_m = np.empty(n), np.empty(n)
@@ -305,12 +325,12 @@ class CanopenDrive(Drive):
     def write(self, motor_torque: np.ndarray) -> None:
         if self._stopped:
             return
-        send = self._network.send_message
+        send = self._cyclic.send
         for axis in range(self.n):
             codec = self._rpdo[axis]
             target = self.units[axis].torque_to_permille(float(motor_torque[axis]))
             values = {(0x6040, 0): CW_ENABLE_OPERATION, (0x6071, 0): target}
-            send(codec.cob_id, codec.pack(*(values[o] for o in codec.objects)))
+            send(can_message(codec.cob_id, codec.pack(*(values[o] for o in codec.objects))))
 
     # ----------------------------------------------------------------- safety
     def quick_stop(self) -> None:
@@ -363,6 +383,9 @@ class CanopenDrive(Drive):
             for node in self._nodes:
                 node.nmt.state = "PRE-OPERATIONAL"
         finally:
+            if self._cyclic is not None:
+                self._cyclic.shutdown()
+                self._cyclic = None
             self._network.disconnect()
             self._network = None
 
@@ -379,5 +402,23 @@ class CanopenDrive(Drive):
         return {"name": self.name, "joints": self.n, "interface": self.interface,
                 "channel": self.channel, "node_ids": list(self.node_ids),
                 "eds": self.eds.name, "read_timeout_periods": self.read_timeout,
-                "actuation": self.actuation,
-                "close": self.close_report}
+                "actuation": self.actuation, "io_delay_s": self.io_delay,
+                "late_frames": self.late_frames, "close": self.close_report}
+
+    @property
+    def io_delay(self) -> float:
+        """One SYNC period with synchronous actuation (the target acts at the next SYNC), none
+        on receipt (nan before :meth:`open` with ``sync``)."""
+        return self.delay_for(self.period, self.actuation)
+
+    @staticmethod
+    def delay_for(period: float, actuation: str) -> float:
+        """The I/O delay of this backend at ``period`` [s] with ``actuation``."""
+        return float(period) if actuation == "sync" else 0.0
+
+
+def can_message(can_id: int, data: bytes) -> Any:
+    """A python-can message (standard ID unless above 0x7FF)."""
+    import can
+
+    return can.Message(arbitration_id=can_id, is_extended_id=can_id > 0x7FF, data=data)

@@ -82,6 +82,13 @@ class Drive(ABC):
     def close(self) -> None:
         """De-energise (quick stop if still operating) and disconnect.  Always safe to call."""
 
+    @property
+    def io_delay(self) -> float:
+        """The transport delay this backend adds between a sample and the command computed
+        from it taking effect [s], beyond the controller's own cycle (0: none).  A predictor
+        (``uppac_hw``) is built for it (:func:`sulpes.hw.run.hw_run_config`)."""
+        return 0.0
+
     def describe(self) -> dict[str, Any]:
         """What the run folder records about this drive."""
         return {"name": self.name, "joints": self.n}

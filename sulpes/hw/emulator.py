@@ -41,9 +41,11 @@ Faults to inject (tests): :meth:`DriveEmulator.drop_targets` (RPDOs lost on the 
 :meth:`DriveEmulator.drop_measurements` (TPDOs lost), :meth:`DriveEmulator.mute` (the drive
 stops answering entirely; its firmware goes on).
 
-Limitation: the emulator shares the Python interpreter with the loop.  A controller that hangs
-while holding the GIL (native code that never releases it) stops the emulator's threads too;
-a real drive is unaffected by that.
+In the loop's process (``interface="virtual"``) the emulator shares the interpreter with the
+loop: a controller that hangs while holding the GIL stops the emulator's threads too, and the
+two take the GIL from each other every cycle.  :class:`~sulpes.hw.emulator_process.EmulatorProcess`
+runs it in a process of its own on the loopback udp bus (``interface="udp"``).  The NMT, SDO
+and object semantics live in :mod:`sulpes.hw.emulator_node`.
 """
 
 from __future__ import annotations
@@ -58,16 +60,27 @@ from typing import Any
 import numpy as np
 
 from sulpes.hw.cia402 import (
-    ABORT_CONNECTION_OPTIONS,
-    FAULT_REACTION_OPTIONS,
+    CW_ENABLE_OPERATION,
     MODE_CST,
-    QUICK_STOP_OPTIONS,
     DriveLogic,
     DriveParams,
     State,
 )
 from sulpes.hw.drive import require_extra
 from sulpes.hw.eds import EDS_PATH, PdoCodec, Units, codec_for
+from sulpes.hw.emulator_node import (
+    ABORT_DEVICE_STATE,
+    ABORT_READ_ONLY,
+    ABORT_VALUE_RANGE,
+    ABORT_VALUE_TOO_HIGH,
+    ABORT_VALUE_TOO_LOW,
+    INITIALISING,
+    OPERATIONAL,
+    PRE_OPERATIONAL,
+    STOPPED,
+    SYNC_COB_ID,
+    NodeServices,
+)
 from sulpes.hw.sim import scenario_plant
 from sulpes.robot import Robot
 from sulpes.scenarios import Scenario
@@ -76,24 +89,12 @@ from sulpes.task import JointTrajectory
 _NOTIFIER_CYCLE = 0.05
 """Longest wait of the bus reader thread [s] (canopen's default, 1 s, delays every close)."""
 
-__all__ = ["DriveEmulator"]
-
-SYNC_COB_ID = 0x80
-
-INITIALISING, STOPPED, OPERATIONAL, PRE_OPERATIONAL = 0, 4, 5, 127
-"""NMT states as the heartbeat codes them (CiA 301)."""
-_NMT_NAMES = {INITIALISING: "INITIALISING", STOPPED: "STOPPED", OPERATIONAL: "OPERATIONAL",
-              PRE_OPERATIONAL: "PRE-OPERATIONAL"}
-
-ABORT_READ_ONLY = 0x06010002
-ABORT_VALUE_RANGE = 0x06090030
-ABORT_VALUE_TOO_HIGH = 0x06090031
-ABORT_VALUE_TOO_LOW = 0x06090032
-ABORT_DEVICE_STATE = 0x08000022
-_TPDO_COMM = (0x1800, 0x1801, 0x1802, 0x1803)
+__all__ = ["DriveEmulator", "SYNC_COB_ID", "INITIALISING", "STOPPED", "OPERATIONAL",
+           "PRE_OPERATIONAL", "ABORT_READ_ONLY", "ABORT_VALUE_RANGE", "ABORT_VALUE_TOO_HIGH",
+           "ABORT_VALUE_TOO_LOW", "ABORT_DEVICE_STATE"]
 
 
-class DriveEmulator:
+class DriveEmulator(NodeServices):
     """``n`` emulated CiA 402 SEA drives (node IDs ``node_ids``) sharing one plant.
 
     Args:
@@ -140,6 +141,9 @@ class DriveEmulator:
         self._max_permille = [u.max_torque_permille for u in self.units]
         self._t_start = math.nan
         self._physics_start: float | None = None
+        self._sample_step = -1
+        """The plant step whose state the next SYNC samples (-1: not known yet)."""
+        self._latched: tuple[int, Any, np.ndarray] | None = None
         self._steps = 0
         self._tau = np.zeros(self.n)
         self._values: list[dict[tuple[int, int], int]] = [{} for _ in range(self.n)]
@@ -150,6 +154,8 @@ class DriveEmulator:
         self._watchdog: threading.Thread | None = None
         self.syncs = 0
         """SYNCs received."""
+        self.port: int | None = None
+        """The udp bus hub's port (``interface="udp"``, channel ``hub:127.0.0.1:0``)."""
         self.plant, _ = scenario_plant(robot, scenario, trajectory, self.plant_dt)
 
     # ----------------------------------------------------------------- life cycle
@@ -161,11 +167,14 @@ class DriveEmulator:
         for _ in range(3):  # compile what compiles before any SYNC has to wait for it
             warm.step(np.zeros(self.n))
             warm.measure()
+        from sulpes.hw.udpbus import open_bus
+
         self._t_start = self._clock()
-        network = canopen.Network()
+        bus = open_bus(self.interface, self.channel)
+        self.port = getattr(bus, "port", None)
+        network = canopen.Network(bus)
         network.NOTIFIER_CYCLE = _NOTIFIER_CYCLE  # so that disconnect() does not wait 1 s
-        network.connect(interface=self.interface, channel=self.channel,
-                        receive_own_messages=False)
+        network.connect()
         self._network = network
         for axis, node_id in enumerate(self.node_ids):
             od = canopen.import_od(str(self.eds), node_id)
@@ -218,150 +227,68 @@ class DriveEmulator:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
-
-    @staticmethod
-    def _set(node: Any, index: int, subindex: int, value: int) -> None:
-        od = node.object_dictionary[index]
-        od = od[subindex] if subindex or not hasattr(od, "encode_raw") else od
-        node.data_store.setdefault(index, {})[subindex] = od.encode_raw(value)
-
-    @staticmethod
-    def _get(node: Any, index: int, subindex: int = 0) -> Any:
-        od = node.object_dictionary[index]
-        od = od[subindex] if subindex or not hasattr(od, "decode_raw") else od
-        return od.decode_raw(node.get_data(index, subindex))
-
-    def _factory(self, node: Any, axis: int) -> None:
-        """This drive's own values of the application objects (its factory settings)."""
-        units = self.units[axis]
-        self._set(node, 0x6076, 0, round(units.rated_torque * 1000))
-        self._set(node, 0x6072, 0, units.max_torque_permille)
-        self._set(node, 0x6087, 0, round(self.params.torque_slope / units.rated_torque * 1000))
-        self._set(node, 0x2001, 0, self.params.watchdog_periods)
-
-    # ----------------------------------------------------------------- NMT
-    def _nmt(self, axis: int) -> int:
-        return int(self._nodes[axis].nmt._state)
-
-    def _set_nmt(self, axis: int, state: int) -> None:
-        nmt = self._nodes[axis].nmt
-        nmt._state = state
-        nmt.update_heartbeat()
-
-    def nmt_state(self, axis: int) -> str:
-        """The NMT state of the node of ``axis`` (``PRE-OPERATIONAL``, ``OPERATIONAL``, …)."""
-        return _NMT_NAMES.get(self._nmt(axis), str(self._nmt(axis)))
-
-    def _boot(self, axis: int) -> None:
-        """Initialisation done: send the boot-up frame, enter PRE-OPERATIONAL, start the
-        heartbeat that 0x1017 asks for."""
-        node = self._nodes[axis]
-        node.nmt._state = INITIALISING
-        self._network.send_message(0x700 + node.id, b"\x00")
-        node.nmt._state = PRE_OPERATIONAL
-        node.nmt.start_heartbeat(int(self._get(node, 0x1017)))
-
-    def _reset_communication(self, axis: int) -> None:
-        node = self._nodes[axis]
-        for index in [i for i in node.data_store if 0x1000 <= i <= 0x1FFF]:
-            del node.data_store[index]
-        self.logic.periods[axis] = math.inf
-        rpdo_type = int(self._get(node, 0x1400, 2))
-        self._on_receipt[axis] = rpdo_type >= 254
-        self._tpdo_type[axis] = [int(self._get(node, _TPDO_COMM[i], 2))
-                                 for i in range(len(self._tpdo[axis]))]
-        self._tpdo_count[axis] = [0] * len(self._tpdo[axis])
-
-    def _reset_application(self, axis: int, t: float) -> None:
-        node = self._nodes[axis]
-        for index in [i for i in node.data_store if i >= 0x2000]:
-            del node.data_store[index]
-        self._factory(node, axis)
-        self.logic.reset_axis(axis, t)
-
-    def _on_nmt(self, can_id: int, data: bytes, timestamp: float) -> None:
-        if self._muted or len(data) < 2:
-            return
-        command, target = data[0], data[1]
-        with self._lock:
-            t = self.now()
-            self._advance(t)
-            for axis, node_id in enumerate(self.node_ids):
-                if target not in (0, node_id):
-                    continue
-                state = self._nmt(axis)
-                if command == 0x01:
-                    self._set_nmt(axis, OPERATIONAL)
-                elif command == 0x02:
-                    if state != STOPPED:
-                        self.logic.abort_connection(t, "NMT stopped", (axis,))
-                    self._set_nmt(axis, STOPPED)
-                elif command == 0x80:
-                    self._set_nmt(axis, PRE_OPERATIONAL)
-                elif command in (0x81, 0x82):
-                    reset = "NMT reset node" if command == 0x81 else "NMT reset communication"
-                    self.logic.abort_connection(t, reset, (axis,))
-                    self._set_nmt(axis, INITIALISING)
-                    if command == 0x81:
-                        self._reset_application(axis, t)
-                    self._reset_communication(axis)
-                    self._boot(axis)
-            self.logic.torque(t)
-            self._report()
-
-    def _sdo_server(self, axis: int, server: Any) -> Callable[[int, bytes, float], None]:
-        """SDO requests reach the node's server in PRE-OPERATIONAL and OPERATIONAL only."""
-
-        def on_request(can_id: int, data: bytes, timestamp: float) -> None:
-            if not self._muted and self._nmt(axis) in (PRE_OPERATIONAL, OPERATIONAL):
-                server.on_request(can_id, data, timestamp)
-        return on_request
-
-    def _report(self) -> None:
-        """Send an EMCY for every axis whose error code changed (not in STOPPED)."""
-        if self._muted:
-            return
-        for axis in range(self.n):
-            code = self.logic.error_code[axis]
-            if code != self._reported[axis] and \
-                    self._nmt(axis) in (PRE_OPERATIONAL, OPERATIONAL):
-                self._reported[axis] = code
-                self._nodes[axis].emcy.send(code, self.logic.error_register[axis])
-
     # ----------------------------------------------------------------- clock and physics
     def now(self) -> float:
         """The drive's clock [s] since :meth:`start`."""
         return self._clock() - self._t_start
 
-    def _advance(self, t: float) -> None:
-        """Step the plant to drive time ``t`` (whole plant steps), once the brake is open."""
+    def _advance(self, t: float, *, ahead: bool = False) -> None:
+        """Step the plant to drive time ``t`` (whole plant steps), once the brake is open.
+
+        ``ahead`` (the firmware thread): also the step that has begun by ``t``; its torque
+        (zero-order hold at the step's start) is already known, so the SYNC that falls in it
+        finds the physics done.  The state that the next SYNC samples is measured on the way
+        (:meth:`_sample` takes it from there)."""
         if self._physics_start is None:
             return
         h = self.plant_dt
-        target = math.floor((t - self._physics_start) / h + 1e-9)
+        target = math.floor((t - self._physics_start) / h + 1e-9) + (1 if ahead else 0)
         logic, tau, plant = self.logic, self._tau, self.plant
-        while self._steps < target:
+        while True:
+            if self._steps == self._sample_step and self._latched is None:
+                self._latched = (self._steps, plant.measure(), plant.last_applied().copy())
+            if self._steps >= target:
+                return
             ts = self._physics_start + self._steps * h
             logic.watchdog(ts)
             logic.torque(ts, tau)
             plant.step(tau)
             self._steps += 1
 
-    def _sample(self) -> None:
-        """Latch every axis's actual values from the plant (at a SYNC)."""
-        m = self.plant.measure()
-        applied = self.plant.last_applied() if self._physics_start is not None \
-            else np.zeros(self.n)
+    def _sample(self, t: float | None = None) -> None:
+        """Latch every axis's actual values from the plant (at a SYNC at drive time ``t``): the
+        state at a plant-step boundary within one step h of ``t``, measured when the physics
+        passed it (the one the SYNC was expected at, else the plant's present state, which the
+        firmware thread may have stepped up to h ahead); the state the next SYNC is expected
+        at is then the one to measure on the way."""
+        latched, self._latched = self._latched, None
+        if t is not None and self._physics_start is not None:
+            h = self.plant_dt
+            step = math.floor((t - self._physics_start) / h + 1e-9)
+            self._sample_step = math.floor((t + self.logic.period - self._physics_start) / h
+                                           + 1e-9) if math.isfinite(self.logic.period) else -1
+            if latched is not None and abs(latched[0] - step) <= 1:
+                _, m, applied = latched
+            else:
+                m, applied = self.plant.measure(), self.plant.last_applied()
+        else:
+            m = self.plant.measure()
+            applied = self.plant.last_applied() if self._physics_start is not None \
+                else np.zeros(self.n)
+        # Python floats: round() of a numpy scalar costs ~2 µs, of a float ~0.1 µs.
+        theta_m, dtheta_m = m.theta_motor.tolist(), m.dtheta_motor.tolist()
+        theta_l, dtheta_l = m.theta_link.tolist(), m.dtheta_link.tolist()
+        spring, torque = m.spring_torque.tolist(), np.asarray(applied, dtype=float).tolist()
         for axis in range(self.n):
             u = self.units[axis]
             v = self._values[axis]
             v[(0x6041, 0)] = self.logic.statusword(axis)
-            v[(0x6064, 0)] = _int32(m.theta_motor[axis] * u.motor_increments)
-            v[(0x606C, 0)] = _int32(m.dtheta_motor[axis] * u.motor_increments)
-            v[(0x6077, 0)] = u.torque_to_permille(float(applied[axis]))
-            v[(0x60E4, 1)] = _int32(m.theta_link[axis] * u.link_increments)
-            v[(0x60E5, 1)] = _int32(m.dtheta_link[axis] * u.link_increments)
-            v[(0x2000, 0)] = _int32(m.spring_torque[axis] * 1e6)
+            v[(0x6064, 0)] = _int32(theta_m[axis] * u.motor_increments)
+            v[(0x606C, 0)] = _int32(dtheta_m[axis] * u.motor_increments)
+            v[(0x6077, 0)] = u.torque_to_permille(torque[axis])
+            v[(0x60E4, 1)] = _int32(theta_l[axis] * u.link_increments)
+            v[(0x60E5, 1)] = _int32(dtheta_l[axis] * u.link_increments)
+            v[(0x2000, 0)] = _int32(spring[axis] * 1e6)
             v[(0x6061, 0)] = MODE_CST
 
     # ----------------------------------------------------------------- bus handlers
@@ -372,16 +299,17 @@ class DriveEmulator:
             t = self.now()
             self.syncs += 1
             if self._physics_start is None and self.logic.operating:
-                self._physics_start = t
+                # SYNCs then fall mid-step: their jitter does not move them across steps.
+                self._physics_start = t - 0.5 * self.plant_dt
             self._advance(t)
             operational = [a for a in range(self.n) if self._nmt(a) == OPERATIONAL]
             self.logic.sync(t, operational)
             self.logic.watchdog(t)
             self.logic.torque(t)
-            self._sample()
-            self._report()
+            self._sample(t)
             if self._drop_measurements > 0:
                 self._drop_measurements -= 1
+                self._report()
                 return
             if self._drop_targets > 0:
                 self._drop_targets -= 1
@@ -395,6 +323,16 @@ class DriveEmulator:
                     counts[i] = 0
                     frames.append((codec.cob_id,
                                    codec.pack(*(values[o] for o in codec.objects))))
+            self._send(frames)
+            self._report()
+
+    def _send(self, frames: list[tuple[int, bytes]]) -> None:
+        """Send a SYNC's TPDOs: back to back in one write where the bus takes a burst (the
+        udp bus), else one by one."""
+        burst = getattr(self._network.bus, "send_burst", None)
+        if burst is not None:
+            burst(frames)
+            return
         for cob_id, payload in frames:
             self._network.send_message(cob_id, payload)
 
@@ -406,123 +344,39 @@ class DriveEmulator:
         if len(data) < codec.fmt.size or self._nmt(axis) != OPERATIONAL:
             return
         values = dict(zip(codec.objects, codec.unpack(data), strict=True))
+        cw = values.get((0x6040, 0))
+        logic = self.logic
         with self._lock:
             t = self.now()
-            self._advance(t)
-            if (0x6040, 0) in values:
-                self.logic.controlword(axis, values[(0x6040, 0)], t)
+            # The cyclic case: a synchronous target under an unchanged "enable operation"
+            # changes nothing before the next SYNC, so the physics need not catch up first.
+            steady = (not self._on_receipt[axis] and cw == CW_ENABLE_OPERATION
+                      and logic._last_cw[axis] == cw
+                      and logic.states[axis] == State.OPERATION_ENABLED)
+            if not steady:
+                self._advance(t)
+                if cw is not None:
+                    logic.controlword(axis, cw, t)
             if (0x6071, 0) in values:
                 torque = self.units[axis].permille_to_torque(values[(0x6071, 0)])
-                self.logic.set_target(axis, torque, t, actuate=self._on_receipt[axis])
-            self._report()
-
-    def _reader(self, axis: int) -> Callable[..., Any]:
-        def read(index: int, subindex: int, od: Any) -> Any:
-            if index == 0x6041:
-                with self._lock:
-                    self.logic.torque(self.now())
-                    return self.logic.statusword(axis)
-            if index == 0x1001:
-                with self._lock:
-                    self.logic.torque(self.now())
-                    return self.logic.error_register[axis]
-            if index == 0x603F:
-                with self._lock:
-                    self.logic.torque(self.now())
-                    return self.logic.error_code[axis]
-            return self._values[axis].get((index, subindex))
-        return read
-
-    def _writer(self, axis: int) -> Callable[..., None]:
-        aborted = require_extra("canopen.sdo").SdoAbortedError
-
-        def write(index: int, subindex: int, od: Any, data: bytes) -> None:
-            value = od.decode_raw(data)
-            if isinstance(value, int):
-                if od.min is not None and value < od.min:
-                    raise aborted(ABORT_VALUE_TOO_LOW)
-                if od.max is not None and value > od.max:
-                    raise aborted(ABORT_VALUE_TOO_HIGH)
-            with self._lock:
-                t = self.now()
-                self._advance(t)
-                code = self._apply(axis, index, subindex, value, t)
+                logic.set_target(axis, torque, t, actuate=self._on_receipt[axis])
+            if not steady:
                 self._report()
-            if code:
-                raise aborted(code)
-        return write
-
-    def _apply(self, axis: int, index: int, subindex: int, value: Any, t: float) -> int:
-        """Make a written value take effect; returns the SDO abort code if the drive refuses
-        it (0: accepted)."""
-        logic, units = self.logic, self.units[axis]
-        state = logic.states[axis]
-        if index == 0x6040:
-            logic.controlword(axis, int(value), t)
-        elif index == 0x6071:
-            # An SDO write is not a synchronous PDO: the target acts at once.
-            logic.set_target(axis, units.permille_to_torque(int(value)), t, actuate=True)
-        elif index == 0x1006:
-            if state == State.OPERATION_ENABLED:
-                return ABORT_DEVICE_STATE  # the watchdog's time base, mid-run
-            logic.periods[axis] = int(value) * 1e-6 if value else math.inf
-        elif index == 0x1005:
-            if int(value) != SYNC_COB_ID:
-                return ABORT_VALUE_RANGE
-        elif index == 0x1400 and subindex == 2:
-            if 0 <= value <= 240 or value in (254, 255):
-                self._on_receipt[axis] = value >= 254
-            else:
-                return ABORT_VALUE_RANGE
-        elif index in _TPDO_COMM and subindex == 2:
-            if not 1 <= value <= 240:
-                return ABORT_VALUE_RANGE  # this drive sends its TPDOs on SYNC only
-            number = _TPDO_COMM.index(index)
-            self._tpdo_type[axis][number] = int(value)
-            self._tpdo_count[axis][number] = 0
-        elif index == 0x6060:
-            if value != MODE_CST:
-                return ABORT_VALUE_RANGE
-        elif index == 0x605A:
-            if value not in QUICK_STOP_OPTIONS:
-                return ABORT_VALUE_RANGE
-            if state == State.QUICK_STOP_ACTIVE:
-                return ABORT_DEVICE_STATE
-            logic.quick_stop_option[axis] = int(value)
-        elif index == 0x605E:
-            if value not in FAULT_REACTION_OPTIONS:
-                return ABORT_VALUE_RANGE
-            if state == State.FAULT_REACTION_ACTIVE:
-                return ABORT_DEVICE_STATE
-            logic.fault_reaction_option[axis] = int(value)
-        elif index == 0x6007:
-            if value not in ABORT_CONNECTION_OPTIONS:
-                return ABORT_VALUE_RANGE
-            logic.abort_option[axis] = int(value)
-        elif index == 0x6087:
-            if logic.ramping(axis, t):
-                return ABORT_DEVICE_STATE
-            logic.slope[axis] = int(value) * units.rated_torque / 1000.0
-        elif index == 0x6072:
-            if value > self._max_permille[axis]:
-                return ABORT_VALUE_TOO_HIGH  # beyond what this drive's motor may give
-            logic.limit[axis] = int(value) * units.rated_torque / 1000.0
-        elif index == 0x2001:
-            logic.watchdog_periods[axis] = int(value)
-        return 0
-
     # ----------------------------------------------------------------- watchdog
     def _watch(self) -> None:
-        """The firmware's own thread: steps the physics to the wall clock a few times per
-        period (so a SYNC finds it nearly done) and runs the drive watchdog."""
+        """The firmware's own thread: steps the physics just after each plant step begins
+        (so that a SYNC finds it done) and runs the drive watchdog a few times per period."""
         while not self._stop.is_set():
             period = self.logic.period
             wait = max(self.plant_dt, 0.25 * period) if math.isfinite(period) else 0.005
+            if self._physics_start is not None:
+                begins = self._physics_start + self._steps * self.plant_dt
+                wait = min(wait, max(begins - self.now() + 20e-6, 50e-6))
             if self._stop.wait(min(wait, 0.005)):
                 return
             with self._lock:
                 t = self.now()
-                self._advance(t)
+                self._advance(t, ahead=True)
                 self.logic.watchdog(t)
                 self.logic.torque(t)
                 self._report()

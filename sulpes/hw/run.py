@@ -16,7 +16,6 @@ import dataclasses
 import json
 import math
 import time
-import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +33,6 @@ from sulpes.hw.runtime import (
     LoopParams,
     LoopRun,
     RealTimeLoop,
-    enter_realtime,
     loop_held,
     timing_summary,
 )
@@ -148,9 +146,29 @@ def hw_run_config(config: RunConfig, out: str | Path, *, backend: str,
     """
     robot = config.load_robot()
     run = config.resolve(robot)
-    return hw_run(robot, run.scenario, run.controller, out, backend=backend,
-                  rate_hz=control_rate(run.scenario, rate_hz, config.source),
+    rate = control_rate(run.scenario, rate_hz, config.source)
+    delay = io_delay(backend, rate, options.get("actuation", "sync"))
+    controller = run.controller
+    if delay > 0:
+        # The controller is told the backend's delay as the scenario's measurement delay
+        # (uppac_hw builds its predictor for it); the plant itself has no added delay.
+        from sulpes.scenarios import make_controller
+
+        controller = make_controller(dataclasses.replace(run.scenario, measurement_delay=delay),
+                                     config.controller, robot.nq, robot=robot)
+    return hw_run(robot, run.scenario, controller, out, backend=backend, rate_hz=rate,
                   duration=run.scenario.duration, config_document=run.document, **options)
+
+
+def io_delay(backend: str, rate_hz: float, actuation: str = "sync") -> float:
+    """The I/O delay [s] that ``backend`` states at ``rate_hz`` (:attr:`Drive.io_delay
+    <sulpes.hw.drive.Drive.io_delay>`): 0 for ``sim``, one SYNC period over ``canopen`` with
+    synchronous actuation."""
+    if backend == "canopen":
+        from sulpes.hw.canopen_drive import CanopenDrive
+
+        return CanopenDrive.delay_for(1.0 / rate_hz, actuation)
+    return 0.0
 
 
 def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | Path, *,
@@ -223,26 +241,23 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
         drive = SimDrive(robot, scenario, trajectory, plant_dt=plant_dt, params=drive_params)
     else:
         from sulpes.hw.canopen_drive import CanopenDrive
+        from sulpes.hw.emulator_process import start_emulator
 
-        channel = channel or f"sulpes-{uuid.uuid4().hex[:8]}"
-        if interface == "virtual":
-            from sulpes.hw.emulator import DriveEmulator
-
-            # The emulator stands in for a drive, which has a CPU of its own: its threads get
-            # the loop's scheduling class (they inherit it from this thread).
-            _, restore = enter_realtime(realtime)
-
-            emulator = DriveEmulator(robot, scenario, trajectory, channel=channel,
-                                     interface=interface, plant_dt=plant_dt,
-                                     params=drive_params).start()
+        emulator, channel, restore = start_emulator(robot, scenario, trajectory, interface,
+                                                    channel, plant_dt=plant_dt,
+                                                    params=drive_params, realtime=realtime)
+        if channel is None:
+            raise ConfigError("hw.channel", None, f"the {interface} interface needs --channel "
+                              "(e.g. can0); only udp and virtual start the drive emulator")
         drive = CanopenDrive(robot.nq, channel=channel, interface=interface,
                              actuation=actuation)
     fault_reason: Callable[[], str | None] | None = None
     if emulator is not None:
+        from sulpes.hw.emulator_process import emulator_events
         from sulpes.hw.sim import describe_fault
 
         def fault_reason() -> str | None:
-            return describe_fault(list(emulator.logic.events))
+            return describe_fault(emulator_events(emulator))
     started = time.perf_counter()
     try:
         run = RealTimeLoop(drive, controller, trajectory, params, supervisor=sup,
@@ -255,6 +270,7 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
     drive_events = _drive_events(drive, emulator)
     timing = timing_summary(run)
     timing["backend"] = backend
+    timing["io_delay_s"] = drive.io_delay
     timing["load_average"] = _load_average()
     result = loop_result(robot, scenario, controller, run, wall_time=wall, extra={
         "hw": {"backend": backend, "drive": drive.describe(), "timing": _no_histogram(timing),
@@ -267,6 +283,7 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
     document["run"] = {**document.get("run", {}), "duration": duration,
                        "control_period": 1.0 / rate_hz}
     document["hw"] = {"backend": backend, "plant_dt": plant_dt, "supervisor": supervisor,
+                      "io_delay": drive.io_delay,
                       "realtime": realtime, "interface": interface, "actuation": actuation,
                       "miss_limit": params.miss_limit, "hang_periods": params.hang_periods,
                       "floor_duration": params.floor_duration, "spin": params.spin,
@@ -297,7 +314,11 @@ def _load_average() -> list[float] | None:
 
 
 def _drive_events(drive: Drive, emulator: Any) -> list[dict[str, Any]]:
-    logic = getattr(emulator, "logic", None) or getattr(drive, "logic", None)
+    if emulator is not None:
+        from sulpes.hw.emulator_process import emulator_events
+
+        return [e.as_dict() for e in emulator_events(emulator)]
+    logic = getattr(drive, "logic", None)
     return [] if logic is None else [e.as_dict() for e in logic.events]
 
 

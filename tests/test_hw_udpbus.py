@@ -1,0 +1,178 @@
+"""The loopback udp bus, and the drive emulator in its own process behind it.
+
+The bus: loopback addresses only; the hub delivers a frame to every other member whose
+acceptance filters pass it (and to nobody else), in order, bursts included.  The emulator's
+process: the canopen master configures it, enables it, exchanges process data with it on the
+loop's own bus (no PDO reaches canopen's bus), states one SYNC period of delay, and leaves the
+drive with its power stage off; the drive's events come back to the host.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import queue
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+can = pytest.importorskip("can", reason="the hw extra: pip install 'sulpes[hw]'")
+pytest.importorskip("canopen", reason="the hw extra: pip install 'sulpes[hw]'")
+
+from sulpes.errors import HardwareError  # noqa: E402
+from sulpes.hw.cia402 import DriveParams, State  # noqa: E402
+from sulpes.hw.udpbus import UdpBus, filters_accept  # noqa: E402
+
+
+def _msg(can_id: int, data: bytes = b"") -> Any:
+    return can.Message(arbitration_id=can_id, is_extended_id=False, data=data)
+
+
+@pytest.fixture
+def hub() -> Any:
+    """A hub whose receiving (and so forwarding) runs in a thread, as its notifier would;
+    what it hears itself collects in ``hub.heard``."""
+    bus = UdpBus("hub:127.0.0.1:0")
+    bus.heard = queue.Queue()
+    done = threading.Event()
+
+    def pump() -> None:
+        while not done.is_set():
+            msg = bus.recv(0.005)
+            if msg is not None:
+                bus.heard.put(msg)
+
+    thread = threading.Thread(target=pump, daemon=True)
+    thread.start()
+    yield bus
+    done.set()
+    thread.join(1.0)
+    bus.shutdown()
+
+
+def test_only_loopback_addresses() -> None:
+    with pytest.raises(HardwareError, match="loopback"):
+        UdpBus("hub:10.0.0.1:0")
+    with pytest.raises(HardwareError, match="HOST:PORT"):
+        UdpBus("localhost")
+
+
+def test_no_hub_is_a_hardware_error() -> None:
+    probe = UdpBus("hub:127.0.0.1:0")
+    port = probe.port
+    probe.shutdown()  # nobody listens there now
+    with pytest.raises(HardwareError, match="no udp bus hub"):
+        UdpBus(f"127.0.0.1:{port}", join_timeout=0.3)
+
+
+def test_filters() -> None:
+    assert filters_accept((), 0x123)
+    assert filters_accept(((0x180, 0x780),), 0x181)
+    assert not filters_accept(((0x180, 0x780),), 0x201)
+    assert filters_accept(((0x000, 0x7FF), (0x580, 0x780)), 0x5FF)
+
+
+def test_the_hub_delivers_by_filter_in_order(hub: Any) -> None:
+    pdo = UdpBus(f"127.0.0.1:{hub.port}", can_filters=[{"can_id": 0x181, "can_mask": 0x7FF},
+                                                       {"can_id": 0x281, "can_mask": 0x7FF}])
+    service = UdpBus(f"127.0.0.1:{hub.port}", can_filters=[{"can_id": 0x580, "can_mask": 0x780}])
+    try:
+        hub.send_burst([(0x181, b"\x01\x02"), (0x581, b"\x03"), (0x281, b"\x04" * 8)])
+        hub.send(_msg(0x701, b"\x05"))  # nobody asked for it
+        got = [pdo.recv(0.5), pdo.recv(0.5)]
+        assert [(m.arbitration_id, bytes(m.data)) for m in got] == \
+            [(0x181, b"\x01\x02"), (0x281, b"\x04" * 8)]
+        assert pdo.recv(0.05) is None
+        sdo = service.recv(0.5)
+        assert (sdo.arbitration_id, bytes(sdo.data)) == (0x581, b"\x03")
+        assert service.recv(0.05) is None
+        # client to client, through the hub; the hub hears it too, the sender does not
+        pdo.send(_msg(0x582, b"\x06"))
+        assert hub.heard.get(timeout=0.5).arbitration_id == 0x582
+        echoed = service.recv(0.5)
+        assert echoed.arbitration_id == 0x582 and bytes(echoed.data) == b"\x06"
+        assert pdo.recv(0.05) is None
+    finally:
+        pdo.shutdown()
+        service.shutdown()
+
+
+@pytest.fixture(scope="module")
+def setup() -> dict[str, Any]:
+    from sulpes.robot import load_robot, shipped_urdf
+    from sulpes.scenarios import case1, plant_times
+    from sulpes.task import solve_joint_trajectory
+
+    robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
+    scenario = dataclasses.replace(case1(3.0), dt=5e-4)
+    trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
+    return {"robot": robot, "scenario": scenario, "trajectory": trajectory}
+
+
+def test_the_emulator_in_its_own_process(setup: dict[str, Any]) -> None:
+    from sulpes.hw.canopen_drive import CanopenDrive
+    from sulpes.hw.emulator_process import EmulatorProcess
+
+    robot = setup["robot"]
+    params = DriveParams(torque_limit=tuple(robot.torque_limit.tolist()), watchdog_periods=20)
+    period = 0.01
+    with EmulatorProcess(robot, setup["scenario"], setup["trajectory"], plant_dt=5e-4,
+                         params=params) as emulator:
+        assert emulator.channel.startswith("127.0.0.1:")
+        drive = CanopenDrive(robot.nq, channel=emulator.channel, interface="udp")
+        drive.open(period)
+        try:
+            assert drive.io_delay == pytest.approx(period)
+            drive.enable(time.perf_counter())
+            assert drive.operating
+            target = np.array([1.5, -0.75])
+            for _ in range(5):
+                m = drive.read()
+                drive.write(target)
+                time.sleep(period)
+            assert np.all(np.isfinite(m.theta_link)) and m.theta_link.shape == (robot.nq,)
+            step = max(u.rated_torque / 1000 for u in drive.units)
+            np.testing.assert_allclose(drive.read().applied_torque, target, rtol=0, atol=step)
+        finally:
+            drive.close()
+        assert drive.close_report["states"] and all(
+            s in (State.SWITCH_ON_DISABLED.name, State.FAULT.name)
+            for s in drive.close_report["states"].values())
+        events = emulator.events()
+        assert State.OPERATION_ENABLED.name in [e.after for e in events]
+    assert emulator.syncs >= 6
+    assert CanopenDrive.delay_for(period, "receipt") == 0.0
+
+
+def test_the_backend_delay_reaches_the_predictor(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``hw_run_config`` builds the controller for the backend's stated I/O delay: uppac_hw's
+    predictor gets one SYNC period over canopen (sync actuation), none on sim or on receipt;
+    the plant's scenario keeps no measurement delay."""
+    from sulpes.config import RunConfig
+    from sulpes.hw import run as hw_run_module
+    from sulpes.robot import shipped_urdf
+    from sulpes.scenarios import case1
+
+    built: list[tuple[Any, Any]] = []
+
+    def capture(robot: Any, scenario: Any, controller: Any, out: Any, **options: Any) -> None:
+        built.append((scenario, controller))
+
+    monkeypatch.setattr(hw_run_module, "hw_run", capture)
+    config = RunConfig(urdf=shipped_urdf("sulpes_arm.urdf"), sea=None, controller="uppac_hw",
+                       scenario=dataclasses.replace(case1(1.0), control_period=2e-3))
+    for backend, actuation, delay in (("canopen", "sync", 2e-3), ("canopen", "receipt", None),
+                                      ("sim", "sync", None)):
+        built.clear()
+        hw_run_module.hw_run_config(config, "unused", backend=backend, actuation=actuation)
+        scenario, controller = built[0]
+        assert scenario.measurement_delay == 0
+        predictor = controller.params.predictor
+        if delay is None:
+            assert predictor is None
+        else:
+            assert predictor is not None and predictor.delay == pytest.approx(delay)
+    assert hw_run_module.io_delay("canopen", 500.0) == pytest.approx(2e-3)
+    assert hw_run_module.io_delay("sim", 1000.0) == 0.0
