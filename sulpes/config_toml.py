@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -26,17 +26,15 @@ from sulpes.plant import SensorNoise
 from sulpes.robot import Robot
 from sulpes.scenarios import GAIN_TABLES, Scenario
 
-if TYPE_CHECKING:
-    from sulpes.config import RunConfig
-
 __all__ = ["resolved_config", "to_toml"]
 
 
-def resolved_config(config: RunConfig, robot: Robot, *, scenario: Scenario | None = None
+def resolved_config(config: Any, robot: Robot, *, scenario: Scenario | None = None
                     ) -> dict[str, Any]:
     """The complete configuration of a run (every key explicit, paths absolute).
 
-    ``scenario``: ``config.scenario_for(robot)`` when it is computed already
+    ``config`` is a :class:`sulpes.config.RunConfig` (not imported here: that module imports
+    this one).  ``scenario``: ``config.scenario_for(robot)`` when it is computed already
     (:meth:`RunConfig.resolve` passes it; by default it is computed here)."""
     sc = config.scenario_for(robot) if scenario is None else scenario
     doc: dict[str, Any] = {

@@ -22,7 +22,7 @@ from typing import Any
 
 from numba import njit as _numba_njit
 
-from sulpes.dynamics import aba
+from sulpes.featherstone import aba
 from sulpes.jit import module_stamp, njit
 from sulpes.plant_kernel import TAU_LINK, XS_ROW, rk4_stage
 from sulpes.signals import MOTOR_TORQUE

@@ -76,7 +76,7 @@ FLOORS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("base", ("sulpes.errors", "sulpes.signals", "sulpes.jit", "sulpes.atomic",
               "sulpes.outputs", "sulpes.progress")),
     ("model", ("sulpes.resources", "sulpes.sea", "sulpes.sidecar", "sulpes.urdf_checks",
-               "sulpes.robot", "sulpes.dynamics", "sulpes.result", "sulpes.patient",
+               "sulpes.robot", "sulpes.dynamics", "sulpes.featherstone", "sulpes.result", "sulpes.patient",
                "sulpes.patient_paper", "sulpes.patient_acting", "sulpes.patient_stage",
                "sulpes.plant", "sulpes.plant_kernel", "sulpes.tasks", "sulpes.task")),
     ("controllers", ("sulpes.controllers",)),

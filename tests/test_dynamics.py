@@ -160,6 +160,7 @@ def test_cache_stamp_covers_what_a_compiled_function_carries():
     from pathlib import Path
 
     from sulpes import jit, runner
+    from sulpes.dynamics import aba
     from sulpes.patient import patient_law
     from sulpes.plant import rk4_stage
     from sulpes.ticks import sense
@@ -172,7 +173,7 @@ def test_cache_stamp_covers_what_a_compiled_function_carries():
     assert {home(rk4_stage), home(patient_law), "jit.py"} <= names
     assert "uppac.py" not in names  # a change to a controller does not recompile the plant
     run_names = {p.name for p in jit.module_closure(runner.__file__)}
-    assert {"runner.py", home(rk4_stage), home(patient_law), home(sense), "dynamics.py"} \
+    assert {"runner.py", home(rk4_stage), home(patient_law), home(sense), home(aba)} \
         <= run_names
     assert jit.module_stamp(stage_module) != jit.module_stamp(runner.__file__)
     assert all(Path(p).is_file() for p in jit.module_closure(runner.__file__))
