@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from sulpes.dynamics import aba, compiled_dynamics
 from sulpes.errors import ConfigError, SulpesError, TimeStepError
 from sulpes.plant_kernel import (
     C_BM,
@@ -202,6 +203,11 @@ class SeaPlant:
         self.t = float(t0)
         self._model = robot.model
         self._data = robot.model.createData()
+        # the simulator's own link dynamics (the compiled ABA where it passed its check against
+        # pin.aba), so that this plant and sulpes.simulate integrate the same numbers
+        compiled = compiled_dynamics(robot.model, label=robot.name)
+        self._dynamics = None if compiled is None else compiled.copy()
+        self._accel = np.zeros(robot.nq)
         self._k = robot.spring_stiffness
         self._b = robot.spring_damping
         self._jm = robot.motor_inertia
@@ -269,7 +275,11 @@ class SeaPlant:
             rk4_stage(stage, h, w, accel, pat, 0)
             if self._link_torque is not None:
                 tau_link += self._link_torque(t + offset * h, q, v)
-            accel = pin.aba(self._model, self._data, q, v, tau_link, ABA_CONVENTION)
+            if self._dynamics is not None:
+                aba(self._dynamics.const, self._dynamics.work, q, v, tau_link, self._accel)
+                accel = self._accel
+            else:
+                accel = pin.aba(self._model, self._data, q, v, tau_link, ABA_CONVENTION)
         rk4_stage(4, h, w, accel, pat, 0)
         self.t = t + h
         return w[TAU_M].copy()
