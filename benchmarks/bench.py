@@ -11,7 +11,7 @@
 (b) The closed loop, case 1, UPPAC, h = 1e-4 s: the whole ``run_scenario`` call (the loop,
     building the controller and the result, forward kinematics of the log) and the loop alone
     (the run's own ``wall_time_s``), as real-time factors and µs per step, on the compiled ABA
-    (sulpes.dynamics, a whole block of samples per compiled call) beside the baseline of the
+    (sulpes.model.dynamics, a whole block of samples per compiled call) beside the baseline of the
     same run on ``pin.aba`` (``SULPES_DYNAMICS=pinocchio``: the four calls per step that RK4
     needs, from Python), and the four ``pin.aba`` calls alone.  Best of three each.  The loop's
     cost per step is also given as p50/p99/p99.9 over the ~100 stretches between its progress
@@ -45,11 +45,11 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from sulpes.plant import ABA_CONVENTION
-from sulpes.robot import load_robot, shipped_urdf
-from sulpes.scenarios import case1, make_controller, plant_times, run_scenario
+from sulpes.model.plant import ABA_CONVENTION
+from sulpes.model.robot import load_robot, shipped_urdf
 from sulpes.signals import Measurement
-from sulpes.task import solve_joint_trajectory
+from sulpes.studies.scenarios import case1, make_controller, plant_times, run_scenario
+from sulpes.tasks import solve_joint_trajectory
 
 
 def _percentiles(samples: np.ndarray) -> str:
@@ -99,7 +99,7 @@ def controller_latency(steps: int) -> None:
 
 
 def _dynamics(choice: str) -> None:
-    """Choose the plant's forward dynamics for the runs that follow (sulpes.dynamics)."""
+    """Choose the plant's forward dynamics for the runs that follow (sulpes.model.dynamics)."""
     os.environ["SULPES_DYNAMICS"] = choice
 
 
@@ -172,7 +172,7 @@ def closed_loop(duration: float) -> None:
 
 def panda_loop(duration: float) -> None:
     """(b') The Panda with 4 SEA joints on its tilted circle (configs/panda_circle.toml)."""
-    from sulpes.config import load_config
+    from sulpes.studies.config import load_config
 
     config = load_config("panda_circle")
     robot = config.load_robot()
@@ -201,7 +201,7 @@ def cold_start(duration: float) -> None:
         times = []
         for attempt in ("cold", "warm"):
             started = time.perf_counter()
-            done = subprocess.run([sys.executable, "-m", "sulpes.cli", "run", "--duration",
+            done = subprocess.run([sys.executable, "-m", "sulpes.commands.cli", "run", "--duration",
                                    f"{duration:g}", "--out", str(Path(folder) / attempt),
                                    "--quiet"], env=env, stdout=subprocess.DEVNULL)
             times.append(time.perf_counter() - started)
@@ -263,7 +263,7 @@ def command_wall_time(label: str, args: list[str], target: str) -> None:
     the command failed, which says nothing of its speed); any other status stops the benchmark."""
     with tempfile.TemporaryDirectory() as folder:
         started = time.perf_counter()
-        done = subprocess.run([sys.executable, "-m", "sulpes.cli", *args, "--out",
+        done = subprocess.run([sys.executable, "-m", "sulpes.commands.cli", *args, "--out",
                                str(Path(folder) / "out"), "--quiet"], stdout=subprocess.DEVNULL)
         elapsed = time.perf_counter() - started
         if done.returncode not in (0, 1):

@@ -18,8 +18,8 @@ from pathlib import Path
 import pinocchio as pin
 
 from sulpes.errors import SulpesError, UrdfWarning
-from sulpes.resources import example_robot_data_root
-from sulpes.robot import SeaDrive, load_robot
+from sulpes.model.resources import example_robot_data_root
+from sulpes.model.robot import SeaDrive, load_robot
 
 
 def generic_drives(model: pin.Model) -> dict[str, SeaDrive]:

@@ -5,8 +5,8 @@
 
 For each controller, two ticks built around the same kernel are compared in the same process:
 
-* ``cached``: the tick :func:`sulpes.ticks.tick_for` gives (the one the loop uses);
-* ``factory``: a tick built by :func:`sulpes.ticks.make_tick` (the closure factory any user
+* ``cached``: the tick :func:`sulpes.sim.ticks.tick_for` gives (the one the loop uses);
+* ``factory``: a tick built by :func:`sulpes.sim.ticks.make_tick` (the closure factory any user
   kernel gets), or, on a checkout without it, the tick ``tick_for`` builds once the paper's
   cached tick is taken out of ``PAPER_TICKS``.
 
@@ -23,11 +23,11 @@ from typing import Any
 
 import numpy as np
 
-import sulpes.loop_advance as loop
-from sulpes import ticks
-from sulpes.robot import load_robot, shipped_urdf
-from sulpes.scenarios import case1, make_controller, plant_times, run_scenario
-from sulpes.task import solve_joint_trajectory
+import sulpes.sim.loop_advance as loop
+from sulpes.model.robot import load_robot, shipped_urdf
+from sulpes.sim import ticks
+from sulpes.studies.scenarios import case1, make_controller, plant_times, run_scenario
+from sulpes.tasks import solve_joint_trajectory
 
 _MADE: dict[Any, Any] = {}
 

@@ -12,36 +12,35 @@ from typing import TYPE_CHECKING, Any
 __version__ = "0.1.0"
 
 _EXPORTS = {
-    "SeaDrive": "sulpes.robot",
-    "Robot": "sulpes.robot",
-    "load_robot": "sulpes.robot",
-    "SULPES_NAMESPACE": "sulpes.robot",
-    "PlantState": "sulpes.plant",
-    "SensorNoise": "sulpes.plant",
-    "SeaPlant": "sulpes.plant",
-    "droop_equilibrium": "sulpes.plant",
-    "max_stable_step": "sulpes.plant",
-    "Patient": "sulpes.patient",
-    "ConstantActivity": "sulpes.patient",
-    "PiecewiseLinearActivity": "sulpes.patient",
-    "SinusoidalTremor": "sulpes.patient",
-    "case2_activity": "sulpes.patient",
-    "case2_tremor": "sulpes.patient",
-    "CircleTask": "sulpes.task",
-    "JointTrajectory": "sulpes.task",
-    "solve_joint_trajectory": "sulpes.task",
+    "SeaDrive": "sulpes.model.robot",
+    "Robot": "sulpes.model.robot",
+    "load_robot": "sulpes.model.robot",
+    "SULPES_NAMESPACE": "sulpes.model.robot",
+    "PlantState": "sulpes.model.plant",
+    "SensorNoise": "sulpes.model.plant",
+    "SeaPlant": "sulpes.model.plant",
+    "droop_equilibrium": "sulpes.model.plant",
+    "max_stable_step": "sulpes.model.plant",
+    "Patient": "sulpes.model.patient",
+    "ConstantActivity": "sulpes.model.patient",
+    "PiecewiseLinearActivity": "sulpes.model.patient",
+    "SinusoidalTremor": "sulpes.model.patient",
+    "case2_activity": "sulpes.model.patient",
+    "case2_tremor": "sulpes.model.patient",
+    "CircleTask": "sulpes.tasks",
+    "JointTrajectory": "sulpes.tasks",
+    "solve_joint_trajectory": "sulpes.tasks",
     "Measurement": "sulpes.signals",
     "Reference": "sulpes.signals",
     "Command": "sulpes.signals",
-    "SimulationResult": "sulpes.result",
-    "simulate": "sulpes.loop",
+    "SimulationResult": "sulpes.sim.result",
+    "simulate": "sulpes.sim.loop",
 }
 
 __all__ = [*_EXPORTS, "__version__"]
 
 if TYPE_CHECKING:
-    from sulpes.loop import simulate
-    from sulpes.patient import (
+    from sulpes.model.patient import (
         ConstantActivity,
         Patient,
         PiecewiseLinearActivity,
@@ -49,11 +48,18 @@ if TYPE_CHECKING:
         case2_activity,
         case2_tremor,
     )
-    from sulpes.plant import PlantState, SeaPlant, SensorNoise, droop_equilibrium, max_stable_step
-    from sulpes.result import SimulationResult
-    from sulpes.robot import SULPES_NAMESPACE, Robot, SeaDrive, load_robot
+    from sulpes.model.plant import (
+        PlantState,
+        SeaPlant,
+        SensorNoise,
+        droop_equilibrium,
+        max_stable_step,
+    )
+    from sulpes.model.robot import SULPES_NAMESPACE, Robot, SeaDrive, load_robot
     from sulpes.signals import Command, Measurement, Reference
-    from sulpes.task import CircleTask, JointTrajectory, solve_joint_trajectory
+    from sulpes.sim.loop import simulate
+    from sulpes.sim.result import SimulationResult
+    from sulpes.tasks import CircleTask, JointTrajectory, solve_joint_trajectory
 
 
 def __getattr__(name: str) -> Any:

@@ -1,7 +1,7 @@
 """A user's files are never overwritten unless they ask: one check, one message.
 
 ``sulpes run``, ``sulpes export`` and ``sulpes robot sidecar`` (and their functions
-:func:`sulpes.runs.execute`, :func:`sulpes.export.export_run` and
+:func:`sulpes.studies.runs.execute`, :func:`sulpes.export.export_run` and
 :func:`sulpes.robot_tools.write_sidecar`) refuse to replace an existing output unless ``force``
 (``--force``) is given; the refusal says which file is in the way and how to go on.
 """

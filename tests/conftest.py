@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 import sulpes.future  # noqa: F401  (registers the future-work controllers by name)
-from sulpes.robot import Robot, load_robot
+from sulpes.model.robot import Robot, load_robot
 
 ROOT = Path(__file__).resolve().parents[1]
 ARM_URDF = ROOT / "urdf" / "sulpes_arm.urdf"

@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 
 from sulpes.controllers import MotorPD, MotorPDParams
-from sulpes.loop import simulate
-from sulpes.plant import SeaPlant
-from sulpes.robot import Robot
+from sulpes.model.plant import SeaPlant
+from sulpes.model.robot import Robot
+from sulpes.sim.loop import simulate
 from tests.conftest import ROOT
 
 FORBIDDEN_TOP = {"pinocchio", "yourdfpy", "meshcat", "example_robot_data", "hppfcl", "coal"}
@@ -75,28 +75,20 @@ def violations(folder: Path, package: str) -> list[str]:
 FLOORS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("base", ("sulpes.errors", "sulpes.signals", "sulpes.jit", "sulpes.atomic",
               "sulpes.outputs", "sulpes.progress")),
-    ("model", ("sulpes.resources", "sulpes.sea", "sulpes.sidecar", "sulpes.urdf_checks",
-               "sulpes.robot", "sulpes.dynamics", "sulpes.featherstone", "sulpes.result", "sulpes.patient",
-               "sulpes.patient_paper", "sulpes.patient_acting", "sulpes.patient_stage",
-               "sulpes.plant", "sulpes.plant_kernel", "sulpes.tasks", "sulpes.task")),
+    ("model", ("sulpes.model", "sulpes.tasks")),
     ("controllers", ("sulpes.controllers",)),
     ("safety", ("sulpes.safety",)),
-    ("sim", ("sulpes.ticks", "sulpes.runner", "sulpes.loop", "sulpes.loop_setup",
-             "sulpes.loop_advance", "sulpes.loop_result", "sulpes.batch")),
-    ("studies", ("sulpes.scenarios", "sulpes.gains", "sulpes.metrics", "sulpes.config",
-                 "sulpes.config_tables", "sulpes.config_toml",
-                 "sulpes.report", "sulpes.reproduce", "sulpes.runs", "sulpes.compare",
-                 "sulpes.export", "sulpes.sweep", "sulpes.soak", "sulpes.safety.campaign",
-                 "sulpes.robot_tools", "sulpes.claims", "sulpes.case_figures")),
+    ("sim", ("sulpes.sim",)),
+    ("studies", ("sulpes.studies", "sulpes.export", "sulpes.sweep", "sulpes.robot_tools")),
     ("future", ("sulpes.future",)),
     ("hw", ("sulpes.hw",)),
     ("viz", ("sulpes.viz",)),
-    ("interface", ("sulpes.cli", "sulpes.commands", "sulpes")),
+    ("interface", ("sulpes.commands", "sulpes")),
 )
 """The floors, lowest first: a module may import its own floor and the floors below.  A
-module's floor is that of the longest prefix listed (``sulpes.safety.campaign`` is a study,
-the rest of ``sulpes.safety`` the runtime safety stages); a new module must be given one.
-``sulpes`` itself is the lazy facade of the public names (its ``_EXPORTS``): on top."""
+module's floor is that of the longest prefix listed.  Each folder is one floor: the package's
+own folder holds the base (the words every floor shares) and the lazy facade of the public
+names (``sulpes`` itself, its ``_EXPORTS``: on top); every other folder is listed whole."""
 
 PACKAGE_DIRS = {"sulpes": ROOT / "sulpes", "sulpes.viz": ROOT / "viz"}
 
@@ -271,6 +263,42 @@ def import_cycles(graph: dict[str, list[tuple[str, int]]]) -> list[list[str]]:
     return sorted(cycles)
 
 
+def folder_floors(files: dict[str, Path],
+                  floors: tuple[tuple[str, tuple[str, ...]], ...] = FLOORS
+                  ) -> dict[Path, set[str]]:
+    """The floors of the modules in each folder (a package's ``__init__`` counts for its own
+    folder; the root package itself, the facade on top, is left out)."""
+    found: dict[Path, set[str]] = {}
+    for name, path in files.items():
+        if name in PACKAGE_DIRS:
+            continue
+        floor = floor_of(name, floors)
+        found.setdefault(path.parent, set()).add("none" if floor is None else floor[1])
+    return found
+
+
+def test_each_folder_is_one_floor():
+    """A folder holds the modules of one floor only: the package's own folder the base, each
+    subpackage one floor whole."""
+    mixed = {str(folder.relative_to(ROOT)): sorted(floors)
+             for folder, floors in folder_floors(module_files()).items() if len(floors) > 1}
+    assert mixed == {}
+
+
+def test_the_folder_rule_catches_a_planted_module(tmp_path):
+    """A study dropped into the model's folder (a floor table that puts it on the studies floor)
+    makes that folder mixed."""
+    package = tmp_path / "sulpes"
+    (package / "model").mkdir(parents=True)
+    for name in ("__init__", "plant", "soak"):
+        (package / "model" / f"{name}.py").write_text("")
+    planted = (("model", ("sulpes.model",)), ("studies", ("sulpes.model.soak",)))
+    floors = folder_floors(module_files({"sulpes": package}), planted)
+    assert floors == {package / "model": {"model", "studies"}}
+    assert folder_floors(module_files({"sulpes": package}), planted[:1]) == {
+        package / "model": {"model"}}
+
+
 def test_no_module_imports_a_higher_floor():
     assert layer_violations(import_graph(module_files())) == []
 
@@ -284,29 +312,31 @@ def test_the_layer_rule_catches_a_planted_violation(tmp_path):
     a controller module that imports the future work lazily by name, and a two-module cycle:
     each is caught, with the line of the import."""
     package = tmp_path / "sulpes"
-    (package / "controllers").mkdir(parents=True)
-    for name in ("errors", "scenarios", "__init__"):
+    for folder in ("controllers", "model", "studies", "sim"):
+        (package / folder).mkdir(parents=True)
+        (package / folder / "__init__.py").write_text("")
+    for name in ("errors", "__init__"):
         (package / f"{name}.py").write_text("import numpy as np\n")
-    (package / "controllers" / "__init__.py").write_text("")
-    (package / "future.py").write_text("from sulpes.scenarios import np\n")
-    (package / "plant.py").write_text(textwrap.dedent("""
+    (package / "studies" / "scenarios.py").write_text("import numpy as np\n")
+    (package / "future.py").write_text("from sulpes.studies.scenarios import np\n")
+    (package / "model" / "plant.py").write_text(textwrap.dedent("""
         from sulpes.errors import np
 
         def run():
-            from sulpes.scenarios import np as again
+            from sulpes.studies.scenarios import np as again
             return again
     """))
     (package / "controllers" / "lazy.py").write_text(
         "import importlib\n\ndef load():\n    return importlib.import_module('sulpes.future')\n")
-    (package / "loop.py").write_text("from sulpes import batch\n")
-    (package / "batch.py").write_text("import sulpes.loop\n")
+    (package / "sim" / "loop.py").write_text("from sulpes.sim import batch\n")
+    (package / "sim" / "batch.py").write_text("import sulpes.sim.loop\n")
     graph = import_graph(module_files({"sulpes": package}))
     found = layer_violations(graph)
-    assert "sulpes.plant:5 (model) imports sulpes.scenarios (studies)" in found
+    assert "sulpes.model.plant:5 (model) imports sulpes.studies.scenarios (studies)" in found
     assert "sulpes.controllers.lazy:4 (controllers) imports sulpes.future (future)" in found
-    assert not any(v.startswith(("sulpes.future", "sulpes.errors", "sulpes.loop")) for v in found)
-    assert import_cycles(graph) == [["sulpes.batch", "sulpes.loop"]]
-    assert floor_of("sulpes.safety.campaign") == (5, "studies")
+    assert not any(v.startswith(("sulpes.future", "sulpes.errors", "sulpes.sim.loop")) for v in found)
+    assert import_cycles(graph) == [["sulpes.sim.batch", "sulpes.sim.loop"]]
+    assert floor_of("sulpes.studies.campaign") == (5, "studies")
     assert floor_of("sulpes.safety.supervisor") == (3, "safety")
     assert floor_of("elsewhere") is None
 
@@ -315,12 +345,12 @@ def test_imports_for_the_type_checker_do_not_count():
     tree = ast.parse(textwrap.dedent("""
         from typing import TYPE_CHECKING
         if TYPE_CHECKING:
-            from sulpes.scenarios import Scenario
+            from sulpes.studies.scenarios import Scenario
         else:
             from sulpes.errors import ConfigError
     """))
-    assert imported_modules("sulpes.plant", tree, {"sulpes.scenarios", "sulpes.errors",
-                                                   "sulpes.plant"}) == [("sulpes.errors", 6)]
+    assert imported_modules("sulpes.model.plant", tree, {"sulpes.studies.scenarios", "sulpes.errors",
+                                                   "sulpes.model.plant"}) == [("sulpes.errors", 6)]
 
 
 def test_the_future_work_registers_its_controllers_into_the_scenarios():
@@ -329,7 +359,7 @@ def test_the_future_work_registers_its_controllers_into_the_scenarios():
     code = textwrap.dedent("""
         import sys
         from sulpes.errors import ConfigError
-        from sulpes.scenarios import CONTROLLERS, case1, make_controller
+        from sulpes.studies.scenarios import CONTROLLERS, case1, make_controller
         assert not any(m.startswith("sulpes.future") for m in sys.modules), "imported future"
         assert CONTROLLERS == ("uppac", "nnsmc", "blftc", "pd"), CONTROLLERS
         try:
@@ -339,7 +369,7 @@ def test_the_future_work_registers_its_controllers_into_the_scenarios():
         else:
             raise AssertionError("built an unregistered controller")
         import sulpes.future
-        from sulpes import scenarios
+        from sulpes.studies import scenarios
         assert scenarios.EXTENSIONS == ("uppac_kf", "uppac_aan", "uppac_speed", "uppac_hw")
         assert type(make_controller(case1(0.1), "uppac_kf", 2)).__name__ == "Trainer"
         print("ok")
@@ -351,7 +381,7 @@ def test_the_future_work_registers_its_controllers_into_the_scenarios():
 
 
 def test_a_second_builder_cannot_take_a_registered_name():
-    import sulpes.scenarios  # noqa: F401  (registers the paper's controllers)
+    import sulpes.studies.scenarios  # noqa: F401  (registers the paper's controllers)
     from sulpes.controllers.registry import ControllerEntry, controller_entry, register_controller
     from sulpes.errors import ConfigError
 
@@ -368,10 +398,10 @@ def test_controllers_import_neither_pinocchio_nor_the_plant():
 
 
 def test_the_checker_catches_a_violation(tmp_path):
-    (tmp_path / "bad.py").write_text("import numpy as np\nfrom sulpes.plant import SeaPlant\n")
+    (tmp_path / "bad.py").write_text("import numpy as np\nfrom sulpes.model.plant import SeaPlant\n")
     (tmp_path / "worse.py").write_text("import pinocchio as pin\n")
     found = violations(tmp_path, "sulpes.controllers")
-    assert any("sulpes.plant" in v for v in found)
+    assert any("sulpes.model.plant" in v for v in found)
     assert any("pinocchio" in v for v in found)
 
 
@@ -423,7 +453,7 @@ def test_the_patients_true_state_never_reaches_a_controller(arm):
     its stage, on the plant's side: no controller module imports the patient, and after a run
     the trainer holds no reference to the stage, its model or its state arrays."""
     from sulpes.controllers.trainer import AssistParams, Trainer, TrainerParams
-    from sulpes.patient import (
+    from sulpes.model.patient import (
         Fatigue,
         PatientModel,
         PatientStage,
@@ -432,11 +462,11 @@ def test_the_patients_true_state_never_reaches_a_controller(arm):
         Voluntary,
         patient_stage,
     )
-    from sulpes.scenarios import case1, plant_times, run_scenario
-    from sulpes.task import solve_joint_trajectory
+    from sulpes.studies.scenarios import case1, plant_times, run_scenario
+    from sulpes.tasks import solve_joint_trajectory
 
     for path in (ROOT / "sulpes" / "controllers").glob("*.py"):
-        assert not any(name == "sulpes.patient" or name.startswith("sulpes.patient.")
+        assert not any(name == "sulpes.model.patient" or name.startswith("sulpes.model.patient.")
                        for name in imports_of(path, "sulpes.controllers")), path.name
     sc = case1(0.01)
     traj = solve_joint_trajectory(arm, sc.task, plant_times(sc))

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from sulpes.cli import main
-from sulpes.runs import atomic_write_text, staging_folder
+from sulpes.commands.cli import main
+from sulpes.studies.runs import atomic_write_text, staging_folder
 from tests.conftest import ROOT
 
 
@@ -96,7 +96,7 @@ def slow_save(self, path, **kwargs):
     time.sleep(60)  # a long save: Ctrl-C comes now
     return original(self, path, **kwargs)
 SimulationResult.save = slow_save
-from sulpes.cli import main
+from sulpes.commands.cli import main
 raise SystemExit(main(sys.argv[1:]))
 """
 
@@ -131,7 +131,7 @@ def test_a_real_ctrl_c_during_the_save(tmp_path):
 
 
 def test_an_interrupted_reproduce_leaves_no_case(tmp_path, monkeypatch):
-    import sulpes.reproduce as reproduce
+    import sulpes.studies.reproduce as reproduce
 
     def figures(folder, *args, **kwargs):
         (Path(folder) / "fig.png").write_bytes(b"\x89PNG half")

@@ -7,12 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from sulpes.batch import BatchRun, simulate_batch
 from sulpes.controllers import Uppac, UppacParams
 from sulpes.errors import ConfigError
-from sulpes.plant import SensorNoise, droop_equilibrium
-from sulpes.scenarios import case1, make_controller, plant_times, run_scenario
-from sulpes.task import solve_joint_trajectory
+from sulpes.model.plant import SensorNoise, droop_equilibrium
+from sulpes.sim.batch import BatchRun, simulate_batch
+from sulpes.studies.scenarios import case1, make_controller, plant_times, run_scenario
+from sulpes.tasks import solve_joint_trajectory
 from tests.test_loop import HandWrittenPD
 
 

@@ -2,8 +2,8 @@ from __future__ import annotations
 
 import pytest
 
-from sulpes.cli import main
-from sulpes.result import SimulationResult
+from sulpes.commands.cli import main
+from sulpes.sim.result import SimulationResult
 
 
 def test_run_writes_a_result_and_refuses_to_overwrite(tmp_path, capsys):
@@ -24,8 +24,8 @@ def test_unknown_controller_is_an_error(tmp_path, capsys):
 
 @pytest.mark.parametrize("argv", [["run", "--help"], ["hw", "run", "--help"]])
 def test_help_lists_every_registered_controller(argv, capsys):
-    from sulpes.cli import main
-    from sulpes.scenarios import CONTROLLERS
+    from sulpes.commands.cli import main
+    from sulpes.studies.scenarios import CONTROLLERS
 
     with pytest.raises(SystemExit):
         main(argv)

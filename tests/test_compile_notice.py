@@ -35,7 +35,7 @@ def test_the_first_run_prints_the_notice_and_the_second_does_not(tmp_path):
 
     def run(out: str) -> subprocess.CompletedProcess[str]:
         return subprocess.run(
-            [sys.executable, "-m", "sulpes.cli", "run", "--controller", "pd", "--duration",
+            [sys.executable, "-m", "sulpes.commands.cli", "run", "--controller", "pd", "--duration",
              "0.05", "--out", str(tmp_path / out)],
             env=env, capture_output=True, text=True, timeout=900, check=False)
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sulpes.config import load_config, parse_config, resolved_config, to_toml
 from sulpes.errors import ConfigError
-from sulpes.result import SimulationResult
-from sulpes.runs import execute
+from sulpes.sim.result import SimulationResult
+from sulpes.studies.config import load_config, parse_config, resolved_config, to_toml
+from sulpes.studies.runs import execute
 from tests.conftest import ROOT
 
 CONFIGS = ROOT / "configs"
@@ -124,8 +124,8 @@ def _ur5_config(**run):
 
 
 def test_gains_for_a_new_robot_follow_the_documented_rule():
-    from sulpes import gains
-    from sulpes.scenarios import case1
+    from sulpes.studies import gains
+    from sulpes.studies.scenarios import case1
 
     config = _ur5_config()
     robot = config.load_robot()

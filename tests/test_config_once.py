@@ -14,12 +14,12 @@ from typing import Any
 import pytest
 import tomllib
 
-from sulpes import gains
-from sulpes.config import RunConfig, load_config, parse_config
 from sulpes.controllers import Blftc, MotorPD, NnSmc, Uppac
 from sulpes.controllers.trainer import Trainer
 from sulpes.errors import ConfigError
-from sulpes.runs import execute
+from sulpes.studies import gains
+from sulpes.studies.config import RunConfig, load_config, parse_config
+from sulpes.studies.runs import execute
 
 CLASSES = (Uppac, NnSmc, Blftc, MotorPD, Trainer)
 
@@ -28,7 +28,7 @@ CLASSES = (Uppac, NnSmc, Blftc, MotorPD, Trainer)
 def built(monkeypatch: pytest.MonkeyPatch) -> Counter[str]:
     """How many times each controller class is constructed (its own ``__init__``), and how
     many times a scenario is sized for a robot (``sized``: every path of
-    :meth:`RunConfig.resolve` sizes it with :func:`sulpes.gains.extend_per_joint`)."""
+    :meth:`RunConfig.resolve` sizes it with :func:`sulpes.studies.gains.extend_per_joint`)."""
     counts: Counter[str] = Counter()
     for cls in CLASSES:
         original = vars(cls)["__init__"]

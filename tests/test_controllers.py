@@ -15,10 +15,10 @@ from sulpes.controllers import (
     UppacParams,
 )
 from sulpes.errors import ConfigError
-from sulpes.metrics import compute_metrics
-from sulpes.scenarios import case1, plant_times, run_scenario
 from sulpes.signals import Measurement, Reference
-from sulpes.task import solve_joint_trajectory
+from sulpes.studies.metrics import compute_metrics
+from sulpes.studies.scenarios import case1, plant_times, run_scenario
+from sulpes.tasks import solve_joint_trajectory
 
 
 @pytest.fixture(scope="module")
@@ -131,7 +131,7 @@ def test_gains_are_checked():
 
 def test_case1_uppac_agrees_with_the_reference_implementation(arm):
     """Issue acceptance: the full 20 s of case 1 within ×2 of SPEC §15's independent code."""
-    from sulpes.report import REFERENCE_IMPLEMENTATION
+    from sulpes.studies.report import REFERENCE_IMPLEMENTATION
 
     scenario = case1()
     m = compute_metrics(run_scenario(arm, scenario, "uppac"), scenario)

@@ -1,4 +1,4 @@
-"""The compiled ABA (sulpes.dynamics) against its oracle, pin.aba, and the runs built on it."""
+"""The compiled ABA (sulpes.model.dynamics) against its oracle, pin.aba, and the runs built on it."""
 
 from __future__ import annotations
 
@@ -9,13 +9,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from sulpes import dynamics
-from sulpes.dynamics import AGREEMENT, CompiledDynamics, CompiledDynamicsWarning
 from sulpes.errors import ConfigError
-from sulpes.loop import simulate
-from sulpes.resources import example_robot_data_urdf
-from sulpes.robot import load_robot
-from sulpes.scenarios import case1, make_controller
+from sulpes.model import dynamics
+from sulpes.model.dynamics import AGREEMENT, CompiledDynamics, CompiledDynamicsWarning
+from sulpes.model.resources import example_robot_data_urdf
+from sulpes.model.robot import load_robot
+from sulpes.sim.loop import simulate
+from sulpes.studies.scenarios import case1, make_controller
 from tests.conftest import ROOT
 
 
@@ -159,11 +159,12 @@ def test_cache_stamp_covers_what_a_compiled_function_carries():
     # inside the RK4 stage), and a compiled run's the plant, the ticks and the dynamics
     from pathlib import Path
 
-    from sulpes import jit, runner
-    from sulpes.dynamics import aba
-    from sulpes.patient import patient_law
-    from sulpes.plant import rk4_stage
-    from sulpes.ticks import sense
+    from sulpes import jit
+    from sulpes.model.dynamics import aba
+    from sulpes.model.patient import patient_law
+    from sulpes.model.plant import rk4_stage
+    from sulpes.sim import runner
+    from sulpes.sim.ticks import sense
 
     def home(kernel):
         return Path(kernel.py_func.__code__.co_filename).name
@@ -184,7 +185,7 @@ def test_cache_stamp_covers_what_a_compiled_function_carries():
 def test_forward_kinematics_agrees_with_pinocchio(name, robot):
     # the task point of every logged sample (SimulationResult.p_endpoint) comes from the
     # compiled kinematics: the same as Robot.end_effector_position at random states
-    from sulpes.loop_result import endpoint_positions
+    from sulpes.sim.loop_result import endpoint_positions
 
     compiled = CompiledDynamics.from_model(robot.model)
     assert compiled.kinematics_disagreement(robot.model, np.random.default_rng(9), 40) < 1e-12

@@ -1,4 +1,4 @@
-"""Exit statuses have one meaning for every command (sulpes/cli.py, README "Exit statuses"):
+"""Exit statuses have one meaning for every command (sulpes/commands/cli.py, README "Exit statuses"):
 0 everything held, 1 a verdict failed / an invariant broke / a stop ended a run, 2 bad input,
 3 an internal error, 130 Ctrl-C (tests/test_atomic.py sends a real SIGINT)."""
 
@@ -8,8 +8,8 @@ import json
 
 import pytest
 
-from sulpes import cli
-from sulpes.cli import EXIT_FAILED, EXIT_INTERNAL, EXIT_OK, EXIT_USAGE, main
+from sulpes.commands import cli
+from sulpes.commands.cli import EXIT_FAILED, EXIT_INTERNAL, EXIT_OK, EXIT_USAGE, main
 
 
 def test_a_run_that_holds_exits_0(tmp_path):
@@ -62,12 +62,12 @@ def test_a_quiet_soak_exits_0(tmp_path):
 
 
 def test_a_non_finite_command_is_a_failed_run_not_bad_input(tmp_path, monkeypatch, capsys):
-    from sulpes.plant import NonFiniteCommandError
+    from sulpes.model.plant import NonFiniteCommandError
 
     def diverges(*args, **kwargs):
         raise NonFiniteCommandError("Motor torque command [nan, 0.0] at t = 0.1 s is not finite")
 
-    monkeypatch.setattr("sulpes.runs.execute", diverges)
+    monkeypatch.setattr("sulpes.studies.runs.execute", diverges)
     assert main(["run", "--duration", "0.05", "--out", str(tmp_path / "r"),
                  "--quiet"]) == EXIT_FAILED
     assert "the run failed" in capsys.readouterr().err
@@ -77,7 +77,7 @@ def test_a_bug_exits_3_with_its_traceback(tmp_path, monkeypatch, capsys):
     def broken(*args, **kwargs):
         raise ZeroDivisionError("planted")
 
-    monkeypatch.setattr("sulpes.runs.execute", broken)
+    monkeypatch.setattr("sulpes.studies.runs.execute", broken)
     assert main(["run", "--duration", "0.05", "--out", str(tmp_path / "r"),
                  "--quiet"]) == EXIT_INTERNAL
     err = capsys.readouterr().err

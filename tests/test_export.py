@@ -13,7 +13,7 @@ import pytest
 
 from sulpes.errors import ConfigError, MissingExtraError, ResultFileError, SulpesError
 from sulpes.export import FORMATS, MAX_POSE_RATE_HZ, export_run, link_poses, quaternions_xyzw
-from sulpes.result import SIGNALS, SimulationResult
+from sulpes.sim.result import SIGNALS, SimulationResult
 
 pd = pytest.importorskip("pandas")
 pytest.importorskip("pyarrow")
@@ -24,10 +24,10 @@ pytest.importorskip("mcap")
 def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 0.2 s case-1 UPPAC run folder holding result.npz as `sulpes run --duration 0.2`
     writes it (same simulation, metadata and default log_every; metrics are not needed)."""
-    from sulpes.config import parse_config, resolved_config
-    from sulpes.runs import LOG_EVERY
-    from sulpes.scenarios import plant_times, run_scenario
-    from sulpes.task import solve_joint_trajectory
+    from sulpes.studies.config import parse_config, resolved_config
+    from sulpes.studies.runs import LOG_EVERY
+    from sulpes.studies.scenarios import plant_times, run_scenario
+    from sulpes.tasks import solve_joint_trajectory
 
     config = parse_config({"robot": {}, "run": {"case": 1}})
     config = dataclasses.replace(
@@ -268,7 +268,7 @@ def test_failed_write_leaves_no_file(run_dir: Path, tmp_path: Path,
 
 
 def test_root_link_called_world_is_the_world_frame(arm_text: str, write_urdf) -> None:
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
 
     robot = load_robot(write_urdf(arm_text.replace('"base_link"', '"world"')))
     names, positions, quats, joints = link_poses(robot, np.zeros((3, robot.nq)))

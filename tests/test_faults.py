@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sulpes.cli import main
-from sulpes.config import parse_config
+from sulpes.commands.cli import main
 from sulpes.controllers import Uppac, UppacParams
 from sulpes.errors import ConfigError, JointNotFoundError
-from sulpes.robot import load_robot
+from sulpes.model.robot import load_robot
 from sulpes.safety import Fault, FaultInjector
-from sulpes.safety.campaign import fault_cases, reference_band, run_case, simulate_case
+from sulpes.studies.campaign import fault_cases, reference_band, run_case, simulate_case
+from sulpes.studies.config import parse_config
 from tests.conftest import ROOT
 
 CASES = {c.name: c for c in fault_cases(start=0.3, after=0.7)}

@@ -218,8 +218,8 @@ def test_assist_scale_scales_the_impedance_torque() -> None:
 
 def test_cue_load_makes_the_patient_follow_the_trainers_cue() -> None:
     from sulpes.future.setup import CueLoad
-    from sulpes.patient import ConstantActivity, Patient
-    from sulpes.task import JointTrajectory
+    from sulpes.model.patient import ConstantActivity, Patient
+    from sulpes.tasks import JointTrajectory
 
     table = _warp_table()
     trainer = Trainer(TrainerParams(assist=AssistParams(), speed=SpeedParams(period_max=8.0),
@@ -292,7 +292,7 @@ def test_kernels_give_the_same_numbers_without_jit() -> None:
 
 
 def test_study_short_writes_the_schema(tmp_path) -> None:
-    from sulpes.cli import main
+    from sulpes.commands.cli import main
     from sulpes.future.study import FUTURE_KEYS
 
     out = tmp_path / "fw"
@@ -320,7 +320,7 @@ def test_study_short_writes_the_schema(tmp_path) -> None:
 
 
 def test_run_config_takes_control_period_and_measurement_delay() -> None:
-    from sulpes.config import parse_config
+    from sulpes.studies.config import parse_config
 
     config = parse_config({"run": {"control_period": 1e-3, "measurement_delay": 2e-3}})
     assert config.scenario.control_period == 1e-3
@@ -393,10 +393,10 @@ def test_cue_stage_aims_the_acting_patient_at_the_trainers_cue() -> None:
     import pinocchio as pin
 
     from sulpes.future.setup import CueStage, need_tables, phase_table
-    from sulpes.patient import ConstantActivity, Patient, PatientModel, Voluntary
-    from sulpes.robot import load_robot, shipped_urdf
-    from sulpes.scenarios import case2, plant_times
-    from sulpes.task import solve_joint_trajectory
+    from sulpes.model.patient import ConstantActivity, Patient, PatientModel, Voluntary
+    from sulpes.model.robot import load_robot, shipped_urdf
+    from sulpes.studies.scenarios import case2, plant_times
+    from sulpes.tasks import solve_joint_trajectory
 
     robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
     sc = case2(0.02)
@@ -441,8 +441,8 @@ def test_uppac_hw_on_case_2_with_a_period_of_delay_never_commands_a_nan():
     # without bound while the drive saturated (inf − inf = NaN at 8.43 s).
     import dataclasses
 
-    from sulpes.robot import load_robot
-    from sulpes.scenarios import case2, run_scenario
+    from sulpes.model.robot import load_robot
+    from sulpes.studies.scenarios import case2, run_scenario
 
     robot = load_robot("sulpes_arm")
     scenario = dataclasses.replace(case2(20.0), control_period=1e-3, measurement_delay=1e-3)

@@ -161,7 +161,7 @@ ARM = (ROOT / "urdf" / "sulpes_arm.urdf").read_text()
 
 @given(data=xml_mutation(ARM))
 def test_mutated_urdf(data):
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
 
     path = _write(data, "arm.urdf")
     outcome(path, lambda: load_robot(path))
@@ -178,7 +178,7 @@ SIDECAR = (ROOT / "urdf" / "double_pendulum.sea.toml").read_text()
 
 @given(data=toml_mutation(SIDECAR))
 def test_mutated_sidecar(data):
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
 
     urdf = _pendulum()
     path = _write(data, "pendulum.sea.toml")
@@ -190,8 +190,8 @@ RUN_CONFIG = (ROOT / "configs" / "sulpes_arm_3dof.toml").read_text().replace(
 
 
 def _build(path: Path) -> None:
-    from sulpes.config import load_config
-    from sulpes.scenarios import make_controller
+    from sulpes.studies.config import load_config
+    from sulpes.studies.scenarios import make_controller
 
     config = load_config(path)
     robot = config.load_robot()
@@ -244,7 +244,7 @@ def test_the_unmutated_files_load():
                              ("sweep.toml", SWEEPS[0], _sweep), ("sweep.toml", SWEEPS[1], _sweep)]:
         path = _write(text.encode(), name)
         if call is None:
-            from sulpes.robot import load_robot
+            from sulpes.model.robot import load_robot
 
             assert outcome(path, lambda p=path: load_robot(p)) == "ok"
         else:
@@ -267,14 +267,14 @@ def _sulpes_error_naming(path: Path, call: Callable[[], Any], *words: str) -> No
 
 
 def test_found_urdf_with_an_unknown_xml_encoding():
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
 
     path = _write(ARM.replace('encoding="utf-8"', 'encoding="nan"', 1).encode(), "arm.urdf")
     _sulpes_error_naming(path, lambda: load_robot(path))  # today: LookupError from ElementTree
 
 
 def test_found_urdf_with_a_huge_inertia():
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
 
     path = _write(ARM.replace('iyy="0.0225"', 'iyy="1e308"', 1).encode(), "arm.urdf")
     # today: numpy LinAlgError "Eigenvalues did not converge" from urdf_checks._inertia_problem
@@ -282,7 +282,7 @@ def test_found_urdf_with_a_huge_inertia():
 
 
 def test_found_sidecar_that_is_not_utf8():
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
 
     path = _write(SIDECAR.encode() + b"\xda\x00", "pendulum.sea.toml")
     # today: UnicodeDecodeError from sidecar.read_sidecar (path.read_text())
@@ -290,7 +290,7 @@ def test_found_sidecar_that_is_not_utf8():
 
 
 def test_found_sidecar_frame_of_the_wrong_type():
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
 
     path = _sidecar_with('frame = "link2"', "frame = nan")
     # today: FrameNotFoundError naming the URDF, not the sidecar that set the frame
@@ -298,7 +298,7 @@ def test_found_sidecar_frame_of_the_wrong_type():
 
 
 def test_sidecar_limit_errors_name_the_sidecar():
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
 
     path = _sidecar_with("velocity = 5.0", "velocity = 0.0")
     _sulpes_error_naming(path, lambda: load_robot(_pendulum(), sea=path),

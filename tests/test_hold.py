@@ -8,15 +8,15 @@ import dataclasses
 import numpy as np
 
 from sulpes.controllers.base import Controller
-from sulpes.loop import simulate
-from sulpes.patient import ConstantActivity, Patient
-from sulpes.plant import PlantState, SensorNoise
+from sulpes.model.patient import ConstantActivity, Patient
+from sulpes.model.plant import PlantState, SensorNoise
 from sulpes.safety import STOPPED, Supervisor, SupervisorParams
 from sulpes.safety.faults import Fault, FaultInjector
 from sulpes.safety.supervisor import Rejoin
-from sulpes.scenarios import case1, make_controller, run_scenario
 from sulpes.signals import Command
-from sulpes.task import CircleTask, solve_joint_trajectory
+from sulpes.sim.loop import simulate
+from sulpes.studies.scenarios import case1, make_controller, run_scenario
+from sulpes.tasks import CircleTask, solve_joint_trajectory
 
 PASSIVE = Patient(activity=ConstantActivity(0.0))
 """A patient who does not move: what the hold alone does (an active one moves the held arm

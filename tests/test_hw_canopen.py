@@ -38,10 +38,10 @@ from sulpes.hw.cia402 import (  # noqa: E402
 from sulpes.hw.eds import EDS_PATH, PROCESS_DATA  # noqa: E402
 from sulpes.hw.emulator import DriveEmulator  # noqa: E402
 from sulpes.hw.runtime import LoopParams, RealTimeLoop  # noqa: E402
-from sulpes.robot import load_robot, shipped_urdf  # noqa: E402
-from sulpes.scenarios import case1, plant_times  # noqa: E402
+from sulpes.model.robot import load_robot, shipped_urdf  # noqa: E402
 from sulpes.signals import Command, Measurement, Reference  # noqa: E402
-from sulpes.task import solve_joint_trajectory  # noqa: E402
+from sulpes.studies.scenarios import case1, plant_times  # noqa: E402
+from sulpes.tasks import solve_joint_trajectory  # noqa: E402
 
 H = 5e-4
 RATE = 100.0

@@ -28,9 +28,9 @@ canopen = pytest.importorskip("canopen", reason="the hw extra: pip install 'sulp
 
 from sulpes.hw.eds import EDS_PATH  # noqa: E402
 from sulpes.hw.emulator import DriveEmulator  # noqa: E402
-from sulpes.robot import load_robot, shipped_urdf  # noqa: E402
-from sulpes.scenarios import case1, plant_times  # noqa: E402
-from sulpes.task import solve_joint_trajectory  # noqa: E402
+from sulpes.model.robot import load_robot, shipped_urdf  # noqa: E402
+from sulpes.studies.scenarios import case1, plant_times  # noqa: E402
+from sulpes.tasks import solve_joint_trajectory  # noqa: E402
 
 # --------------------------------------------------------------------------- from the standard
 # CiA 402, statusword state coding: (mask, value) of bits 0-6.

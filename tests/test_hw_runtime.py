@@ -25,10 +25,10 @@ from sulpes.errors import ConfigError, MissingExtraError
 from sulpes.hw.cia402 import DriveParams, State
 from sulpes.hw.runtime import LoopParams, RealTimeLoop, timing_summary
 from sulpes.hw.sim import SimDrive
-from sulpes.robot import load_robot, shipped_urdf
-from sulpes.scenarios import case1, make_controller, plant_times, run_scenario
+from sulpes.model.robot import load_robot, shipped_urdf
 from sulpes.signals import Command, Measurement, Reference
-from sulpes.task import solve_joint_trajectory
+from sulpes.studies.scenarios import case1, make_controller, plant_times, run_scenario
+from sulpes.tasks import solve_joint_trajectory
 
 H = 5e-4
 """Plant step of these tests [s]."""
@@ -308,7 +308,7 @@ def test_missing_hw_extra_names_the_install(monkeypatch: pytest.MonkeyPatch) -> 
 
 
 def test_cli_hw_run_sim_writes_the_run_folder(tmp_path: Any) -> None:
-    from sulpes.cli import main
+    from sulpes.commands.cli import main
 
     out = tmp_path / "run"
     status = main(["hw", "run", "--backend", "sim", "--controller", "pd", "--rate", "100",

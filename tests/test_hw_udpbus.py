@@ -101,9 +101,9 @@ def test_the_hub_delivers_by_filter_in_order(hub: Any) -> None:
 
 @pytest.fixture(scope="module")
 def setup() -> dict[str, Any]:
-    from sulpes.robot import load_robot, shipped_urdf
-    from sulpes.scenarios import case1, plant_times
-    from sulpes.task import solve_joint_trajectory
+    from sulpes.model.robot import load_robot, shipped_urdf
+    from sulpes.studies.scenarios import case1, plant_times
+    from sulpes.tasks import solve_joint_trajectory
 
     robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
     scenario = dataclasses.replace(case1(3.0), dt=5e-4)
@@ -150,10 +150,10 @@ def test_the_backend_delay_reaches_the_predictor(monkeypatch: pytest.MonkeyPatch
     """``hw_run_config`` builds the controller for the backend's stated I/O delay: uppac_hw's
     predictor gets one SYNC period over canopen (sync actuation), none on sim or on receipt;
     the plant's scenario keeps no measurement delay."""
-    from sulpes.config import RunConfig
     from sulpes.hw import run as hw_run_module
-    from sulpes.robot import shipped_urdf
-    from sulpes.scenarios import case1
+    from sulpes.model.robot import shipped_urdf
+    from sulpes.studies.config import RunConfig
+    from sulpes.studies.scenarios import case1
 
     built: list[tuple[Any, Any]] = []
 

@@ -9,7 +9,7 @@ import pinocchio as pin
 import pytest
 
 from sulpes.errors import ConfigError
-from sulpes.robot import load_robot
+from sulpes.model.robot import load_robot
 from sulpes.tasks import CircleTask, SampledPathTask, cache, solve_joint_trajectory
 
 TIMES = np.arange(0.0, 0.2, 1e-4)

@@ -71,7 +71,7 @@ def _run(installed: Path, cwd: Path, code: str) -> str:
 
 def test_installed_wheel_finds_its_robots_and_configs_from_any_folder(installed, tmp_path):
     out = _run(installed, tmp_path, (
-        "import sulpes, sulpes.robot as r, sulpes.resources as s\n"
+        "import sulpes, sulpes.model.robot as r, sulpes.model.resources as s\n"
         "print(sulpes.__file__)\n"
         "print(s.shipped_urdf())\n"
         "print(s.shipped_config('double_pendulum.toml'))\n"
@@ -85,7 +85,7 @@ def test_installed_wheel_finds_its_robots_and_configs_from_any_folder(installed,
 
 
 def test_installed_wheel_runs_the_cli_outside_the_checkout(installed, tmp_path):
-    code = ("import sys\nfrom sulpes.cli import main\n"
+    code = ("import sys\nfrom sulpes.commands.cli import main\n"
             "sys.exit(main(sys.argv[1:]))\n")
     env = {**os.environ, "PYTHONPATH": str(installed)}
     for args in (["run", "--duration", "0.2", "--out", "run", "--quiet"],

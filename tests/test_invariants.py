@@ -13,7 +13,7 @@ import pytest
 
 from sulpes.errors import ConfigError
 from sulpes.safety import Fault, SupervisorParams, check_invariants
-from sulpes.safety.campaign import FaultCase, judge, simulate_case
+from sulpes.studies.campaign import FaultCase, judge, simulate_case
 
 H = 1e-4
 START = 0.1  # the planted fault's time [s]
@@ -324,7 +324,7 @@ def test_a_burst_on_release_fails_no_burst(clean):
 def test_every_check_of_every_campaign_row_is_shown_to_fail_through_the_loop(clean):
     """Each check a campaign row judges by (on the clean log, every row's checks) has a planted
     failure that goes through the real loop in ``tests/test_planted.py``."""
-    from sulpes.safety.campaign import fault_cases
+    from sulpes.studies.campaign import fault_cases
     from tests.test_planted import PLANTED
 
     result, params, scenario = clean

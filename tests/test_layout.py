@@ -38,9 +38,9 @@ from sulpes.controllers import (
 from sulpes.controllers.base import GUARD_ROWS, check_guard_rows, guarded_io
 from sulpes.controllers.outer import OUTER_GAINS, OUTER_MEMORY
 from sulpes.errors import ConfigError
-from sulpes.gains import PER_JOINT_KEYS
 from sulpes.jit import njit
 from sulpes.signals import IO_ROWS, IO_SIGNALS, MOTOR_TORQUE
+from sulpes.studies.gains import PER_JOINT_KEYS
 from tests.conftest import ROOT
 
 PAPER = ((Uppac, UppacParams, uppac), (NnSmc, NnSmcParams, nnsmc), (Blftc, BlftcParams, blftc),
@@ -217,19 +217,19 @@ def test_the_io_layout_names_the_signal_rows():
 
 
 def test_one_tick_factory_for_every_kernel():
-    from sulpes import ticks
+    from sulpes.sim import ticks
 
     first = ticks.tick_for(pd.pd_step, 2)
     assert ticks.tick_for(pd.pd_step, 2) is first  # built once per kernel and process
     assert not hasattr(ticks, "PAPER_TICKS")
     with pytest.raises(ConfigError, match="takes 5 arguments"):
         ticks.make_tick(pd.pd_step, 3)
-    source = (ROOT / "sulpes" / "ticks.py").read_text()
+    source = (ROOT / "sulpes" / "sim" / "ticks.py").read_text()
     assert "exec(" not in source and "compile(" not in source
 
 
 def test_the_loop_logs_the_rows_the_ticks_write():
-    from sulpes import loop, ticks
+    from sulpes.sim import loop, ticks
 
     assert tuple(loop.LOG_SIGNALS) == ticks.LOG_SIGNALS
 

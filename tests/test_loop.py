@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 
 import sulpes
-from sulpes.cli import main
+from sulpes.commands.cli import main
 from sulpes.controllers import Controller, KernelController
 from sulpes.jit import njit
-from sulpes.plant import SensorNoise, droop_equilibrium
-from sulpes.result import SimulationResult
+from sulpes.model.plant import SensorNoise, droop_equilibrium
 from sulpes.safety.supervisor import Supervisor, SupervisorParams
-from sulpes.scenarios import case1, make_controller, plant_times, run_scenario
 from sulpes.signals import ASSIST_TORQUE, IO_ROWS, MOTOR_TORQUE, TAU_S, THETA_D, THETA_L, Command
-from sulpes.task import solve_joint_trajectory
+from sulpes.sim.result import SimulationResult
+from sulpes.studies.scenarios import case1, make_controller, plant_times, run_scenario
+from sulpes.tasks import solve_joint_trajectory
 from tests.conftest import ROOT
 
 SIGNALS = ("theta_link", "dtheta_link", "theta_motor", "dtheta_motor", "meas_theta_motor",
@@ -126,8 +126,8 @@ def test_numba_disabled_runs_the_same_code_as_plain_python(arm, tmp_path):
     script = textwrap.dedent("""\
         import dataclasses, json, sys
         import numba, numpy as np, sulpes
-        from sulpes.plant import SensorNoise
-        from sulpes.scenarios import case1, run_scenario
+        from sulpes.model.plant import SensorNoise
+        from sulpes.studies.scenarios import case1, run_scenario
         robot = sulpes.load_robot(sys.argv[1])
         scenario = dataclasses.replace(case1(0.02), initial_offset=(0.01, -0.01),
                                        noise=SensorNoise.case2())
@@ -247,7 +247,7 @@ def test_a_refused_command_is_logged_before_the_run_ends(arm, compiled):
     from sulpes import simulate
     from sulpes.controllers import MotorPD, MotorPDParams
     from sulpes.controllers.base import Controller
-    from sulpes.plant import NonFiniteCommandError
+    from sulpes.model.plant import NonFiniteCommandError
     from sulpes.safety import check_invariants
     from sulpes.signals import Command
 

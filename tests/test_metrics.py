@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from sulpes.metrics import METRIC_KEYS, compute_metrics, signals_for_metrics
-from sulpes.scenarios import case1, run_scenario
+from sulpes.studies.metrics import METRIC_KEYS, compute_metrics, signals_for_metrics
+from sulpes.studies.scenarios import case1, run_scenario
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,7 @@ def test_true_motor_error_takes_the_logged_deflection_first(short_run):
     """z_1 on the true state: θ_m − (θ_l + Δθ), with the controller's own Δθ when it logs one
     (a trainer, whose inner UPPAC sees filtered angles), else θ_r minus the link angle it got."""
     from sulpes.errors import ConfigError
-    from sulpes.metrics import true_motor_error
+    from sulpes.studies.metrics import true_motor_error
 
     result, _ = short_run
     measured = result.diagnostics["theta_r"] - result.meas_theta_link

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sulpes.errors import ConfigError
-from sulpes.patient import (
+from sulpes.model.patient import (
     ConstantActivity,
     Patient,
     PiecewiseLinearActivity,
@@ -52,7 +52,7 @@ def test_bad_patient_parameters(build):
 
 
 # ---------------------------------------------------------------------- patients who act
-from sulpes.patient import (  # noqa: E402
+from sulpes.model.patient import (  # noqa: E402
     Fatigue,
     PatientModel,
     PatientStage,
@@ -163,10 +163,10 @@ def test_stage_adds_the_voluntary_torque_and_keeps_the_true_state():
 
 
 def test_ability_zero_is_the_papers_passive_patient_in_the_loop():
-    from sulpes.patient import patient_stage
-    from sulpes.robot import load_robot, shipped_urdf
-    from sulpes.scenarios import case1, plant_times, run_scenario
-    from sulpes.task import solve_joint_trajectory
+    from sulpes.model.patient import patient_stage
+    from sulpes.model.robot import load_robot, shipped_urdf
+    from sulpes.studies.scenarios import case1, plant_times, run_scenario
+    from sulpes.tasks import solve_joint_trajectory
 
     robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
     sc = case1(0.03)

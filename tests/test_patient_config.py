@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sulpes.cli import main
-from sulpes.config import parse_config
+from sulpes.commands.cli import main
 from sulpes.errors import ConfigError
-from sulpes.result import SimulationResult
+from sulpes.sim.result import SimulationResult
+from sulpes.studies.config import parse_config
 
 
 def _write(path, body: str):

@@ -7,7 +7,7 @@ import pytest
 
 from sulpes.controllers import AdmittanceParams, ImpedanceAdmittance
 from sulpes.errors import TimeStepError
-from sulpes.plant import (
+from sulpes.model.plant import (
     NonFiniteCommandError,
     PlantState,
     SeaPlant,
@@ -15,7 +15,7 @@ from sulpes.plant import (
     droop_equilibrium,
     max_stable_step,
 )
-from sulpes.task import CircleTask, solve_joint_trajectory
+from sulpes.tasks import CircleTask, solve_joint_trajectory
 
 START = PlantState(theta_link=np.array([-0.8, 1.6]), dtheta_link=np.array([0.5, -0.3]),
                    theta_motor=np.array([-0.5, 1.7]), dtheta_motor=np.array([-0.2, 0.4]))
@@ -32,7 +32,7 @@ def energies(plant: SeaPlant, steps: int) -> np.ndarray:
 
 
 def test_undamped_unforced_arm_conserves_energy(arm):
-    from sulpes.plant import EndStops
+    from sulpes.model.plant import EndStops
 
     robot = arm.with_drives(motor_damping=0.0, damping=0.0)
     far = EndStops(arm.position_lower - 10.0, arm.position_upper + 10.0, np.full(2, 5000.0),
@@ -58,9 +58,9 @@ def test_damped_arm_never_gains_energy(arm):
 
 
 def test_spring_torque_is_eq3_for_a_joint_and_for_whole_logs():
-    """SPEC eq. (3) once (sulpes.plant_kernel.spring_torque): the RK4 stage calls it per joint,
+    """SPEC eq. (3) once (sulpes.model.plant_kernel.spring_torque): the RK4 stage calls it per joint,
     the plant's sensors and the loop's log on arrays, the gains broadcast along a log's rows."""
-    from sulpes.plant import spring_torque
+    from sulpes.model.plant import spring_torque
 
     assert spring_torque(100.0, 2.0, 0.5, 0.25, 1.0, 3.0) == 21.0  # 100·0.25 + 2·(1 − 3)
     k, b = np.array([100.0, 200.0]), np.array([2.0, 3.0])
@@ -143,7 +143,7 @@ def test_exact_sensors_report_the_true_state(arm):
 
 # ----------------------------------------------------------------- mechanical end stops
 def test_end_stop_torque_is_one_sided_and_zero_inside_the_range():
-    from sulpes.plant import end_stop_torque
+    from sulpes.model.plant import end_stop_torque
 
     k, b = 5000.0, 30.0
     assert end_stop_torque(0.5, 3.0, 0.0, 1.0, k, b) == 0.0           # inside: nothing
@@ -157,7 +157,7 @@ def test_end_stop_torque_is_one_sided_and_zero_inside_the_range():
 
 def test_end_stop_parameters_are_checked(arm):
     from sulpes.errors import ConfigError
-    from sulpes.plant import END_STOP_DAMPING, END_STOP_STIFFNESS, EndStops
+    from sulpes.model.plant import END_STOP_DAMPING, END_STOP_STIFFNESS, EndStops
 
     stops = EndStops.for_robot(arm)
     np.testing.assert_array_equal(stops.lower, arm.position_lower)
@@ -199,8 +199,8 @@ def test_an_unassisted_arm_falls_against_its_end_stop_and_stays_within_its_compl
     without the stop (the same arm with its range 3 rad wider) it falls 0.9 rad past −0.5."""
     import dataclasses
 
-    from sulpes.loop import simulate
-    from sulpes.plant import EndStops
+    from sulpes.model.plant import EndStops
+    from sulpes.sim.loop import simulate
 
     low = np.array([-0.5, 0.0])
     narrow = dataclasses.replace(arm, position_lower=low)

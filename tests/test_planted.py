@@ -1,6 +1,6 @@
 """Planted failures through the real loop: for every check a campaign row judges by and every
 invariant layer, a misbehaving controller, supervisor, fault or plant goes through
-:func:`sulpes.simulate` (by :func:`~sulpes.scenarios.run_scenario`) and the row FAILS on that
+:func:`sulpes.simulate` (by :func:`~sulpes.studies.scenarios.run_scenario`) and the row FAILS on that
 check.  ``tests/test_invariants.py`` plants the same failures into copies of a clean log and
 checks that every row's checks are covered here.
 
@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 
 from sulpes.controllers.base import Controller
-from sulpes.plant import NonFiniteCommandError
+from sulpes.model.plant import NonFiniteCommandError
 from sulpes.safety import Fault, FaultInjector, Supervisor, SupervisorParams, check_invariants
-from sulpes.safety.campaign import FaultCase, fault_cases, judge
-from sulpes.scenarios import case1, make_controller, run_scenario
 from sulpes.signals import IO_ROWS, MOTOR_TORQUE, TAU_S
+from sulpes.studies.campaign import FaultCase, fault_cases, judge
+from sulpes.studies.scenarios import case1, make_controller, run_scenario
 
 START, AFTER = 0.2, 0.4
 CASES = {c.name: c for c in fault_cases(start=START, after=AFTER)}
@@ -233,7 +233,7 @@ PLANTED: dict[str, tuple[set[str], set[str]]] = {
 @pytest.fixture(scope="module")
 def band(arm) -> float:
     """The fault-free |z₁| band of these short runs (as the campaign's reference band)."""
-    from sulpes.safety.campaign import _z1
+    from sulpes.studies.campaign import _z1
 
     result = run(arm, {"case": CASES["nominal"]})[0]
     return max(1.5 * float(np.nanmax(_z1(result)[result.t > 0.1])), 1e-4)

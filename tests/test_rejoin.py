@@ -14,7 +14,6 @@ from sulpes.errors import ConfigError
 from sulpes.safety import Supervisor, SupervisorParams
 from sulpes.safety.faults import Fault, FaultInjector
 from sulpes.safety.supervisor import Rejoin
-from sulpes.scenarios import case1, make_controller, run_scenario
 from sulpes.signals import (
     DDTHETA_D,
     DTHETA_D,
@@ -25,6 +24,7 @@ from sulpes.signals import (
     THETA_L,
     Command,
 )
+from sulpes.studies.scenarios import case1, make_controller, run_scenario
 
 
 @dataclasses.dataclass(frozen=True)

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from sulpes.cli import main
+from sulpes.commands.cli import main
 from sulpes.errors import ResultFileError
-from sulpes.metrics import METRIC_KEYS
-from sulpes.reproduce import reproduce_case
+from sulpes.studies.metrics import METRIC_KEYS
+from sulpes.studies.reproduce import reproduce_case
 
 SCHEMA_KEYS = {"motor_error_mae", "motor_error_std", "torque_error_mae", "torque_error_std",
                "endpoint_error_mae", "endpoint_error_std", "input_std", "input_rate_std",
@@ -75,7 +75,7 @@ def test_report_opens_with_the_independent_implementation(case1_short):
 
 
 def test_misses_are_grouped_by_their_cause(case1_short):
-    from sulpes.report import REASONS, case_claims
+    from sulpes.studies.report import REASONS, case_claims
 
     text = (case1_short.folder / "report.md").read_text()
     claims = case_claims(1, case1_short.metrics)
@@ -97,7 +97,7 @@ def test_misses_are_grouped_by_their_cause(case1_short):
 
 
 def test_explaining_a_claim_never_changes_its_verdict():
-    from sulpes.report import Claim, explain
+    from sulpes.studies.report import Claim, explain
 
     raw = [Claim("MAE of end-point error: UPPAC / BLFTC (summed)", "28.3 %", "100 %", False),
            Claim("Assistive torque decreases over 5–15 s", "x", "y", True),
@@ -112,8 +112,8 @@ def test_explaining_a_claim_never_changes_its_verdict():
 def test_every_figure_draws_a_controller_in_its_one_style(case1_short, tmp_path, monkeypatch):
     import matplotlib.figure
 
-    from sulpes.report import CONTROLLER_STYLES, write_figures
-    from sulpes.scenarios import scenario
+    from sulpes.studies.report import CONTROLLER_STYLES, write_figures
+    from sulpes.studies.scenarios import scenario
 
     seen: dict[str, set[tuple[str, str, object]]] = {}
     save = matplotlib.figure.Figure.savefig
@@ -151,8 +151,8 @@ def test_compile_time_is_reported_apart_from_simulation(case1_short):
 
 
 def test_the_warm_up_changes_no_number(arm):
-    from sulpes.reproduce import warm_up
-    from sulpes.scenarios import run_scenario, scenario
+    from sulpes.studies.reproduce import warm_up
+    from sulpes.studies.scenarios import run_scenario, scenario
 
     short = scenario(1, 0.05)
     before = run_scenario(arm, short, "uppac")

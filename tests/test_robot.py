@@ -16,7 +16,7 @@ from sulpes.errors import (
     UrdfError,
     UrdfParseError,
 )
-from sulpes.robot import load_robot, shipped_urdf
+from sulpes.model.robot import load_robot, shipped_urdf
 from tests.conftest import ARM_URDF
 
 # SPEC §2 numbers, used only to check the URDF against the closed form.
@@ -174,7 +174,7 @@ def test_drives_can_be_supplied_for_a_plain_urdf(arm, arm_text, write_urdf):
 
 # ----------------------------------------------------------------------------- foreign URDFs
 def _drives(names, **values):
-    from sulpes.robot import SeaDrive
+    from sulpes.model.robot import SeaDrive
 
     numbers = {"motor_inertia": 1.0, "motor_damping": 0.5, "stiffness": 30.0, "damping": 2.0,
                "torque_limit": 200.0, **values}
@@ -182,7 +182,7 @@ def _drives(names, **values):
 
 
 def _erd(name):
-    from sulpes.resources import example_robot_data_urdf
+    from sulpes.model.resources import example_robot_data_urdf
 
     return example_robot_data_urdf(name)
 
@@ -257,7 +257,7 @@ def test_kinova_with_continuous_joints_loads():
 
 # ----------------------------------------------------------------------------- package:// URIs
 def test_package_uris_search_user_dirs_then_example_robot_data_then_ros(tmp_path, monkeypatch):
-    from sulpes.resources import example_robot_data_root, resolve_uri
+    from sulpes.model.resources import example_robot_data_root, resolve_uri
 
     uri = "package://ur_description/meshes/ur5/visual/base.dae"
     shipped = resolve_uri(uri)

@@ -12,8 +12,8 @@ import pytest
 import tomllib
 
 from sulpes.errors import ConfigError, FrameNotFoundError, JointNotFoundError, ResultFileError
-from sulpes.resources import example_robot_data_urdf
-from sulpes.robot import load_robot
+from sulpes.model.resources import example_robot_data_urdf
+from sulpes.model.robot import load_robot
 from sulpes.robot_tools import (
     find_urdf,
     frame_positions,
@@ -129,9 +129,9 @@ def test_a_urdf_that_names_nothing_is_a_typed_error_with_the_names():
 
 
 def test_skeleton_of_the_panda_loads_and_tracks_its_circle_with_uppac(panda_sidecar, tmp_path):
-    from sulpes import gains
-    from sulpes.config import parse_config
-    from sulpes.runs import execute
+    from sulpes.studies import gains
+    from sulpes.studies.config import parse_config
+    from sulpes.studies.runs import execute
     from sulpes.tasks import solve_joint_trajectory
 
     text = panda_sidecar.read_text()

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from sulpes.errors import SeaDriveError
-from sulpes.plant import END_STOP_DAMPING, END_STOP_STIFFNESS, EndStops, end_stop_torque
-from sulpes.robot import load_robot
-from sulpes.sea import END_STOP_DAMPING as SEA_DAMPING
-from sulpes.sea import END_STOP_STIFFNESS as SEA_STIFFNESS
+from sulpes.model.plant import END_STOP_DAMPING, END_STOP_STIFFNESS, EndStops, end_stop_torque
+from sulpes.model.robot import load_robot
+from sulpes.model.sea import END_STOP_DAMPING as SEA_DAMPING
+from sulpes.model.sea import END_STOP_STIFFNESS as SEA_STIFFNESS
 from tests.conftest import ARM_URDF
 
 DRIVE = {"shoulder": "motor_inertia = 1.0\nmotor_damping = 0.5\nstiffness = 30.0\n"

@@ -7,9 +7,9 @@ import pytest
 
 from sulpes.controllers import MotorPD, MotorPDParams
 from sulpes.errors import ConfigError, ResultFileError, TimeStepError
-from sulpes.loop import simulate
-from sulpes.patient import Patient
-from sulpes.result import SimulationResult
+from sulpes.model.patient import Patient
+from sulpes.sim.loop import simulate
+from sulpes.sim.result import SimulationResult
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +56,7 @@ def test_loading_a_foreign_file_fails_clearly(tmp_path):
 
 
 def test_same_seed_same_log_with_noise(arm):
-    from sulpes.plant import SensorNoise
+    from sulpes.model.plant import SensorNoise
 
     def run(seed):
         return simulate(arm, MotorPD(MotorPDParams(), 2), duration=0.05, noise=SensorNoise.case2(),

@@ -7,11 +7,11 @@ import json
 
 import pytest
 
-import sulpes.soak as soak
-from sulpes.cli import main
+import sulpes.studies.soak as soak
+from sulpes.commands.cli import main
 from sulpes.errors import ConfigError
 from sulpes.safety import Fault
-from sulpes.soak import SOAK_FAULTS, SoakParams, draw_faults, run_soak
+from sulpes.studies.soak import SOAK_FAULTS, SoakParams, draw_faults, run_soak
 
 KEYS = {"simulated_s", "faults_injected", "supervisor_events", "stops", "resets", "invariants",
         "log_complete"}

@@ -179,14 +179,14 @@ def test_stream_covers_every_event_kind_and_reason() -> None:
 
 @pytest.fixture(scope="module")
 def arm() -> Any:
-    from sulpes.robot import load_robot, shipped_urdf
+    from sulpes.model.robot import load_robot, shipped_urdf
 
     return load_robot(shipped_urdf("sulpes_arm.urdf"))
 
 
 @pytest.mark.parametrize("row", GOLDEN["campaign"], ids=lambda r: f"{r['controller']}-{r['case']}")
 def test_campaign_row_gives_the_golden_events(arm: Any, row: dict[str, Any]) -> None:
-    from sulpes.safety.campaign import fault_cases, simulate_case
+    from sulpes.studies.campaign import fault_cases, simulate_case
 
     # The events are compared exactly, the drive commands to 1e-6 relative: numba compiles for
     # the CPU it runs on, and the compiled ABA agrees with pin.aba to 1e-10
@@ -207,7 +207,7 @@ def _short_faulted_run(arm: Any) -> tuple[dict[str, np.ndarray], list[dict[str, 
     """0.06 s of case 1 with UPPAC, the supervisor and faults (a spike, missed cycles, a
     dropout run that stops): every logged array by name, and the events."""
     from sulpes.safety.faults import Fault, FaultInjector
-    from sulpes.scenarios import case1, run_scenario
+    from sulpes.studies.scenarios import case1, run_scenario
 
     scenario = case1(duration=0.06)
     faults = (Fault("spike", 0.01, 0.0, "theta_motor", 0, 0.5),
@@ -226,7 +226,7 @@ import json, sys
 import numpy as np
 sys.path.insert(0, {tests!r})
 import test_supervisor_speed as t
-from sulpes.robot import load_robot, shipped_urdf
+from sulpes.model.robot import load_robot, shipped_urdf
 out = {{}}
 for name in t.STREAMS:
     log, events = t.run_stream(name)
@@ -275,8 +275,8 @@ def test_plain_python_and_compiled_kernels_agree(arm: Any, tmp_path: Path) -> No
 def regenerate(path: Path) -> None:
     """Write the golden values of the current supervisor to ``path``: for an intended change
     of behaviour only (say which in the commit)."""
-    from sulpes.robot import load_robot, shipped_urdf
-    from sulpes.safety.campaign import fault_cases, simulate_case
+    from sulpes.model.robot import load_robot, shipped_urdf
+    from sulpes.studies.campaign import fault_cases, simulate_case
 
     about = ("Golden values of tests/test_supervisor_speed.py. The stream was computed with the "
              "supervisor as it was before its per-sample logic became numba kernels (commit "

@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from sulpes.cli import main
+from sulpes.commands.cli import main
 from sulpes.errors import SeaDriveError, UrdfError
-from sulpes.robot import load_robot
+from sulpes.model.robot import load_robot
 from tests.conftest import ROOT
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sulpes.errors import ConfigError, SingularityError, WorkspaceError
-from sulpes.task import CircleTask, solve_joint_trajectory
+from sulpes.tasks import CircleTask, solve_joint_trajectory
 
 
 def spec_ik(p: np.ndarray, l1: float = 0.3, l2: float = 0.3) -> np.ndarray:

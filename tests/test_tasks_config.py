@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import tomllib
 
-from sulpes.config import load_config, parse_config, resolved_config, to_toml
 from sulpes.errors import ConfigError
+from sulpes.studies.config import load_config, parse_config, resolved_config, to_toml
 from sulpes.tasks import CircleTask, FigureEightTask, ReachTask, SampledPathTask
 
 
@@ -86,7 +86,7 @@ def test_resolved_config_round_trip(arm, tmp_path, table):
 
 
 def test_a_short_run_of_each_new_kind_writes_its_task(tmp_path):
-    from sulpes.runs import execute
+    from sulpes.studies.runs import execute
 
     write_csv(tmp_path / "hand.csv")
     for name, table in (("eight", '[task]\nkind = "figure_eight"\n'),

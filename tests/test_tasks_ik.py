@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sulpes.errors import ConfigError, WorkspaceError
-from sulpes.robot import load_robot
+from sulpes.model.robot import load_robot
 from sulpes.tasks import (
     CircleTask,
     FigureEightTask,
@@ -40,7 +40,7 @@ torque_limit = 87.0
 
 
 def panda(tmp_path: Path, locked: dict[str, float]):
-    from sulpes.resources import example_robot_data_urdf
+    from sulpes.model.resources import example_robot_data_urdf
 
     text = PANDA_SIDECAR.format(locked="\n".join(f"{k} = {v}" for k, v in locked.items()))
     for name in locked:  # a locked joint has no drive

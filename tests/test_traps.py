@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sulpes.config import load_config, parse_config
 from sulpes.errors import (
     ConfigError,
     FrameNotFoundError,
@@ -26,7 +25,7 @@ from sulpes.errors import (
     format_warning,
     plain_warnings,
 )
-from sulpes.resources import (
+from sulpes.model.resources import (
     resolve_config,
     resolve_sea,
     resolve_urdf,
@@ -34,7 +33,8 @@ from sulpes.resources import (
     shipped_names,
     shipped_urdf,
 )
-from sulpes.robot import load_robot
+from sulpes.model.robot import load_robot
+from sulpes.studies.config import load_config, parse_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -177,7 +177,7 @@ def test_joint_and_frame_names_get_a_hint(tmp_path):
 
 
 def test_controller_names_get_a_hint():
-    from sulpes.scenarios import CONTROLLERS, check_controller_name
+    from sulpes.studies.scenarios import CONTROLLERS, check_controller_name
 
     assert check_controller_name("uppac_speed") == "uppac_speed"
     with pytest.raises(ConfigError) as info:
@@ -195,8 +195,8 @@ def test_controller_names_get_a_hint():
 
 # ------------------------------------------------------------------ 5. uppac_speed
 def test_uppac_speed_is_a_controller_that_runs(tmp_path):
-    from sulpes.runs import execute
-    from sulpes.scenarios import CONTROLLERS, case1, make_controller
+    from sulpes.studies.runs import execute
+    from sulpes.studies.scenarios import CONTROLLERS, case1, make_controller
 
     assert "uppac_speed" in CONTROLLERS
     with pytest.raises(ConfigError, match="needs the robot"):
@@ -212,8 +212,8 @@ def test_uppac_speed_is_a_controller_that_runs(tmp_path):
 
 # ------------------------------------------------------------------ 6. end-point metrics
 def test_endpoint_metrics_name_every_component_with_the_distance_first():
-    from sulpes.metrics import compute_metrics
-    from sulpes.scenarios import case1, run_scenario
+    from sulpes.studies.metrics import compute_metrics
+    from sulpes.studies.scenarios import case1, run_scenario
 
     robot = load_robot("sulpes_arm")
     scenario = case1(0.05)
@@ -261,7 +261,7 @@ def _continuous_arm(tmp_path: Path) -> Path:
 
 
 def test_the_command_prints_a_urdf_warning_as_one_line(tmp_path, capsys):
-    from sulpes.cli import main
+    from sulpes.commands.cli import main
 
     urdf = _continuous_arm(tmp_path)
     with pytest.warns(UrdfWarning):  # the library still warns as Python does
@@ -276,7 +276,7 @@ def test_the_command_prints_a_urdf_warning_as_one_line(tmp_path, capsys):
 
 # ------------------------------------------------------------------ 8. reach errors
 def _panda3(tmp_path: Path):  # the Panda with joints 1, 2 and 4 moving
-    from sulpes.resources import example_robot_data_urdf
+    from sulpes.model.resources import example_robot_data_urdf
 
     pytest.importorskip("example_robot_data")
     text = shipped_urdf("panda.sea.toml").read_text()
@@ -295,8 +295,7 @@ def _numbers(pattern: str, message: str) -> tuple[float, ...]:
 
 
 def test_a_reach_error_states_one_consistent_range(tmp_path):
-    from sulpes.task import solve_joint_trajectory
-    from sulpes.tasks import CircleTask
+    from sulpes.tasks import CircleTask, solve_joint_trajectory
 
     robot = _panda3(tmp_path)
     base = robot.model.jointPlacements[1].translation
@@ -320,8 +319,7 @@ def test_a_reach_error_states_one_consistent_range(tmp_path):
 
 
 def test_a_point_beyond_the_reach_says_by_how_much(arm):
-    from sulpes.task import solve_joint_trajectory
-    from sulpes.tasks import CircleTask
+    from sulpes.tasks import CircleTask, solve_joint_trajectory
 
     task = CircleTask(center=(0.9, 0.0, 0.0), radius=0.05)  # the arm reaches about 0.6 m
     with pytest.raises(WorkspaceError) as info:
@@ -336,7 +334,7 @@ def test_a_point_beyond_the_reach_says_by_how_much(arm):
 
 # ------------------------------------------------------------------ the command line
 def test_the_command_takes_shipped_names_and_says_where_it_looked(tmp_path, monkeypatch, capsys):
-    from sulpes.cli import main
+    from sulpes.commands.cli import main
 
     monkeypatch.chdir(tmp_path)
     assert main(["run", "--urdf", "missing.urdf", "--duration", "0.01", "--out", "a"]) == 2
@@ -351,7 +349,7 @@ def test_the_command_takes_shipped_names_and_says_where_it_looked(tmp_path, monk
 
 
 def test_the_command_hints_at_controller_names_and_runs_uppac_speed(tmp_path, capsys):
-    from sulpes.cli import main
+    from sulpes.commands.cli import main
 
     assert main(["run", "--controller", "uppac_sped", "--duration", "0.01",
                  "--out", str(tmp_path / "a")]) == 2

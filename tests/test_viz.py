@@ -13,9 +13,9 @@ import meshcat
 import numpy as np
 import pytest
 
-from sulpes.cli import main
-from sulpes.result import SimulationResult
-from sulpes.scenarios import case1, run_scenario
+from sulpes.commands.cli import main
+from sulpes.sim.result import SimulationResult
+from sulpes.studies.scenarios import case1, run_scenario
 from sulpes.viz import ArmScene, LiveView, RecordingWindow, close_viewer, export_html, serve
 from sulpes.viz.meshcat_view import look_at_task
 
@@ -259,8 +259,8 @@ torque_limit = 87.0
 @pytest.fixture(scope="module")
 def panda(tmp_path_factory):
     """example-robot-data's Panda as shipped (package:// meshes), four joints unlocked."""
-    from sulpes.resources import example_robot_data_urdf
-    from sulpes.robot import load_robot
+    from sulpes.model.resources import example_robot_data_urdf
+    from sulpes.model.robot import load_robot
 
     sidecar = tmp_path_factory.mktemp("panda") / "panda.sea.toml"
     sidecar.write_text(_PANDA_SIDECAR)
@@ -344,14 +344,14 @@ def test_live_view_draws_package_meshes(arm_text, write_urdf, tmp_path, chromium
     (the Panda's 15 MB of .dae files take longer to reach a browser than a test should wait)."""
     import re
 
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
     from sulpes.viz.meshcat_view import frame_camera
 
     count = iter(range(1, 6))
     meshed_text = re.sub(r"<geometry>.*?</geometry>",
                          lambda _: f'<geometry><mesh filename="{_MESH.format(next(count))}"/>'
                                    "</geometry>", arm_text)
-    from sulpes.resources import example_robot_data_root
+    from sulpes.model.resources import example_robot_data_root
 
     share = example_robot_data_root().parents[1]  # holds the package example-robot-data
     robot = load_robot(write_urdf(meshed_text, "meshed_arm.urdf"), package_dirs=[share])

@@ -32,7 +32,7 @@ import meshcat
 import numpy as np
 import umsgpack
 
-from sulpes.robot import Robot
+from sulpes.model.robot import Robot
 
 from .camera import frame_camera, look_at_task, task_normal, view_direction
 from .scene import TORQUE_ARROW_M_PER_NM, ArmScene, _mid_range

@@ -17,7 +17,7 @@ import pinocchio as pin
 import yourdfpy
 from meshcat.animation import Animation
 
-from sulpes.robot import Robot
+from sulpes.model.robot import Robot
 
 if TYPE_CHECKING:
     from sulpes import SimulationResult
@@ -53,7 +53,7 @@ class ArmScene:
 
     Args:
         robot: The loaded robot (its URDF gives the visuals, its model the link placements).
-        meshes: Draw the URDF's meshes (found through :meth:`~sulpes.robot.Robot.resolve_uri`:
+        meshes: Draw the URDF's meshes (found through :meth:`~sulpes.model.robot.Robot.resolve_uri`:
             the robot's ``package_dirs``, example-robot-data, ``ROS_PACKAGE_PATH``, then the
             URDF's own folders); False draws capsules instead (a light page).
 

@@ -1,6 +1,6 @@
 """The ``sulpes`` command's handlers, one module per group of commands.
 
-:mod:`sulpes.cli` parses the arguments and calls them; each handler returns the exit status
+:mod:`sulpes.commands.cli` parses the arguments and calls them; each handler returns the exit status
 (:mod:`sulpes.commands.common`).
 
 * :mod:`~sulpes.commands.run` — ``run``, ``animate``, ``compare``, ``export``;

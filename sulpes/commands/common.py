@@ -1,5 +1,5 @@
 """What every command shares: the exit statuses (one meaning for every command, see
-:mod:`sulpes.cli`), whether to show progress, the first run's compile notice, and the run
+:mod:`sulpes.commands.cli`), whether to show progress, the first run's compile notice, and the run
 config of ``run`` and ``hw run``.
 """
 
@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 from sulpes.errors import SulpesError
 
 if TYPE_CHECKING:
-    from sulpes.config import RunConfig
+    from sulpes.studies.config import RunConfig
 
 __all__ = ["EXIT_FAILED", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_USAGE",
            "announce_compile", "mark_compiled", "run_config", "show_progress"]
@@ -61,9 +61,9 @@ def run_config(args: argparse.Namespace) -> RunConfig:
     ``--case``, with ``--controller`` and ``--duration`` applied."""
     import dataclasses
 
-    from sulpes.config import load_config, parse_config
-    from sulpes.resources import resolve_config, resolve_sea, resolve_urdf
-    from sulpes.scenarios import check_controller_name
+    from sulpes.model.resources import resolve_config, resolve_sea, resolve_urdf
+    from sulpes.studies.config import load_config, parse_config
+    from sulpes.studies.scenarios import check_controller_name
 
     if args.config:
         if args.urdf or args.sea or args.case is not None:

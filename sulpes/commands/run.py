@@ -23,7 +23,7 @@ from sulpes.commands.common import (
 from sulpes.errors import SulpesError
 
 if TYPE_CHECKING:
-    from sulpes.config import RunConfig
+    from sulpes.studies.config import RunConfig
 
 __all__ = ["cmd_animate", "cmd_compare", "cmd_export", "cmd_run", "run_status"]
 
@@ -31,7 +31,7 @@ __all__ = ["cmd_animate", "cmd_compare", "cmd_export", "cmd_run", "run_status"]
 def cmd_run(args: argparse.Namespace) -> int:
     """``sulpes run``: simulate one controller and write its run folder."""
     from sulpes.progress import Progress
-    from sulpes.runs import execute
+    from sulpes.studies.runs import execute
 
     config = run_config(args)
     label = f"{config.urdf.stem} case {config.scenario.case} {config.controller}"
@@ -96,8 +96,8 @@ def _live_viewer(config: RunConfig, host: str = "127.0.0.1") -> Any:
 
 def cmd_animate(args: argparse.Namespace) -> int:
     """``sulpes animate``: show a saved run in meshcat, or export it as an offline page."""
-    from sulpes.result import SimulationResult
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
+    from sulpes.sim.result import SimulationResult
 
     folder = Path(args.run_dir)
     result = SimulationResult.load(folder / "result.npz" if folder.is_dir() else folder)
@@ -130,7 +130,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     """``sulpes compare``: a table and an overlay plot of two or more runs."""
-    from sulpes.compare import compare_runs
+    from sulpes.studies.compare import compare_runs
 
     table, figure = compare_runs([Path(p) for p in args.runs], args.plot, force=args.force)
     print(table)

@@ -29,7 +29,7 @@ __all__ = ["cmd_faults", "cmd_reproduce", "cmd_soak", "cmd_study", "cmd_sweep"]
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """``sulpes reproduce``: the paper's cases, with their reports and figures; exit 1 when a
     case differs from SPEC §15's independent implementation."""
-    from sulpes.reproduce import OUTPUT_FILES, reproduce_case
+    from sulpes.studies.reproduce import OUTPUT_FILES, reproduce_case
 
     cases = [1, 2] if args.case == "all" else [int(args.case)]
     out = Path(args.out)
@@ -59,7 +59,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     try:
         if len(folders) > 1:  # every run of every case side by side (no progress bars)
-            from sulpes.reproduce import reproduce_cases
+            from sulpes.studies.reproduce import reproduce_cases
 
             outputs = reproduce_cases(folders, duration=args.duration, force=args.force,
                                       save_runs=args.save_runs)
@@ -103,7 +103,7 @@ def _reference_disagreements(case: int, metrics: dict[str, Any]) -> list[str]:
 
     The reproduction's verdict, and so its exit status, is this agreement: the paper's claims
     that do not reproduce are findings the report explains, not failures of the run."""
-    from sulpes.report import reference_claims
+    from sulpes.studies.report import reference_claims
 
     return [f"{c.text}: {c.ours} vs {c.paper}" for c in reference_claims(case, metrics)
             if not c.reproduced]
@@ -111,8 +111,8 @@ def _reference_disagreements(case: int, metrics: dict[str, Any]) -> list[str]:
 
 def cmd_faults(args: argparse.Namespace) -> int:
     """``sulpes faults``: the fault campaign of FAULTS.md; exit 1 when a row FAILs."""
-    from sulpes.robot import load_robot, shipped_urdf
-    from sulpes.safety.campaign import (
+    from sulpes.model.robot import load_robot, shipped_urdf
+    from sulpes.studies.campaign import (
         campaign_table,
         critical_duration,
         delay_margin,
@@ -120,7 +120,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
         run_campaign,
         write_campaign,
     )
-    from sulpes.scenarios import PAPER_CONTROLLERS
+    from sulpes.studies.scenarios import PAPER_CONTROLLERS
 
     out = Path(args.out)
     if (out / "faults.md").exists() and not args.force:
@@ -237,9 +237,9 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 def cmd_soak(args: argparse.Namespace) -> int:
     """``sulpes soak``: a long run with random faults; exit 1 when an invariant broke."""
-    from sulpes.robot import load_robot, shipped_urdf
-    from sulpes.scenarios import check_controller_name
-    from sulpes.soak import SoakParams, run_soak, write_soak
+    from sulpes.model.robot import load_robot, shipped_urdf
+    from sulpes.studies.scenarios import check_controller_name
+    from sulpes.studies.soak import SoakParams, run_soak, write_soak
 
     out = Path(args.out)
     if (out / "soak.json").exists() and not args.force:

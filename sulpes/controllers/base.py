@@ -200,7 +200,7 @@ class KernelController(Controller, metaclass=_Probed):
     kernel_args: tuple[np.ndarray, ...]
     joint_axes: tuple[int | None, ...]
     """For each of :attr:`kernel_args`, its joint axis, or ``None`` for an argument the joints
-    share; :func:`sulpes.loop.stack_kernel_args` joins the runs of a batch along these."""
+    share; :func:`sulpes.sim.loop.stack_kernel_args` joins the runs of a batch along these."""
 
     def __init__(self, n: int, *, diagnostics: bool = True) -> None:
         self.n = n

@@ -1,14 +1,16 @@
 """The controllers a run can name, and how each is built: a registry the floors above write into.
 
 A lower floor must be able to build a controller that a higher one defines: a run config, or
-:func:`sulpes.scenarios.make_controller`, names ``uppac_kf``, and the future-work trainer that
+:func:`sulpes.studies.scenarios.make_controller`, names ``uppac_kf``, and the future-work trainer
+that
 builds it lives in :mod:`sulpes.future`, which imports the scenarios.  Rather than import
 upward, the scenarios read this registry, and each floor registers its own controllers when it
-is imported: :mod:`sulpes.scenarios` the paper's three and ``pd``, :mod:`sulpes.future` its
+is imported: :mod:`sulpes.studies.scenarios` the paper's three and ``pd``, :mod:`sulpes.future` its
 trainers (``import sulpes.future``; the ``sulpes`` command does).
 
 An entry holds what the run needs to know about a controller besides its class: the gain table
-of a :class:`~sulpes.scenarios.Scenario` it reads, whether its builder needs the robot, whether
+of a :class:`~sulpes.studies.scenarios.Scenario` it reads, whether its builder needs the robot,
+whether
 its patient follows the controller's own (warped) cue, and whether it keeps diagnostics that the
 loop does not log.  This module imports nothing of sulpes but the controller interface and the
 errors (tests/test_architecture.py).
@@ -32,10 +34,10 @@ class ControllerEntry:
     """How to build one named controller, and what a run does differently for it."""
 
     name: str
-    """The name a run config and :func:`~sulpes.scenarios.make_controller` take."""
+    """The name a run config and :func:`~sulpes.studies.scenarios.make_controller` take."""
     build: Callable[[Any, int, Any], Controller]
     """``build(scenario, n, robot)``: the controller for ``n`` joints with the scenario's gains;
-    ``robot`` is the plant's :class:`~sulpes.robot.Robot` when :attr:`needs_robot`, else
+    ``robot`` is the plant's :class:`~sulpes.model.robot.Robot` when :attr:`needs_robot`, else
     ``None``."""
     gains: str
     """The scenario's gain table it reads (``[uppac]``, ``[nnsmc]``, …): its own name for the
@@ -48,7 +50,7 @@ class ControllerEntry:
     pull toward the cue through the loop's link-torque channel (``faults=``)."""
     keeps_history: bool = False
     """The controller's ``history`` holds per-sample diagnostics the loop does not log;
-    :func:`~sulpes.scenarios.run_scenario` copies them into the result."""
+    :func:`~sulpes.studies.scenarios.run_scenario` copies them into the result."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.name, str) and self.name.isidentifier()):

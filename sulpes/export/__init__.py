@@ -49,7 +49,7 @@ from sulpes.export.foxglove import link_poses as link_poses
 from sulpes.export.foxglove import quaternions_xyzw as quaternions_xyzw
 from sulpes.export.units import _units
 from sulpes.outputs import overwrite_refused, refuse_overwrite
-from sulpes.result import SimulationResult
+from sulpes.sim.result import SimulationResult
 
 __all__ = ["FORMATS", "MAX_POSE_RATE_HZ", "export_run", "load_run"]
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from sulpes.errors import ResultFileError
 from sulpes.export.units import _units
-from sulpes.result import SimulationResult
+from sulpes.sim.result import SimulationResult
 
 __all__ = ["MAX_POSE_RATE_HZ", "link_poses", "quaternions_xyzw"]
 
@@ -136,7 +136,7 @@ def quaternions_xyzw(rotations: np.ndarray) -> np.ndarray:
 
 def _robot_of(result: SimulationResult) -> Any:
     """The run's robot, reloaded as ``sulpes animate`` does."""
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
 
     robot_meta = result.metadata.get("robot", {})
     if not isinstance(robot_meta, dict) or "path" not in robot_meta:

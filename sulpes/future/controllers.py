@@ -2,8 +2,9 @@
 and ``uppac_hw`` (docs/future-work.md).
 
 Importing this module (``import sulpes.future`` does) registers them in
-:mod:`sulpes.controllers.registry`, so that a run config, :func:`sulpes.scenarios.make_controller`
-and :func:`sulpes.scenarios.run_scenario` build them by name without importing this floor.
+:mod:`sulpes.controllers.registry`, so that a run config,
+:func:`sulpes.studies.scenarios.make_controller`
+and :func:`sulpes.studies.scenarios.run_scenario` build them by name without importing this floor.
 Each takes UPPAC's gains of the scenario (:func:`~sulpes.future.setup.make_trainer`).
 """
 
@@ -17,10 +18,10 @@ from sulpes.controllers.trainer import SpeedParams, Trainer
 from sulpes.errors import ConfigError
 from sulpes.future.setup import CueLoad, make_trainer, phase_table
 from sulpes.future.study import SPEED_HISTORY
-from sulpes.patient import Patient
-from sulpes.robot import Robot
-from sulpes.scenarios import Scenario
-from sulpes.task import JointTrajectory
+from sulpes.model.patient import Patient
+from sulpes.model.robot import Robot
+from sulpes.studies.scenarios import Scenario
+from sulpes.tasks import JointTrajectory
 
 __all__ = ["FUTURE_CONTROLLERS", "speed_trainer"]
 

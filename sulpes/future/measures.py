@@ -10,8 +10,8 @@ from typing import Any
 import numpy as np
 
 from sulpes.controllers import Funnel, Lens
-from sulpes.metrics import true_motor_error
-from sulpes.scenarios import Scenario
+from sulpes.studies.metrics import true_motor_error
+from sulpes.studies.scenarios import Scenario
 
 __all__ = ["constraint_ratios", "guard_total", "hand_error", "holds", "lap_metrics", "lap_windows",
            "patient_effort", "patient_record", "robot_share", "spring_rate_max", "true_motor_error"]

@@ -5,13 +5,13 @@ that the future-work laws use is therefore computed here, once, and handed to th
 :class:`~sulpes.controllers.trainer.Trainer` as numbers or tables:
 
 * :func:`phase_table` — θ_d(s), θ_d′(s), θ_d″(s) on a phase grid, solved once by the task's IK
-  (:func:`sulpes.task.solve_joint_trajectory` over the grid), and the largest phase rate the
+  (:func:`sulpes.tasks.solve_joint_trajectory` over the grid), and the largest phase rate the
   velocity constraint allows from each s on;
 * :func:`error_allowance` — the joint error that keeps the hand within a clinical band;
 * :func:`share_bound` — the torque share a fully able patient can supply within that band;
 * :class:`CueLoad` — the patient (5) following the trainer's warped cue online;
 * :func:`task_torque`, :func:`acting_share_bound`, :func:`run_acting`, :class:`CueStage` — the
-  same for a patient who acts (:class:`~sulpes.patient.PatientModel`).
+  same for a patient who acts (:class:`~sulpes.model.patient.PatientModel`).
 """
 
 from __future__ import annotations
@@ -36,8 +36,7 @@ from sulpes.controllers.trainer import (
 )
 from sulpes.errors import ConfigError
 from sulpes.jit import njit
-from sulpes.loop import simulate
-from sulpes.patient import (
+from sulpes.model.patient import (
     Patient,
     PatientModel,
     PatientStage,
@@ -47,11 +46,12 @@ from sulpes.patient import (
     patient_stage,
     schedule_on,
 )
-from sulpes.plant import droop_equilibrium
-from sulpes.robot import Robot
+from sulpes.model.plant import droop_equilibrium
+from sulpes.model.robot import Robot
 from sulpes.safety.faults import FaultInjector
-from sulpes.scenarios import Scenario, make_controller
-from sulpes.task import JointTrajectory, solve_joint_trajectory
+from sulpes.sim.loop import simulate
+from sulpes.studies.scenarios import Scenario, make_controller
+from sulpes.tasks import JointTrajectory, solve_joint_trajectory
 
 __all__ = ["error_allowance", "share_bound", "phase_table", "make_trainer", "hardware_gains",
            "CueLoad", "CueStage", "task_torque", "acting_share_bound", "need_tables",
@@ -323,7 +323,8 @@ def run_acting(robot: Robot, scenario: Scenario, controller: Any, trajectory: Jo
                model: PatientModel, *, need: np.ndarray | None = None,
                stage: PatientStage | None = None) -> tuple[Any, PatientStage]:
     """``controller`` through ``scenario`` with the acting patient ``model`` in the loop (its
-    stage through the link-torque channel), from :func:`~sulpes.plant.droop_equilibrium` with the
+    stage through the link-torque channel), from :func:`~sulpes.model.plant.droop_equilibrium` with
+    the
     patient's start torque as ``relief``.
     The scenario's own patient (5) is replaced by ``model.base``.  Returns the result and the
     stage (the patient's true state: :attr:`PatientStage.history`)."""

@@ -44,7 +44,7 @@ from sulpes.future.verdicts import (
     share_verdict,
     speed_verdict,
 )
-from sulpes.patient import (
+from sulpes.model.patient import (
     ConstantActivity,
     Fatigue,
     Patient,
@@ -55,9 +55,9 @@ from sulpes.patient import (
     intended_torque,
     schedule_on,
 )
-from sulpes.robot import Robot
-from sulpes.scenarios import Scenario, case1, case2, plant_times, run_scenario
-from sulpes.task import solve_joint_trajectory
+from sulpes.model.robot import Robot
+from sulpes.studies.scenarios import Scenario, case1, case2, plant_times, run_scenario
+from sulpes.tasks import solve_joint_trajectory
 
 __all__ = ["SPEED_HISTORY", "SWEEP_ABILITIES", "TARGET_ABILITY", "acting_patient", "assist_for",
            "period_limit", "scaled_case2", "session_patient", "study_assist", "study_noise",

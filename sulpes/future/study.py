@@ -75,9 +75,9 @@ from sulpes.future.verdicts import (
     speed_verdict,
     target_verdicts,
 )
-from sulpes.robot import Robot, load_robot, shipped_urdf
-from sulpes.scenarios import plant_times
-from sulpes.task import solve_joint_trajectory
+from sulpes.model.robot import Robot, load_robot, shipped_urdf
+from sulpes.studies.scenarios import plant_times
+from sulpes.tasks import solve_joint_trajectory
 
 __all__ = ["FUTURE_KEYS", "StudyOptions", "run_future_work", "OUTPUT_FILES",
            # re-exported from the modules the study is split into

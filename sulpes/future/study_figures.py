@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from sulpes.future.measures import hand_error, patient_record
-from sulpes.scenarios import Scenario
+from sulpes.studies.scenarios import Scenario
 
 __all__ = ["study_figures"]
 

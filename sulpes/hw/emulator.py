@@ -82,9 +82,9 @@ from sulpes.hw.emulator_node import (
     NodeServices,
 )
 from sulpes.hw.sim import scenario_plant
-from sulpes.robot import Robot
-from sulpes.scenarios import Scenario
-from sulpes.task import JointTrajectory
+from sulpes.model.robot import Robot
+from sulpes.studies.scenarios import Scenario
+from sulpes.tasks import JointTrajectory
 
 _NOTIFIER_CYCLE = 0.05
 """Longest wait of the bus reader thread [s] (canopen's default, 1 s, delays every close)."""

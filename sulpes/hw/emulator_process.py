@@ -25,9 +25,9 @@ from typing import Any
 
 from sulpes.errors import HardwareError
 from sulpes.hw.cia402 import DriveParams
-from sulpes.robot import Robot
-from sulpes.scenarios import Scenario
-from sulpes.task import JointTrajectory
+from sulpes.model.robot import Robot
+from sulpes.studies.scenarios import Scenario
+from sulpes.tasks import JointTrajectory
 
 __all__ = ["EmulatorProcess", "start_emulator", "emulator_events"]
 

@@ -36,12 +36,12 @@ from sulpes.hw.runtime import (
     loop_held,
     timing_summary,
 )
-from sulpes.robot import Robot
-from sulpes.scenarios import Scenario
-from sulpes.task import JointTrajectory, solve_joint_trajectory
+from sulpes.model.robot import Robot
+from sulpes.studies.scenarios import Scenario
+from sulpes.tasks import JointTrajectory, solve_joint_trajectory
 
 if TYPE_CHECKING:
-    from sulpes.config import RunConfig
+    from sulpes.studies.config import RunConfig
 
 __all__ = ["BACKENDS", "HW_FILES", "STATUSES", "STATUS_MEANINGS", "HwRunOutput", "control_rate",
            "hw_run", "hw_run_config", "loop_result", "run_held", "summary_lines",
@@ -138,7 +138,8 @@ def control_rate(scenario: Scenario, rate_hz: float | None = None,
 def hw_run_config(config: RunConfig, out: str | Path, *, backend: str,
                   rate_hz: float | None = None, **options: Any) -> HwRunOutput:
     """:func:`hw_run` of a run config (``sulpes hw run``): the config is resolved once on its
-    robot (:meth:`~sulpes.config.RunConfig.resolve`: the scenario, the controller built once,
+    robot (:meth:`~sulpes.studies.config.RunConfig.resolve`: the scenario, the controller built
+    once,
     the document for ``config.toml``); the rate is ``rate_hz`` or, when that is ``None``,
     ``[run] control_period`` (:func:`control_rate`); the length is the scenario's duration.
 
@@ -152,7 +153,7 @@ def hw_run_config(config: RunConfig, out: str | Path, *, backend: str,
     if delay > 0:
         # The controller is told the backend's delay as the scenario's measurement delay
         # (uppac_hw builds its predictor for it); the plant itself has no added delay.
-        from sulpes.scenarios import make_controller
+        from sulpes.studies.scenarios import make_controller
 
         controller = make_controller(dataclasses.replace(run.scenario, measurement_delay=delay),
                                      config.controller, robot.nq, robot=robot)
@@ -289,7 +290,7 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
                       "floor_duration": params.floor_duration, "spin": params.spin,
                       "torque_slope": drive_params.torque_slope,
                       "watchdog_periods": drive_params.watchdog_periods}
-    from sulpes.config import to_toml
+    from sulpes.studies.config import to_toml
 
     (folder / "config.toml").write_text(to_toml(document))
     result.save(folder / "result.npz", overwrite=True)
@@ -324,7 +325,7 @@ def _drive_events(drive: Drive, emulator: Any) -> list[dict[str, Any]]:
 
 def _metrics(result: Any, scenario: Scenario, controller: Controller,
              timing: dict[str, Any]) -> dict[str, Any]:
-    from sulpes.metrics import compute_metrics
+    from sulpes.studies.metrics import compute_metrics
 
     doc: dict[str, Any] = {"case": scenario.case, "duration_s": scenario.duration,
                            "timing": _no_histogram(timing)}

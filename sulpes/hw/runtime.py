@@ -69,7 +69,7 @@ from sulpes.hw.outcome import (
     timing_summary,
 )
 from sulpes.signals import Measurement, Reference
-from sulpes.task import JointTrajectory
+from sulpes.tasks import JointTrajectory
 
 __all__ = ["LoopParams", "LoopRun", "RealTimeLoop", "enter_realtime", "timing_summary",
            "STATUSES", "STATUS_MEANINGS", "loop_held", "controller_state"]

@@ -1,7 +1,8 @@
 """The ``sim`` backend: the SEA plant as a :class:`~sulpes.hw.drive.Drive`, in this process.
 
-The plant is the simulator's own :class:`~sulpes.plant.SeaPlant` with the patient and the
-start that :func:`sulpes.scenarios.run_scenario` uses (droop equilibrium, patient torque on the
+The plant is the simulator's own :class:`~sulpes.model.plant.SeaPlant` with the patient and the
+start that :func:`sulpes.studies.scenarios.run_scenario` uses (droop equilibrium, patient torque on
+the
 links, the scenario's sensor noise and seed).  It is stepped to wall-clock time in whole plant
 steps h: a read at clock time t sees the plant at step ⌊(t − t0)/h⌋, and a command written at
 clock time t acts from that step on (zero-order hold), so a late read or a slow controller shows
@@ -38,12 +39,12 @@ from sulpes.hw.cia402 import (
     State,
 )
 from sulpes.hw.drive import Drive
-from sulpes.patient import Patient
-from sulpes.plant import PlantState, SeaPlant, droop_equilibrium
-from sulpes.robot import Robot
-from sulpes.scenarios import Scenario
+from sulpes.model.patient import Patient
+from sulpes.model.plant import PlantState, SeaPlant, droop_equilibrium
+from sulpes.model.robot import Robot
 from sulpes.signals import Measurement
-from sulpes.task import JointTrajectory
+from sulpes.studies.scenarios import Scenario
+from sulpes.tasks import JointTrajectory
 
 __all__ = ["SimDrive", "describe_fault", "scenario_plant"]
 

@@ -6,7 +6,8 @@
 * :func:`sidecar_skeleton` and :func:`write_sidecar` (``sulpes robot sidecar URDF --joints
   a,b,c --out FILE``): a sidecar TOML that drives the chosen joints, locks every other one and
   names the task point.  Its drive numbers are the shipped arm's scaled by the joint-inertia
-  ratio of :mod:`sulpes.gains`, each with a comment that says where it comes from, and it ends
+  ratio of :mod:`sulpes.studies.gains`, each with a comment that says where it comes from, and it
+  ends
   with a run config for a circle that sulpes' own inverse kinematics has checked to be
   reachable by the chosen joints.
 

@@ -14,7 +14,7 @@ from sulpes.errors import ConfigError, WorkspaceError
 from sulpes.robot_tools.reach import _UNBOUNDED
 
 if TYPE_CHECKING:
-    from sulpes.robot import Robot
+    from sulpes.model.robot import Robot
     from sulpes.tasks import CircleTask, JointTrajectory
 
 __all__ = ["CircleSuggestion", "suggest_circle"]

@@ -20,17 +20,17 @@ from sulpes.errors import (
     ResultFileError,
     did_you_mean,
 )
+from sulpes.model.sea import SEA_ATTRIBUTES, SeaDrive
+from sulpes.model.sidecar import Sidecar
 from sulpes.outputs import refuse_overwrite
 from sulpes.robot_tools.circle import _LIMIT_MARGIN, suggest_circle
 from sulpes.robot_tools.inspection import _fmt, _vector
 from sulpes.robot_tools.reach import _UNBOUNDED, _model, _reach
 from sulpes.robot_tools.tree import _Joint, _Tree, find_urdf
-from sulpes.sea import SEA_ATTRIBUTES, SeaDrive
-from sulpes.sidecar import Sidecar
 
 if TYPE_CHECKING:
-    from sulpes.gains import GainScaling
-    from sulpes.robot import Robot
+    from sulpes.model.robot import Robot
+    from sulpes.studies.gains import GainScaling
     from sulpes.tasks import CircleTask
 
 __all__ = ["SidecarPlan", "json_string", "plan_sidecar", "sidecar_skeleton", "write_sidecar"]
@@ -171,8 +171,8 @@ def plan_sidecar(urdf: str | Path, joints: Sequence[str], end_effector: str | No
         ConfigError: A fixed joint, a joint named twice, fewer than two joints, joints not on
             one chain, a frame the joints do not move, or no reachable circle was found.
     """
-    from sulpes import gains
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
+    from sulpes.studies import gains
 
     path, erd_name = find_urdf(urdf)
     tree = _Tree.read(path)
@@ -231,7 +231,7 @@ def plan_sidecar(urdf: str | Path, joints: Sequence[str], end_effector: str | No
     q0 = np.asarray(trajectory.theta[0], dtype=float)
     scaling = gains.joint_inertia_ratio(robot, q0)
     scaled = gains.scaled_drives(robot, scaling)
-    from sulpes.resources import shipped_urdf
+    from sulpes.model.resources import shipped_urdf
 
     arm = load_robot(shipped_urdf("sulpes_arm.urdf"))
     gravity = np.max(np.abs([robot.gravity_torque(q) for q in trajectory.theta]), axis=0)
@@ -276,7 +276,7 @@ def plan_sidecar(urdf: str | Path, joints: Sequence[str], end_effector: str | No
         value_comments[name] = comments
         drive_comments[name] = [
             f"# r = M_ii(q0) {scaling.joint_inertia[i]:.4g} kg m^2 / the arm's {which} "
-            f"{scaling.reference_inertia[i]:.4g} kg m^2 = {r:.4g} (sulpes.gains)"]
+            f"{scaling.reference_inertia[i]:.4g} kg m^2 = {r:.4g} (sulpes.studies.gains)"]
 
     reach = _reach(tree, Sidecar(locked={n: p for n, (p, _) in locked.items()},
                                  limits=limits), ee, draft["offset"])
@@ -297,7 +297,8 @@ def plan_sidecar(urdf: str | Path, joints: Sequence[str], end_effector: str | No
         f"# ({reach.samples} postures inside the limits; `sulpes robot inspect URDF --sea "
         "THIS_FILE` shows it again).",
         "#",
-        "# The drive numbers follow sulpes.gains (docs/urdf.md, \"Gains for a new robot\"):",
+        "# The drive numbers follow sulpes.studies.gains (docs/urdf.md, \"Gains for a new "
+        "robot\"):",
         "# the shipped arm's drives (sulpes_arm.urdf) times the joint-inertia ratio",
         "# r = M_ii(q0) / M_kk(arm), with k the arm's shoulder for the first driven joint and",
         "# its elbow for the others, at q0 = " + _vector(q0, 4) + " rad, the start posture",
@@ -326,7 +327,7 @@ def plan_sidecar(urdf: str | Path, joints: Sequence[str], end_effector: str | No
         "below does.",
         "# Save its lines without the leading \"# \" as a .toml file next to this one, and run",
         "#   sulpes run --config THAT_FILE --out runs/NAME",
-        "# No gains are given there: sulpes.gains scales them from the model as above.",
+        "# No gains are given there: sulpes.studies.gains scales them from the model as above.",
         "#",
         *[("# " + line).rstrip() for line in run_config.splitlines()],
     ]
@@ -346,7 +347,7 @@ def plan_sidecar(urdf: str | Path, joints: Sequence[str], end_effector: str | No
 
 def _load_text(urdf: Path, text: str) -> Robot:
     """``load_robot(urdf)`` with the sidecar ``text``."""
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
 
     with tempfile.TemporaryDirectory(prefix="sulpes-sidecar-") as folder:
         path = Path(folder) / "robot.sea.toml"
@@ -390,7 +391,8 @@ def sidecar_skeleton(urdf: str | Path, joints: Sequence[str],
     """A sidecar TOML that drives ``joints`` of ``urdf``, ready to review.
 
     It gives each joint an SEA drive scaled from the model (the shipped arm's drives times the
-    joint-inertia ratio of :mod:`sulpes.gains`, at the start posture of the suggested circle;
+    joint-inertia ratio of :mod:`sulpes.studies.gains`, at the start posture of the suggested
+    circle;
     the torque limit is the URDF's effort limit where it has one), with a comment on where
     each number comes from; locks every other movable joint (at 0, or mid-range where 0 is
     outside its limits); replaces limits the URDF lacks with marked placeholders; names the

@@ -11,11 +11,11 @@ import numpy as np
 import pinocchio as pin
 
 from sulpes.errors import JointNotFoundError, SulpesError, did_you_mean
-from sulpes.resources import resolve_sea
+from sulpes.model.resources import resolve_sea
+from sulpes.model.sea import read_end_effector, read_sea_drives
+from sulpes.model.sidecar import Sidecar, read_sidecar
 from sulpes.robot_tools.reach import _model, _reach
 from sulpes.robot_tools.tree import _Joint, _Tree, find_urdf
-from sulpes.sea import read_end_effector, read_sea_drives
-from sulpes.sidecar import Sidecar, read_sidecar
 
 __all__ = ["inspect_text"]
 
@@ -99,7 +99,7 @@ def inspect_text(urdf: str | Path, sea: str | Path | None = None) -> str:
         UrdfParseError: The URDF is not well-formed XML.
         SeaDriveError: The sidecar cannot be read or is invalid.
     """
-    from sulpes.robot import load_robot
+    from sulpes.model.robot import load_robot
 
     path, erd_name = find_urdf(urdf)
     tree = _Tree.read(path)

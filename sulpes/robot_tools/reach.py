@@ -11,9 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from sulpes.model.sidecar import Sidecar
+from sulpes.model.urdf_checks import JointSpec, build_model
 from sulpes.robot_tools.tree import _Joint, _Tree
-from sulpes.sidecar import Sidecar
-from sulpes.urdf_checks import JointSpec, build_model
 
 __all__ = ["REACH_SAMPLES", "frame_positions", "reach_range"]
 

@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 
 from sulpes.errors import ConfigError, did_you_mean
-from sulpes.resources import (
+from sulpes.model.resources import (
     example_robot_data_names,
     example_robot_data_urdf,
     find_shipped,
     resolve_urdf,
 )
-from sulpes.urdf_checks import parse_xml
+from sulpes.model.urdf_checks import parse_xml
 
 __all__ = ["find_urdf"]
 

@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from sulpes.errors import ConfigError
-from sulpes.robot import Robot
+from sulpes.model.robot import Robot
 from sulpes.signals import Measurement
 
 __all__ = ["FAULT_KINDS", "SENSOR_CHANNELS", "Fault", "FaultInjector", "perturbed_robot"]

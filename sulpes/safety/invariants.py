@@ -23,7 +23,7 @@ for more than the drive can give (a patient resisting beyond the limit) is caugh
 supervisor: the campaign's saturation row protects ``I2.drive`` and reports ``I2.command``.
 
 I6 (no memory growth) holds by construction: a run preallocates its log, and the per-step
-objects are freed; the soak (:mod:`sulpes.soak`) runs in chunks of fixed size.
+objects are freed; the soak (:mod:`sulpes.studies.soak`) runs in chunks of fixed size.
 """
 
 from __future__ import annotations

@@ -146,7 +146,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, backend: str = "pool",
             pool = ProcessPoolExecutor(max_workers=count, initializer=_ignore_sigint)
             try:
                 # Each worker takes a share of the points and advances those it can as
-                # lockstep batches (sulpes.batch); the rest run one by one.
+                # lockstep batches (sulpes.sim.batch); the rest run one by one.
                 shares = [todo[w::count] for w in range(count) if todo[w::count]]
                 futures = {pool.submit(run_points, spec.base, base_dir, [p for _, p in share],
                                        spec.duration): share for share in shares}

@@ -18,7 +18,7 @@ import numpy as np
 from sulpes.errors import ConfigError
 
 if TYPE_CHECKING:
-    from sulpes.config import ResolvedRun
+    from sulpes.studies.config import ResolvedRun
 
 __all__ = ["BATCH_BYTES", "SUMMARY_COLUMNS", "run_one", "run_points"]
 
@@ -43,7 +43,7 @@ def _build(base: Mapping[str, Any], base_dir: str, values: Mapping[str, Any],
            duration: float | None) -> tuple[ResolvedRun, dict[str, float]]:
     """One point's run, resolved once on the nominal robot (its controller built once), and
     its plant mismatch."""
-    from sulpes.config import parse_config
+    from sulpes.studies.config import parse_config
 
     document = copy.deepcopy(dict(base))
     mismatch = {}
@@ -59,7 +59,7 @@ def _build(base: Mapping[str, Any], base_dir: str, values: Mapping[str, Any],
 
 
 def _summary(result: Any, scenario: Any, wall_time: float) -> dict[str, Any]:
-    from sulpes.metrics import compute_metrics
+    from sulpes.studies.metrics import compute_metrics
 
     m = compute_metrics(result, scenario)
     return {
@@ -97,7 +97,7 @@ def _run_alone(run: ResolvedRun, mismatch: Mapping[str, float], started: float
     mismatch); its summary, never raising."""
     try:
         from sulpes.safety.faults import perturbed_robot
-        from sulpes.scenarios import run_scenario
+        from sulpes.studies.scenarios import run_scenario
 
         plant = perturbed_robot(run.robot, **mismatch) if mismatch else run.robot
         result = run_scenario(plant, run.scenario, run.controller)
@@ -115,11 +115,11 @@ def run_points(base: Mapping[str, Any], base_dir: str, points: Sequence[Mapping[
     """Several runs of a sweep in one worker, their summaries in order (never raising).
 
     Points that share the robot, the time grid and the controller class advance together as
-    lockstep batches (:mod:`sulpes.batch`); a point with a plant mismatch, a posture task or a
+    lockstep batches (:mod:`sulpes.sim.batch`); a point with a plant mismatch, a posture task or a
     plain Python controller runs alone, as :func:`run_one` does.
     """
-    from sulpes.batch import BatchRun, batch_key, simulate_batch
-    from sulpes.loop import Timing
+    from sulpes.sim.batch import BatchRun, batch_key, simulate_batch
+    from sulpes.sim.loop import Timing
 
     summaries: list[dict[str, Any] | None] = [None] * len(points)
     groups: dict[Any, list[tuple[int, Any, Any, Any]]] = {}
@@ -184,10 +184,10 @@ def run_points(base: Mapping[str, Any], base_dir: str, points: Sequence[Mapping[
 
 def _start(robot: Any, scenario: Any, cache: dict[str, Any]) -> tuple[Any, Any]:
     """The joint reference (solved once per task) and the droop-equilibrium start of SPEC §11
-    that :func:`~sulpes.scenarios.run_scenario` uses."""
-    from sulpes.plant import droop_equilibrium
-    from sulpes.scenarios import plant_times
-    from sulpes.task import solve_joint_trajectory
+    that :func:`~sulpes.studies.scenarios.run_scenario` uses."""
+    from sulpes.model.plant import droop_equilibrium
+    from sulpes.studies.scenarios import plant_times
+    from sulpes.tasks import solve_joint_trajectory
 
     key = repr(scenario.task)
     if key not in cache:

@@ -54,7 +54,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
     """
     import tomllib
 
-    from sulpes.config import read_toml
+    from sulpes.studies.config import read_toml
 
     path = Path(path)
     try:

@@ -3,7 +3,7 @@
 :mod:`sulpes.tasks.kinds` holds the :class:`Task` interface and its kinds (circle, figure-eight,
 minimum-jerk reach, sampled path); :mod:`sulpes.tasks.ik` maps any task to θ_d, θ̇_d, θ̈_d, and
 :mod:`sulpes.tasks.cache` keeps its results, keyed by content, for later calls.
-``sulpes.task`` re-exports the same names.
+``sulpes.tasks`` re-exports the same names.
 """
 
 from sulpes.tasks.ik import JointTrajectory, arm_plane, reach, solve_joint_trajectory

@@ -54,7 +54,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from sulpes.robot import Robot
+from sulpes.model.robot import Robot
 from sulpes.tasks.kinds import SampledPathTask, Task
 from sulpes.tasks.trajectory import JointTrajectory
 

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from sulpes.errors import ConfigError, SingularityError, WorkspaceError
-from sulpes.robot import Robot
+from sulpes.model.robot import Robot
 from sulpes.tasks import cache as ik_cache
 from sulpes.tasks.ik_solver import (
     _limits,

@@ -12,7 +12,7 @@ import numpy as np
 import pinocchio as pin
 
 from sulpes.errors import ConfigError
-from sulpes.robot import Robot
+from sulpes.model.robot import Robot
 
 __all__: list[str] = []
 
@@ -156,7 +156,7 @@ class _TaskIk:
         return result
 
     def _jacobian_dot(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """:meth:`~sulpes.robot.Robot.end_effector_jacobian_dot`, placing only the task
+        """:meth:`~sulpes.model.robot.Robot.end_effector_jacobian_dot`, placing only the task
         point's frame."""
         robot = self.robot
         model, data, frame = robot.model, robot.data, robot.end_effector_frame_id

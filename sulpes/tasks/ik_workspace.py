@@ -10,7 +10,7 @@ from typing import NoReturn
 import numpy as np
 
 from sulpes.errors import WorkspaceError
-from sulpes.robot import Robot
+from sulpes.model.robot import Robot
 from sulpes.tasks.ik_solver import _limits, _sample_configurations, _TaskIk
 
 __all__: list[str] = []

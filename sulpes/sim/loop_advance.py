@@ -1,0 +1,398 @@
+"""The simulation loop itself: every run of a grid advanced in lockstep (:mod:`sulpes.sim.loop`).
+
+:func:`advance` wires the plant's work array, the patient grid, the sensor noise, the
+controller's kernel and the optional Python stages (observer, supervisor, faults) together and
+runs the samples: on the compiled ABA (:mod:`sulpes.sim.runner`, :mod:`sulpes.model.dynamics`)
+where the
+robot's dynamics passed their check, else on ``pin.aba``.  It returns the raw :class:`Logs`,
+which :func:`sulpes.sim.loop_result.assemble` turns into a result.  Everything here is also
+importable from :mod:`sulpes.sim.loop`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from sulpes.controllers.base import Controller, check_guard_rows, guarded_io
+from sulpes.errors import ConfigError
+from sulpes.model.dynamics import CompiledDynamics, compiled_dynamics
+from sulpes.model.plant import (
+    ABA_CONVENTION,
+    TAU_LINK,
+    TAU_M,
+    XS_ROW,
+    NonFiniteCommandError,
+    PlantState,
+    plant_work,
+    rk4_stage,
+)
+from sulpes.model.robot import Robot
+from sulpes.signals import (
+    APPLIED,
+    ASSIST_TORQUE,
+    DTHETA_L,
+    DTHETA_M,
+    IO_ROWS,
+    MOTOR_TORQUE,
+    TAU_S,
+    THETA_L,
+    THETA_M,
+    Measurement,
+)
+from sulpes.sim.loop_setup import (
+    LOG_SIGNALS,
+    NoiseSource,
+    Run,
+    Timing,
+    patient_grid,
+    stack_kernel_args,
+)
+from sulpes.sim.runner import integrate, run_for
+from sulpes.sim.ticks import actuate, sense, tick_for
+
+__all__ = ["NOISE_BLOCK", "Logs", "advance"]
+
+
+NOISE_BLOCK = 4096
+"""Samples of sensor noise drawn at a time (the draws equal one draw of the whole run)."""
+
+
+@dataclasses.dataclass
+class Logs:
+    """What :func:`advance` logged, for all runs (columns run-major)."""
+
+    log: np.ndarray
+    """Shape (len(LOG_SIGNALS) + diagnostics, logged samples, runs · n)."""
+    diagnostic_names: tuple[str, ...]
+    extra: dict[str, np.ndarray]
+    """A plain controller's diagnostics (single runs only)."""
+    supervisor_state: np.ndarray | None
+    wall_time: float
+    final_state: np.ndarray
+    """The true state after the last step, rows θ_l, θ̇_l, θ_m, θ̇_m, shape (4, runs · n)."""
+    dynamics: str = "pinocchio"
+    """The forward dynamics the plant ran on: ``"compiled"`` (:mod:`sulpes.model.dynamics`, checked
+    against ``pin.aba``) or ``"pinocchio"`` (``pin.aba`` itself)."""
+
+
+def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
+            progress: Callable[[float], None] | None = None,
+            observer: Callable[[int, PlantState], None] | None = None, supervisor: Any = None,
+            faults: Any = None, supervisor_resets: Sequence[float] = ()) -> Logs:
+    """The loop itself: advance every run of ``runs`` over the grid, in lockstep.
+
+    The plant runs on the compiled ABA (:mod:`sulpes.model.dynamics`) where the robot's dynamics
+    passed their check against ``pin.aba``, and on ``pin.aba`` otherwise (and while a fault
+    adds a link torque from Python at every RK4 stage): one call per run and stage, the runs
+    of a batch one after another.  The optional stages (observer, supervisor, faults, resets)
+    need a single run.
+    """
+    count = len(runs)
+    if count > 1 and (observer is not None or supervisor is not None or faults is not None):
+        raise ConfigError("batch", count, "observers, supervisors and faults need one run per "
+                                          "loop")
+    n = robot.nq
+    m = count * n
+    h, period, substeps, lag = timing.plant_dt, timing.period, timing.substeps, timing.lag
+    samples, log_every, logged = timing.samples, timing.log_every, timing.logged
+    controllers = [r.controller for r in runs]
+    for c in controllers:
+        c.reset()
+    w = np.hstack([plant_work(robot, r.initial_state, 1,
+                              np.asarray(r.patient.stiffness, dtype=float),
+                              np.asarray(r.patient.damping, dtype=float)) for r in runs])
+    shared = all(r.trajectory is runs[0].trajectory and r.patient == runs[0].patient
+                 for r in runs)
+    pat = patient_grid(runs[0].patient, runs[0].trajectory, h) if shared else \
+        np.concatenate([patient_grid(r.patient, r.trajectory, h) for r in runs], axis=2)
+    sources = [NoiseSource(r.noise, r.seed, n) for r in runs]
+    noise_block = np.zeros((min(NOISE_BLOCK, samples), 4, m))
+    run_block = np.zeros((noise_block.shape[0], 4, n))
+    ring = np.zeros((lag + 1, 5, m))
+    first = controllers[0]
+    diag_names = tuple(first.diagnostic_names)
+    io_rows = IO_ROWS + len(diag_names)
+    # the I/O array is the start of a buffer with guard rows: a kernel that writes a row it did
+    # not declare is a typed error, never another array's memory
+    io_buffer, io = guarded_io(io_rows, m)
+    log = np.full((len(LOG_SIGNALS) + len(diag_names), logged, m), np.nan)
+    extra_diag: dict[str, np.ndarray] = {}
+    supervisor_state = np.zeros(logged) if supervisor is not None else None
+    if faults is not None:  # a timing fault may skip the controller: say when it ran
+        extra_diag["controller_ran"] = np.zeros(logged)
+
+    model, data = robot.model, robot.model.createData()
+    link_fault = faults is not None and faults.has_link_torque
+    # The compiled ABA where the robot's dynamics passed their check against pin.aba (and no
+    # link fault needs Python at every RK4 stage); otherwise Pinocchio's ABA.
+    dynamics = None if link_fault else compiled_dynamics(model, label=robot.name)
+    aba, world = pin.aba, ABA_CONVENTION
+    q_stage, v_stage, tau_link = w[XS_ROW], w[XS_ROW + 1], w[TAU_LINK]
+    plain = count == 1 and not link_fault
+    resets = sorted(float(r) for r in supervisor_resets)
+    kernel = getattr(first, "kernel", None)
+    tick = None
+    kernel_args: tuple[np.ndarray, ...] = ()
+    if kernel is not None and supervisor is None and faults is None and observer is None:
+        kernel_args = stack_kernel_args(controllers)
+        tick = tick_for(kernel, len(kernel_args))
+    elif count > 1:
+        raise ConfigError("controller", first.name, "a batch needs compiled controllers "
+                                                    "(KernelController)")
+    accel = np.zeros(m)
+    report_every = max(samples // 100, 1)
+    used = "compiled" if dynamics is not None else "pinocchio"
+    wall_start = time.perf_counter()
+    try:
+        if dynamics is not None:
+            accel = _compiled_loop(timing, noise_block, sources, run_block, n, tick, w, pat,
+                                   ring, io, log, accel, kernel_args, first, supervisor, faults,
+                                   resets, observer, extra_diag, supervisor_state,
+                                   dynamics.copy(), progress, report_every)
+        else:
+            accel = _loop(samples, substeps, period, log_every, noise_block, sources,
+                          run_block, n, tick, w, pat, ring, lag, io, log, h, accel, kernel_args,
+                          first, supervisor, faults, resets, observer, extra_diag, logged,
+                          supervisor_state, plain, model, data, aba, world, q_stage, v_stage,
+                          tau_link, link_fault, count, progress, report_every)
+    except NonFiniteCommandError as error:
+        check_guard_rows(io_buffer, io_rows, first)
+        rows = error.logged if error.logged is not None else 0
+        error.logs = Logs(log[:, :rows].copy(), diag_names,
+                          {key: value[:rows].copy() for key, value in extra_diag.items()},
+                          None if supervisor_state is None else supervisor_state[:rows].copy(),
+                          time.perf_counter() - wall_start, w[0:4].copy(), used)
+        raise
+    check_guard_rows(io_buffer, io_rows, first)
+    rk4_stage(4, h, w, accel, pat, 0)
+    return Logs(log, diag_names, extra_diag, supervisor_state, time.perf_counter() - wall_start,
+                w[0:4].copy(), used)
+
+
+def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSource],
+                   run_block: np.ndarray, n: int, tick: Any, w: np.ndarray, pat: np.ndarray,
+                   ring: np.ndarray, io: np.ndarray, log: np.ndarray, accel: np.ndarray,
+                   kernel_args: tuple[np.ndarray, ...], first: Controller, supervisor: Any,
+                   faults: Any, resets: list[float],
+                   observer: Callable[[int, PlantState], None] | None,
+                   extra_diag: dict[str, np.ndarray], supervisor_state: np.ndarray | None,
+                   dynamics: CompiledDynamics, progress: Callable[[float], None] | None,
+                   report_every: int) -> np.ndarray:
+    """The samples of :func:`advance` with the compiled ABA (:mod:`sulpes.sim.runner`).
+
+    A compiled tick runs a whole block of samples per call (a block of sensor noise, or the
+    samples between two progress reports); with Python stages (observer, supervisor, faults)
+    each sample runs its stages and then :func:`~sulpes.sim.runner.integrate` in one call."""
+    h, period, substeps, lag = timing.plant_dt, timing.period, timing.substeps, timing.lag
+    samples, log_every = timing.samples, timing.log_every
+    const, work = dynamics.const, dynamics.work
+    buf = np.zeros((4, n))
+    block = noise_block.shape[0]
+    run = run_for(getattr(first, "kernel", None)) if tick is not None else None
+    i = 0
+    while i < samples:
+        if i % block == 0:
+            for r, source in enumerate(sources):
+                source.block(run_block)
+                noise_block[:, :, r * n:(r + 1) * n] = run_block
+        if run is not None:
+            end = min(samples, (i // block + 1) * block,
+                      (i // report_every + 1) * report_every)
+            stopped = run(i, end, substeps, period, log_every, noise_block, w, pat, ring, lag,
+                          io, log, h, accel, const, work, n, buf, kernel_args)
+            if stopped < end:
+                k = stopped // log_every if stopped % log_every == 0 else -1
+                _refuse(io[MOTOR_TORQUE], stopped * period, k, io, log)
+            i = end
+        else:
+            j = i * substeps
+            k = i // log_every if i % log_every == 0 else -1
+            _tick_with_stages(i, j, i % block, k, i * period, period, w, pat, noise_block, ring,
+                              lag, io, log, h, accel, first, supervisor, faults, resets,
+                              observer, extra_diag, timing.logged, supervisor_state)
+            integrate(substeps, j, h, w, pat, accel, const, work, n, buf)
+            i += 1
+        if progress is not None and (i % report_every == 0 or i == samples):
+            progress(i / samples)
+    return accel
+
+
+def _loop(samples: int, substeps: int, period: float, log_every: int, noise_block: np.ndarray,
+          sources: list[NoiseSource], run_block: np.ndarray, n: int, tick: Any, w: np.ndarray,
+          pat: np.ndarray, ring: np.ndarray, lag: int, io: np.ndarray, log: np.ndarray, h: float,
+          accel: np.ndarray, kernel_args: tuple[np.ndarray, ...], first: Controller,
+          supervisor: Any, faults: Any, resets: list[float],
+          observer: Callable[[int, PlantState], None] | None,
+          extra_diag: dict[str, np.ndarray], logged: int, supervisor_state: np.ndarray | None,
+          plain: bool, model: Any, data: Any, aba: Any, world: Any, q_stage: np.ndarray,
+          v_stage: np.ndarray, tau_link: np.ndarray, link_fault: bool, count: int,
+          progress: Callable[[float], None] | None, report_every: int) -> np.ndarray:
+    """The samples of :func:`advance` on ``pin.aba`` (its arguments, unpacked once); returns
+    the link acceleration of the last RK4 stage, which finishes the last step."""
+    accel_runs = np.zeros(count * n)
+    for i in range(samples):
+        j = i * substeps
+        t = i * period
+        k = i // log_every if i % log_every == 0 else -1
+        b = i % noise_block.shape[0]
+        if b == 0:
+            for r, source in enumerate(sources):
+                source.block(run_block)
+                noise_block[:, :, r * n:(r + 1) * n] = run_block
+        if tick is not None:
+            if not tick(i, j, b, k, w, pat, noise_block, ring, lag, io, log, h, accel, t, period,
+                        *kernel_args):
+                _refuse(io[MOTOR_TORQUE], t, k, io, log)
+        else:
+            _tick_with_stages(i, j, b, k, t, period, w, pat, noise_block, ring, lag, io, log, h,
+                              accel, first, supervisor, faults, resets, observer,
+                              extra_diag, logged, supervisor_state)
+        for sub in range(substeps):
+            jj = 2 * (j + sub)
+            if sub > 0:
+                rk4_stage(4, h, w, accel, pat, 0)
+                rk4_stage(0, h, w, accel, pat, jj)
+            if plain:  # one run, no link faults: the four ABA calls RK4 needs, unrolled
+                accel = aba(model, data, q_stage, v_stage, tau_link, world)
+                rk4_stage(1, h, w, accel, pat, jj + 1)
+                accel = aba(model, data, q_stage, v_stage, tau_link, world)
+                rk4_stage(2, h, w, accel, pat, jj + 1)
+                accel = aba(model, data, q_stage, v_stage, tau_link, world)
+                rk4_stage(3, h, w, accel, pat, jj + 2)
+                accel = aba(model, data, q_stage, v_stage, tau_link, world)
+                continue
+            for stage, index, offset in ((1, jj + 1, 0.0), (2, jj + 1, 0.5), (3, jj + 2, 0.5),
+                                         (4, 0, 1.0)):
+                if link_fault:
+                    tau_link += faults.link_torque((j + sub + offset) * h, q_stage, v_stage)
+                if count == 1:
+                    accel = aba(model, data, q_stage, v_stage, tau_link, world)
+                else:
+                    for r in range(count):
+                        cols = slice(r * n, (r + 1) * n)
+                        accel_runs[cols] = aba(model, data, q_stage[cols], v_stage[cols],
+                                               tau_link[cols], world)
+                    accel = accel_runs
+                if stage < 4:
+                    rk4_stage(stage, h, w, accel, pat, index)
+        if progress is not None and (i % report_every == 0 or i == samples - 1):
+            progress((i + 1) / samples)
+    return accel
+
+
+def _refuse(drive: np.ndarray, t: float, k: int, io: np.ndarray, log: np.ndarray,
+            sent: np.ndarray | None = None) -> None:
+    """Log the refused sample at row ``k`` (if logged; the applied torque is NaN: nothing was
+    applied) and raise; :func:`advance` attaches the log up to that sample."""
+    if k >= 0:
+        log[4:9, k] = io[0:5]
+        log[9:12, k] = io[5:8]
+        log[12, k] = io[MOTOR_TORQUE]
+        log[13, k] = math.nan
+        log[14, k] = io[ASSIST_TORQUE]
+        log[15, k] = math.nan
+        log[16, k] = drive if sent is None else sent
+        log[len(LOG_SIGNALS):, k] = io[IO_ROWS:]
+    error = NonFiniteCommandError(
+        f"Motor torque command {np.asarray(drive).tolist()} at t = {t:.6f} s is not finite; the "
+        "plant refuses it. Check the controller (or put a supervisor in front of it).")
+    error.logged = k + 1 if k >= 0 else None
+    raise error
+
+
+def _tick_with_stages(i: int, j: int, b: int, k: int, t: float, period: float, w: np.ndarray,
+                      pat: np.ndarray, noise: np.ndarray, ring: np.ndarray, lag: int,
+                      io: np.ndarray, log: np.ndarray, h: float, accel: np.ndarray,
+                      controller: Controller, supervisor: Any, faults: Any, resets: list[float],
+                      observer: Callable[[int, PlantState], None] | None,
+                      extra_diag: dict[str, np.ndarray], logged: int,
+                      supervisor_state: np.ndarray | None) -> None:
+    """Steps 1–4 of one sample, with the optional Python stages between the kernels."""
+    sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel)
+    if observer is not None:
+        observer(i, PlantState.from_vector(w[0:4].ravel()))
+    if supervisor is not None or faults is not None:
+        sent, drive, diagnostics, ran = _safety_stages(t, period, io, w, controller, supervisor,
+                                                       faults, resets)
+        if diagnostics:
+            _log_python_diagnostics(extra_diag, diagnostics, k, logged)
+        if faults is not None and k >= 0:
+            extra_diag["controller_ran"][k] = 1.0 if ran else 0.0
+    else:
+        diagnostics = controller.compute(io, t, period)
+        if diagnostics:
+            _log_python_diagnostics(extra_diag, diagnostics, k, logged)
+        drive = sent = io[MOTOR_TORQUE]
+    if supervisor_state is not None and k >= 0:
+        supervisor_state[k] = supervisor.state
+    if not actuate(k, j, w, io, drive, pat, log, h, accel):
+        _refuse(drive, t, k, io, log, sent)
+    if k >= 0 and sent is not drive:
+        log[LOG_SIGNALS.index("drive_command"), k] = sent  # before the injector's drive faults
+
+
+def _log_python_diagnostics(store: dict[str, np.ndarray], diagnostics: dict[str, Any], k: int,
+                            logged: int) -> None:
+    """Log a plain controller's diagnostics dict at row ``k``."""
+    if k < 0:
+        return
+    for key, value in diagnostics.items():
+        if key not in store:
+            store[key] = np.full((logged, *np.shape(value)), np.nan)
+        store[key][k] = value
+
+
+def _measurement(t: float, io: np.ndarray) -> Measurement:
+    applied = io[APPLIED]
+    return Measurement(t=t, theta_motor=io[THETA_M].copy(), dtheta_motor=io[DTHETA_M].copy(),
+                       theta_link=io[THETA_L].copy(), dtheta_link=io[DTHETA_L].copy(),
+                       spring_torque=io[TAU_S].copy(), applied_torque=applied.copy())
+
+
+def _safety_stages(t: float, period: float, io: np.ndarray, w: np.ndarray,
+                   controller: Controller, supervisor: Any, faults: Any,
+                   resets: list[float]
+                   ) -> tuple[np.ndarray, np.ndarray, dict[str, Any] | None, bool]:
+    """Steps 2–4 of the loop with the fault injector and/or the supervisor in it: corrupt and
+    check the measurement, run the controller (unless a timing fault skips it), shape the
+    command.  Returns what the supervisor (or the controller) sent to the drive, what reaches
+    the drive after the fault injector (both before saturation), a plain controller's
+    diagnostics, and whether the controller ran; the controller's assist reference τ_r goes to
+    the supervisor's tracking monitor."""
+    true_measurement = _measurement(t, io)
+    seen = true_measurement if faults is None else faults.corrupt(true_measurement)
+    if supervisor is not None:
+        while resets and resets[0] <= t + 1e-12:
+            supervisor.reset(resets.pop(0))  # an operator's restart: both start afresh
+            controller.reset()
+        seen = supervisor.check(seen, period)
+    io[THETA_L], io[DTHETA_L] = seen.theta_link, seen.dtheta_link
+    io[THETA_M], io[DTHETA_M] = seen.theta_motor, seen.dtheta_motor
+    io[TAU_S] = seen.spring_torque
+    io[APPLIED] = math.nan if seen.applied_torque is None else seen.applied_torque
+    runs = faults is None or faults.controller_runs(t)
+    diagnostics = None
+    assist: np.ndarray | None = None
+    if runs:
+        diagnostics = controller.compute(io, t, period)
+        wanted: np.ndarray | None = io[MOTOR_TORQUE].copy()
+        if not np.all(np.isnan(io[ASSIST_TORQUE])):
+            assist = io[ASSIST_TORQUE].copy()
+    else:
+        io[MOTOR_TORQUE] = math.nan
+        io[ASSIST_TORQUE] = math.nan
+        wanted = None
+    if supervisor is not None:
+        sent = np.asarray(supervisor.command(t, period, wanted, seen, assist), dtype=float)
+    else:
+        sent = wanted if wanted is not None else w[TAU_M].copy()
+    drive = sent if faults is None else np.asarray(faults.actuate(t, sent), dtype=float)
+    return (np.ascontiguousarray(sent, dtype=float), np.ascontiguousarray(drive, dtype=float),
+            diagnostics, runs)

@@ -1,0 +1,220 @@
+"""The grid and the runs of the simulation loop, prepared and checked (:mod:`sulpes.sim.loop`).
+
+:class:`Timing` is the time grid the runs of one loop share, :func:`prepare_run` checks one
+run's inputs (:class:`Run`), :func:`patient_grid` puts the patient's inputs (5) on RK4's
+half-step grid, :class:`NoiseSource` draws a run's sensor noise in blocks, and
+:func:`stack_kernel_args` joins the kernel arguments of a batch's controllers.  Everything here
+is also importable from :mod:`sulpes.sim.loop`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from sulpes.controllers.base import Controller
+from sulpes.errors import ConfigError, TimeStepError
+from sulpes.model.patient import Patient
+from sulpes.model.plant import PATIENT_ROWS, PlantState, SeaPlant, SensorNoise, droop_equilibrium
+from sulpes.model.robot import Robot
+from sulpes.tasks import CircleTask, JointTrajectory, solve_joint_trajectory
+
+__all__ = ["LOG_SIGNALS", "NoiseSource", "Run", "Timing", "patient_grid", "prepare_run",
+           "stack_kernel_args", "whole_multiple"]
+
+
+LOG_SIGNALS = ("theta_link", "dtheta_link", "theta_motor", "dtheta_motor", "meas_theta_link",
+               "meas_dtheta_link", "meas_theta_motor", "meas_dtheta_motor",
+               "meas_spring_torque", "theta_d", "dtheta_d", "ddtheta_d", "motor_torque_cmd",
+               "motor_torque", "assist_torque_ref", "patient_torque", "drive_command")
+"""Rows of the loop's log array, then one row per controller diagnostic."""
+
+
+def whole_multiple(key: str, value: float, step: float) -> int:
+    """``value / step`` as a whole number ≥ 1.
+
+    Raises:
+        TimeStepError: ``value`` is not finite, or not a whole positive multiple of ``step``.
+    """
+    if not math.isfinite(value):
+        raise TimeStepError(key, value, "must be finite")
+    count = round(value / step)
+    if count < 1 or abs(count * step - value) > 1e-9 * max(value, step):
+        raise TimeStepError(key, value, f"must be a whole, positive multiple of the plant step "
+                                        f"{step:g} s")
+    return count
+
+
+def patient_grid(patient: Patient, trajectory: JointTrajectory, plant_dt: float) -> np.ndarray:
+    """The patient's inputs on the half-step grid of RK4, shape (5, 2K − 1, n): θ_d, θ̇_d (cubic
+    Hermite at the midpoints, :meth:`~sulpes.tasks.JointTrajectory.midpoints`), τ_tremor, k_p and
+    θ̈_d (at the plant steps; the midpoints hold the mean of their neighbours)."""
+    theta_mid, dtheta_mid = trajectory.midpoints()
+    n = trajectory.theta.shape[1]
+    half = 2 * len(trajectory) - 1
+    pat = np.empty((PATIENT_ROWS, half, n))
+    pat[0, 0::2], pat[0, 1::2] = trajectory.theta, theta_mid
+    pat[1, 0::2], pat[1, 1::2] = trajectory.dtheta, dtheta_mid
+    t_half = float(trajectory.t[0]) + 0.5 * plant_dt * np.arange(half)
+    pat[2] = 0.0 if patient.tremor is None else np.array([patient.tremor(float(t))
+                                                          for t in t_half])
+    at = getattr(patient.activity, "at", None)  # a schedule that evaluates a whole grid
+    pat[3] = (np.asarray(at(t_half), dtype=float) if at is not None else
+              np.array([patient.activity(float(t)) for t in t_half]))[:, None]
+    pat[4, 0::2] = trajectory.ddtheta
+    pat[4, 1::2] = 0.5 * (trajectory.ddtheta[1:] + trajectory.ddtheta[:-1])
+    return pat
+
+
+class NoiseSource:
+    """Sensor noise for one run, drawn in blocks in the order :meth:`SeaPlant.measure` draws
+    it (θ_l, θ_m, then θ̇_l, θ̇_m if on velocities), so a run's noise does not depend on the
+    block size or on the loop that consumes it."""
+
+    def __init__(self, noise: SensorNoise | None, seed: int, n: int) -> None:
+        self.noise = noise if noise is not None and noise.enabled else None
+        self.rng = np.random.default_rng(seed)
+        self.n = n
+
+    def block(self, out: np.ndarray) -> None:
+        """Fill ``out`` (shape (B, 4, n)) with the next B samples of draws."""
+        if self.noise is None:
+            out[:] = 0.0
+            return
+        count = 4 if self.noise.on_velocity else 2
+        draws = self.rng.normal(0.0, self.noise.angle_std, (out.shape[0], count, self.n))
+        out[:, :count] = np.clip(draws, -self.noise.clip, self.noise.clip)
+        out[:, count:] = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Timing:
+    """The time grid shared by the runs of one loop (checked)."""
+
+    duration: float
+    plant_dt: float
+    period: float
+    substeps: int
+    """Plant steps per control period."""
+    samples: int
+    """Control samples."""
+    lag: int
+    """Measurement delay in control samples."""
+    log_every: int
+    measurement_delay: float
+
+    @classmethod
+    def of(cls, duration: float, plant_dt: float, control_period: float | None,
+           measurement_delay: float, log_every: int) -> Timing:
+        """Check and build the grid (see :func:`simulate` for the arguments).
+
+        Raises:
+            TimeStepError: A step, period, delay or duration is invalid.
+            ConfigError: ``log_every`` is not a whole number >= 1.
+        """
+        for key, value in (("plant_dt", plant_dt), ("duration", duration)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                    not math.isfinite(value) or value <= 0:
+                raise TimeStepError(key, value, f"the {key.replace('_', ' ')} must be finite "
+                                                "and > 0")
+        period = plant_dt if control_period is None else control_period
+        if isinstance(period, bool) or not isinstance(period, (int, float)) or \
+                not math.isfinite(period) or period <= 0:
+            raise TimeStepError("control_period", period,
+                                "the control period must be finite and > 0")
+        if isinstance(measurement_delay, bool) or not isinstance(measurement_delay, (int, float)) \
+                or not math.isfinite(measurement_delay) or measurement_delay < 0:
+            raise TimeStepError("measurement_delay", measurement_delay,
+                                "the measurement delay must be finite and >= 0")
+        substeps = whole_multiple("control_period", period, plant_dt)
+        samples = whole_multiple("duration", duration, period)
+        lag = 0 if measurement_delay == 0 else whole_multiple("measurement_delay",
+                                                              measurement_delay, period)
+        if isinstance(log_every, bool) or not isinstance(log_every, (int, np.integer)) \
+                or log_every < 1:
+            raise ConfigError("log_every", log_every, "must be a whole number >= 1")
+        return cls(float(duration), float(plant_dt), float(period), substeps, samples, lag,
+                   int(log_every), float(measurement_delay))
+
+    @property
+    def plant_times(self) -> np.ndarray:
+        """The plant grid 0, h, …, T [s]."""
+        return self.plant_dt * np.arange(self.samples * self.substeps + 1)
+
+    @property
+    def logged(self) -> int:
+        """Logged samples."""
+        return (self.samples + self.log_every - 1) // self.log_every
+
+
+@dataclasses.dataclass
+class Run:
+    """One run's inputs, prepared for :func:`advance`."""
+
+    controller: Controller
+    task: Any
+    patient: Patient
+    trajectory: JointTrajectory
+    initial_state: PlantState
+    noise: SensorNoise | None
+    seed: int
+    metadata: dict[str, Any] | None
+
+
+def prepare_run(robot: Robot, controller: Controller, timing: Timing, *, task: Any = None,
+                patient: Patient | None = None, initial_state: PlantState | None = None,
+                noise: SensorNoise | None = None, seed: int = 0,
+                trajectory: JointTrajectory | None = None,
+                metadata: dict[str, Any] | None = None) -> Run:
+    """Check one run's inputs against the robot and the grid, solving its joint reference if
+    none is given (see :func:`simulate` for the arguments and errors)."""
+    task = task if task is not None else CircleTask()
+    patient = patient if patient is not None else Patient()
+    if patient.n != robot.nq:
+        raise ConfigError("patient.stiffness", patient.n,
+                          f"the patient has {patient.n} joints, the robot {robot.nq}")
+    times = timing.plant_times
+    if trajectory is None:
+        trajectory = solve_joint_trajectory(robot, task, times)
+    elif len(trajectory) != len(times) or not np.allclose(trajectory.t, times, atol=1e-12):
+        raise ConfigError("trajectory", len(trajectory),
+                          f"must be sampled on the plant grid ({len(times)} points, step "
+                          f"{timing.plant_dt:g} s)")
+    if initial_state is None:
+        initial_state = droop_equilibrium(robot, trajectory.reference(0))
+    SeaPlant(robot, initial_state, timing.plant_dt)  # validates the state and the step (RK4)
+    return Run(controller, task, patient, trajectory, initial_state, noise, seed, metadata)
+
+
+def stack_kernel_args(controllers: Sequence[Controller]) -> tuple[np.ndarray, ...]:
+    """The kernel arguments of several controllers of one class, joined along their joint
+    axes (:attr:`~sulpes.controllers.KernelController.joint_axes`), so one call of the kernel
+    steps every run: R runs of an n-joint arm are R·n joints.
+
+    Raises:
+        ConfigError: The controllers differ in class or in a shared (non-joint) argument.
+    """
+    first = controllers[0]
+    kinds = {type(c) for c in controllers}
+    if len(kinds) != 1:
+        raise ConfigError("controller", sorted(k.__name__ for k in kinds),
+                          "a batch runs one controller class")
+    if len(controllers) == 1:
+        return tuple(first.kernel_args)  # type: ignore[attr-defined]
+    stacked = []
+    for position, axis in enumerate(first.joint_axes):  # type: ignore[attr-defined]
+        parts = [c.kernel_args[position] for c in controllers]  # type: ignore[attr-defined]
+        shapes = {tuple(np.delete(p.shape, axis)) if axis is not None else p.shape
+                  for p in parts}
+        if len(shapes) != 1 or (axis is None and not all(np.array_equal(p, parts[0])
+                                                          for p in parts)):
+            raise ConfigError("controller", first.name,
+                              f"kernel argument {position} differs between the runs (e.g. "
+                              "the RBF layout); such runs cannot share a batch")
+        stacked.append(parts[0] if axis is None
+                       else np.ascontiguousarray(np.concatenate(parts, axis=axis)))
+    return tuple(stacked)

@@ -1,0 +1,120 @@
+"""The compiled run: many control samples of the loop in one compiled call.
+
+With the plant's forward dynamics compiled (:mod:`sulpes.model.dynamics`), nothing of a sample needs
+Python: :func:`integrate` advances the plant over a control period (every RK4 stage of SPEC
+eqs. (1)–(3), with the patient (5) and the end stops, and the compiled ABA), and the function
+:func:`run_for` builds for a tick (:func:`sulpes.sim.ticks.tick_for`: sensing, the controller's
+kernel, saturation and logging) runs a block of samples, tick then :func:`integrate`, in one
+call.  :func:`sulpes.sim.loop.advance` calls it once per block of sensor noise (and per progress
+report), so a 20 s run at 0.1 ms makes about a hundred crossings from Python instead of
+a million.
+
+The arithmetic is the loop's own: the same :func:`~sulpes.model.plant.rk4_stage`, the same tick, in
+the same order; only ``pin.aba`` is replaced by :func:`~sulpes.model.dynamics.aba`, which agrees
+with
+it to :data:`~sulpes.model.dynamics.AGREEMENT` (checked when the robot's dynamics are built).
+"""
+
+from __future__ import annotations
+
+import sys
+import types
+from typing import Any
+
+from numba import njit as _numba_njit
+
+from sulpes.jit import module_stamp, njit
+from sulpes.model.featherstone import aba
+from sulpes.model.plant_kernel import TAU_LINK, XS_ROW, rk4_stage
+from sulpes.signals import MOTOR_TORQUE
+from sulpes.sim.ticks import actuate, sense
+
+__all__ = ["aba_columns", "integrate", "run_for"]
+
+
+@njit
+def aba_columns(const, work, w, accel, n, buf):  # type: ignore[no-untyped-def]
+    """``accel`` ← the link acceleration of every run (``n`` columns each) of the work array
+    ``w`` at its stage state (rows θ_l, θ̇_l of the stage and its link torque).  ``buf`` is
+    (4, n) scratch."""
+    for r in range(w.shape[1] // n):
+        for j in range(n):
+            col = r * n + j
+            buf[0, j] = w[XS_ROW, col]
+            buf[1, j] = w[XS_ROW + 1, col]
+            buf[2, j] = w[TAU_LINK, col]
+        aba(const, work, buf[0], buf[1], buf[2], buf[3])
+        for j in range(n):
+            accel[r * n + j] = buf[3, j]
+
+
+@njit
+def integrate(substeps, j, h, w, pat, accel, const, work, n, buf):  # type: ignore[no-untyped-def]
+    """The plant over one control period: ``substeps`` RK4 steps of ``h`` [s] from plant
+    step ``j``, the first one prepared by the tick (stage 1 ready in ``w``).
+
+    Leaves the last step's fourth stage in ``accel``, for the next sample's sensing to finish
+    (as :func:`sulpes.sim.loop.advance` does with ``pin.aba``)."""
+    for sub in range(substeps):
+        jj = 2 * (j + sub)
+        if sub > 0:
+            rk4_stage(4, h, w, accel, pat, 0)
+            rk4_stage(0, h, w, accel, pat, jj)
+        aba_columns(const, work, w, accel, n, buf)
+        rk4_stage(1, h, w, accel, pat, jj + 1)
+        aba_columns(const, work, w, accel, n, buf)
+        rk4_stage(2, h, w, accel, pat, jj + 1)
+        aba_columns(const, work, w, accel, n, buf)
+        rk4_stage(3, h, w, accel, pat, jj + 2)
+        aba_columns(const, work, w, accel, n, buf)
+
+
+def _run(i0, i1, substeps, period, log_every, noise, w, pat, ring, lag, io, log, h, accel,  # type: ignore[no-untyped-def]
+         const, work, n, buf, kernel_args):
+    """The body of every compiled run (:func:`run_for`): per sample, the loop's tick (sense,
+    the controller's kernel, actuate; :mod:`sulpes.sim.ticks`) and the plant's control period.
+    ``_KERNEL`` is the controller's kernel, a global of each copy of this function."""
+    for i in range(i0, i1):
+        j = i * substeps
+        k = i // log_every if i % log_every == 0 else -1
+        t = i * period
+        sense(i, j, w, pat, noise, i % noise.shape[0], ring, lag, io, log, k, h, accel)
+        _KERNEL(*kernel_args, io, t, period)  # type: ignore[name-defined]  # noqa: F821
+        if not actuate(k, j, w, io, io[MOTOR_TORQUE], pat, log, h, accel):
+            return i
+        integrate(substeps, j, h, w, pat, accel, const, work, n, buf)
+    return i1
+
+
+_RUNS: dict[Any, Any] = {}
+
+
+def run_for(kernel: Any) -> Any:
+    """The compiled run of a controller's ``kernel`` (``kernel(*kernel_args, io, t, dt)``):
+    ``run(i0, i1, substeps, period, log_every, noise, w, pat, ring, lag, io, log, h, accel,
+    const, work, n, buf, kernel_args) -> int`` advances samples ``i0`` … ``i1`` − 1 and
+    returns ``i1``, or the sample whose command was refused (not finite: nothing was applied,
+    and the loop raises).  ``noise`` holds the noise block of these samples (sample ``i`` reads
+    row ``i % len(noise)``).
+
+    Each run is a copy of one function body whose global ``_KERNEL`` is the kernel.  A kernel
+    defined at the top of a module of this package (the paper's controllers, the future work's
+    laws) gets a run cached on disk like every kernel, named by the stamp of the kernel's
+    module, so that a changed law is never loaded stale; any other (a user's compiled
+    controller) gets one compiled once per process.
+    """
+    if kernel not in _RUNS:
+        func = getattr(kernel, "py_func", kernel)
+        module = sys.modules.get(getattr(func, "__module__", None) or "", None)
+        cached = (module is not None and getattr(module, func.__name__, None) is kernel
+                  and func.__module__.split(".")[0] == __name__.split(".")[0]
+                  and "<locals>" not in func.__qualname__)
+        # The run carries the kernel's code: its cache entry is named by the stamp of the
+        # kernel's module (sulpes.jit.module_stamp), so a changed law is compiled afresh.
+        name = (f"_run_of_{func.__module__.replace('.', '_')}_{func.__name__}_"
+                f"{module_stamp(func.__code__.co_filename)[:12]}") if cached else "_run"
+        body = types.FunctionType(_run.__code__, {**globals(), "_KERNEL": kernel}, name)
+        body.__qualname__ = name
+        body.__doc__ = _run.__doc__
+        _RUNS[kernel] = _numba_njit(cache=cached)(body)
+    return _RUNS[kernel]

@@ -1,0 +1,304 @@
+"""The figures of a reproduced case (the paper's Figs. 3–8 for case 1, 9–13 for case 2), each
+controller in its one colour and line style (:data:`CONTROLLER_STYLES`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sulpes.sim.result import SimulationResult
+from sulpes.studies.claims import DISPLAY_NAMES, _sci
+from sulpes.studies.metrics import signals_for_metrics
+from sulpes.studies.scenarios import Scenario
+
+__all__ = ["CONTROLLER_STYLES", "STARTUP_S", "LineStyle", "style_of", "write_figures"]
+
+
+@dataclass(frozen=True)
+class LineStyle:
+    """How one controller is drawn in every figure."""
+
+    label: str
+    color: str
+    linestyle: str
+    linewidth: float
+    words: str
+    """The colour and dash in words, for the report's text."""
+
+    def kwargs(self) -> dict[str, Any]:
+        """Keyword arguments for ``Axes.plot``."""
+        return {"color": self.color, "linestyle": self.linestyle, "linewidth": self.linewidth,
+                "label": self.label}
+
+    def describe(self) -> str:
+        return f"({self.words})"
+
+
+CONTROLLER_STYLES = {
+    "uppac": LineStyle("UPPAC", "#d62728", "-", 1.3, "red, solid"),
+    "nnsmc": LineStyle("NN-SMC", "#1f77b4", "--", 1.2, "blue, dashed"),
+    "blftc": LineStyle("BLFTC", "#2ca02c", ":", 1.8, "green, dotted"),
+    "pd": LineStyle("PD", "#9467bd", "-.", 1.2, "purple, dash-dot"),
+}
+"""The one colour and line style of each controller, used by every figure (references and
+constraints are black)."""
+
+_OTHER = ("#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
+
+STARTUP_S = 0.1
+"""The start-up transient [s]: the figures show it in panels of its own, so that its spikes do
+not squash the rest of the run."""
+
+_REFERENCE = {"color": "black", "linestyle": (0, (5, 3)), "linewidth": 0.9}
+
+
+def style_of(name: str, order: int = 0) -> LineStyle:
+    """The style of controller ``name`` (:data:`CONTROLLER_STYLES`; others get a grey-toned
+    colour by their position ``order``)."""
+    if name in CONTROLLER_STYLES:
+        return CONTROLLER_STYLES[name]
+    return LineStyle(DISPLAY_NAMES.get(name, name), _OTHER[order % len(_OTHER)], "-", 1.1,
+                     "solid")
+
+
+def _decimate(n: int, target: int = 4000) -> slice:
+    return slice(None, None, max(n // target, 1))
+
+
+def _plot(ax: Any, x: np.ndarray, y: np.ndarray, name: str, order: int = 0) -> None:
+    (line,) = ax.plot(x, y, **style_of(name, order).kwargs())
+    line.set_gid(f"controller:{name}")
+
+
+def _signed_funnel_ratio(funnel: Any, z1: np.ndarray, joint: int) -> np.ndarray:
+    """z₁ of ``joint`` as a fraction of its funnel: z₁/μ_zu above zero, z₁/μ_zl below (the
+    edges are ±1)."""
+    return np.where(z1 >= 0, z1 / funnel.upper[:, joint], z1 / funnel.lower[:, joint])
+
+
+class _Figure:
+    """A grid of panels: one column per joint (or signal), one row per view."""
+
+    def __init__(self, rows: int, cols: int, title: str, width: float = 5.0,
+                 height: float = 2.1) -> None:
+        import matplotlib.pyplot as plt
+
+        self.fig, self.axes = plt.subplots(rows, cols, squeeze=False, layout="constrained",
+                                           figsize=(width * cols, height * rows + 0.8))
+        self.fig.suptitle(title)
+
+    def finish(self, path: Path, names: Sequence[str], references: Sequence[tuple[str, Any]] = ()
+               ) -> None:
+        import matplotlib.pyplot as plt
+        from matplotlib.lines import Line2D
+
+        handles = [Line2D([], [], **style_of(n, i).kwargs()) for i, n in enumerate(names)]
+        handles += [Line2D([], [], label=label, **kw) for label, kw in references]
+        self.fig.legend(handles=handles, loc="outside lower center", ncols=len(handles),
+                        fontsize=9, frameon=False)
+        for ax in self.axes.flat:
+            if ax.axison:
+                ax.grid(alpha=0.3)
+                ax.tick_params(labelsize=8)
+        self.fig.savefig(path, dpi=100)
+        plt.close(self.fig)
+
+
+def _time_views(fig: _Figure, row: int, col: int, t: np.ndarray,
+                series: dict[str, np.ndarray], ylabel: str, joint: str,
+                whole_run: bool = False) -> None:
+    """Row ``row``: the start-up transient with every controller; the rows below: one
+    controller each, after the start-up (or over ``whole_run``), on its own scale."""
+    early = t <= STARTUP_S
+    ax = fig.axes[row, col]
+    for i, (name, y) in enumerate(series.items()):
+        _plot(ax, t[early], y[early], name, i)
+    ax.set_title(f"{joint}: start-up, 0–{STARTUP_S:g} s", fontsize=9)
+    ax.set_ylabel(ylabel, fontsize=9)
+    late = slice(None) if whole_run else t > STARTUP_S
+    tl = t[late]
+    sl = _decimate(len(tl))
+    for i, (name, y) in enumerate(series.items()):
+        ax = fig.axes[row + 1 + i, col]
+        yl = y[late]
+        _plot(ax, tl[sl], yl[sl], name, i)
+        window = "whole run" if whole_run else f"t > {STARTUP_S:g} s"
+        peak = float(np.nanmax(np.abs(yl))) if yl.size else math.nan
+        ax.set_title(f"{joint}: {style_of(name, i).label}, {window} (own scale; "
+                     f"max |·| {_sci(peak)})", fontsize=9)
+        ax.set_ylabel(ylabel, fontsize=9)
+    fig.axes[row + len(series), col].set_xlabel("t [s]")
+
+
+def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
+                  scenario: Scenario) -> list[str]:
+    """PNG figures matching the paper's Figs. 3–8 (case 1) or 9–13 (case 2); returns names.
+
+    Each controller keeps its :data:`CONTROLLER_STYLES` entry in every figure.  Signals whose
+    curves coincide get one panel per controller on its own scale, and the first
+    :data:`STARTUP_S` seconds get panels of their own.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+    from sulpes.controllers import Funnel, Lens
+
+    first = 3 if case == 1 else 9
+    kinds = ["motor_tracking", "phase_portrait", "assistive_torque", "endpoint",
+             "adaptive_weights"] + (["control_input"] if case == 1 else [])
+    names = list(results)
+    signals = {k: signals_for_metrics(r, scenario) for k, r in results.items()}
+    lead = "uppac" if "uppac" in results else names[0]
+    main = results[lead]
+    t = main.t
+    n = main.theta_link.shape[1]
+    joints = [("shoulder", "elbow")[j] if n == 2 else f"joint {j + 1}" for j in range(n)]
+    funnel = Funnel(scenario.uppac.funnel, n).at(t)
+    lens = Lens(scenario.uppac.lens, n)
+    sl = _decimate(len(t))
+    rows_per = 1 + len(names)
+    files = []
+    for offset, kind in enumerate(kinds):
+        number = first + offset
+        title = f"Case {case}, Fig. {number}: {kind.replace('_', ' ')}"
+        filename = f"fig{number:02d}_{kind}.png"
+        refs: list[tuple[str, Any]] = []
+        if kind == "motor_tracking":
+            fig = _Figure(1 + rows_per, n, title)
+            for j in range(n):
+                ax = fig.axes[0, j]
+                ax.plot(t[sl], main.diagnostics["theta_r"][sl, j], **_REFERENCE)
+                _plot(ax, t[sl], main.theta_motor[sl, j], lead, names.index(lead))
+                ax.set_title(f"motor {j + 1} ({joints[j]}): θ_m of {style_of(lead).label} "
+                             "and θ_r", fontsize=9)
+                ax.set_ylabel("angle [rad]", fontsize=9)
+                ratios = {k: _signed_funnel_ratio(funnel, s["z1"][:, j], j)
+                          for k, s in signals.items()}
+                _time_views(fig, 1, j, t, ratios, "z₁ / funnel (edge ±1)", joints[j],
+                            whole_run=True)
+            refs = [("θ_r (reference)", _REFERENCE)]
+        elif kind == "phase_portrait":
+            fig = _Figure(rows_per, n, title)
+            for j in range(n):
+                z = np.linspace(-lens.width[j], lens.width[j], 400)
+                bound = lens.true_bound(np.repeat(z[:, None], n, axis=1))[:, j]
+                ax = fig.axes[0, j]
+                ax.plot(z, bound, **_REFERENCE)
+                ax.plot(z, -bound, **_REFERENCE)
+                for i, (k, s) in enumerate(signals.items()):
+                    _plot(ax, s["z1"][sl, j], results[k].dtheta_motor[sl, j], k, i)
+                ax.set_title(f"{joints[j]}: the whole constraint", fontsize=9)
+                ax.set_ylabel("θ̇_m [rad/s]", fontsize=9)
+                for i, (k, s) in enumerate(signals.items()):
+                    ax = fig.axes[1 + i, j]
+                    zk = s["z1"][sl, j]
+                    wide = 1.15 * float(np.max(np.abs(zk))) or lens.width[j]
+                    zz = np.linspace(-wide, wide, 200)
+                    bz = lens.true_bound(np.repeat(zz[:, None], n, axis=1))[:, j]
+                    ax.plot(zz, bz, **_REFERENCE)
+                    ax.plot(zz, -bz, **_REFERENCE)
+                    _plot(ax, zk, results[k].dtheta_motor[sl, j], k, i)
+                    ax.set_xlim(-wide, wide)
+                    top = _sci(float(np.max(s["velocity_ratio"][:, j])))
+                    ax.set_title(f"{joints[j]}: {style_of(k, i).label}, zoom on its own z₁ "
+                                 f"(max |θ̇_m| / bound {top})", fontsize=9)
+                    ax.set_ylabel("θ̇_m [rad/s]", fontsize=9)
+                fig.axes[-1, j].set_xlabel("z₁ [rad]")
+            refs = [("complex constraint ±μ_x(z₁)", _REFERENCE)]
+        elif kind == "assistive_torque":
+            fig = _Figure(1 + rows_per, n, title)
+            for j in range(n):
+                ax = fig.axes[0, j]
+                ax.plot(t[sl], main.assist_torque_ref[sl, j], **_REFERENCE)
+                _plot(ax, t[sl], main.spring_torque[sl, j], lead, names.index(lead))
+                ax.set_title(f"{joints[j]}: τ_s of {style_of(lead).label} and τ_r", fontsize=9)
+                ax.set_ylabel("torque [N·m]", fontsize=9)
+                errors = {k: s["torque_error"][:, j] for k, s in signals.items()}
+                _time_views(fig, 1, j, t, errors, "τ_r − τ_s [N·m]", joints[j])
+            refs = [("τ_r (reference)", _REFERENCE)]
+        elif kind == "endpoint":
+            fig = _Figure(1 + rows_per, 2, title)
+            plane = scenario.task.plane
+            ax = fig.axes[0, 0]
+            p_d = main.p_desired[sl] @ plane.T
+            ax.plot(p_d[:, 0], p_d[:, 1], **_REFERENCE)
+            for i, (k, r) in enumerate(results.items()):
+                p = r.p_endpoint[sl] @ plane.T
+                _plot(ax, p[:, 0], p[:, 1], k, i)
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_title("path in the task plane: the three coincide (errors ~1e-3 m)",
+                         fontsize=9)
+            ax.set_xlabel("x [m]")
+            ax.set_ylabel("y [m]")
+            ax = fig.axes[0, 1]
+            for i, (k, s) in enumerate(signals.items()):
+                _plot(ax, t[sl], s["endpoint_distance"][sl], k, i)
+            ax.set_title("|P_d − P_p|, every controller", fontsize=9)
+            ax.set_ylabel("distance [m]", fontsize=9)
+            ax.set_xlabel("t [s]")
+            for a, axis in enumerate("xy"):
+                ax = fig.axes[1, a]
+                for i, (k, s) in enumerate(signals.items()):
+                    _plot(ax, t[sl], s["endpoint_error"][sl, a], k, i)
+                ax.set_title(f"end-point error {axis}, every controller", fontsize=9)
+                ax.set_ylabel(f"error {axis} [m]", fontsize=9)
+                base = signals[lead]["endpoint_error"][:, a]
+                for i, (k, s) in enumerate(signals.items()):
+                    ax = fig.axes[2 + i, a]
+                    if k == lead:
+                        _plot(ax, t[sl], base[sl], k, i)
+                        ax.set_title(f"{style_of(k, i).label}: error {axis} alone", fontsize=9)
+                        ax.set_ylabel(f"error {axis} [m]", fontsize=9)
+                        continue
+                    diff = s["endpoint_error"][:, a] - base
+                    _plot(ax, t[sl], diff[sl], k, i)
+                    ax.axhline(0.0, **_REFERENCE)
+                    peak = _sci(float(np.max(np.abs(diff))))
+                    ax.set_title(f"{style_of(k, i).label} − {style_of(lead).label}, error "
+                                 f"{axis} (own scale; max |·| {peak} m)", fontsize=9)
+                    ax.set_ylabel("difference [m]", fontsize=9)
+                fig.axes[-1, a].set_xlabel("t [s]")
+            refs = [("P_d (desired)", _REFERENCE)]
+        elif kind == "adaptive_weights":
+            weights = results["uppac"].diagnostics if "uppac" in results else {}
+            fig = _Figure(4, n, title + " (UPPAC only)")
+            if "zeta1_sum" in weights:
+                for j in range(n):
+                    for row, key, symbol in ((0, "zeta1_sum", "Σ ζ̂₁"), (2, "zeta2_sum", "Σ ζ̂₂")):
+                        series = {"uppac": weights[key][:, j]}
+                        early = t <= STARTUP_S
+                        ax = fig.axes[row, j]
+                        _plot(ax, t[early], series["uppac"][early], "uppac")
+                        ax.set_title(f"{joints[j]}: {symbol}, start-up 0–{STARTUP_S:g} s",
+                                     fontsize=9)
+                        ax.set_ylabel(symbol, fontsize=9)
+                        ax = fig.axes[row + 1, j]
+                        late = t > STARTUP_S
+                        tl, yl = t[late], series["uppac"][late]
+                        dl = _decimate(len(tl))
+                        _plot(ax, tl[dl], yl[dl], "uppac")
+                        ax.set_title(f"{joints[j]}: {symbol}, t > {STARTUP_S:g} s", fontsize=9)
+                        ax.set_ylabel(symbol, fontsize=9)
+                    fig.axes[-1, j].set_xlabel("t [s]")
+            names_here = ["uppac"] if "uppac" in results else []
+            fig.finish(out / filename, names_here)
+            files.append(filename)
+            continue
+        else:  # control_input
+            fig = _Figure(rows_per, 2 * n, title, width=4.4)
+            for j in range(n):
+                inputs = {k: r.motor_torque[:, j] for k, r in results.items()}
+                dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
+                rates = {k: np.concatenate([[0.0], np.diff(u) / dt]) for k, u in inputs.items()}
+                _time_views(fig, 0, 2 * j, t, inputs, f"u {joints[j]} [N·m]", joints[j])
+                _time_views(fig, 0, 2 * j + 1, t, rates, f"u̇ {joints[j]} [N·m/s]", joints[j])
+        fig.finish(out / filename, names, refs)
+        files.append(filename)
+    return files
