@@ -27,6 +27,7 @@ from sulpes.hw.runtime import LoopParams, RealTimeLoop, timing_summary
 from sulpes.hw.sim import SimDrive
 from sulpes.model.robot import load_robot, shipped_urdf
 from sulpes.signals import Command, Measurement, Reference
+from sulpes.sim.setup import plant_setup
 from sulpes.studies.scenarios import case1, make_controller, plant_times, run_scenario
 from sulpes.tasks import solve_joint_trajectory
 
@@ -41,7 +42,8 @@ def setup() -> dict[str, Any]:
     robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
     scenario = dataclasses.replace(case1(1.0), dt=H, control_period=1.0 / RATE)
     trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
-    return {"robot": robot, "scenario": scenario, "trajectory": trajectory}
+    return {"robot": robot, "scenario": scenario, "trajectory": trajectory,
+            "plant": plant_setup(robot, scenario, trajectory)}
 
 
 class Scripted(Controller):
@@ -75,7 +77,7 @@ def _loop(setup: dict[str, Any], controller: Controller, duration: float = 0.5,
           watchdog: int = 3, rate: float = RATE, **params: Any) -> tuple[RealTimeLoop, SimDrive]:
     """The loop on the sim backend; ``watchdog`` > 3 where the drive watchdog is not what
     the test is about (a stall of a loaded CI machine must not decide it)."""
-    drive = SimDrive(setup["robot"], setup["scenario"], setup["trajectory"],
+    drive = SimDrive(setup["robot"], setup["plant"], setup["trajectory"],
                      params=DriveParams(torque_limit=tuple(setup["robot"].torque_limit),
                                         watchdog_periods=watchdog))
     loop = RealTimeLoop(drive, controller, setup["trajectory"],
@@ -92,7 +94,7 @@ def _replay(setup: dict[str, Any], controller: Controller, reads: list[int],
             params: DriveParams) -> dict[str, np.ndarray]:
     """Run the sim drive and the controller off the clock, at the given plant steps."""
     now = [0.0]
-    drive = SimDrive(setup["robot"], setup["scenario"], setup["trajectory"],
+    drive = SimDrive(setup["robot"], setup["plant"], setup["trajectory"],
                      params=params, clock=lambda: now[0])
     period = 1.0 / rate
     substeps = round(period / H)
@@ -269,15 +271,20 @@ def test_a_controller_exception_stops_the_drive_and_is_kept(setup: dict[str, Any
 
 
 def test_a_nan_command_never_reaches_the_motor(setup: dict[str, Any]) -> None:
+    """The cycle's guard (one policy with ``simulate``, tests/test_cycle.py): the NaN is not
+    written, the drive is quick-stopped, and the run ends with status ``error``."""
+    from sulpes.model.plant import NonFiniteCommandError
+
     nan = Command(np.full(2, np.nan))
-    loop, _drive = _loop(setup, Scripted(_pd(setup), {10: lambda: nan}), duration=0.2,
-                         miss_limit=50, watchdog=20)
-    run = loop.run()  # the plant would raise NonFiniteCommandError on a NaN
+    loop, drive = _loop(setup, Scripted(_pd(setup), {10: lambda: nan}), duration=0.2,
+                        miss_limit=50, watchdog=20)
+    run = loop.run()
+    assert run.status == "error" and isinstance(run.error, NonFiniteCommandError), run.reason
     ran = np.nonzero(run.ran)[0]
-    cycle, before = ran[10], ran[9]  # the controller's 11th step (skipped cycles have none)
-    assert np.isnan(run.command[cycle]).all() and run.missed[cycle]
-    np.testing.assert_array_equal(run.drive_command[cycle], run.drive_command[before])
-    assert run.status != "error", run.reason
+    refused = ran[-1] + 1  # the controller's 11th step: never written
+    assert np.isnan(run.command[refused]).all() and np.isnan(run.drive_command[refused]).all()
+    assert np.isfinite(run.drive_command[ran]).all()
+    assert drive.safe
 
 
 def test_loop_params_are_checked() -> None:
@@ -329,7 +336,7 @@ def test_cli_hw_run_sim_writes_the_run_folder(tmp_path: Any) -> None:
 
 
 def test_sim_drive_refuses_a_trajectory_off_its_grid(setup: dict[str, Any]) -> None:
-    drive = SimDrive(setup["robot"], setup["scenario"], setup["trajectory"], plant_dt=1e-4,
+    drive = SimDrive(setup["robot"], setup["plant"], setup["trajectory"], plant_dt=1e-4,
                      params=DriveParams(torque_limit=(200.0, 150.0)))
     with pytest.raises(ConfigError, match="plant grid"):
         drive.open(1e-3)
@@ -359,7 +366,7 @@ def _supervised(setup: dict[str, Any], controller: Controller, duration: float =
     from sulpes.safety import Supervisor, SupervisorParams
 
     robot = setup["robot"]
-    drive = SimDrive(robot, setup["scenario"], setup["trajectory"],
+    drive = SimDrive(robot, setup["plant"], setup["trajectory"],
                      params=DriveParams(torque_limit=tuple(robot.torque_limit),
                                         watchdog_periods=watchdog))
     loop = RealTimeLoop(drive, controller, setup["trajectory"],
@@ -550,7 +557,7 @@ def test_the_rate_holds_against_the_floor_of_the_same_run(setup: dict[str, Any])
     scenario = dataclasses.replace(setup["scenario"], control_period=1.0 / rate,
                                    duration=duration)
     trajectory = reference_for(robot, scenario, duration, H)
-    drive = SimDrive(robot, scenario, trajectory,
+    drive = SimDrive(robot, plant_setup(robot, scenario, trajectory), trajectory,
                      params=DriveParams(torque_limit=tuple(robot.torque_limit),
                                         watchdog_periods=255))
     params = LoopParams(rate_hz=rate, duration=duration, floor_duration=duration, realtime=50,

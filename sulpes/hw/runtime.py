@@ -3,11 +3,12 @@ supervisor) against a :class:`~sulpes.hw.drive.Drive` at a fixed period.
 
 Each cycle k has the absolute deadline ``t0 + k·T``.  The loop sleeps until ``spin`` before it,
 then waits actively on the clock to it (:func:`~sulpes.hw.floor.wait_until`), reads the drive,
-runs the supervisor's check, the controller and the supervisor's command shaping, and writes the
-torque; then it hands the drive the time to the next deadline (``Drive.idle``: the sim backend
-steps its physics there, in the loop's own thread).  It records into arrays allocated before
-the first cycle: the wake-up jitter (wake − deadline), the read→write latency (wake to write
-returned), and whether the cycle missed its deadline.
+runs the cycle's pipeline (:class:`~sulpes.safety.cycle.Cycle`, the one that ``simulate`` runs:
+fault injection, the supervisor's check, the controller, the supervisor's command, the guard)
+and writes the torque; then it hands the drive the time to the next deadline (``Drive.idle``:
+the sim backend steps its physics there, in the loop's own thread).  It records into arrays
+allocated before the first cycle: the wake-up jitter (wake − deadline), the read→write latency
+(wake to write returned), and whether the cycle missed its deadline.
 
 The loop owns the cycle: in this interpreter only the loop's thread runs during a cycle, beside
 a watchdog thread that sleeps until the loop's heartbeat could be ``hang_limit`` old (one
@@ -26,6 +27,11 @@ Missed-deadline policy (stated, tested):
   keeps the last command);
 * the last command is held and the miss counted; ``miss_limit`` misses in a row make a
   **protective stop**: quick stop, and the run ends with status ``protective_stop``.
+
+A command that is not finite never reaches the motor (the cycle's guard, the same policy as
+``simulate``): the drive is quick-stopped and the run ends with status ``error``, its
+:class:`~sulpes.model.plant.NonFiniteCommandError` kept in ``error``.  With a supervisor in
+front, a controller's NaN is the supervisor's to handle (a protective stop).
 
 How a run ended (:data:`STATUSES`, :attr:`LoopRun.status`) is decided once, after the loop: a
 protective stop of the supervisor (the assist ramped to zero and held there) is the run's
@@ -51,8 +57,8 @@ from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.base import Controller
-from sulpes.errors import DriveTimeoutError
+from sulpes.controllers.base import Controller, check_guard_rows, guarded_io
+from sulpes.errors import ConfigError, DriveTimeoutError
 from sulpes.hw.drive import Drive
 from sulpes.hw.floor import (
     FloorRun,
@@ -68,7 +74,22 @@ from sulpes.hw.outcome import (
     loop_held,
     timing_summary,
 )
-from sulpes.signals import Measurement, Reference
+from sulpes.model.plant import NonFiniteCommandError
+from sulpes.safety.cycle import Cycle
+from sulpes.signals import (
+    APPLIED,
+    DDTHETA_D,
+    DTHETA_D,
+    DTHETA_L,
+    DTHETA_M,
+    IO_ROWS,
+    MOTOR_TORQUE,
+    TAU_S,
+    THETA_D,
+    THETA_L,
+    THETA_M,
+    Measurement,
+)
 from sulpes.tasks import JointTrajectory
 
 __all__ = ["LoopParams", "LoopRun", "RealTimeLoop", "enter_realtime", "timing_summary",
@@ -85,6 +106,9 @@ class RealTimeLoop:
             after its end).
         params: Rate, duration and policy.
         supervisor: A :class:`~sulpes.safety.Supervisor` between controller and drive, or None.
+        faults: A :class:`~sulpes.safety.FaultInjector` (planted faults on the sensors, the
+            controller's timing and the drive command), or None.
+        supervisor_resets: Times [s] of an operator's restart (they need a supervisor).
         clock: Monotonic clock [s].
         joint_names: The joints' names, for the stop reasons (default: numbered from 1).
         fault_reason: Says why the drive left OPERATION_ENABLED (its own fault record), or
@@ -92,7 +116,8 @@ class RealTimeLoop:
     """
 
     def __init__(self, drive: Drive, controller: Controller, trajectory: JointTrajectory,
-                 params: LoopParams, *, supervisor: Any = None,
+                 params: LoopParams, *, supervisor: Any = None, faults: Any = None,
+                 supervisor_resets: Sequence[float] = (),
                  clock: Callable[[], float] = time.perf_counter,
                  joint_names: Sequence[str] | None = None,
                  fault_reason: Callable[[], str | None] | None = None) -> None:
@@ -101,6 +126,13 @@ class RealTimeLoop:
         self.trajectory = trajectory
         self.params = params
         self.supervisor = supervisor
+        if faults is not None and getattr(faults, "has_link_torque", False):
+            raise ConfigError("faults", [f.kind for f in faults.faults],
+                              "link faults (link_torque, resist) act in the plant, which the "
+                              "hardware loop does not own",
+                              "Plant them in simulation (sulpes.simulate), or leave them out.")
+        self.faults = faults
+        self.supervisor_resets = tuple(supervisor_resets)
         self.clock = clock
         self.joint_names = tuple(joint_names) if joint_names is not None else None
         self.fault_reason = fault_reason if fault_reason is not None else \
@@ -170,6 +202,14 @@ class RealTimeLoop:
         ref = {k: np.full((cycles, n), np.nan) for k in ("theta", "dtheta", "ddtheta")}
         sup_state = np.full(cycles, -1, dtype=np.int8)
         diagnostics: dict[str, np.ndarray] = {}
+        controller = self.controller
+        names = tuple(controller.diagnostic_names)
+        io_rows = IO_ROWS + len(names)
+        io_buffer, io = guarded_io(io_rows, n)
+        cycle = Cycle(controller, supervisor=self.supervisor, faults=self.faults,
+                      resets=self.supervisor_resets)
+        if self.faults is not None:
+            diagnostics["controller_ran"] = np.full(cycles, np.nan)
         events: list[dict[str, Any]] = []
         status, reason = "completed", ""
         error: BaseException | None = None
@@ -180,6 +220,7 @@ class RealTimeLoop:
         next_index, next_reference = 0, traj.reference(ref_index[0])
         consecutive = 0
         last_cmd: np.ndarray | None = None
+        held = np.zeros(n)
         clock = self.clock
         sup = self.supervisor
         watchdog = threading.Thread(target=self._watch, name="sulpes-hw-watchdog",
@@ -216,11 +257,13 @@ class RealTimeLoop:
         # No collector pauses inside the loop: everything it writes is preallocated.
         gc.disable()
         try:
-            for key, value in _warm_up(self.controller, traj, period, n, sup).items():
+            for key, value in _warm_up(controller, traj, period, n, sup).items():
                 # The diagnostics' arrays too: allocating them in the first cycle (MBs for a
                 # long run) would make it late.
                 diagnostics[key] = np.full((cycles, *np.shape(value)), np.nan)
-            self.controller.reset()
+            for key in names:
+                diagnostics[key] = np.full((cycles, n), np.nan)
+            controller.reset()
             self._t0 = t0 = clock() + p.start_delay
             self.drive.enable(t0)
             self._heartbeat = t0
@@ -281,24 +324,25 @@ class RealTimeLoop:
                     break
                 j = ref_index[k]
                 reference = next_reference if next_index == j else traj.reference(j)
-                seen = sup.check(m, period) if sup is not None else m
-                cmd = self.controller.step(seen, reference, period)
-                wanted = np.asarray(cmd.motor_torque, dtype=float)
+                io[THETA_D], io[DTHETA_D], io[DDTHETA_D] = \
+                    reference.theta, reference.dtheta, reference.ddtheta
+                try:
+                    out, drive_out, cdiag, ctrl_ran = cycle(m.t, period, io, m, held)
+                except NonFiniteCommandError:
+                    # The guard: nothing is written; the drive is quick-stopped below.
+                    _record(k, m.t, io, meas, meas_t)
+                    command[k] = io[MOTOR_TORQUE]
+                    raise
+                wanted = io[MOTOR_TORQUE].copy()
                 if sup is not None:
-                    assist = (None if cmd.assist_torque_ref is None
-                              else np.asarray(cmd.assist_torque_ref, dtype=float))
-                    out = sup.command(m.t, period, wanted, seen, assist)
                     sup_state[k] = sup.state
-                elif np.all(np.isfinite(wanted)):
-                    out = wanted
-                else:
-                    # Never a NaN to a motor: hold the last command and count it as a miss.
-                    out = last_cmd if last_cmd is not None else np.zeros(n)
-                    missed[k] = True
-                self.drive.write(out)
+                # ``out`` is what the supervisor (or controller) sent, logged as the drive
+                # command; ``drive_out`` is what a planted drive fault makes of it.
+                held = drive_out
+                self.drive.write(drive_out)
                 done = clock()
                 self._heartbeat = done
-                last_cmd = out
+                last_cmd = drive_out
                 ran[k] = True
                 jitter[k] = wake - deadline
                 latency[k] = done - wake
@@ -309,15 +353,20 @@ class RealTimeLoop:
                     consecutive += 1
                 else:
                     consecutive = 0
-                _record(k, m, meas, meas_t)
+                _record(k, m.t, io, meas, meas_t)
                 command[k] = wanted
                 drive_command[k] = out
                 ref["theta"][k], ref["dtheta"][k], ref["ddtheta"][k] = \
                     reference.theta, reference.dtheta, reference.ddtheta
-                for key, value in cmd.diagnostics.items():
-                    if key not in diagnostics:
-                        diagnostics[key] = np.full((cycles, *np.shape(value)), np.nan)
-                    diagnostics[key][k] = value
+                for row, key in enumerate(names, start=IO_ROWS):
+                    diagnostics[key][k] = io[row]
+                if cdiag:
+                    for key, value in cdiag.items():
+                        if key not in diagnostics:
+                            diagnostics[key] = np.full((cycles, *np.shape(value)), np.nan)
+                        diagnostics[key][k] = value
+                if self.faults is not None:
+                    diagnostics["controller_ran"][k] = 1.0 if ctrl_ran else 0.0
                 if consecutive >= p.miss_limit:
                     status, reason = "protective_stop", f"{consecutive} missed deadlines in a row"
                     stop_time = done - t0
@@ -349,6 +398,7 @@ class RealTimeLoop:
                 if gc_enabled:
                     gc.enable()
                 restore()
+        check_guard_rows(io_buffer, io_rows, controller)  # a kernel wrote only its own rows
         if status != "completed":
             events.append({"t": stop_time, "kind": status, "reason": reason})
         measurement = {"t": meas_t, **meas}
@@ -380,36 +430,38 @@ class RealTimeLoop:
 
 def _warm_up(controller: Controller, traj: JointTrajectory, period: float, n: int,
              supervisor: Any) -> dict[str, Any]:
-    """A few steps on a made-up sample before the clock starts: a compiled controller compiles
-    on its first call, which must not be a cycle.  The controller is reset afterwards; the
-    supervisor's first calls are taken by a throwaway copy (same parameters).  Returns the
-    last command's diagnostics (their names and shapes)."""
+    """A few cycles on a made-up sample before the clock starts: a compiled controller compiles
+    on its first call, which must not be a cycle.  They run the same pipeline
+    (:class:`~sulpes.safety.cycle.Cycle`) on a scratch I/O array, with a throwaway copy of the
+    supervisor (same parameters); the controller is reset afterwards.  Returns a plain
+    controller's last diagnostics (their names and shapes)."""
     controller.reset()
     theta = np.asarray(traj.theta[0], dtype=float)
     zero = np.zeros(n)
     sample = Measurement(t=0.0, theta_motor=theta.copy(), dtheta_motor=zero.copy(),
                          theta_link=theta.copy(), dtheta_link=zero.copy(),
                          spring_torque=zero.copy(), applied_torque=zero.copy())
-    reference = Reference(t=0.0, theta=theta, dtheta=np.asarray(traj.dtheta[0]),
-                          ddtheta=np.asarray(traj.ddtheta[0]))
     spare = type(supervisor)(supervisor.params, supervisor.n) if supervisor is not None \
         else None
+    _, io = guarded_io(IO_ROWS + len(controller.diagnostic_names), n)
+    io[THETA_D], io[DTHETA_D], io[DDTHETA_D] = theta, traj.dtheta[0], traj.ddtheta[0]
+    scratch = Cycle(controller, supervisor=spare)
     diagnostics: dict[str, Any] = {}
     for _ in range(3):
-        command = controller.step(sample, reference, period)
-        diagnostics = dict(command.diagnostics)
-        if spare is not None:
-            seen = spare.check(sample, period)
-            spare.command(0.0, period, np.asarray(command.motor_torque, dtype=float), seen)
+        _, _, found, _ = scratch(0.0, period, io, sample, zero)
+        diagnostics = dict(found or {})
     return diagnostics
 
 
-def _record(k: int, m: Measurement, meas: dict[str, np.ndarray], meas_t: np.ndarray) -> None:
-    meas_t[k] = m.t
-    meas["theta_motor"][k] = m.theta_motor
-    meas["dtheta_motor"][k] = m.dtheta_motor
-    meas["theta_link"][k] = m.theta_link
-    meas["dtheta_link"][k] = m.dtheta_link
-    meas["spring_torque"][k] = m.spring_torque
-    if m.applied_torque is not None:
-        meas["applied_torque"][k] = m.applied_torque
+def _record(k: int, t: float, io: np.ndarray, meas: dict[str, np.ndarray],
+            meas_t: np.ndarray) -> None:
+    """Record cycle ``k``'s measurement as the controller was given it (the I/O array's
+    measurement rows, after planted sensor faults and the supervisor's check), as ``simulate``
+    logs it."""
+    meas_t[k] = t
+    meas["theta_link"][k] = io[THETA_L]
+    meas["dtheta_link"][k] = io[DTHETA_L]
+    meas["theta_motor"][k] = io[THETA_M]
+    meas["dtheta_motor"][k] = io[DTHETA_M]
+    meas["spring_torque"][k] = io[TAU_S]
+    meas["applied_torque"][k] = io[APPLIED]

@@ -105,6 +105,10 @@ class NonFiniteCommandError(SulpesError, ValueError):
     """The loop's raw log up to that row (set by the loop)."""
     result: Any = None
     """The log as a result (set by :func:`sulpes.simulate`)."""
+    drive: Any = None
+    """The refused command [N·m] (set by :func:`sulpes.safety.cycle.non_finite_command`)."""
+    sent: Any = None
+    """What the supervisor (or the controller) sent, before a fault injector [N·m]."""
 
 
 @dataclass(frozen=True)

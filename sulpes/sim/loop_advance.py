@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from sulpes.controllers.base import Controller, check_guard_rows, guarded_io
+from sulpes.controllers.base import check_guard_rows, guarded_io
 from sulpes.errors import ConfigError
 from sulpes.model.dynamics import CompiledDynamics, compiled_dynamics
 from sulpes.model.plant import (
@@ -34,17 +34,11 @@ from sulpes.model.plant import (
     rk4_stage,
 )
 from sulpes.model.robot import Robot
+from sulpes.safety.cycle import Cycle, non_finite_command
 from sulpes.signals import (
-    APPLIED,
     ASSIST_TORQUE,
-    DTHETA_L,
-    DTHETA_M,
     IO_ROWS,
     MOTOR_TORQUE,
-    TAU_S,
-    THETA_L,
-    THETA_M,
-    Measurement,
 )
 from sulpes.sim.loop_setup import (
     LOG_SIGNALS,
@@ -136,7 +130,7 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
     aba, world = pin.aba, ABA_CONVENTION
     q_stage, v_stage, tau_link = w[XS_ROW], w[XS_ROW + 1], w[TAU_LINK]
     plain = count == 1 and not link_fault
-    resets = sorted(float(r) for r in supervisor_resets)
+    cycle = Cycle(first, supervisor=supervisor, faults=faults, resets=supervisor_resets)
     kernel = getattr(first, "kernel", None)
     tick = None
     kernel_args: tuple[np.ndarray, ...] = ()
@@ -153,13 +147,13 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
     try:
         if dynamics is not None:
             accel = _compiled_loop(timing, noise_block, sources, run_block, n, tick, w, pat,
-                                   ring, io, log, accel, kernel_args, first, supervisor, faults,
-                                   resets, observer, extra_diag, supervisor_state,
+                                   ring, io, log, accel, kernel_args, cycle, observer,
+                                   extra_diag, supervisor_state,
                                    dynamics.copy(), progress, report_every)
         else:
             accel = _loop(samples, substeps, period, log_every, noise_block, sources,
                           run_block, n, tick, w, pat, ring, lag, io, log, h, accel, kernel_args,
-                          first, supervisor, faults, resets, observer, extra_diag, logged,
+                          cycle, observer, extra_diag, logged,
                           supervisor_state, plain, model, data, aba, world, q_stage, v_stage,
                           tau_link, link_fault, count, progress, report_every)
     except NonFiniteCommandError as error:
@@ -179,8 +173,7 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
 def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSource],
                    run_block: np.ndarray, n: int, tick: Any, w: np.ndarray, pat: np.ndarray,
                    ring: np.ndarray, io: np.ndarray, log: np.ndarray, accel: np.ndarray,
-                   kernel_args: tuple[np.ndarray, ...], first: Controller, supervisor: Any,
-                   faults: Any, resets: list[float],
+                   kernel_args: tuple[np.ndarray, ...], cycle: Cycle,
                    observer: Callable[[int, PlantState], None] | None,
                    extra_diag: dict[str, np.ndarray], supervisor_state: np.ndarray | None,
                    dynamics: CompiledDynamics, progress: Callable[[float], None] | None,
@@ -195,7 +188,7 @@ def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseS
     const, work = dynamics.const, dynamics.work
     buf = np.zeros((4, n))
     block = noise_block.shape[0]
-    run = run_for(getattr(first, "kernel", None)) if tick is not None else None
+    run = run_for(getattr(cycle.controller, "kernel", None)) if tick is not None else None
     i = 0
     while i < samples:
         if i % block == 0:
@@ -215,8 +208,8 @@ def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseS
             j = i * substeps
             k = i // log_every if i % log_every == 0 else -1
             _tick_with_stages(i, j, i % block, k, i * period, period, w, pat, noise_block, ring,
-                              lag, io, log, h, accel, first, supervisor, faults, resets,
-                              observer, extra_diag, timing.logged, supervisor_state)
+                              lag, io, log, h, accel, cycle, observer, extra_diag,
+                              timing.logged, supervisor_state)
             integrate(substeps, j, h, w, pat, accel, const, work, n, buf)
             i += 1
         if progress is not None and (i % report_every == 0 or i == samples):
@@ -227,8 +220,7 @@ def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseS
 def _loop(samples: int, substeps: int, period: float, log_every: int, noise_block: np.ndarray,
           sources: list[NoiseSource], run_block: np.ndarray, n: int, tick: Any, w: np.ndarray,
           pat: np.ndarray, ring: np.ndarray, lag: int, io: np.ndarray, log: np.ndarray, h: float,
-          accel: np.ndarray, kernel_args: tuple[np.ndarray, ...], first: Controller,
-          supervisor: Any, faults: Any, resets: list[float],
+          accel: np.ndarray, kernel_args: tuple[np.ndarray, ...], cycle: Cycle,
           observer: Callable[[int, PlantState], None] | None,
           extra_diag: dict[str, np.ndarray], logged: int, supervisor_state: np.ndarray | None,
           plain: bool, model: Any, data: Any, aba: Any, world: Any, q_stage: np.ndarray,
@@ -237,6 +229,7 @@ def _loop(samples: int, substeps: int, period: float, log_every: int, noise_bloc
     """The samples of :func:`advance` on ``pin.aba`` (its arguments, unpacked once); returns
     the link acceleration of the last RK4 stage, which finishes the last step."""
     accel_runs = np.zeros(count * n)
+    faults = cycle.faults
     for i in range(samples):
         j = i * substeps
         t = i * period
@@ -252,8 +245,7 @@ def _loop(samples: int, substeps: int, period: float, log_every: int, noise_bloc
                 _refuse(io[MOTOR_TORQUE], t, k, io, log)
         else:
             _tick_with_stages(i, j, b, k, t, period, w, pat, noise_block, ring, lag, io, log, h,
-                              accel, first, supervisor, faults, resets, observer,
-                              extra_diag, logged, supervisor_state)
+                              accel, cycle, observer, extra_diag, logged, supervisor_state)
         for sub in range(substeps):
             jj = 2 * (j + sub)
             if sub > 0:
@@ -290,7 +282,8 @@ def _loop(samples: int, substeps: int, period: float, log_every: int, noise_bloc
 def _refuse(drive: np.ndarray, t: float, k: int, io: np.ndarray, log: np.ndarray,
             sent: np.ndarray | None = None) -> None:
     """Log the refused sample at row ``k`` (if logged; the applied torque is NaN: nothing was
-    applied) and raise; :func:`advance` attaches the log up to that sample."""
+    applied) and raise the guard's error (:func:`~sulpes.safety.cycle.non_finite_command`);
+    :func:`advance` attaches the log up to that sample."""
     if k >= 0:
         log[4:9, k] = io[0:5]
         log[9:12, k] = io[5:8]
@@ -300,9 +293,7 @@ def _refuse(drive: np.ndarray, t: float, k: int, io: np.ndarray, log: np.ndarray
         log[15, k] = math.nan
         log[16, k] = drive if sent is None else sent
         log[len(LOG_SIGNALS):, k] = io[IO_ROWS:]
-    error = NonFiniteCommandError(
-        f"Motor torque command {np.asarray(drive).tolist()} at t = {t:.6f} s is not finite; the "
-        "plant refuses it. Check the controller (or put a supervisor in front of it).")
+    error = non_finite_command(drive, t, sent)
     error.logged = k + 1 if k >= 0 else None
     raise error
 
@@ -310,28 +301,27 @@ def _refuse(drive: np.ndarray, t: float, k: int, io: np.ndarray, log: np.ndarray
 def _tick_with_stages(i: int, j: int, b: int, k: int, t: float, period: float, w: np.ndarray,
                       pat: np.ndarray, noise: np.ndarray, ring: np.ndarray, lag: int,
                       io: np.ndarray, log: np.ndarray, h: float, accel: np.ndarray,
-                      controller: Controller, supervisor: Any, faults: Any, resets: list[float],
-                      observer: Callable[[int, PlantState], None] | None,
+                      cycle: Cycle, observer: Callable[[int, PlantState], None] | None,
                       extra_diag: dict[str, np.ndarray], logged: int,
                       supervisor_state: np.ndarray | None) -> None:
-    """Steps 1–4 of one sample, with the optional Python stages between the kernels."""
+    """One sample with Python stages: the sensors (compiled), the observer, the cycle's
+    pipeline (:class:`~sulpes.safety.cycle.Cycle`), then the drive (compiled)."""
     sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel)
     if observer is not None:
         observer(i, PlantState.from_vector(w[0:4].ravel()))
-    if supervisor is not None or faults is not None:
-        sent, drive, diagnostics, ran = _safety_stages(t, period, io, w, controller, supervisor,
-                                                       faults, resets)
-        if diagnostics:
-            _log_python_diagnostics(extra_diag, diagnostics, k, logged)
-        if faults is not None and k >= 0:
-            extra_diag["controller_ran"][k] = 1.0 if ran else 0.0
-    else:
-        diagnostics = controller.compute(io, t, period)
-        if diagnostics:
-            _log_python_diagnostics(extra_diag, diagnostics, k, logged)
-        drive = sent = io[MOTOR_TORQUE]
+    refused: NonFiniteCommandError | None = None
+    try:
+        sent, drive, diagnostics, ran = cycle(t, period, io, None, w[TAU_M])
+    except NonFiniteCommandError as error:  # the guard: log the refused sample, then raise
+        refused = error
     if supervisor_state is not None and k >= 0:
-        supervisor_state[k] = supervisor.state
+        supervisor_state[k] = cycle.supervisor.state
+    if refused is not None:
+        _refuse(refused.drive, t, k, io, log, refused.sent)
+    if diagnostics:
+        _log_python_diagnostics(extra_diag, diagnostics, k, logged)
+    if cycle.faults is not None and k >= 0:
+        extra_diag["controller_ran"][k] = 1.0 if ran else 0.0
     if not actuate(k, j, w, io, drive, pat, log, h, accel):
         _refuse(drive, t, k, io, log, sent)
     if k >= 0 and sent is not drive:
@@ -347,52 +337,3 @@ def _log_python_diagnostics(store: dict[str, np.ndarray], diagnostics: dict[str,
         if key not in store:
             store[key] = np.full((logged, *np.shape(value)), np.nan)
         store[key][k] = value
-
-
-def _measurement(t: float, io: np.ndarray) -> Measurement:
-    applied = io[APPLIED]
-    return Measurement(t=t, theta_motor=io[THETA_M].copy(), dtheta_motor=io[DTHETA_M].copy(),
-                       theta_link=io[THETA_L].copy(), dtheta_link=io[DTHETA_L].copy(),
-                       spring_torque=io[TAU_S].copy(), applied_torque=applied.copy())
-
-
-def _safety_stages(t: float, period: float, io: np.ndarray, w: np.ndarray,
-                   controller: Controller, supervisor: Any, faults: Any,
-                   resets: list[float]
-                   ) -> tuple[np.ndarray, np.ndarray, dict[str, Any] | None, bool]:
-    """Steps 2–4 of the loop with the fault injector and/or the supervisor in it: corrupt and
-    check the measurement, run the controller (unless a timing fault skips it), shape the
-    command.  Returns what the supervisor (or the controller) sent to the drive, what reaches
-    the drive after the fault injector (both before saturation), a plain controller's
-    diagnostics, and whether the controller ran; the controller's assist reference τ_r goes to
-    the supervisor's tracking monitor."""
-    true_measurement = _measurement(t, io)
-    seen = true_measurement if faults is None else faults.corrupt(true_measurement)
-    if supervisor is not None:
-        while resets and resets[0] <= t + 1e-12:
-            supervisor.reset(resets.pop(0))  # an operator's restart: both start afresh
-            controller.reset()
-        seen = supervisor.check(seen, period)
-    io[THETA_L], io[DTHETA_L] = seen.theta_link, seen.dtheta_link
-    io[THETA_M], io[DTHETA_M] = seen.theta_motor, seen.dtheta_motor
-    io[TAU_S] = seen.spring_torque
-    io[APPLIED] = math.nan if seen.applied_torque is None else seen.applied_torque
-    runs = faults is None or faults.controller_runs(t)
-    diagnostics = None
-    assist: np.ndarray | None = None
-    if runs:
-        diagnostics = controller.compute(io, t, period)
-        wanted: np.ndarray | None = io[MOTOR_TORQUE].copy()
-        if not np.all(np.isnan(io[ASSIST_TORQUE])):
-            assist = io[ASSIST_TORQUE].copy()
-    else:
-        io[MOTOR_TORQUE] = math.nan
-        io[ASSIST_TORQUE] = math.nan
-        wanted = None
-    if supervisor is not None:
-        sent = np.asarray(supervisor.command(t, period, wanted, seen, assist), dtype=float)
-    else:
-        sent = wanted if wanted is not None else w[TAU_M].copy()
-    drive = sent if faults is None else np.asarray(faults.actuate(t, sent), dtype=float)
-    return (np.ascontiguousarray(sent, dtype=float), np.ascontiguousarray(drive, dtype=float),
-            diagnostics, runs)

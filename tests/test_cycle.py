@@ -1,0 +1,194 @@
+"""One per-cycle pipeline (``sulpes.safety.cycle``): ``simulate`` and the real-time loop run the
+same stages (fault injection → supervisor check → controller → supervisor command → drive) and
+the same guard.
+
+The real-time loop is run here on a clock that moves one microsecond per read, so that every
+read and write of the sim backend falls on its cycle's deadline (ideal timing), through the
+loop's own code: the loop then reproduces ``simulate`` with a supervisor and planted faults.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+import pytest
+
+from sulpes.controllers import Controller
+from sulpes.errors import ConfigError
+from sulpes.hw.cia402 import DriveParams
+from sulpes.hw.runtime import LoopParams, RealTimeLoop
+from sulpes.hw.sim import SimDrive
+from sulpes.model.plant import NonFiniteCommandError
+from sulpes.model.robot import load_robot, shipped_urdf
+from sulpes.safety import Fault, FaultInjector, Supervisor, SupervisorParams
+from sulpes.safety.cycle import Cycle
+from sulpes.signals import IO_ROWS, MOTOR_TORQUE, Command, Measurement, Reference
+from sulpes.studies.scenarios import case1, make_controller, plant_times, run_scenario
+from sulpes.tasks import solve_joint_trajectory
+
+H = 5e-4
+RATE = 100.0
+
+
+class Ticking:
+    """A clock that moves ``step`` seconds each time it is read: the loop's active wait ends
+    at each deadline, and the drive reads and writes a few microseconds after it."""
+
+    def __init__(self, step: float = 1e-6) -> None:
+        self.now = 0.0
+        self.step = step
+
+    def __call__(self) -> float:
+        self.now += self.step
+        return self.now
+
+
+class NanAt(Controller):
+    """A real controller whose command is NaN from step ``at`` on."""
+
+    name = "nan_at"
+
+    def __init__(self, inner: Controller, at: int) -> None:
+        self.inner, self.at, self.k = inner, at, 0
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.k = 0
+
+    def step(self, measurement: Measurement, reference: Reference, dt: float) -> Command:
+        self.k += 1
+        command = self.inner.step(measurement, reference, dt)
+        if self.k > self.at:
+            return Command(np.full_like(command.motor_torque, np.nan))
+        return command
+
+
+@pytest.fixture(scope="module")
+def setup() -> dict[str, Any]:
+    robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
+    scenario = dataclasses.replace(case1(1.0), dt=H, control_period=1.0 / RATE)
+    trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
+    return {"robot": robot, "scenario": scenario, "trajectory": trajectory}
+
+
+def _faults(n: int) -> FaultInjector:
+    return FaultInjector([
+        Fault("bias", start=0.203, duration=0.2, channel="theta_link", joint=0, magnitude=0.01),
+        Fault("partial_torque", start=0.304, duration=0.2, joint=1, magnitude=0.5),
+        Fault("missed_cycles", start=0.605, duration=0.05),
+    ], n, 1.0 / RATE, seed=3)
+
+
+def _ideal_loop(setup: dict[str, Any], controller: Controller, **kwargs: Any) -> RealTimeLoop:
+    robot = setup["robot"]
+    clock = Ticking()
+    drive = SimDrive(robot, setup["scenario"], setup["trajectory"], clock=clock,
+                     params=DriveParams(torque_limit=tuple(robot.torque_limit),
+                                        watchdog_periods=255))
+    params = LoopParams(rate_hz=RATE, duration=setup["scenario"].duration, spin=1e-4,
+                        floor_duration=0.0, miss_limit=1000, hang_periods=1000)
+    return RealTimeLoop(drive, controller, setup["trajectory"], params, clock=clock,
+                        joint_names=robot.joint_names, **kwargs)
+
+
+def test_the_loop_and_simulate_run_one_pipeline_with_a_supervisor_and_faults(
+        setup: dict[str, Any]) -> None:
+    """PD with the supervisor and three planted faults (a sensor bias, a partial-torque drive,
+    missed controller cycles): the real-time loop on ideal timing gives ``simulate``'s
+    measurements, controller commands and drive commands (before the injector), and the
+    injector acted in both."""
+    robot, scenario, n = setup["robot"], setup["scenario"], setup["robot"].nq
+
+    def supervisor() -> Supervisor:
+        return Supervisor(SupervisorParams.for_robot(robot), n)
+
+    sim_faults, hw_faults = _faults(n), _faults(n)
+    reference = run_scenario(robot, scenario, make_controller(scenario, "pd", n),
+                             trajectory=setup["trajectory"], supervisor=supervisor(),
+                             faults=sim_faults)
+    loop = _ideal_loop(setup, make_controller(scenario, "pd", n), supervisor=supervisor(),
+                       faults=hw_faults)
+    run = loop.run()
+    # The faults make the supervisor stop the arm (overspeed): the same stop in both loops.
+    assert run.loop_status == "completed", run.loop_reason
+    assert run.ran.all()
+    cycles = run.params.cycles
+    np.testing.assert_allclose(run.measurement["theta_link"], reference.meas_theta_link[:cycles],
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(run.command, reference.motor_torque_cmd[:cycles], rtol=0,
+                               atol=1e-9, equal_nan=True)
+    np.testing.assert_allclose(run.drive_command,
+                               reference.diagnostics["drive_command"][:cycles], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(run.diagnostics["controller_ran"],
+                                  reference.diagnostics["controller_ran"][:cycles])
+    assert sorted(hw_faults.acted) == sorted(sim_faults.acted) == [0, 1, 2]
+    skipped = run.diagnostics["controller_ran"] == 0.0
+    assert 4 <= skipped.sum() <= 6  # 50 ms of missed cycles at 100 Hz
+    assert np.isnan(run.command[skipped]).all()
+    print(f"\nloop vs simulate, supervisor and 3 faults: status {run.status} ({run.reason}); "
+          f"max |Δ drive command| "
+          f"{np.max(np.abs(run.drive_command - reference.diagnostics['drive_command'][:cycles])):.3g}")
+
+
+def test_a_nan_command_ends_the_run_in_both_loops_with_the_drive_stopped(
+        setup: dict[str, Any]) -> None:
+    """One policy: a command that is not finite never reaches the motor.  ``simulate`` raises
+    :class:`NonFiniteCommandError` with the log up to the refusal; the real-time loop
+    quick-stops the drive and ends with status ``error``, the same error kept, and the NaN is
+    never written (the drive's last command is the one before)."""
+    robot, scenario, n = setup["robot"], setup["scenario"], setup["robot"].nq
+    with pytest.raises(NonFiniteCommandError, match="is not finite") as caught:
+        run_scenario(robot, scenario, NanAt(make_controller(scenario, "pd", n), 10),
+                     trajectory=setup["trajectory"])
+    assert caught.value.result is not None and len(caught.value.result.t) == 11
+    loop = _ideal_loop(setup, NanAt(make_controller(scenario, "pd", n), 10))
+    run = loop.run()
+    assert run.status == "error" and isinstance(run.error, NonFiniteCommandError), run.reason
+    assert "is not finite" in run.reason
+    assert np.isnan(run.command[10]).all()
+    assert np.isnan(run.drive_command[10]).all()  # nothing was written at that cycle
+    np.testing.assert_array_equal(run.drive_command[9], run.command[9])
+    assert loop.drive.safe
+
+
+def test_the_guard_is_one_function_of_the_cycle() -> None:
+    """The cycle refuses a NaN that a planted drive fault makes after the supervisor's last
+    word (the only way one can get past a supervisor), with the error the loops use."""
+
+    class Bad:
+        has_link_torque = False
+
+        def corrupt(self, m: Measurement) -> Measurement:
+            return m
+
+        def controller_runs(self, t: float) -> bool:
+            return True
+
+        def actuate(self, t: float, torque: np.ndarray) -> np.ndarray:
+            return np.full_like(torque, np.nan)
+
+    controller = make_controller(case1(0.1), "pd", 2)
+    io = np.zeros((IO_ROWS + len(controller.diagnostic_names), 2))
+    cycle = Cycle(controller, faults=Bad())
+    with pytest.raises(NonFiniteCommandError, match="is not finite") as caught:
+        cycle(0.0, 1e-3, io, None, np.zeros(2))
+    assert np.isnan(caught.value.drive).all()
+    np.testing.assert_array_equal(caught.value.sent, io[MOTOR_TORQUE])
+    assert np.isfinite(caught.value.sent).all()
+
+
+def test_resets_need_a_supervisor() -> None:
+    with pytest.raises(ConfigError, match="supervisor"):
+        Cycle(make_controller(case1(0.1), "pd", 2), resets=(1.0,))
+
+
+def test_the_hardware_loop_refuses_faults_it_cannot_plant(setup: dict[str, Any]) -> None:
+    """Link faults act in the plant, which the hardware loop does not own: refused, not
+    ignored."""
+    n = setup["robot"].nq
+    faults = FaultInjector([Fault("link_torque", start=0.1, duration=0.1, magnitude=5.0)], n,
+                           1.0 / RATE)
+    with pytest.raises(ConfigError, match="link"):
+        _ideal_loop(setup, make_controller(setup["scenario"], "pd", n), faults=faults)
