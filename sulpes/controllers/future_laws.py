@@ -3,7 +3,7 @@
 Each law is written once, here, as a function of per-joint arrays; gains and state travel in
 namedtuples of arrays, so a kernel mutates its state in place and allocates nothing.  The thin
 :class:`~sulpes.controllers.trainer.Trainer` calls them from ``step()``.  ``NUMBA_DISABLE_JIT=1``
-(or a missing numba) runs the very same functions as Python.
+runs the very same functions as Python (:func:`sulpes.jit.njit` compiles them).
 
 Laws (docs/future-work.md derives and cites each):
 
@@ -40,26 +40,18 @@ from __future__ import annotations
 
 import math
 from collections import namedtuple
-from typing import Any
 
 import numpy as np
+
+from sulpes.controllers.ulm import tde_input, tde_law
+from sulpes.jit import njit
 
 __all__ = [
     "FilterGains", "FilterState", "position_filter",
     "AssistGains", "AssistState", "assist_update",
     "WarpGains", "WarpState", "warp_step", "table_sample",
     "PredictorGains", "PredictorState", "delay_predictor",
-    "numba_jit",
 ]
-
-numba_jit: Any
-try:
-    from numba import njit as _njit
-
-    numba_jit = _njit(cache=True)
-except ImportError:  # pragma: no cover - the fast extra is absent
-    def numba_jit(function: Any) -> Any:
-        return function
 
 
 # ----------------------------------------------------------------------------------------------
@@ -71,7 +63,7 @@ FilterState = namedtuple("FilterState", ["started", "angle", "velocity"])
 """``started`` (1,) 0/1; ``angle`` x̂ (c,) [rad]; ``velocity`` the previous measured v (c,)."""
 
 
-@numba_jit
+@njit
 def position_filter(gain, started, angle, velocity, meas_angle, meas_velocity, dt, out):  # type: ignore[no-untyped-def]
     # One sample of the filter for every channel; writes x̂_k into out and the state.
     c = meas_angle.shape[0]
@@ -106,7 +98,7 @@ samples; ``sums`` (2n,) the running sums now; ``lap`` (2n,) the lap means ⟨|e|
 ``ability`` (1,) â."""
 
 
-@numba_jit
+@njit
 def assist_update(error_min, error_max, gain_error, error_time, calibration_time, share_full,  # type: ignore[no-untyped-def]
                   log_min, log_max, rate_max, ability_rate, fixed_reference, clock, error,
                   window, sums, lap,
@@ -186,7 +178,7 @@ WarpState = namedtuple("WarpState", ["phase"])
 """``phase`` (4,): s [s], ṡ, s̈ [1/s], started flag."""
 
 
-@numba_jit
+@njit
 def table_sample(step, theta, dtheta, ddtheta, s, out_theta, out_dtheta, out_ddtheta):  # type: ignore[no-untyped-def]
     # θ_d(s), θ_d′(s), θ_d″(s) by cubic Hermite interpolation (θ from θ, θ′; θ′ from θ′, θ″)
     # and linear θ″; s is clamped to the table.
@@ -214,7 +206,7 @@ def table_sample(step, theta, dtheta, ddtheta, s, out_theta, out_dtheta, out_ddt
         out_ddtheta[i] = (1.0 - u) * ddtheta[j, i] + u * ddtheta[j + 1, i]
 
 
-@numba_jit
+@njit
 def warp_step(period_min, period_max, nominal_period, time_constant, accel_max, step, theta,  # type: ignore[no-untyped-def]
               dtheta, ddtheta, rate_cap, phase, ability, dt, out_theta, out_dtheta,
               out_ddtheta):
@@ -258,17 +250,19 @@ u_{k−1}, u_{k−2}, … (row 0 newest); the previous delayed θ̇_m and θ̇_l
 predicted θ̇_m (n,)."""
 
 
-@numba_jit
+@njit
 def delay_predictor(alpha, delay_steps, started, commands, prev_motor_velocity,  # type: ignore[no-untyped-def]
                     prev_link_velocity, prev_prediction, theta_m, dtheta_m, theta_l, dtheta_l,
                     dt, out_theta_m, out_dtheta_m, out_theta_l, out_dtheta_l, out_applied):
     # Predict the states at the present instant from measurements d·dt old.
-    # Motor: ÿ = F + αu with F from the delay-aligned TDE  F = Δẏ/h − α u_{k−1−d}; the commands
+    # Motor: ÿ = F + αu with F from the delay-aligned TDE (10), F = Δẏ/h − α u_{k−1−d}
+    # (tde_law on the delayed velocities and the command that acted between them); the commands
     # u_{k−d} … u_{k−1} that acted since the measurement are integrated exactly (ZOH).
     # Link: constant acceleration over the delay, acceleration by backward difference.
-    # out_applied is the input u' with (v̂_k − v̂_{k−1})/h − α u' = F: handed to a TDE that
-    # differentiates the predicted velocity, it makes that TDE's estimate the delay-aligned F
-    # (differencing the prediction alone would extrapolate F by d samples, unstable for d ≥ 2).
+    # out_applied is the input u' with (v̂_k − v̂_{k−1})/h − α u' = F (tde_input, the inverse
+    # of (10)): handed to a TDE that differentiates the predicted velocity, it makes that TDE's
+    # estimate the delay-aligned F (differencing the prediction alone would extrapolate F by d
+    # samples, unstable for d ≥ 2).
     # The first d samples are younger than d periods (the loop holds its first sample), so the
     # horizon is min(d, samples seen).
     d = min(int(delay_steps[0]), int(started[0]))
@@ -279,7 +273,7 @@ def delay_predictor(alpha, delay_steps, started, commands, prev_motor_velocity, 
             f = 0.0
         else:
             acc_l = (dtheta_l[i] - prev_link_velocity[i]) / dt
-            f = (dtheta_m[i] - prev_motor_velocity[i]) / dt - alpha[i] * commands[d, i]
+            f = tde_law(dtheta_m[i], prev_motor_velocity[i], alpha[i], commands[d, i], dt)
         y = theta_m[i]
         v = dtheta_m[i]
         for j in range(d - 1, -1, -1):
@@ -292,7 +286,7 @@ def delay_predictor(alpha, delay_steps, started, commands, prev_motor_velocity, 
         out_theta_l[i] = theta_l[i] + big * dtheta_l[i] + 0.5 * big * big * acc_l
         out_dtheta_l[i] = dtheta_l[i] + big * acc_l
         previous = v if started[0] == 0.0 else prev_prediction[i]
-        out_applied[i] = ((v - previous) / dt - f) / alpha[i]
+        out_applied[i] = tde_input(v, previous, alpha[i], f, dt)
         prev_motor_velocity[i] = dtheta_m[i]
         prev_link_velocity[i] = dtheta_l[i]
         prev_prediction[i] = v

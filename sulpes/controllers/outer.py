@@ -18,8 +18,10 @@ plant's true ones may differ.
 τ_r(0) and K_sΔθ(0) only sets a reference-velocity jump (τ_r − K_sΔθ)/B_s, never a position
 error outside the funnel.  θ̈_r starts at zero.
 
-:func:`outer_law` is the law, for one joint and one sample; every controller calls it on its
-:data:`OUTER_GAINS` and :data:`OUTER_MEMORY` blocks.
+:func:`impedance_torque` is (6) itself, on numbers or whole arrays; :func:`outer_law` is the
+outer loop, for one joint and one sample, which calls it; every controller calls
+:func:`outer_law` on its :data:`OUTER_GAINS` and :data:`OUTER_MEMORY` blocks, and the metrics
+call :func:`impedance_torque` on the logged true link state.
 """
 
 from __future__ import annotations
@@ -35,7 +37,18 @@ from sulpes.jit import njit
 from sulpes.signals import Measurement, Reference
 
 __all__ = ["AdmittanceParams", "ImpedanceAdmittance", "OUTER_GAINS", "OUTER_MEMORY",
-           "OuterLoopOutput", "outer_law"]
+           "OuterLoopOutput", "impedance_torque", "outer_law"]
+
+
+@njit
+def impedance_torque(stiffness, damping, theta_d, dtheta_d, theta_l, dtheta_l):  # type: ignore[no-untyped-def]
+    """Eq. (6): τ_r = K_a (θ_d − θ_l) + B_a (θ̇_d − θ̇_l) [N·m].
+
+    ``stiffness`` K_a [N·m/rad], ``damping`` B_a [N·m·s/rad]; θ_d, θ_l [rad], θ̇_d, θ̇_l
+    [rad/s].  Compiled; numbers (one joint, one sample: :func:`outer_law`) or float arrays
+    that broadcast as numpy's (per-joint gains (n,) against logs (N, n): the metrics).
+    """
+    return stiffness * (theta_d - theta_l) + damping * (dtheta_d - dtheta_l)
 
 
 @njit
@@ -46,8 +59,8 @@ def outer_law(g, mem, i, theta_l, dtheta_l, theta_m, theta_d, dtheta_d, dt):  # 
     Returns (τ_r [N·m], θ_r [rad], θ̇_r [rad/s], θ̈_r [rad/s²]) and advances Δθ by ``dt`` [s].
     """
     k_s, b_s = g[_G.spring_stiffness, i], g[_G.spring_damping, i]
-    tau_r = (g[_G.impedance_stiffness, i] * (theta_d - theta_l)
-             + g[_G.impedance_damping, i] * (dtheta_d - dtheta_l))
+    tau_r = impedance_torque(g[_G.impedance_stiffness, i], g[_G.impedance_damping, i],
+                             theta_d, dtheta_d, theta_l, dtheta_l)
     first = mem[_M.started, i] == 0.0
     if first:
         mem[_M.deflection, i] = theta_m - theta_l  # bumpless: θ_r(0) = θ_m(0), SPEC §11

@@ -13,7 +13,10 @@ its own previous command.  The two are the same until the drive saturates or a s
 changes the command — and then the commanded value would make F̂ absorb the difference and wind
 up.  SPEC §11: u_{−1} = 0 and ẏ_{−1} = ẏ_0, so F̂_0 = 0.
 
-:func:`tde_estimate` and :func:`tde_commit` are the law, per joint; UPPAC and BLFTC call them.
+:func:`tde_law` is (10) itself, one joint and one sample, on plain numbers;
+:func:`tde_estimate` and :func:`tde_commit` wrap it with the estimator's memory, per joint (UPPAC
+and BLFTC call them), and the trainer's delay predictor calls :func:`tde_law` and its inverse
+:func:`tde_input` on the delay-aligned samples.
 """
 
 from __future__ import annotations
@@ -25,11 +28,30 @@ import numpy as np
 from sulpes.controllers.layout import Layout
 from sulpes.jit import njit
 
-__all__ = ["TDE_MEMORY", "TimeDelayEstimator", "tde_commit", "tde_estimate"]
+__all__ = ["TDE_MEMORY", "TimeDelayEstimator", "tde_commit", "tde_estimate", "tde_input",
+           "tde_law"]
 
 TDE_MEMORY = Layout("tde memory", "started", "v_prev", "u_prev")
 """Per joint: has a previous sample, ẏ_{k−1} [rad/s], u_{k−1} [N·m]."""
 _M = TDE_MEMORY.index
+
+
+@njit
+def tde_law(dy, dy_prev, alpha, u_prev, dt):  # type: ignore[no-untyped-def]
+    """Eq. (10), discrete: F̂_k = (ẏ_k − ẏ_{k−1})/h − α u_{k−1} [rad/s²].
+
+    ``dy``, ``dy_prev``: ẏ_k, ẏ_{k−1} [rad/s]; ``u_prev``: the torque that acted over the
+    interval between them [N·m]; ``dt``: h [s].  Compiled; one joint's numbers, or arrays (numpy's
+    broadcasting).
+    """
+    return (dy - dy_prev) / dt - alpha * u_prev
+
+
+@njit
+def tde_input(dy, dy_prev, alpha, f_hat, dt):  # type: ignore[no-untyped-def]
+    """The inverse of (10): the u_{k−1} [N·m] for which :func:`tde_law` of ẏ_k, ẏ_{k−1}
+    [rad/s] gives ``f_hat`` [rad/s²], u_{k−1} = ((ẏ_k − ẏ_{k−1})/h − F̂)/α."""
+    return ((dy - dy_prev) / dt - f_hat) / alpha
 
 
 @njit
@@ -48,7 +70,7 @@ def tde_estimate(mem, i, alpha, dy, applied, use_feedback, dt):  # type: ignore[
         return 0.0, 0.0
     if use_feedback and not math.isnan(applied):
         mem[_M.u_prev, i] = applied
-    return (dy - mem[_M.v_prev, i]) / dt - alpha * mem[_M.u_prev, i], mem[_M.u_prev, i]
+    return tde_law(dy, mem[_M.v_prev, i], alpha, mem[_M.u_prev, i], dt), mem[_M.u_prev, i]
 
 
 @njit

@@ -1,0 +1,181 @@
+"""The trainer's settings: its presets, each optional stage's parameters, and the phase table.
+
+:class:`~sulpes.controllers.trainer.Trainer` (sulpes/controllers/trainer.py) takes a
+:class:`TrainerParams`; every class here is also importable from
+:mod:`sulpes.controllers.trainer` and :mod:`sulpes.controllers`.  They are plain frozen
+dataclasses, checked when built: a bad value raises :class:`~sulpes.errors.ConfigError` with what
+is wrong.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sulpes.controllers.uppac import UppacParams
+from sulpes.errors import ConfigError
+
+__all__ = [
+    "AngleFilterParams",
+    "AssistParams",
+    "SpeedParams",
+    "PhaseTable",
+    "PredictorParams",
+    "TrainerParams",
+    "TRAINER_PRESETS",
+]
+
+TRAINER_PRESETS = ("uppac_kf", "uppac_aan", "uppac_speed", "uppac_hw")
+"""The named configurations of :class:`~sulpes.controllers.trainer.Trainer`."""
+
+
+@dataclass(frozen=True)
+class AngleFilterParams:
+    """Lag-free angle filters on θ_l and θ_m (steady-state Kalman, velocity as input)."""
+
+    bandwidth: float = 5.0
+    """ω_f [rad/s]: the filter's correction rate, L = 1 − e^{−ω_f h}.  The white-noise optimum
+    is ω_f = σ_v/σ_θ (1 rad/s for case 2's sensors); a few rad/s keeps a velocity bias from
+    integrating into an angle offset (offset = bias/ω_f)."""
+    motor: bool = True
+    """Filter θ_m as well as θ_l."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.bandwidth) and self.bandwidth > 0):
+            raise ConfigError("angle_filter.bandwidth", self.bandwidth, "must be > 0 rad/s")
+
+
+@dataclass(frozen=True)
+class AssistParams:
+    """Ability estimate and ability-adaptive impedance (bounds, targets, rates)."""
+
+    error_max: Any = (0.025, 0.02)
+    """e*_max per joint [rad]: the tracking error allowed to a fully able patient (the
+    clinical band converted to joints; :func:`sulpes.future.error_allowance` derives it)."""
+    error_min: Any = (0.006, 0.005)
+    """e*_min per joint [rad]: the error allowed to the least able patient."""
+    gain_error: float = 2.0
+    """γ_e [1/s]: how fast ln σ moves per unit of relative error ē/e* − 1."""
+    error_time: float = 1.0
+    """T_e [s]: averaging of |θ_d − θ_l|."""
+    lap_time: float = 5.0
+    """T_lap [s]: one nominal lap of the task.  The ability uses lap means (so the load's
+    variation along the path cancels), and the first lap calibrates τ̄_ref, the assistance the
+    patient needs at the start (â = 0 meanwhile)."""
+    share_full: float = 0.5
+    """s_full: the share of the torque a fully able patient is taken to supply (â = 1)."""
+    scale_min: float = 0.01
+    """σ_min: the softest impedance, K_a σ_min."""
+    scale_max: float = 1.0
+    """σ_max: the stiffest impedance (1 is the paper's K_a, B_a)."""
+    scale_initial: float = 1.0
+    """σ(0)."""
+    rate_max: float = 1.0
+    """ρ [1/s]: the largest |d ln σ/dt|."""
+    ability_rate: float = 0.2
+    """ȧ_max [1/s]: the largest |dâ/dt|."""
+    reference_torque: Any = None
+    """τ̄_ref per joint [N·m]: the mean |τ_r| a patient who does nothing needs (the lap mean of
+    the torque the task needs, computed from the model outside the controller:
+    :func:`sulpes.future.setup.task_torque`).  ``None`` measures it over the calibration lap,
+    which under-reads it for a patient who already helps then."""
+
+    def __post_init__(self) -> None:
+        for key in ("gain_error", "error_time", "lap_time", "share_full", "rate_max",
+                    "ability_rate"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"assist.{key}", value, "must be finite and >= 0")
+        for key in ("error_time", "lap_time", "share_full"):
+            if getattr(self, key) <= 0:
+                raise ConfigError(f"assist.{key}", getattr(self, key), "must be > 0")
+        if not 0 < self.scale_min <= self.scale_initial <= self.scale_max:
+            raise ConfigError("assist.scale_min/scale_initial/scale_max",
+                              (self.scale_min, self.scale_initial, self.scale_max),
+                              "need 0 < scale_min <= scale_initial <= scale_max")
+
+
+@dataclass(frozen=True)
+class PhaseTable:
+    """θ_d(s) and its s-derivatives on a uniform phase grid s = k·step (s in nominal seconds).
+
+    Build it with the task's IK over the grid (:func:`sulpes.future.phase_table`); the
+    controller only reads the arrays.
+    """
+
+    step: float
+    """Δs [s]."""
+    theta: np.ndarray
+    """θ_d(s) [rad], shape (N, n)."""
+    dtheta: np.ndarray
+    """θ_d′(s) [rad/s of nominal time], shape (N, n)."""
+    ddtheta: np.ndarray
+    """θ_d″(s) [rad/s²], shape (N, n)."""
+    rate_cap: np.ndarray
+    """Largest phase rate ṡ allowed from s on (the velocity constraint, looked ahead), (N,)."""
+
+    def __post_init__(self) -> None:
+        shape = np.shape(self.theta)
+        if len(shape) != 2 or shape[0] < 2 or np.shape(self.dtheta) != shape or \
+                np.shape(self.ddtheta) != shape or np.shape(self.rate_cap) != (shape[0],):
+            raise ConfigError("phase_table", shape,
+                              "theta, dtheta, ddtheta need shape (N >= 2, n), rate_cap (N,)")
+        if not (math.isfinite(self.step) and self.step > 0):
+            raise ConfigError("phase_table.step", self.step, "must be > 0 s")
+
+
+@dataclass(frozen=True)
+class SpeedParams:
+    """Adaptive training speed: the task period follows the estimated ability."""
+
+    period_min: float = 3.0
+    """T_min [s], for a fully able patient."""
+    period_max: float = 8.0
+    """T_max [s], for the least able."""
+    nominal_period: float = 5.0
+    """T_0 [s]: the period the phase table was solved for (the task's)."""
+    time_constant: float = 1.0
+    """τ_s [s]: how fast ṡ follows its target."""
+    accel_max: float = 0.2
+    """s̈_max [1/s]."""
+    initial_rate: float = 1.0
+    """ṡ(0): 1 starts at the nominal speed, as the droop-equilibrium start assumes."""
+
+    def __post_init__(self) -> None:
+        if not 0 < self.period_min <= self.period_max:
+            raise ConfigError("speed.period_min/period_max", (self.period_min, self.period_max),
+                              "need 0 < period_min <= period_max")
+        for key in ("nominal_period", "time_constant", "accel_max", "initial_rate"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"speed.{key}", value, "must be finite and > 0")
+
+
+@dataclass(frozen=True)
+class PredictorParams:
+    """Delay compensation: predict the states over a delay of ``delay`` seconds."""
+
+    delay: float = 1e-3
+    """The measurement delay to compensate [s] (a whole number of control periods)."""
+    max_steps: int = 64
+    """Largest d the command history holds."""
+
+
+@dataclass(frozen=True)
+class TrainerParams:
+    """A :class:`~sulpes.controllers.trainer.Trainer`: UPPAC's gains and the optional stages."""
+
+    uppac: UppacParams = field(default_factory=UppacParams)
+    """The inner UPPAC (SPEC §10 defaults)."""
+    angle_filter: AngleFilterParams | None = None
+    assist: AssistParams | None = None
+    speed: SpeedParams | None = None
+    predictor: PredictorParams | None = None
+    name: str = "trainer"
+    history: tuple[str, ...] = ()
+    """Diagnostics the trainer also keeps itself, every sample, in
+    :attr:`~sulpes.controllers.trainer.Trainer.history` (for loops that do not log a plain
+    controller's diagnostics)."""
