@@ -149,3 +149,29 @@ def test_readme_example_runs(workdir, kind, code):
     assert done.returncode in expected, (f"{command}: exit {done.returncode}, expected "
                                          f"{sorted(expected)}\n{done.stdout[-2000:]}\n"
                                          f"{done.stderr[-4000:]}")
+
+
+def _layout_block() -> str:
+    text = README.read_text()
+    section = text[text.index("\n## Layout\n"):]
+    return section[section.index("```"):section.index("```", section.index("```") + 3)]
+
+
+def test_the_layout_section_shows_the_real_tree():
+    """Every folder of the package and every module in it is named in the README's layout
+    section, under its folder's line."""
+    block = _layout_block()
+    missing = []
+    for folder in [ROOT / "sulpes", ROOT / "viz",
+                   *sorted(p for p in (ROOT / "sulpes").iterdir()
+                           if p.is_dir() and (p / "__init__.py").exists())]:
+        rel = folder.relative_to(ROOT).as_posix()
+        name = folder.name + "/"
+        if rel != "sulpes" and rel != "viz" and f"  {name}" not in block:
+            missing.append(name)
+        for module in sorted(folder.glob("*.py")):
+            if module.stem == "__init__":
+                continue
+            if not re.search(rf"(?<![\w/]){re.escape(module.name)}", block):
+                missing.append(f"{rel}/{module.name}")
+    assert missing == [], f"README layout section does not name: {missing}"
