@@ -22,7 +22,7 @@ from sulpes.hw.runtime import LoopParams, RealTimeLoop
 from sulpes.hw.sim import SimDrive
 from sulpes.model.plant import NonFiniteCommandError
 from sulpes.model.robot import load_robot, shipped_urdf
-from sulpes.safety import Fault, FaultInjector, Supervisor, SupervisorParams
+from sulpes.safety import Fault, FaultInjector, Rejoin, Supervisor, SupervisorParams
 from sulpes.safety.cycle import Cycle
 from sulpes.signals import IO_ROWS, MOTOR_TORQUE, Command, Measurement, Reference
 from sulpes.studies.scenarios import case1, make_controller, plant_times, run_scenario
@@ -93,23 +93,28 @@ def _ideal_loop(setup: dict[str, Any], controller: Controller, **kwargs: Any) ->
                         joint_names=robot.joint_names, **kwargs)
 
 
+@pytest.mark.parametrize("resets", [(), (0.8,)], ids=["stop", "stop_and_rejoin"])
 def test_the_loop_and_simulate_run_one_pipeline_with_a_supervisor_and_faults(
-        setup: dict[str, Any]) -> None:
+        setup: dict[str, Any], resets: tuple[float, ...]) -> None:
     """PD with the supervisor and three planted faults (a sensor bias, a partial-torque drive,
-    missed controller cycles): the real-time loop on ideal timing gives ``simulate``'s
-    measurements, controller commands and drive commands (before the injector), and the
-    injector acted in both."""
+    missed controller cycles), and with an operator's restart through :class:`Rejoin`: the
+    real-time loop on ideal timing gives ``simulate``'s measurements, controller commands and
+    drive commands (before the injector), and the injector acted in both."""
     robot, scenario, n = setup["robot"], setup["scenario"], setup["robot"].nq
 
     def supervisor() -> Supervisor:
         return Supervisor(SupervisorParams.for_robot(robot), n)
 
+    def controller() -> Controller:
+        pd = make_controller(scenario, "pd", n)
+        return Rejoin(pd) if resets else pd
+
     sim_faults, hw_faults = _faults(n), _faults(n)
-    reference = run_scenario(robot, scenario, make_controller(scenario, "pd", n),
-                             trajectory=setup["trajectory"], supervisor=supervisor(),
-                             faults=sim_faults)
-    loop = _ideal_loop(setup, make_controller(scenario, "pd", n), supervisor=supervisor(),
-                       faults=hw_faults)
+    reference = run_scenario(robot, scenario, controller(), trajectory=setup["trajectory"],
+                             supervisor=supervisor(), faults=sim_faults,
+                             supervisor_resets=resets)
+    loop = _ideal_loop(setup, controller(), supervisor=supervisor(), faults=hw_faults,
+                       supervisor_resets=resets)
     run = loop.run()
     # The faults make the supervisor stop the arm (overspeed): the same stop in both loops.
     assert run.loop_status == "completed", run.loop_reason
@@ -117,16 +122,25 @@ def test_the_loop_and_simulate_run_one_pipeline_with_a_supervisor_and_faults(
     cycles = run.params.cycles
     np.testing.assert_allclose(run.measurement["theta_link"], reference.meas_theta_link[:cycles],
                                rtol=0, atol=1e-12)
-    np.testing.assert_allclose(run.command, reference.motor_torque_cmd[:cycles], rtol=0,
+    # Commands to 1e-9 relative: the loop's cycle times are the plant's (steps · h), simulate's
+    # k · T; they differ in the last bit, which a rejoin's time-shaped offset carries on.
+    np.testing.assert_allclose(run.command, reference.motor_torque_cmd[:cycles], rtol=1e-9,
                                atol=1e-9, equal_nan=True)
     np.testing.assert_allclose(run.drive_command,
-                               reference.diagnostics["drive_command"][:cycles], rtol=0, atol=1e-9)
+                               reference.diagnostics["drive_command"][:cycles], rtol=1e-9,
+                               atol=1e-9)
     np.testing.assert_array_equal(run.diagnostics["controller_ran"],
                                   reference.diagnostics["controller_ran"][:cycles])
     assert sorted(hw_faults.acted) == sorted(sim_faults.acted) == [0, 1, 2]
     skipped = run.diagnostics["controller_ran"] == 0.0
     assert 4 <= skipped.sum() <= 6  # 50 ms of missed cycles at 100 Hz
     assert np.isnan(run.command[skipped]).all()
+    kinds = [e["kind"] for e in run.supervisor_events]
+    assert "stop" in kinds
+    if resets:
+        assert "reset" in kinds or "restart" in kinds, kinds
+        after = run.measurement["t"] > resets[0] + 0.1
+        assert np.abs(run.drive_command[after]).max() > 0  # the assist came back
     print(f"\nloop vs simulate, supervisor and 3 faults: status {run.status} ({run.reason}); "
           f"max |Δ drive command| "
           f"{np.max(np.abs(run.drive_command - reference.diagnostics['drive_command'][:cycles])):.3g}")

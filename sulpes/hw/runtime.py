@@ -47,6 +47,7 @@ always runs, and the drive is never left energised.
 
 from __future__ import annotations
 
+import copy
 import gc
 import math
 import sys
@@ -432,9 +433,15 @@ def _warm_up(controller: Controller, traj: JointTrajectory, period: float, n: in
              supervisor: Any) -> dict[str, Any]:
     """A few cycles on a made-up sample before the clock starts: a compiled controller compiles
     on its first call, which must not be a cycle.  They run the same pipeline
-    (:class:`~sulpes.safety.cycle.Cycle`) on a scratch I/O array, with a throwaway copy of the
-    supervisor (same parameters); the controller is reset afterwards.  Returns a plain
-    controller's last diagnostics (their names and shapes)."""
+    (:class:`~sulpes.safety.cycle.Cycle`) on a scratch I/O array, with throwaway copies of the
+    controller and the supervisor, so that the run's controller starts as ``simulate``'s does
+    (a :class:`~sulpes.safety.Rejoin` that had run would take the run's first reset for a
+    restart).  A controller that cannot be copied is warmed up itself, then reset.  Returns a
+    plain controller's last diagnostics (their names and shapes)."""
+    try:
+        controller = copy.deepcopy(controller)
+    except Exception:  # not copyable (a handle it holds): warm the run's own, reset after
+        pass
     controller.reset()
     theta = np.asarray(traj.theta[0], dtype=float)
     zero = np.zeros(n)
