@@ -25,6 +25,7 @@ from sulpes.model.robot import load_robot, shipped_urdf
 from sulpes.safety import Fault, FaultInjector, Rejoin, Supervisor, SupervisorParams
 from sulpes.safety.cycle import Cycle
 from sulpes.signals import IO_ROWS, MOTOR_TORQUE, Command, Measurement, Reference
+from sulpes.sim.setup import plant_setup
 from sulpes.studies.scenarios import case1, make_controller, plant_times, run_scenario
 from sulpes.tasks import solve_joint_trajectory
 
@@ -84,7 +85,8 @@ def _faults(n: int) -> FaultInjector:
 def _ideal_loop(setup: dict[str, Any], controller: Controller, **kwargs: Any) -> RealTimeLoop:
     robot = setup["robot"]
     clock = Ticking()
-    drive = SimDrive(robot, setup["scenario"], setup["trajectory"], clock=clock,
+    drive = SimDrive(robot, plant_setup(robot, setup["scenario"], setup["trajectory"]),
+                     setup["trajectory"], clock=clock,
                      params=DriveParams(torque_limit=tuple(robot.torque_limit),
                                         watchdog_periods=255))
     params = LoopParams(rate_hz=RATE, duration=setup["scenario"].duration, spin=1e-4,

@@ -1,11 +1,13 @@
 """``sulpes hw run``: one controller through the real-time loop, and its run folder.
 
-The folder is like ``sulpes run``'s: ``config.toml`` (the resolved configuration, with the
-control rate as ``[run] control_period`` and the run's length as ``[run] duration``, plus an
-``[hw]`` table for the backend), ``metrics.json`` (the paper's metrics over the cycles that
-ran, and the timing summary), the log ``result.npz`` (a :class:`~sulpes.SimulationResult` of
-what the drive reported, with the timing per cycle in its diagnostics), ``timing.json`` and
-``timing.png``.
+This module runs the loop on a backend (``sim``: :class:`~sulpes.hw.sim.SimDrive` with the plant
+setup of :func:`sulpes.sim.setup.plant_setup`; ``canopen``) and writes the folder with the files
+of :mod:`sulpes.hw.run_files`. The folder is like ``sulpes run``'s: ``config.toml`` (the
+resolved configuration, with the control rate as ``[run] control_period`` and the run's length
+as ``[run] duration``, plus an ``[hw]`` table for the backend), ``metrics.json`` (the paper's
+metrics over the cycles that ran, and the timing summary), the log ``result.npz`` (a
+:class:`~sulpes.SimulationResult` of what the drive reported, with the timing per cycle in its
+diagnostics), ``timing.json`` and ``timing.png``.
 
 On hardware there is no ground truth: the log's "true" signals are the drive's measurements.
 """
@@ -14,92 +16,49 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from sulpes.controllers.base import Controller
 from sulpes.errors import ConfigError, ResultFileError
 from sulpes.hw.cia402 import DriveParams
 from sulpes.hw.drive import Drive
+from sulpes.hw.run_files import (
+    loop_result,
+    no_histogram,
+    run_held,
+    run_metrics,
+    summary_lines,
+    write_timing,
+)
 from sulpes.hw.runtime import (
     STATUS_MEANINGS,
     STATUSES,
     LoopParams,
     LoopRun,
     RealTimeLoop,
-    loop_held,
     timing_summary,
 )
 from sulpes.model.robot import Robot
+from sulpes.sim.setup import run_reference
 from sulpes.studies.scenarios import Scenario
-from sulpes.tasks import JointTrajectory, solve_joint_trajectory
+from sulpes.tasks import JointTrajectory
 
 if TYPE_CHECKING:
     from sulpes.studies.config import RunConfig
 
 __all__ = ["BACKENDS", "HW_FILES", "STATUSES", "STATUS_MEANINGS", "HwRunOutput", "control_rate",
-           "hw_run", "hw_run_config", "loop_result", "run_held", "summary_lines",
-           "write_timing"]
+           "hw_run", "hw_run_config", "io_delay", "reference_for",
+           # the run's files (sulpes.hw.run_files), also importable from here
+           "loop_result", "run_held", "summary_lines", "write_timing"]
 
 BACKENDS = ("sim", "canopen")
 HW_FILES = ("config.toml", "metrics.json", "result.npz", "timing.json", "timing.png")
 _MARGIN_S = 1.0
 """Reference beyond the run's end [s]: the plant may be stepped past it while stopping."""
-
-
-def run_held(timing: dict[str, Any]) -> bool:
-    """Whether a run held, from its ``timing.json`` document: status ``completed``, every
-    planned cycle ran, no protective stop (the supervisor's or the loop's), no drive fault, no
-    error, and the assist never held at zero.  An older document without those keys: False.
-
-    This is what an exit code should follow: 0 when it held, 1 otherwise.
-    """
-    return loop_held(timing)
-
-
-def summary_lines(timing: dict[str, Any]) -> list[str]:
-    """What ``sulpes hw run`` prints about a run, from its ``timing.json`` document: how it
-    ended and why, the cycles and the timing, the time without assist, and the controller's
-    constraint state where it reports one."""
-    def us(value: float | None) -> str:
-        return "–" if value is None else f"{value:.0f}"
-
-    controller = timing.get("controller") or {}
-    lat = timing["latency_us"]
-    lines = [f"{timing.get('backend', 'hw')} at {timing['rate_hz']:g} Hz, "
-             f"{controller.get('name', 'controller')}: {timing['status']}: {timing['reason']}",
-             f"{timing['cycles']} of {timing['cycles_planned']} cycles, {timing['missed']} "
-             f"missed; latency p50/p99/max {us(lat['p50'])}/{us(lat['p99'])}/{us(lat['max'])} "
-             f"µs"]
-    floor = timing.get("floor")
-    if floor:
-        jit, versus = floor["jitter_us"], timing.get("versus_floor") or {}
-        lines.append(f"floor (an empty loop just before, {floor['duration_s']:g} s): "
-                     f"{floor['missed']} of {floor['cycles']} missed, longest run "
-                     f"{floor['longest_miss_run']}; jitter p99/max {us(jit['p99'])}/"
-                     f"{us(jit['max'])} µs"
-                     + (f"; the run missed {versus['extra_missed_per_10k']:+.3g} per 10⁴ "
-                        f"against it" if versus else ""))
-    planned = timing["cycles_planned"] / timing["rate_hz"]
-    if timing["assist_held_s"]:
-        lines.append(f"no assist for {timing['assist_held_s']:.3g} s of the planned "
-                     f"{planned:g} s (held at zero, or the drive off)")
-    funnel = controller.get("funnel")
-    if funnel:
-        peaks = [r for r in funnel["ratio_max"] if r is not None]
-        exit_s = funnel["first_exit_s"]
-        lines.append(f"funnel ratio max {max(peaks) if peaks else float('nan'):.3g} (≥ 1: outside"
-                     + (f"; first outside at {exit_s:.3f} s)" if exit_s is not None else
-                        "; never outside)"))
-    if controller.get("ran") and not controller.get("last_command_finite", True):
-        lines.append("the controller's last command was not finite")
-    return lines
 
 
 @dataclass
@@ -112,9 +71,9 @@ class HwRunOutput:
 
 def reference_for(robot: Robot, scenario: Scenario, duration: float, plant_dt: float
                   ) -> JointTrajectory:
-    """The joint reference on the plant grid, from 0 to ``duration`` + 1 s."""
-    steps = round((duration + _MARGIN_S) / plant_dt)
-    return solve_joint_trajectory(robot, scenario.task, plant_dt * np.arange(steps + 1))
+    """The joint reference on the plant grid, from 0 to ``duration`` + 1 s
+    (:func:`sulpes.sim.setup.run_reference`)."""
+    return run_reference(robot, scenario, duration=duration + _MARGIN_S, plant_dt=plant_dt)
 
 
 def control_rate(scenario: Scenario, rate_hz: float | None = None,
@@ -237,9 +196,12 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
     restore: Callable[[], None] = _nothing
     drive: Drive
     if backend == "sim":
-        from sulpes.hw.sim import SimDrive
+        from sulpes.hw.sim import SimDrive, no_measurement_delay
+        from sulpes.sim.setup import plant_setup
 
-        drive = SimDrive(robot, scenario, trajectory, plant_dt=plant_dt, params=drive_params)
+        no_measurement_delay(scenario)
+        drive = SimDrive(robot, plant_setup(robot, scenario, trajectory), trajectory,
+                         plant_dt=plant_dt, params=drive_params)
     else:
         from sulpes.hw.canopen_drive import CanopenDrive
         from sulpes.hw.emulator_process import start_emulator
@@ -274,10 +236,10 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
     timing["io_delay_s"] = drive.io_delay
     timing["load_average"] = _load_average()
     result = loop_result(robot, scenario, controller, run, wall_time=wall, extra={
-        "hw": {"backend": backend, "drive": drive.describe(), "timing": _no_histogram(timing),
+        "hw": {"backend": backend, "drive": drive.describe(), "timing": no_histogram(timing),
                "loop_events": run.events, "drive_events": drive_events,
                "supervisor_events": run.supervisor_events}})
-    metrics = _metrics(result, scenario, controller, timing)
+    metrics = run_metrics(result, scenario, controller, timing)
     folder.mkdir(parents=True, exist_ok=True)
     document = dict(config_document or {})
     # One name for each time: the rate is [run] control_period, the length [run] duration.
@@ -303,10 +265,6 @@ def _nothing() -> None:
     pass
 
 
-def _no_histogram(timing: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in timing.items() if k != "histogram"}
-
-
 def _load_average() -> list[float] | None:
     try:
         return [round(x, 2) for x in __import__("os").getloadavg()]
@@ -323,155 +281,3 @@ def _drive_events(drive: Drive, emulator: Any) -> list[dict[str, Any]]:
     return [] if logic is None else [e.as_dict() for e in logic.events]
 
 
-def _metrics(result: Any, scenario: Scenario, controller: Controller,
-             timing: dict[str, Any]) -> dict[str, Any]:
-    from sulpes.studies.metrics import compute_metrics
-
-    doc: dict[str, Any] = {"case": scenario.case, "duration_s": scenario.duration,
-                           "timing": _no_histogram(timing)}
-    try:
-        doc["controllers"] = {controller.name: compute_metrics(result, scenario)}
-    except (ConfigError, ValueError, IndexError, TypeError) as err:
-        doc["controllers"] = {controller.name: None}
-        doc["metrics_error"] = str(err)
-    return json.loads(json.dumps(doc, default=_json_default), parse_constant=lambda _: None)
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    raise TypeError(type(value).__name__)
-
-
-def loop_result(robot: Robot, scenario: Scenario, controller: Controller, run: LoopRun, *,
-                wall_time: float, extra: dict[str, Any] | None = None) -> Any:
-    """The run as a :class:`~sulpes.SimulationResult` over the cycles where the controller
-    ran: the drive's measurements stand in for the true state; the timing of every cycle is in
-    ``diagnostics`` (``latency_us``, ``jitter_us``, ``missed``, ``drive_command``)."""
-    from sulpes import SimulationResult
-    from sulpes.controllers.base import jsonable
-
-    rows = np.nonzero(run.ran)[0]
-    m = run.measurement
-    n = robot.nq
-    t = run.deadline[rows]
-    nan = np.full((len(rows), n), np.nan)
-    limit = robot.torque_limit
-    p_endpoint = np.array([robot.end_effector_position(q) for q in m["theta_link"][rows]]) \
-        if len(rows) else np.zeros((0, 3))
-    diagnostics = {k: v[rows] for k, v in run.diagnostics.items()}
-    if diagnostics.get("guard_events") is not None and diagnostics["guard_events"].ndim == 2:
-        # Per-joint guard counts summed, as the simulator's loop logs them.
-        diagnostics["guard_events"] = diagnostics["guard_events"].sum(axis=1)
-    diagnostics["drive_command"] = run.drive_command[rows]
-    diagnostics["latency_us"] = run.latency[rows] * 1e6
-    diagnostics["jitter_us"] = run.jitter[rows] * 1e6
-    diagnostics["missed"] = run.missed[rows].astype(float)
-    metadata = {
-        "controller": {"name": controller.name, "parameters": controller.parameters()},
-        "robot": {"path": str(robot.path), "name": robot.name,
-                  "joint_names": list(robot.joint_names),
-                  "end_effector": {"frame": robot.end_effector_frame,
-                                   "offset": robot.end_effector_offset.tolist()}},
-        "scenario": {"case": scenario.case, "description": scenario.description},
-        "task": jsonable(dataclasses.asdict(scenario.task)),
-        "duration_s": scenario.duration,
-        "control_period_s": run.params.period,
-        "wall_time_s": wall_time,
-        "status": run.status,
-        "reason": run.reason,
-        "loop_status": run.loop_status,
-        "stop": run.stop,
-        "assist_held_s": run.assist_held_s,
-        **(extra or {}),
-    }
-    return SimulationResult(
-        t=t, theta_link=m["theta_link"][rows], dtheta_link=m["dtheta_link"][rows],
-        theta_motor=m["theta_motor"][rows], dtheta_motor=m["dtheta_motor"][rows],
-        meas_theta_link=m["theta_link"][rows], meas_dtheta_link=m["dtheta_link"][rows],
-        meas_theta_motor=m["theta_motor"][rows], meas_dtheta_motor=m["dtheta_motor"][rows],
-        meas_spring_torque=m["spring_torque"][rows], spring_torque=m["spring_torque"][rows],
-        theta_d=run.reference["theta"][rows], dtheta_d=run.reference["dtheta"][rows],
-        ddtheta_d=run.reference["ddtheta"][rows], motor_torque_cmd=run.command[rows],
-        motor_torque=np.clip(run.drive_command[rows], -limit, limit),
-        assist_torque_ref=nan.copy(), patient_torque=nan.copy(),
-        p_desired=scenario.task.position(t), p_endpoint=p_endpoint,
-        diagnostics=diagnostics, metadata=json.loads(json.dumps(metadata,
-                                                                default=_json_default)))
-
-
-def write_timing(folder: Path, run: LoopRun, timing: dict[str, Any]) -> None:
-    """``timing.json`` and ``timing.png`` (latency and jitter histograms and time series)."""
-    (folder / "timing.json").write_text(json.dumps(timing, indent=2, allow_nan=False) + "\n")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    count = run.cycles_run
-    t = run.deadline[:count]
-    latency = run.latency[:count] * 1e6
-    jitter = run.jitter[:count] * 1e6
-    period_us = run.params.period * 1e6
-    floor = run.floor
-    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5))
-    for col, (name, values) in enumerate((("read→write latency", latency),
-                                          ("wake-up jitter", jitter))):
-        finite = values[np.isfinite(values)]
-        empty = np.zeros(0)
-        if floor is not None:
-            empty = (floor.latency if col == 0 else floor.jitter) * 1e6
-            empty = empty[np.isfinite(empty)]
-        both = np.concatenate([finite, empty])
-        edges = np.histogram_bin_edges(both, bins=60) if both.size else 60
-        ax = axes[0, col]
-        if finite.size:
-            ax.hist(finite, bins=edges, log=True, color="C0" if col == 0 else "C1",
-                    label=f"run ({len(finite)} cycles)")
-        if empty.size:
-            ax.hist(empty, bins=edges, log=True, histtype="step", color="0.3",
-                    label=f"floor: empty loop ({len(empty)} cycles)")
-        ax.axvline(period_us, color="k", ls="--", lw=0.8, label="period")
-        ax.set_xlabel(f"{name} [µs]")
-        ax.set_ylabel("cycles")
-        ax.legend(loc="upper right")
-        ax = axes[1, col]
-        if floor is not None:
-            # The floor's cycles before t = 0, on the same axis.
-            empty = (floor.latency if col == 0 else floor.jitter) * 1e6
-            t_floor = (np.arange(len(empty)) - len(empty)) / floor.rate_hz
-            ax.plot(t_floor, empty, ".", ms=1.5, color="0.5")
-            if np.any(floor.missed):
-                ax.plot(t_floor[floor.missed], np.full(int(np.sum(floor.missed)), period_us),
-                        "x", color="0.3", ms=4, label=f"floor missed ({int(np.sum(floor.missed))})")
-            ax.axvline(0.0, color="0.5", lw=0.6)
-        ax.plot(t, values, ".", ms=1.5, color="C0" if col == 0 else "C1")
-        missed = run.missed[:count]
-        if np.any(missed):
-            ax.plot(t[missed], np.full(int(np.sum(missed)), period_us), "rx", ms=4,
-                    label=f"missed ({int(np.sum(missed))})")
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="upper right")
-        ax.set_xlabel("t [s] (the floor before 0)" if floor is not None else "t [s]")
-        ax.set_ylabel(f"{name} [µs]")
-    lat, jit = timing["latency_us"], timing["jitter_us"]
-
-    def fmt(v: float | None) -> str:
-        return "–" if v is None else f"{v:.0f}"
-
-    floor_doc = timing.get("floor")
-    floor_line = "" if not floor_doc else (
-        f"\nfloor (empty loop just before): {floor_doc['missed']} of {floor_doc['cycles']} "
-        f"missed; jitter p99/max {fmt(floor_doc['jitter_us']['p99'])}/"
-        f"{fmt(floor_doc['jitter_us']['max'])} µs")
-    fig.suptitle(f"{timing.get('backend', '')} at {run.params.rate_hz:g} Hz, {run.status}: "
-                 f"{count} of {run.params.cycles} cycles, "
-                 f"{timing['missed']} missed; latency p50/p99/max {fmt(lat['p50'])}/"
-                 f"{fmt(lat['p99'])}/{fmt(lat['max'])} µs; jitter p99 {fmt(jit['p99'])} µs "
-                 f"({run.scheduler}, load {timing.get('load_average')}){floor_line}",
-                 fontsize=9)
-    fig.tight_layout()
-    fig.savefig(folder / "timing.png", dpi=110)
-    plt.close(fig)

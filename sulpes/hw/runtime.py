@@ -47,6 +47,7 @@ always runs, and the drive is never left energised.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import gc
 import math
@@ -438,10 +439,8 @@ def _warm_up(controller: Controller, traj: JointTrajectory, period: float, n: in
     (a :class:`~sulpes.safety.Rejoin` that had run would take the run's first reset for a
     restart).  A controller that cannot be copied is warmed up itself, then reset.  Returns a
     plain controller's last diagnostics (their names and shapes)."""
-    try:
+    with contextlib.suppress(Exception):  # not copyable: warm the run's own, reset after
         controller = copy.deepcopy(controller)
-    except Exception:  # not copyable (a handle it holds): warm the run's own, reset after
-        pass
     controller.reset()
     theta = np.asarray(traj.theta[0], dtype=float)
     zero = np.zeros(n)

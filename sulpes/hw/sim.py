@@ -1,17 +1,17 @@
 """The ``sim`` backend: the SEA plant as a :class:`~sulpes.hw.drive.Drive`, in this process.
 
 The plant is the simulator's own :class:`~sulpes.model.plant.SeaPlant` with the patient and the
-start that :func:`sulpes.studies.scenarios.run_scenario` uses (droop equilibrium, patient torque on
-the
-links, the scenario's sensor noise and seed).  It is stepped to wall-clock time in whole plant
-steps h: a read at clock time t sees the plant at step ⌊(t − t0)/h⌋, and a command written at
-clock time t acts from that step on (zero-order hold), so a late read or a slow controller shows
-up in the physics exactly as it would on a robot, quantised to h.  The integration itself runs
-in :meth:`SimDrive.idle` (the time the loop would sleep), in the loop's own thread, so it is not
-counted as latency and nothing competes with the loop for the interpreter.  Having stepped to the
-next deadline, ``idle`` also takes the sample a read at that deadline will see, as a drive samples
-its sensors at the SYNC and the master reads the buffered frame; a read at a later plant step
-(the loop woke late) takes a fresh one.
+start that :func:`sulpes.studies.scenarios.run_scenario` uses: a
+:class:`~sulpes.sim.setup.PlantSetup` (patient torque on the links, sensor noise and seed, the
+droop-equilibrium start), built by the one recipe :func:`sulpes.sim.setup.plant_setup`. It is
+stepped to wall-clock time in whole plant steps h: a read at clock time t sees the plant at step
+⌊(t − t0)/h⌋, and a command written at clock time t acts from that step on (zero-order hold), so
+a late read or a slow controller shows up in the physics exactly as it would on a robot,
+quantised to h. The integration itself runs in :meth:`SimDrive.idle` (the time the loop would
+sleep), in the loop's own thread, so it is not counted as latency and nothing competes with the
+loop for the interpreter. Having stepped to the next deadline, ``idle`` also takes the sample a
+read at that deadline will see, as a drive samples its sensors at the SYNC and the master reads
+the buffered frame; a read at a later plant step (the loop woke late) takes a fresh one.
 
 The drive firmware is :class:`~sulpes.hw.cia402.DriveLogic`, the same as the CANopen emulator's:
 CiA 402 states, the torque limit, the quick-stop ramp and the drive watchdog (a command older
@@ -40,34 +40,29 @@ from sulpes.hw.cia402 import (
 )
 from sulpes.hw.drive import Drive
 from sulpes.model.patient import Patient
-from sulpes.model.plant import PlantState, SeaPlant, droop_equilibrium
+from sulpes.model.plant import PlantState, SeaPlant
 from sulpes.model.robot import Robot
 from sulpes.signals import Measurement
-from sulpes.studies.scenarios import Scenario
+from sulpes.sim.loop_setup import half_steps
+from sulpes.sim.setup import PlantSetup, StartDefinition, plant_setup
 from sulpes.tasks import JointTrajectory
 
-__all__ = ["SimDrive", "describe_fault", "scenario_plant"]
+__all__ = ["SimDrive", "describe_fault", "no_measurement_delay", "scenario_plant", "sim_plant"]
 
 
 class _PatientLoad:
     """The patient torque (SPEC eq. 5) on the links, with θ_d at every RK4 stage.
 
-    The same arithmetic as the simulator's loop (the reference on the plant grid, its cubic
-    Hermite midpoints at the half steps), so that the two give the same plant to the last bit;
-    past the trajectory's end the last sample is held.
+    The reference on the half-step grid is the simulator loop's own
+    (:func:`~sulpes.sim.loop_setup.half_steps`), so that the two give the same plant to the
+    last bit; past the trajectory's end the last sample is held.
     """
 
     def __init__(self, patient: Patient, trajectory: JointTrajectory, plant_dt: float) -> None:
-        theta_mid, dtheta_mid = trajectory.midpoints()
-        n = trajectory.theta.shape[1]
-        count = 2 * len(trajectory) - 1
-        self._theta = np.empty((count, n))
-        self._dtheta = np.empty((count, n))
-        self._theta[0::2], self._theta[1::2] = trajectory.theta, theta_mid
-        self._dtheta[0::2], self._dtheta[1::2] = trajectory.dtheta, dtheta_mid
+        self._theta, self._dtheta = half_steps(trajectory)
         self._t0 = float(trajectory.t[0])
         self._half = 0.5 * plant_dt
-        self._last = count - 1
+        self._last = self._theta.shape[0] - 1
         self.patient = patient
 
     def __call__(self, t: float, theta: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
@@ -75,35 +70,54 @@ class _PatientLoad:
         return self.patient.torque(t, theta, dtheta, self._theta[i], self._dtheta[i])
 
 
-def scenario_plant(robot: Robot, scenario: Scenario, trajectory: JointTrajectory,
-                   plant_dt: float) -> tuple[SeaPlant, PlantState]:
-    """The plant of ``run_scenario``: droop-equilibrium start, patient load, noise and seed.
+def sim_plant(robot: Robot, setup: PlantSetup, trajectory: JointTrajectory,
+              plant_dt: float) -> SeaPlant:
+    """The sim backend's plant: ``setup``'s start, patient load, noise and seed
+    (:func:`sulpes.sim.setup.plant_setup`), on the reference ``trajectory``.
 
-    Args:
-        robot: The robot.
-        scenario: Patient, noise, seed, outer-loop stiffness and initial offset.
-        trajectory: The joint reference on the plant grid (step ``plant_dt``).
-        plant_dt: RK4 step h [s].
+    Raises:
+        ConfigError: ``setup`` is not a :class:`~sulpes.sim.setup.PlantSetup`, or the
+            trajectory is not on a grid of step ``plant_dt``.
+    """
+    if not isinstance(setup, PlantSetup):
+        raise ConfigError("setup", type(setup).__name__, "the sim backend takes a PlantSetup "
+                          "(patient, noise, seed, start state)",
+                          "Build one with sulpes.sim.setup.plant_setup(robot, scenario, "
+                          "trajectory).")
+    steps = np.diff(trajectory.t[:2])
+    if len(trajectory) < 2 or abs(float(steps[0]) - plant_dt) > 1e-12 * max(plant_dt, 1.0):
+        raise ConfigError("trajectory", len(trajectory),
+                          f"must be sampled on the plant grid of step {plant_dt:g} s")
+    load = _PatientLoad(setup.patient, trajectory, plant_dt)
+    return SeaPlant(robot, setup.initial_state, plant_dt, link_torque=load, noise=setup.noise,
+                    seed=setup.seed)
+
+
+def no_measurement_delay(scenario: Any) -> None:
+    """Refuse a run definition that asks for a simulated measurement delay.
+
+    Raises:
+        ConfigError: It does: the hardware backends have their own, real delays.
+    """
+    delay = getattr(scenario, "measurement_delay", 0.0)
+    if delay:
+        raise ConfigError("scenario.measurement_delay", delay,
+                          "the hardware backends have their own, real delays",
+                          "Set it to 0 for hw runs.")
+
+
+def scenario_plant(robot: Robot, scenario: StartDefinition, trajectory: JointTrajectory,
+                   plant_dt: float) -> tuple[SeaPlant, PlantState]:
+    """The plant of ``run_scenario`` for a run definition (the drive emulator's): its
+    :func:`~sulpes.sim.setup.plant_setup` through :func:`sim_plant`, and the start state.
 
     Raises:
         ConfigError: The trajectory is not on a grid of step ``plant_dt``, or the scenario asks
             for a measurement delay (use ``simulate`` for that).
     """
-    steps = np.diff(trajectory.t[:2])
-    if len(trajectory) < 2 or abs(float(steps[0]) - plant_dt) > 1e-12 * max(plant_dt, 1.0):
-        raise ConfigError("trajectory", len(trajectory),
-                          f"must be sampled on the plant grid of step {plant_dt:g} s")
-    if scenario.measurement_delay:
-        raise ConfigError("scenario.measurement_delay", scenario.measurement_delay,
-                          "the hardware backends have their own, real delays",
-                          "Set it to 0 for hw runs.")
-    initial = droop_equilibrium(robot, trajectory.reference(0),
-                                impedance_stiffness=scenario.admittance.impedance_stiffness,
-                                offset=np.asarray(scenario.initial_offset, dtype=float))
-    load = _PatientLoad(scenario.patient, trajectory, plant_dt)
-    plant = SeaPlant(robot, initial, plant_dt, link_torque=load, noise=scenario.noise,
-                     seed=scenario.seed)
-    return plant, initial
+    no_measurement_delay(scenario)
+    setup = plant_setup(robot, scenario, trajectory)
+    return sim_plant(robot, setup, trajectory, plant_dt), setup.initial_state
 
 
 def describe_fault(events: Sequence[DriveEvent]) -> str | None:
@@ -122,20 +136,29 @@ class SimDrive(Drive):
 
     Args:
         robot: The plant's robot.
-        scenario: Patient, noise, seed and start (see :func:`scenario_plant`).
+        setup: Patient, noise, seed and start state (:func:`sulpes.sim.setup.plant_setup` of
+            a scenario).
         trajectory: The joint reference on the plant grid (also the patient's θ_d).
         plant_dt: Plant step h [s]; default the trajectory's grid step.
         params: Drive firmware limits; default the robot's torque limits.
         clock: The loop's clock [s]; tests replace it to replay recorded timing.
+
+    Raises:
+        ConfigError: ``setup`` is not a :class:`~sulpes.sim.setup.PlantSetup`.
     """
 
     name = "sim"
 
-    def __init__(self, robot: Robot, scenario: Scenario, trajectory: JointTrajectory, *,
+    def __init__(self, robot: Robot, setup: PlantSetup, trajectory: JointTrajectory, *,
                  plant_dt: float | None = None, params: DriveParams | None = None,
                  clock: Callable[[], float] = time.perf_counter) -> None:
+        if not isinstance(setup, PlantSetup):
+            raise ConfigError("setup", type(setup).__name__, "SimDrive takes a PlantSetup "
+                              "(patient, noise, seed, start state), not a whole scenario",
+                              "Build one with sulpes.sim.setup.plant_setup(robot, scenario, "
+                              "trajectory).")
         self.robot = robot
-        self.scenario = scenario
+        self.setup = setup
         self.trajectory = trajectory
         self.n = robot.nq
         self.plant_dt = float(trajectory.t[1] - trajectory.t[0]) if plant_dt is None \
@@ -159,12 +182,11 @@ class SimDrive(Drive):
     # ----------------------------------------------------------------- life cycle
     def open(self, period: float) -> None:
         # A throwaway plant takes the first (compiling) steps, so that no cycle pays for them.
-        warm, _ = scenario_plant(self.robot, self.scenario, self.trajectory, self.plant_dt)
+        warm = sim_plant(self.robot, self.setup, self.trajectory, self.plant_dt)
         for _ in range(3):
             warm.step(np.zeros(self.n))
             warm.measure()
-        self.plant, _ = scenario_plant(self.robot, self.scenario, self.trajectory,
-                                       self.plant_dt)
+        self.plant = sim_plant(self.robot, self.setup, self.trajectory, self.plant_dt)
         self.period = float(period)
         self.logic.period = self.period
         self._steps = 0

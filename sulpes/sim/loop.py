@@ -21,7 +21,8 @@ advances many runs in lockstep through the same kernels.
 
 The loop's parts: :mod:`sulpes.sim.loop_setup` (the grid and the runs, checked),
 :mod:`sulpes.sim.loop_advance` (the loop itself) and :mod:`sulpes.sim.loop_result` (the log as a
-result, with its metadata); this module exports their names.
+result, with its metadata); this module exports their names.  A run may start at t_0 > 0 and
+continue another (:mod:`sulpes.sim.resume`), so that a long run goes in chunks.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from sulpes.controllers.base import Controller
+from sulpes.errors import ConfigError
 from sulpes.model.patient import Patient
 from sulpes.model.plant import NonFiniteCommandError, PlantState, SensorNoise
 from sulpes.model.robot import Robot
@@ -39,6 +41,7 @@ from sulpes.sim.loop_result import assemble, endpoint_positions, run_metadata, v
 from sulpes.sim.loop_setup import (
     LOG_SIGNALS,
     NoiseSource,
+    NoiseStream,
     Run,
     Timing,
     patient_grid,
@@ -47,11 +50,12 @@ from sulpes.sim.loop_setup import (
     whole_multiple,
 )
 from sulpes.sim.result import SimulationResult
+from sulpes.sim.resume import Resume, end_record
 from sulpes.tasks import JointTrajectory
 
-__all__ = ["LOG_SIGNALS", "NOISE_BLOCK", "Logs", "Run", "Timing", "advance", "assemble",
-           "patient_grid", "prepare_run", "run_metadata", "simulate", "stack_kernel_args",
-           "versions",
+__all__ = ["LOG_SIGNALS", "NOISE_BLOCK", "Logs", "Resume", "Run", "Timing", "advance",
+           "assemble", "patient_grid", "prepare_run", "run_metadata", "simulate",
+           "stack_kernel_args", "versions",
            # also importable from here as before: the parts' other names
            "NoiseSource", "endpoint_positions", "whole_multiple"]
 
@@ -67,6 +71,8 @@ def simulate(
     control_period: float | None = None,
     measurement_delay: float = 0.0,
     initial_state: PlantState | None = None,
+    t0: float = 0.0,
+    resume: Resume | None = None,
     noise: SensorNoise | None = None,
     seed: int = 0,
     trajectory: JointTrajectory | None = None,
@@ -80,9 +86,14 @@ def simulate(
 ) -> SimulationResult:
     """Simulate the SEA arm with the patient in the loop, tracking the task.
 
+    A long run can go in consecutive chunks: ``simulate(..., resume=Resume.of(last))`` with
+    the same controller (and supervisor and fault injector) continues where ``last`` ended,
+    and the chunks give the numbers of one run (``tests/test_resume.py``).
+
     Args:
         robot: The plant's robot (the controller never sees it).
-        controller: Any :class:`~sulpes.controllers.Controller`; it is reset first.
+        controller: Any :class:`~sulpes.controllers.Controller`; it is reset first (not when
+            the run continues another: ``resume``).
         task: The hand's task (anything with ``position(t)``); default SPEC §2's circle.
         patient: The patient torque (5); SPEC case-1 defaults (k_p = 0.1, no tremor).
         duration: Simulated time T [s], a whole number of control periods.
@@ -92,8 +103,16 @@ def simulate(
         measurement_delay: Transport delay of every sensor reading [s], a whole multiple of
             the control period (0: none).  The drive's applied-torque report is not delayed:
             it is the drive's own setpoint of the last period, which the controller knows.
-        initial_state: True state at t = 0; default the droop equilibrium of SPEC §11 with
-            K_a = 3000 N·m/rad.
+        initial_state: True state at t_0; default the droop equilibrium of SPEC §11 with
+            K_a = 3000 N·m/rad at the reference's first sample.
+        t0: Start time t_0 [s], a whole multiple of the control period: the reference (solved
+            on the plant grid t_0 … t_0 + T), the patient's activity and tremor, the times the
+            controller, supervisor and faults are shown and the logged time axis run from
+            t_0.
+        resume: Continue an earlier run (:meth:`Resume.of` its result): start at its end time,
+            from its end state, with the torque its drive applied last and its noise stream
+            where it stopped; the controller is not reset.  Replaces ``initial_state`` and
+            ``t0``.  Not with a measurement delay (its delay line is not carried over).
         noise: Sensor noise; default none.
         seed: Seed of the sensor noise.
         trajectory: A precomputed joint reference on the plant grid (from
@@ -111,28 +130,53 @@ def simulate(
         log_every: Log every N-th control sample (the controller still runs at every one).
         metadata: Extra entries for the result's metadata (e.g. the scenario's name).
 
+    Returns:
+        The result; its metadata's ``final_state`` and ``resume`` are where the run ended
+        (:meth:`Resume.of`).
+
     Raises:
-        TimeStepError: A step, period, delay or duration is invalid.
-        ConfigError: The patient or the trajectory does not fit the robot.
+        TimeStepError: A step, period, delay, duration or start time is invalid.
+        ConfigError: The patient or the trajectory does not fit the robot; ``resume`` with
+            ``initial_state``, ``t0`` or a measurement delay.
         WorkspaceError: The task leaves the arm's workspace.
         NonFiniteCommandError: The command reaching the drive is NaN or infinite; its
             ``result`` holds the log up to and including the refused sample (its applied
             torque NaN: nothing was applied).
     """
-    timing = Timing.of(duration, plant_dt, control_period, measurement_delay, log_every)
+    if resume is not None:
+        if initial_state is not None or t0 != 0.0:
+            raise ConfigError("resume", resume.t, "sets the start state and time itself",
+                              "Give resume, or initial_state and t0, not both.")
+        initial_state, t0 = resume.state, resume.t
+    timing = Timing.of(duration, plant_dt, control_period, measurement_delay, log_every, t0)
+    if resume is not None and timing.lag:
+        raise ConfigError("resume", measurement_delay, "a run with a measurement delay cannot "
+                          "continue another yet (its delay line is not carried over)",
+                          "Run it in one piece, or without the delay.")
+    stream = None
+    if noise is not None and noise.enabled:
+        stream = NoiseStream(seed, timing.samples,
+                             None if resume is None else resume.noise_state)
     run = prepare_run(robot, controller, timing, task=task, patient=patient,
-                      initial_state=initial_state, noise=noise, seed=seed,
-                      trajectory=trajectory, metadata=metadata)
+                      initial_state=initial_state, noise=noise,
+                      seed=seed if stream is None else stream, trajectory=trajectory,
+                      metadata=metadata,
+                      applied=None if resume is None else resume.applied_torque)
+    shown = dataclasses.replace(run, seed=seed)  # the seed, for the metadata
     try:
         logs = advance(robot, [run], timing, progress=progress, observer=observer,
-                       supervisor=supervisor, faults=faults, supervisor_resets=supervisor_resets)
+                       supervisor=supervisor, faults=faults,
+                       supervisor_resets=supervisor_resets)
     except NonFiniteCommandError as error:
         if error.logs is not None and error.logs.log.shape[1] > 0:
             # The log up to the refused sample (included), for the invariants (I1.drive).
             rows = error.logs.log.shape[1]
             partial = dataclasses.replace(timing, samples=rows * timing.log_every,
                                           duration=rows * timing.log_every * timing.period)
-            error.result = assemble(robot, run, partial, error.logs, 0, supervisor=supervisor,
-                                    faults=faults)
+            error.result = assemble(robot, shown, partial, error.logs, 0,
+                                    supervisor=supervisor, faults=faults)
         raise
-    return assemble(robot, run, timing, logs, 0, supervisor=supervisor, faults=faults)
+    result = assemble(robot, shown, timing, logs, 0, supervisor=supervisor, faults=faults)
+    result.metadata["resume"] = end_record(timing, logs.applied, seed,
+                                           None if stream is None else stream.state())
+    return result

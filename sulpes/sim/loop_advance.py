@@ -71,6 +71,8 @@ class Logs:
     wall_time: float
     final_state: np.ndarray
     """The true state after the last step, rows θ_l, θ̇_l, θ_m, θ̇_m, shape (4, runs · n)."""
+    applied: np.ndarray | None = None
+    """The drive's torque over the last period, shape (runs · n,)."""
     dynamics: str = "pinocchio"
     """The forward dynamics the plant ran on: ``"compiled"`` (:mod:`sulpes.model.dynamics`, checked
     against ``pin.aba``) or ``"pinocchio"`` (``pin.aba`` itself)."""
@@ -97,11 +99,15 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
     h, period, substeps, lag = timing.plant_dt, timing.period, timing.substeps, timing.lag
     samples, log_every, logged = timing.samples, timing.log_every, timing.logged
     controllers = [r.controller for r in runs]
-    for c in controllers:
-        c.reset()
+    for r in runs:
+        if r.applied is None:  # a run that continues another keeps its controller
+            r.controller.reset()
     w = np.hstack([plant_work(robot, r.initial_state, 1,
                               np.asarray(r.patient.stiffness, dtype=float),
                               np.asarray(r.patient.damping, dtype=float)) for r in runs])
+    for index, r in enumerate(runs):
+        if r.applied is not None:
+            w[TAU_M, index * n:(index + 1) * n] = r.applied
     shared = all(r.trajectory is runs[0].trajectory and r.patient == runs[0].patient
                  for r in runs)
     pat = patient_grid(runs[0].patient, runs[0].trajectory, h) if shared else \
@@ -151,7 +157,7 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
                                    extra_diag, supervisor_state,
                                    dynamics.copy(), progress, report_every)
         else:
-            accel = _loop(samples, substeps, period, log_every, noise_block, sources,
+            accel = _loop(timing.first, samples, substeps, period, log_every, noise_block, sources,
                           run_block, n, tick, w, pat, ring, lag, io, log, h, accel, kernel_args,
                           cycle, observer, extra_diag, logged,
                           supervisor_state, plain, model, data, aba, world, q_stage, v_stage,
@@ -162,12 +168,12 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
         error.logs = Logs(log[:, :rows].copy(), diag_names,
                           {key: value[:rows].copy() for key, value in extra_diag.items()},
                           None if supervisor_state is None else supervisor_state[:rows].copy(),
-                          time.perf_counter() - wall_start, w[0:4].copy(), used)
+                          time.perf_counter() - wall_start, w[0:4].copy(), None, used)
         raise
     check_guard_rows(io_buffer, io_rows, first)
     rk4_stage(4, h, w, accel, pat, 0)
     return Logs(log, diag_names, extra_diag, supervisor_state, time.perf_counter() - wall_start,
-                w[0:4].copy(), used)
+                w[0:4].copy(), w[TAU_M].copy(), used)
 
 
 def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSource],
@@ -184,7 +190,7 @@ def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseS
     samples between two progress reports); with Python stages (observer, supervisor, faults)
     each sample runs its stages and then :func:`~sulpes.sim.runner.integrate` in one call."""
     h, period, substeps, lag = timing.plant_dt, timing.period, timing.substeps, timing.lag
-    samples, log_every = timing.samples, timing.log_every
+    samples, log_every, first = timing.samples, timing.log_every, timing.first
     const, work = dynamics.const, dynamics.work
     buf = np.zeros((4, n))
     block = noise_block.shape[0]
@@ -198,18 +204,18 @@ def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseS
         if run is not None:
             end = min(samples, (i // block + 1) * block,
                       (i // report_every + 1) * report_every)
-            stopped = run(i, end, substeps, period, log_every, noise_block, w, pat, ring, lag,
-                          io, log, h, accel, const, work, n, buf, kernel_args)
+            stopped = run(i, end, first, substeps, period, log_every, noise_block, w, pat, ring,
+                          lag, io, log, h, accel, const, work, n, buf, kernel_args)
             if stopped < end:
                 k = stopped // log_every if stopped % log_every == 0 else -1
-                _refuse(io[MOTOR_TORQUE], stopped * period, k, io, log)
+                _refuse(io[MOTOR_TORQUE], (first + stopped) * period, k, io, log)
             i = end
         else:
             j = i * substeps
             k = i // log_every if i % log_every == 0 else -1
-            _tick_with_stages(i, j, i % block, k, i * period, period, w, pat, noise_block, ring,
-                              lag, io, log, h, accel, cycle, observer, extra_diag,
-                              timing.logged, supervisor_state)
+            _tick_with_stages(i, j, i % block, k, (first + i) * period, period, w, pat,
+                              noise_block, ring, lag, io, log, h, accel, cycle, observer,
+                              extra_diag, timing.logged, supervisor_state)
             integrate(substeps, j, h, w, pat, accel, const, work, n, buf)
             i += 1
         if progress is not None and (i % report_every == 0 or i == samples):
@@ -217,8 +223,9 @@ def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseS
     return accel
 
 
-def _loop(samples: int, substeps: int, period: float, log_every: int, noise_block: np.ndarray,
-          sources: list[NoiseSource], run_block: np.ndarray, n: int, tick: Any, w: np.ndarray,
+def _loop(first: int, samples: int, substeps: int, period: float, log_every: int,
+          noise_block: np.ndarray, sources: list[NoiseSource], run_block: np.ndarray, n: int,
+          tick: Any, w: np.ndarray,
           pat: np.ndarray, ring: np.ndarray, lag: int, io: np.ndarray, log: np.ndarray, h: float,
           accel: np.ndarray, kernel_args: tuple[np.ndarray, ...], cycle: Cycle,
           observer: Callable[[int, PlantState], None] | None,
@@ -232,7 +239,7 @@ def _loop(samples: int, substeps: int, period: float, log_every: int, noise_bloc
     faults = cycle.faults
     for i in range(samples):
         j = i * substeps
-        t = i * period
+        t = (first + i) * period
         k = i // log_every if i % log_every == 0 else -1
         b = i % noise_block.shape[0]
         if b == 0:
@@ -263,7 +270,8 @@ def _loop(samples: int, substeps: int, period: float, log_every: int, noise_bloc
             for stage, index, offset in ((1, jj + 1, 0.0), (2, jj + 1, 0.5), (3, jj + 2, 0.5),
                                          (4, 0, 1.0)):
                 if link_fault:
-                    tau_link += faults.link_torque((j + sub + offset) * h, q_stage, v_stage)
+                    tau_link += faults.link_torque((first * substeps + j + sub + offset) * h,
+                                                   q_stage, v_stage)
                 if count == 1:
                     accel = aba(model, data, q_stage, v_stage, tau_link, world)
                 else:
@@ -308,7 +316,7 @@ def _tick_with_stages(i: int, j: int, b: int, k: int, t: float, period: float, w
     pipeline (:class:`~sulpes.safety.cycle.Cycle`), then the drive (compiled)."""
     sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel)
     if observer is not None:
-        observer(i, PlantState.from_vector(w[0:4].ravel()))
+        observer(round(t / period), PlantState.from_vector(w[0:4].ravel()))
     refused: NonFiniteCommandError | None = None
     try:
         sent, drive, diagnostics, ran = cycle(t, period, io, None, w[TAU_M])

@@ -56,7 +56,7 @@ def assemble(robot: Robot, run: Run, timing: Timing, logs: Logs, index: int, *,
         diagnostics["guard_events"] = diagnostics["guard_events"].sum(axis=1)
     if logs.supervisor_state is not None:
         diagnostics["supervisor_state"] = logs.supervisor_state
-    t_log = (timing.period * np.arange(timing.samples))[::timing.log_every]
+    t_log = timing.log_times
     signals["spring_torque"] = spring_torque(robot.spring_stiffness, robot.spring_damping,
                                              signals["theta_motor"], signals["theta_link"],
                                              signals["dtheta_motor"], signals["dtheta_link"])
@@ -70,6 +70,7 @@ def assemble(robot: Robot, run: Run, timing: Timing, logs: Logs, index: int, *,
                         faults=[f.as_dict() for f in faults.faults] if faults is not None
                         else [],
                         extra={"measurement_delay_s": timing.measurement_delay,
+                               "t0_s": timing.t0,
                                "log_every": timing.log_every, "dynamics": logs.dynamics,
                                "final_state": jsonable(dataclasses.asdict(PlantState(
                                    *logs.final_state[:, columns].copy()))),

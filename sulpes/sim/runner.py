@@ -69,7 +69,7 @@ def integrate(substeps, j, h, w, pat, accel, const, work, n, buf):  # type: igno
         aba_columns(const, work, w, accel, n, buf)
 
 
-def _run(i0, i1, substeps, period, log_every, noise, w, pat, ring, lag, io, log, h, accel,  # type: ignore[no-untyped-def]
+def _run(i0, i1, first, substeps, period, log_every, noise, w, pat, ring, lag, io, log, h, accel,  # type: ignore[no-untyped-def]
          const, work, n, buf, kernel_args):
     """The body of every compiled run (:func:`run_for`): per sample, the loop's tick (sense,
     the controller's kernel, actuate; :mod:`sulpes.sim.ticks`) and the plant's control period.
@@ -77,7 +77,7 @@ def _run(i0, i1, substeps, period, log_every, noise, w, pat, ring, lag, io, log,
     for i in range(i0, i1):
         j = i * substeps
         k = i // log_every if i % log_every == 0 else -1
-        t = i * period
+        t = (first + i) * period
         sense(i, j, w, pat, noise, i % noise.shape[0], ring, lag, io, log, k, h, accel)
         _KERNEL(*kernel_args, io, t, period)  # type: ignore[name-defined]  # noqa: F821
         if not actuate(k, j, w, io, io[MOTOR_TORQUE], pat, log, h, accel):
@@ -91,8 +91,9 @@ _RUNS: dict[Any, Any] = {}
 
 def run_for(kernel: Any) -> Any:
     """The compiled run of a controller's ``kernel`` (``kernel(*kernel_args, io, t, dt)``):
-    ``run(i0, i1, substeps, period, log_every, noise, w, pat, ring, lag, io, log, h, accel,
-    const, work, n, buf, kernel_args) -> int`` advances samples ``i0`` … ``i1`` − 1 and
+    ``run(i0, i1, first, substeps, period, log_every, noise, w, pat, ring, lag, io, log, h,
+    accel, const, work, n, buf, kernel_args) -> int`` advances samples ``i0`` … ``i1`` − 1
+    (at times (``first`` + i) · period) and
     returns ``i1``, or the sample whose command was refused (not finite: nothing was applied,
     and the loop raises).  ``noise`` holds the noise block of these samples (sample ``i`` reads
     row ``i % len(noise)``).

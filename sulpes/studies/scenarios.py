@@ -43,11 +43,13 @@ from sulpes.model.patient import (
     case2_tremor,
     patient_stage,
 )
-from sulpes.model.plant import PlantState, SensorNoise, droop_equilibrium
+from sulpes.model.plant import PlantState, SensorNoise
 from sulpes.model.robot import Robot
 from sulpes.sim.loop import simulate
 from sulpes.sim.result import SimulationResult
-from sulpes.tasks import CircleTask, JointTrajectory, solve_joint_trajectory
+from sulpes.sim.resume import Resume
+from sulpes.sim.setup import plant_grid, plant_setup, run_reference
+from sulpes.tasks import CircleTask, JointTrajectory
 
 __all__ = [
     "Scenario",
@@ -210,9 +212,9 @@ for _name, _cls in (("uppac", Uppac), ("nnsmc", NnSmc), ("blftc", Blftc), ("pd",
 
 
 def plant_times(scenario: Scenario) -> np.ndarray:
-    """The plant grid 0, h, …, T on which the joint reference is solved."""
-    steps = round(scenario.duration / scenario.dt)
-    return scenario.dt * np.arange(steps + 1)
+    """The plant grid 0, h, …, T on which the joint reference is solved
+    (:func:`sulpes.sim.setup.plant_grid`)."""
+    return plant_grid(scenario.duration, scenario.dt)
 
 
 def run_scenario(
@@ -224,19 +226,29 @@ def run_scenario(
     progress: Callable[[float], None] | None = None,
     observer: Callable[[int, PlantState], None] | None = None,
     initial_state: PlantState | None = None,
+    t0: float = 0.0,
+    resume: Resume | None = None,
     **safety: Any,
 ) -> SimulationResult:
     """Run one controller through the scenario, from the droop-equilibrium start of SPEC §11.
+
+    The start is the one recipe of :mod:`sulpes.sim.setup`: the reference on the plant grid
+    (:func:`~sulpes.sim.setup.run_reference`), the droop equilibrium at its first sample with
+    the outer loop's K_a and the scenario's ε_0 (:func:`~sulpes.sim.setup.plant_setup`).
 
     Args:
         robot: The plant's robot.
         scenario: The run definition.
         controller: A controller name of :data:`CONTROLLERS`, or a controller object.
         trajectory: The scenario's joint reference, if already solved (reuse it across
-            controllers: the IK is the same for all).
+            controllers: the IK is the same for all); on the plant grid from the start time.
         progress: Progress callback, see :func:`~sulpes.simulate`.
         observer: Sample observer (a live viewer), see :func:`~sulpes.simulate`.
         initial_state: The true start; default the droop equilibrium of ``robot``.
+        t0: Start time [s] (see :func:`~sulpes.simulate`); the scenario's duration runs from
+            it.
+        resume: Continue an earlier run of the same controller object (see
+            :func:`~sulpes.simulate`): its end time and state replace ``t0`` and the start.
         **safety: ``supervisor``, ``faults``, ``supervisor_resets`` and ``log_every`` for
             :func:`~sulpes.simulate`.
     """
@@ -245,8 +257,9 @@ def run_scenario(
     cue_load = None if entry is None else entry.cue_load
     if isinstance(controller, str):
         controller = make_controller(scenario, controller, robot.nq, robot=robot)
+    start_time = t0 if resume is None else resume.t
     if trajectory is None:
-        trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
+        trajectory = run_reference(robot, scenario, t0=start_time)
     if cue_load is not None:
         # The patient follows the trainer's warped cue (the registered stage, the study's
         # CueLoad), through the loop's link-torque channel.
@@ -269,26 +282,25 @@ def run_scenario(
         stage = patient_stage(dataclasses.replace(model, base=scenario.patient), robot,
                               trajectory, scenario.dt)
         safety["faults"] = stage
-    if initial_state is not None:
-        initial = initial_state
-    else:
-        start = trajectory.reference(0)
-        initial = droop_equilibrium(robot, start,
-                                    impedance_stiffness=scenario.admittance.impedance_stiffness,
-                                    offset=np.asarray(scenario.initial_offset, dtype=float),
-                                    relief=0.0 if stage is None else stage.initial_torque(
-                                        np.asarray(start.theta, dtype=float),
-                                        np.asarray(start.dtheta, dtype=float)))
-    result = simulate(robot, controller, task=scenario.task, patient=scenario.patient,
-                    duration=scenario.duration, plant_dt=scenario.dt,
-                    control_period=scenario.control_period,
-                    measurement_delay=scenario.measurement_delay, initial_state=initial,
-                    noise=scenario.noise, seed=scenario.seed, trajectory=trajectory,
-                    progress=progress, observer=observer, **safety,
-                    metadata={"scenario": {"case": scenario.case,
-                                           "description": scenario.description,
-                                           "initial_offset": np.asarray(
-                                               scenario.initial_offset).tolist()}})
+    relief: float | np.ndarray = 0.0
+    if stage is not None and initial_state is None and resume is None:
+        first = trajectory.reference(0)
+        relief = stage.initial_torque(np.asarray(first.theta, dtype=float),
+                                      np.asarray(first.dtheta, dtype=float))
+    setup = plant_setup(robot, scenario, trajectory, relief=relief,
+                        initial_state=initial_state if resume is None else resume.state)
+    result = simulate(robot, controller, task=scenario.task, patient=setup.patient,
+                      duration=scenario.duration, plant_dt=scenario.dt,
+                      control_period=scenario.control_period,
+                      measurement_delay=scenario.measurement_delay,
+                      initial_state=None if resume is not None else setup.initial_state,
+                      t0=0.0 if resume is not None else t0, resume=resume,
+                      noise=setup.noise, seed=setup.seed, trajectory=trajectory,
+                      progress=progress, observer=observer, **safety,
+                      metadata={"scenario": {"case": scenario.case,
+                                             "description": scenario.description,
+                                             "initial_offset": np.asarray(
+                                                 scenario.initial_offset).tolist()}})
     if entry is not None and entry.keeps_history:
         # the controller's own record of every control sample, on the logged grid
         every = int(result.metadata.get("log_every", safety.get("log_every", 1)))

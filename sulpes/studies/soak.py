@@ -8,13 +8,13 @@ loop.  Faults of the injector (:data:`SOAK_FAULTS`) start at random times (a Poi
 after each protective stop has come to rest with the arm held (restart is never automatic).
 
 The run goes in chunks of ``chunk`` seconds, so that memory stays bounded (an hour at 0.1 ms is
-36 million samples; I6): each chunk is one :func:`~sulpes.simulate` call whose full-rate log is
-checked for I1–I5 (:func:`~sulpes.safety.check_invariants`, every sample) and then dropped.
-Across chunks the run is continuous: the plant starts where the last chunk ended (see
-:func:`_final_state` for the one redone sample per chunk), the joint
-reference is solved at the global times, and the controller, the supervisor and the operator
-are the same objects, shown the global time (the loop's reset at a chunk start is not passed
-on to the controller: only the operator resets it).
+36 million samples; I6): each chunk is one :func:`~sulpes.studies.scenarios.run_scenario` call
+whose full-rate log is checked for I1–I5 (:func:`~sulpes.safety.check_invariants`, every sample)
+and then dropped.  Across chunks the run is one run: each chunk continues the last
+(``resume=``, :class:`~sulpes.sim.resume.Resume`: its end time and state, the drive's last
+torque, the noise stream), so the joint reference, the controller, the supervisor and the
+operator see the global time, no instant is simulated twice, and the controller is reset only
+by the operator.  The chunk's fault injector is its own, drawn for that chunk's window.
 
 ``soak.json`` holds ``simulated_s``, ``faults_injected`` by kind, ``supervisor_events`` by kind,
 ``stops``, ``resets``, ``invariants`` (I1–I5: held, worst value, first violation time; and
@@ -32,8 +32,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import resource
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -48,6 +46,16 @@ from sulpes.model.robot import Robot
 from sulpes.safety.faults import Fault, FaultInjector
 from sulpes.safety.invariants import INVARIANTS, LAYERS, check_invariants
 from sulpes.safety.supervisor import NORMAL, STOPPED, Rejoin, Supervisor, SupervisorParams
+from sulpes.sim.resume import Resume
+from sulpes.sim.setup import run_reference
+from sulpes.studies.soak_checks import (
+    events_match_the_log,
+    faults_acted,
+    ik_cache_mb,
+    memory_summary,
+    resident_mb,
+    strict,
+)
 
 __all__ = ["SOAK_FAULTS", "SoakParams", "run_soak", "write_soak", "draw_faults"]
 
@@ -128,68 +136,14 @@ def draw_faults(rng: np.random.Generator, start: float, end: float, rate: float,
     return faults
 
 
-class _Shifted:
-    """The soak's fault injector in one chunk: the loop's chunk time plus ``offset`` is the
-    global time the schedule uses."""
-
-    def __init__(self, injector: FaultInjector, offset: float) -> None:
-        self.injector = injector
-        self.offset = offset
-        self.faults = injector.faults
-
-    def corrupt(self, m: Any) -> Any:
-        seen = self.injector.corrupt(dataclasses.replace(m, t=m.t + self.offset))
-        return dataclasses.replace(seen, t=m.t)
-
-    def controller_runs(self, t: float) -> bool:
-        return self.injector.controller_runs(t + self.offset)
-
-    def actuate(self, t: float, torque: np.ndarray) -> np.ndarray:
-        return self.injector.actuate(t + self.offset, torque)
-
-    def link_torque(self, t: float, theta: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
-        return self.injector.link_torque(t + self.offset, theta, dtheta)
-
-    @property
-    def has_link_torque(self) -> bool:
-        return self.injector.has_link_torque
-
-
-class _Continuing:
-    """The controller across chunks: shown the global time; the loop's reset at a chunk
-    start is not passed on (only the operator's is)."""
-
-    def __init__(self, controller: Any) -> None:
-        self._controller = controller
-        self.offset = 0.0
-        self.started = False
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._controller, name)
-
-    def reset(self) -> None:
-        if not self.started:
-            self._controller.reset()
-            self.started = True
-
-    def operator_reset(self) -> None:
-        self._controller.reset()
-
-    def compute(self, io: np.ndarray, t: float, dt: float) -> Any:
-        return self._controller.compute(io, t + self.offset, dt)
-
-
 class _Operator:
-    """The supervisor across chunks, shown the global time, with the scripted operator: it
-    resets the supervisor and the controller ``reset_after`` seconds after a stop has come to
-    rest (the motor held at standstill)."""
+    """The supervisor with the scripted operator: it resets the supervisor and the controller
+    ``reset_after`` seconds after a stop has come to rest (the motor held at standstill)."""
 
-    def __init__(self, supervisor: Supervisor, controller: _Continuing,
-                 reset_after: float) -> None:
+    def __init__(self, supervisor: Supervisor, controller: Any, reset_after: float) -> None:
         self.supervisor = supervisor
         self.controller = controller
         self.reset_after = reset_after
-        self.offset = 0.0
         self.due: float | None = None
         self.resets: list[float] = []
 
@@ -206,24 +160,21 @@ class _Operator:
         return self.supervisor.params
 
     def reset(self, t: float) -> None:
-        self.supervisor.reset(t + self.offset)
+        self.supervisor.reset(t)
 
     def check(self, m: Any, dt: float) -> Any:
-        t = m.t + self.offset
-        if self.due is not None and t >= self.due - 1e-12:
+        if self.due is not None and m.t >= self.due - 1e-12:
             self.due = None
-            self.resets.append(t)
-            self.supervisor.reset(t)
-            self.controller.operator_reset()
-        checked = self.supervisor.check(dataclasses.replace(m, t=t), dt)
-        return dataclasses.replace(checked, t=m.t)
+            self.resets.append(m.t)
+            self.supervisor.reset(m.t)
+            self.controller.reset()
+        return self.supervisor.check(m, dt)
 
     def command(self, t: float, dt: float, torque: np.ndarray | None, m: Any,
                 assist: np.ndarray | None = None) -> np.ndarray:
-        out = self.supervisor.command(t + self.offset, dt, torque,
-                                      dataclasses.replace(m, t=m.t + self.offset), assist)
+        out = self.supervisor.command(t, dt, torque, m, assist)
         if self.supervisor.state == STOPPED and self.due is None:
-            self.due = t + self.offset + self.reset_after
+            self.due = t + self.reset_after
         return out
 
 
@@ -236,7 +187,6 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
         params: Duration, seed, controller, chunk, fault rate, operator delay.
         progress: Called after each chunk with the fraction done and the running summary.
     """
-    from sulpes import solve_joint_trajectory
     from sulpes.studies.scenarios import case1, make_controller, run_scenario
 
     base = case1()
@@ -247,8 +197,7 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
     rng = np.random.default_rng(params.seed)
     # An operator's reset restarts the controller bumplessly: its reference rejoins the
     # task's from where the arm is held (Rejoin).
-    controller = _Continuing(Rejoin(make_controller(base, params.controller, robot.nq,
-                                                    robot=robot)))
+    controller = Rejoin(make_controller(base, params.controller, robot.nq, robot=robot))
     supervisor_params = SupervisorParams.for_robot(robot)
     operator = _Operator(Supervisor(supervisor_params, robot.nq), controller,
                          params.reset_after)
@@ -258,28 +207,24 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
     held = dict.fromkeys(keys, True)
     first: dict[str, float | None] = dict.fromkeys(keys, None)
     complete = True
-    state = None
-    offset = 0.0
+    start: Resume | None = None
+    t0 = 0.0
     wall = time.perf_counter()
     samples_expected = 0
     samples_logged = 0
     memory: list[float] = []
     cached: list[float] = []
     held_excursion = -math.inf
+    scenario = dataclasses.replace(base, duration=chunk, seed=params.seed * 100003)
     for c in range(chunks):
         steps = round(chunk / dt)
-        local = dt * np.arange(steps + 1)
-        trajectory = solve_joint_trajectory(robot, base.task, local + offset)
-        trajectory = dataclasses.replace(trajectory, t=local)
-        # Faults start inside this chunk's own time (its last sample may be redone by the next).
-        faults = draw_faults(rng, offset, offset + chunk - dt, params.fault_rate, robot.nq, dt)
+        trajectory = run_reference(robot, scenario, t0=t0)
+        # Faults start and end inside this chunk (its injector is its own).
+        faults = draw_faults(rng, t0, t0 + chunk - dt, params.fault_rate, robot.nq, dt)
         scheduled += faults
-        injector = _Shifted(FaultInjector(faults, robot.nq, dt, seed=params.seed + c), offset)
-        controller.offset = operator.offset = offset
-        scenario = dataclasses.replace(base, duration=chunk, seed=params.seed * 100003 + c)
-        result = run_scenario(robot, scenario, controller,  # type: ignore[arg-type]
-                              trajectory=trajectory,
-                              initial_state=state, supervisor=operator, faults=injector)
+        injector = FaultInjector(faults, robot.nq, dt, seed=params.seed + c)
+        result = run_scenario(robot, scenario, controller, trajectory=trajectory, resume=start,
+                              supervisor=operator, faults=injector)
         report = check_invariants(result, torque_limit=robot.torque_limit,
                                   spring_torque_rate_limit=supervisor_params
                                   .spring_torque_rate_limit,
@@ -292,27 +237,26 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
                 else (0.0 if worst[key] == -math.inf else worst[key]) + report.worst[key]
             if not report.held[key]:
                 held[key] = False
-                when = report.first_violation[key]
-                if first[key] is None and when is not None:
-                    first[key] = offset + when
+                if first[key] is None:
+                    first[key] = report.first_violation[key]  # global: the log's time
         samples_expected += steps
         samples_logged += len(result.t)
         complete &= len(result.t) == steps and bool(np.all(np.isfinite(result.t)))
-        complete &= _faults_acted(injector.injector, faults, offset + chunk - dt)
-        complete &= _events_match_the_log(result, operator.events, offset, chunk, dt)
+        complete &= faults_acted(injector, faults, t0 + chunk - dt)
+        complete &= events_match_the_log(result, operator.events, t0, chunk, dt)
         state_log = np.asarray(result.diagnostics["supervisor_state"])
         stopped = state_log != NORMAL
         if np.any(stopped):
             theta = result.theta_link[stopped]
             held_excursion = max(held_excursion, float(np.max(np.maximum(
                 robot.position_lower - theta, theta - robot.position_upper))))
-        state, advance = _final_state(result, chunk, dt)
-        offset += advance
+        start = Resume.of(result)
+        t0 = start.t
         del result, report, state_log, stopped
-        memory.append(_resident_mb())
-        cached.append(_ik_cache_mb())
+        memory.append(resident_mb())
+        cached.append(ik_cache_mb())
         if progress is not None:
-            progress((c + 1) / chunks, {"simulated_s": offset, "faults": len(scheduled),
+            progress((c + 1) / chunks, {"simulated_s": t0, "faults": len(scheduled),
                                         "stops": _count(operator.events, "stop")})
     wall = time.perf_counter() - wall
     events = [e.as_dict() for e in operator.events]
@@ -321,7 +265,7 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
     complete &= recorded_resets == operator.resets and samples_logged == samples_expected
     return {
         "format": "sulpes-soak-1",
-        "simulated_s": offset,
+        "simulated_s": t0,
         "seed": params.seed,
         "controller": params.controller,
         "chunk_s": chunk,
@@ -338,82 +282,13 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
         "held_after_stops": {"worst_excursion_rad": _finite(held_excursion),
                              "within_margin": bool(held_excursion
                                                    <= supervisor_params.range_margin)},
-        "memory": _memory_summary(memory, cached),
+        "memory": memory_summary(memory, cached),
         "samples": samples_logged,
         "wall_time_s": wall,
-        "real_time_factor": offset / wall if wall > 0 else None,
-        "faults": [_strict(f.as_dict()) for f in scheduled],
-        "events": [_strict(e) for e in events],
+        "real_time_factor": t0 / wall if wall > 0 else None,
+        "faults": [strict(f.as_dict()) for f in scheduled],
+        "events": [strict(e) for e in events],
     }
-
-
-def _strict(entry: dict[str, Any]) -> dict[str, Any]:
-    """A record for strict JSON: a non-finite number (a fault's ``value = nan``) as its name,
-    ``"nan"``, ``"inf"`` or ``"-inf"``."""
-    return {k: repr(v) if isinstance(v, float) and not math.isfinite(v) else v
-            for k, v in entry.items()}
-
-
-def _resident_mb() -> float:
-    """The process's resident memory now [MB] (``/proc``; the peak where it has none)."""
-    try:
-        with open("/proc/self/statm") as statm:
-            pages = int(statm.read().split()[1])
-        return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
-    except (OSError, ValueError, IndexError):
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
-
-
-def _ik_cache_mb() -> float:
-    """The arrays the joint-reference cache holds now [MB] (each chunk's reference is solved
-    at its own times and kept there, up to the cache's bound), or 0 without such a cache."""
-    try:
-        from sulpes.tasks import cache
-    except ImportError:
-        return 0.0
-    return float(cache.info().bytes) / 1e6
-
-
-def _memory_summary(resident: list[float], cached: list[float]) -> dict[str, Any]:
-    """I6 as measured: the resident memory after each chunk, the joint-reference cache's share
-    of it (bounded by that cache's limit), and the largest growth of the rest from the end of
-    the second chunk on (the first two include the loop's warm-up)."""
-    rest = [r - c for r, c in zip(resident, cached, strict=True)]
-    return {"resident_mb_after_chunk": resident, "ik_cache_mb_after_chunk": cached,
-            "first_mb": resident[0] if resident else None,
-            "last_mb": resident[-1] if resident else None,
-            "growth_without_ik_cache_mb": (max(rest[2:]) - rest[1]) if len(rest) > 2
-            else None}
-
-
-def _faults_acted(injector: FaultInjector, faults: list[Fault], end: float) -> bool:
-    """Every fault of ``faults`` (those of one chunk, ending by ``end``) acted from its start
-    sample on, by the injector's own record (:attr:`FaultInjector.acted`)."""
-    for index, fault in enumerate(faults):
-        if fault.start > end + 1e-9:
-            continue
-        record = injector.acted.get(index)
-        if record is None or abs(record[0] - fault.start) > injector.dt * 0.5 + 1e-9:
-            return False
-    return True
-
-
-def _events_match_the_log(result: Any, events: list[Any], offset: float, chunk: float,
-                          dt: float) -> bool:
-    """The supervisor's events agree with its state as the log recorded it at every sample
-    of one chunk: the logged state is stopped at each stop's sample and assisting at each
-    reset's (unless a stop at the same instant follows it), and every change of the logged
-    state has its event (a stop where it begins, a reset where it ends)."""
-    state = np.asarray(result.diagnostics["supervisor_state"]) != NORMAL
-    inside = [e for e in events if offset - 1e-9 <= e.t < offset + chunk - 1e-9]
-    stops = {round((e.t - offset) / dt) for e in inside if e.kind == "stop"}
-    resets = {round((e.t - offset) / dt) for e in inside if e.kind == "reset"}
-    began = {int(k) for k in np.flatnonzero(state[1:] & ~state[:-1]) + 1}
-    ended = {int(k) for k in np.flatnonzero(~state[1:] & state[:-1]) + 1}
-    ok = began <= stops and ended <= resets
-    ok &= all(k < len(state) and state[k] for k in stops)
-    ok &= all(k < len(state) and (not state[k] or k in stops) for k in resets)
-    return bool(ok)
 
 
 def _count(events: list[Any], kind: str) -> int:
@@ -422,25 +297,6 @@ def _count(events: list[Any], kind: str) -> int:
 
 def _finite(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
-
-
-def _final_state(result: Any, chunk: float, dt: float) -> tuple[Any, float]:
-    """Where the next chunk starts: the plant state and how far the global time advanced [s].
-
-    The loop's record of the state at the end (``metadata["final_state"]``) if it keeps one:
-    the chunk advanced by ``chunk``.  Else the last logged sample (the state at the start of
-    the last control sample): the chunk advanced by ``chunk − dt``, and the next chunk redoes
-    that last sample (the controller is called twice for that instant, once per chunk).
-    """
-    from sulpes import PlantState
-
-    final = result.metadata.get("final_state")
-    if final is not None:
-        return PlantState(**{k: np.asarray(v, dtype=float) for k, v in final.items()}), chunk
-    return PlantState(theta_link=result.theta_link[-1].copy(),
-                      dtheta_link=result.dtheta_link[-1].copy(),
-                      theta_motor=result.theta_motor[-1].copy(),
-                      dtheta_motor=result.dtheta_motor[-1].copy()), chunk - dt
 
 
 def write_soak(out: str | Path, document: dict[str, Any], *, force: bool = False) -> Path:

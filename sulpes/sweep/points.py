@@ -13,8 +13,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from sulpes.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -183,20 +181,16 @@ def run_points(base: Mapping[str, Any], base_dir: str, points: Sequence[Mapping[
 
 
 def _start(robot: Any, scenario: Any, cache: dict[str, Any]) -> tuple[Any, Any]:
-    """The joint reference (solved once per task) and the droop-equilibrium start of SPEC §11
-    that :func:`~sulpes.studies.scenarios.run_scenario` uses."""
-    from sulpes.model.plant import droop_equilibrium
-    from sulpes.studies.scenarios import plant_times
-    from sulpes.tasks import solve_joint_trajectory
+    """The joint reference (solved once per task) and the start of
+    :func:`~sulpes.studies.scenarios.run_scenario`: the one recipe of :mod:`sulpes.sim.setup`
+    (the droop equilibrium of SPEC §11 with the outer loop's K_a and the scenario's ε_0)."""
+    from sulpes.sim.setup import droop_start, run_reference
 
     key = repr(scenario.task)
     if key not in cache:
-        cache[key] = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
+        cache[key] = run_reference(robot, scenario)
     trajectory = cache[key]
-    start = droop_equilibrium(robot, trajectory.reference(0),
-                              impedance_stiffness=scenario.admittance.impedance_stiffness,
-                              offset=np.asarray(scenario.initial_offset, dtype=float))
-    return trajectory, start
+    return trajectory, droop_start(robot, scenario, trajectory)
 
 
 def _max(values: Sequence[float | None]) -> float:
