@@ -15,16 +15,26 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sulpes.controllers import Controller
+from sulpes.controllers import Controller, KernelController
 from sulpes.errors import ConfigError
 from sulpes.hw.cia402 import DriveParams
 from sulpes.hw.runtime import LoopParams, RealTimeLoop
 from sulpes.hw.sim import SimDrive
+from sulpes.jit import njit
 from sulpes.model.plant import NonFiniteCommandError
 from sulpes.model.robot import load_robot, shipped_urdf
 from sulpes.safety import Fault, FaultInjector, Rejoin, Supervisor, SupervisorParams
 from sulpes.safety.cycle import Cycle
-from sulpes.signals import IO_ROWS, MOTOR_TORQUE, Command, Measurement, Reference
+from sulpes.signals import (
+    IO_ROWS,
+    MOTOR_TORQUE,
+    TAU_S,
+    THETA_D,
+    THETA_M,
+    Command,
+    Measurement,
+    Reference,
+)
 from sulpes.sim.setup import plant_setup
 from sulpes.studies.scenarios import case1, make_controller, plant_times, run_scenario
 from sulpes.tasks import solve_joint_trajectory
@@ -208,3 +218,49 @@ def test_the_hardware_loop_refuses_faults_it_cannot_plant(setup: dict[str, Any])
                            1.0 / RATE)
     with pytest.raises(ConfigError, match="link"):
         _ideal_loop(setup, make_controller(setup["scenario"], "pd", n), faults=faults)
+
+
+@njit
+def _torque_only(p, s, io, t, dt):  # type: ignore[no-untyped-def]
+    for i in range(io.shape[1]):
+        io[MOTOR_TORQUE, i] = p[0, i] * (io[THETA_D, i] - io[THETA_M, i]) + io[TAU_S, i]
+
+
+class TorqueOnly(KernelController):
+    """A compiled controller that writes τ_m and no τ_r."""
+
+    name = "torque_only"
+    kernel = staticmethod(_torque_only)
+
+    def __init__(self, n: int) -> None:
+        super().__init__(n)
+        self.kernel_args = (np.full((1, n), 300.0), np.zeros((1, n)))
+
+    def reset(self) -> None:
+        pass
+
+
+class PlainTorqueOnly(Controller):
+    """The same law in plain Python: its command has no τ_r."""
+
+    name = "plain_torque_only"
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, measurement: Measurement, reference: Reference, dt: float) -> Command:
+        return Command(300.0 * (reference.theta - measurement.theta_motor)
+                       + measurement.spring_torque)
+
+
+def test_a_controller_without_a_tau_r_logs_none_compiled_or_plain(
+        setup: dict[str, Any]) -> None:
+    """τ_r is NaN in the log whether a compiled controller writes none or a plain one returns
+    None, and both give the same run."""
+    robot, scenario = setup["robot"], setup["scenario"]
+    compiled = run_scenario(robot, scenario, TorqueOnly(robot.nq),
+                            trajectory=setup["trajectory"])
+    plain = run_scenario(robot, scenario, PlainTorqueOnly(), trajectory=setup["trajectory"])
+    assert np.isnan(compiled.assist_torque_ref).all()
+    assert np.isnan(plain.assist_torque_ref).all()
+    np.testing.assert_allclose(compiled.motor_torque_cmd, plain.motor_torque_cmd, rtol=1e-12)

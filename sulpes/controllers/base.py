@@ -126,6 +126,9 @@ def guarded_io(rows: int, m: int) -> tuple[np.ndarray, np.ndarray]:
     """``(buffer, io)``: a zero I/O array ``io`` of ``rows`` rows and ``m`` columns that is the
     start of ``buffer``, whose last :data:`GUARD_ROWS` rows hold :data:`GUARD_VALUE`.
 
+    The ``assist_torque_ref`` row starts NaN: a compiled controller that writes no τ_r reports
+    none, as a plain one whose command has ``assist_torque_ref=None`` does (not a τ_r of 0).
+
     ``io`` is C-contiguous, so a kernel compiled for a plain array takes it as it is; a row
     written past its end lands in the guard rows (:func:`check_guard_rows` finds it) instead of
     in memory that belongs to something else.
@@ -133,6 +136,7 @@ def guarded_io(rows: int, m: int) -> tuple[np.ndarray, np.ndarray]:
     buffer = np.full((rows + GUARD_ROWS, m), GUARD_VALUE)
     io = buffer[:rows]
     io[:] = 0.0
+    io[ASSIST_TORQUE] = math.nan
     return buffer, io
 
 
