@@ -13,6 +13,16 @@ import pytest
 
 from sulpes.controllers import Uppac, UppacParams
 from sulpes.controllers.future_laws import (
+    ASSIST_GAINS,
+    ASSIST_STATE,
+    ASSIST_SUMS,
+    FILTER_GAINS,
+    FILTER_STATE,
+    PREDICTED,
+    PREDICTOR_GAINS,
+    PREDICTOR_STATE,
+    WARP_GAINS,
+    WARP_STATE,
     assist_update,
     delay_predictor,
     position_filter,
@@ -20,6 +30,7 @@ from sulpes.controllers.future_laws import (
     table_sample,
     warp_step,
 )
+from sulpes.controllers.layout import StaleKernelError
 from sulpes.controllers.trainer import (
     AngleFilterParams,
     AssistParams,
@@ -33,11 +44,11 @@ from sulpes.signals import Measurement, Reference
 
 
 def _filter_run(x: np.ndarray, v: np.ndarray, dt: float, bandwidth: float) -> np.ndarray:
-    gain = np.full(x.shape[1], 1.0 - math.exp(-bandwidth * dt))
-    started, angle, velocity = np.zeros(1), np.zeros(x.shape[1]), np.zeros(x.shape[1])
+    gains = FILTER_GAINS.pack({"gain": 1.0 - math.exp(-bandwidth * dt)}, x.shape[1])
+    state = FILTER_STATE.zeros(x.shape[1])
     out = np.empty_like(x)
     for k in range(len(x)):
-        position_filter(gain, started, angle, velocity, x[k], v[k], dt, out[k])
+        position_filter(gains, state, x[k], v[k], dt, out[k])
     return out
 
 
@@ -88,20 +99,20 @@ def test_warp_derivatives_match_finite_differences_and_respect_the_bounds() -> N
     table = _warp_table()
     speed = SpeedParams(period_min=3.0, period_max=8.0, nominal_period=5.0, time_constant=0.5,
                         accel_max=0.5)
-    g = [np.array([v]) for v in (speed.period_min, speed.period_max, speed.nominal_period,
-                                 speed.time_constant, speed.accel_max, table.step)]
+    g = speed.gains(table, 2)
     dt = 1e-3
     steps = 8000
     t = dt * np.arange(steps)
     ability = 0.5 + 0.5 * np.sin(0.8 * t)  # sweeps both ends
-    state = np.array([0.0, 1.0, 0.0, 0.0])
+    state = WARP_STATE.pack({"phase": 0.0, "rate": 1.0, "accel": 0.0, "started": 0.0}, 2)
+    rate, accel = WARP_STATE.row("rate"), WARP_STATE.row("accel")
     th, dth, ddth = np.empty((steps, 2)), np.empty((steps, 2)), np.empty((steps, 2))
     rates, accels = np.empty(steps), np.empty(steps)
     for k in range(steps):
-        rates[k] = state[1]
-        warp_step(*g, table.theta, table.dtheta, table.ddtheta, table.rate_cap, state,
+        rates[k] = state[rate, 0]
+        warp_step(g, state, table.theta, table.dtheta, table.ddtheta, table.rate_cap,
                   float(ability[k]), dt, th[k], dth[k], ddth[k])
-        accels[k] = state[2]
+        accels[k] = state[accel, 0]
     fd = np.gradient(th, dt, axis=0)
     fdd = np.gradient(dth, dt, axis=0)
     inner = slice(2, -2)
@@ -113,91 +124,102 @@ def test_warp_derivatives_match_finite_differences_and_respect_the_bounds() -> N
     assert np.min(rates) >= speed.nominal_period / speed.period_max - 1e-9
 
 
-def _assist_gains(n: int = 2) -> tuple[np.ndarray, ...]:
-    return (np.array([0.004, 0.003]), np.array([0.02, 0.015]), np.array([2.0]), np.array([0.5]),
-            np.array([1.0]), np.array([0.3]), np.array([math.log(0.01)]), np.array([0.0]),
-            np.array([1.0]), np.array([0.2]), np.array([0.0]))
+ERROR_MIN, ERROR_MAX = np.array([0.004, 0.003]), np.array([0.02, 0.015])
+AS = ASSIST_STATE.index
+
+
+def _assist_gains(n: int = 2) -> np.ndarray:
+    return ASSIST_GAINS.pack({"error_min": ERROR_MIN, "error_max": ERROR_MAX, "gain_error": 2.0,
+                              "error_time": 0.5, "calibration_time": 1.0, "share_full": 0.3,
+                              "log_min": math.log(0.01), "log_max": 0.0, "rate_max": 1.0,
+                              "ability_rate": 0.2, "fixed_reference": 0.0}, n)
+
+
+def _assist_state(n: int = 2) -> np.ndarray:
+    state = ASSIST_STATE.zeros(n)
+    state[AS.target] = ERROR_MIN
+    return state
 
 
 def test_assist_update_keeps_bounds_and_rate_limits_on_random_input() -> None:
     rng = np.random.default_rng(3)
     dt = 1e-3
-    gains = _assist_gains()
-    clock, error, window = np.zeros(4), np.zeros(2), np.zeros((500, 4))
-    sums, lap, reference, log_scale = np.zeros(4), np.zeros(4), np.zeros(2), np.zeros(2)
-    ability, target = np.zeros(1), gains[0].copy()
+    gains, state = _assist_gains(), _assist_state()
+    window = np.zeros((500, ASSIST_SUMS.size, 2))
     inputs = []
     for k in range(5000):
-        before_scale, before_ability = log_scale.copy(), ability.copy()
+        before_scale = state[AS.log_scale].copy()
+        before_ability = state[AS.ability, 0]
         e, tau = np.abs(rng.normal(0, 0.05, 2)), np.abs(rng.normal(5, 5, 2))
-        inputs.append(np.concatenate([e, tau]))
+        inputs.append(np.stack([e, tau]))
         length = 100 + (k // 50) % 300  # a lap length that varies, as under the time warp
-        assist_update(*gains, clock, error, window, sums, lap, reference, log_scale, ability,
-                      target, e, tau, float(length), clock[0], dt)
+        assist_update(gains, state, window, e, tau, float(length), state[AS.time, 0], dt)
         if k % 97 == 0:
             recent = np.array(inputs[-min(length, len(inputs)):])
-            np.testing.assert_allclose(lap, recent.mean(axis=0), rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(state[AS.lap], recent.mean(axis=0), rtol=1e-9,
+                                       atol=1e-12)
+        log_scale, ability, target = state[AS.log_scale], state[AS.ability, 0], state[AS.target]
         assert np.all(log_scale <= 0.0 + 1e-12) and np.all(log_scale >= math.log(0.01) - 1e-12)
         assert np.all(np.abs(log_scale - before_scale) <= 1.0 * dt + 1e-12)
-        assert 0.0 <= ability[0] <= 1.0
-        assert abs(ability[0] - before_ability[0]) <= 0.2 * dt + 1e-12
-        assert np.all(target >= gains[0] - 1e-12) and np.all(target <= gains[1] + 1e-12)
+        assert 0.0 <= ability <= 1.0
+        assert abs(ability - before_ability) <= 0.2 * dt + 1e-12
+        assert np.all(target >= ERROR_MIN - 1e-12) and np.all(target <= ERROR_MAX + 1e-12)
 
 
 def test_assist_ability_rises_when_the_assistive_torque_falls() -> None:
     dt = 1e-2
-    gains = _assist_gains()
-    clock, error, window = np.zeros(4), np.zeros(2), np.zeros((31, 4))
-    sums, lap, reference, log_scale = np.zeros(4), np.zeros(4), np.zeros(2), np.zeros(2)
-    ability, target = np.zeros(1), gains[0].copy()
+    gains, state = _assist_gains(), _assist_state()
+    window = np.zeros((31, ASSIST_SUMS.size, 2))
     small = np.array([0.001, 0.001])
     for _ in range(100):  # calibration at 6 N·m
-        assist_update(*gains, clock, error, window, sums, lap, reference, log_scale, ability,
-                      target, small, np.array([6.0, 1.0]), 30.0, clock[0], dt)
-    assert ability[0] == 0.0
+        assist_update(gains, state, window, small, np.array([6.0, 1.0]), 30.0,
+                      state[AS.time, 0], dt)
+    assert state[AS.ability, 0] == 0.0
     for _ in range(1000):  # the patient takes over 40 % of the torque, error within target
-        assist_update(*gains, clock, error, window, sums, lap, reference, log_scale, ability,
-                      target, small, 0.6 * np.array([6.0, 1.0]), 30.0, clock[0], dt)
-    assert ability[0] == pytest.approx(1.0)  # 0.4 share / s_full 0.3, clipped
-    assert np.all(target == pytest.approx(gains[1]))
+        assist_update(gains, state, window, small, 0.6 * np.array([6.0, 1.0]), 30.0,
+                      state[AS.time, 0], dt)
+    assert state[AS.ability, 0] == pytest.approx(1.0)  # 0.4 share / s_full 0.3, clipped
+    assert np.all(state[AS.target] == pytest.approx(ERROR_MAX))
+
+
+def test_future_kernels_refuse_arrays_of_other_layouts() -> None:
+    # the namedtuple-era arrays (one row per gain of one joint) are not the packed rows
+    gains, state = _assist_gains(), _assist_state()
+    with pytest.raises(StaleKernelError):
+        assist_update(gains[:-1], state, np.zeros((3, ASSIST_SUMS.size, 2)), np.zeros(2),
+                      np.zeros(2), 2.0, 0.0, 1e-3)
+    with pytest.raises(StaleKernelError):
+        position_filter(FILTER_GAINS.zeros(2), np.zeros((2, 2)), np.zeros(2), np.zeros(2),
+                        1e-3, np.empty(2))
 
 
 def test_delay_predictor_is_exact_on_the_ultra_local_model() -> None:
     # ÿ = F + αu with constant F, ZOH input: the prediction over d periods is exact.
     alpha, f_true, dt, d = np.array([1.0, 0.8]), np.array([0.7, -1.3]), 1e-3, 3
     rng = np.random.default_rng(5)
-    state = PredictorStateArrays(d)
+    gains = PREDICTOR_GAINS.pack({"alpha": alpha, "delay_steps": float(d)}, 2)
+    state, commands = PREDICTOR_STATE.zeros(2), np.zeros((d + 2, 2))
     y, v = np.zeros(2), np.zeros(2)
     history: list[tuple[np.ndarray, np.ndarray]] = []
-    out = [np.empty(2) for _ in range(5)]
+    out = PREDICTED.zeros(2)
+    po = PREDICTED.index
     previous = np.zeros(2)
     for k in range(40):
         history.append((y.copy(), v.copy()))
         ym, vm = history[max(k - d, 0)]
-        delay_predictor(alpha, np.array([float(d)]), state.started, state.commands,
-                        state.prev_motor_velocity, state.prev_link_velocity,
-                        state.prev_prediction, ym, vm, ym, vm, dt, *out)
+        delay_predictor(gains, state, commands, ym, vm, ym, vm, dt, out)
         if k > d + 1:
-            np.testing.assert_allclose(out[0], y, atol=1e-12)
-            np.testing.assert_allclose(out[1], v, atol=1e-12)
+            np.testing.assert_allclose(out[po.theta_motor], y, atol=1e-12)
+            np.testing.assert_allclose(out[po.dtheta_motor], v, atol=1e-12)
             # the TDE input u' makes (v̂_k − v̂_{k−1})/h − αu' the true F
-            np.testing.assert_allclose((out[1] - previous) / dt - alpha * out[4], f_true,
-                                       atol=1e-8)
-        previous = out[1].copy()
+            np.testing.assert_allclose((out[po.dtheta_motor] - previous) / dt
+                                       - alpha * out[po.applied_torque], f_true, atol=1e-8)
+        previous = out[po.dtheta_motor].copy()
         u = rng.normal(0, 2, 2)
-        push_command(state.commands, u)
+        push_command(commands, u)
         acc = f_true + alpha * u
         y = y + dt * v + 0.5 * dt * dt * acc
         v = v + dt * acc
-
-
-class PredictorStateArrays:
-    def __init__(self, d: int) -> None:
-        self.started = np.zeros(1)
-        self.commands = np.zeros((d + 2, 2))
-        self.prev_motor_velocity = np.zeros(2)
-        self.prev_link_velocity = np.zeros(2)
-        self.prev_prediction = np.zeros(2)
 
 
 def _measurement(t: float = 0.0) -> Measurement:
@@ -264,18 +286,20 @@ def test_trainer_rejects_bad_settings() -> None:
 _KERNEL_SCRIPT = """
 import json, math, numpy as np
 from tests.test_future import _filter_run, _warp_table
-from sulpes.controllers.future_laws import warp_step
+from sulpes.controllers.future_laws import WARP_GAINS, WARP_STATE, warp_step
 dt = 1e-4
 t = dt * np.arange(3000)
 rng = np.random.default_rng(0)
 x = np.column_stack([np.sin(t), np.cos(t)]) + rng.normal(0, 1e-4, (3000, 2))
 out = _filter_run(x, np.column_stack([np.cos(t), -np.sin(t)]), dt, 5.0)
 tab = _warp_table()
-state = np.array([0.0, 1.0, 0.0, 0.0]); o = [np.empty(2) for _ in range(3)]
-g = [np.array([v]) for v in (3.0, 8.0, 5.0, 1.0, 0.2, tab.step)]
+state = WARP_STATE.pack({"phase": 0.0, "rate": 1.0, "accel": 0.0, "started": 0.0}, 2)
+o = [np.empty(2) for _ in range(3)]
+g = WARP_GAINS.pack({"period_min": 3.0, "period_max": 8.0, "nominal_period": 5.0,
+                     "time_constant": 1.0, "accel_max": 0.2, "step": tab.step}, 2)
 for k in range(500):
-    warp_step(*g, tab.theta, tab.dtheta, tab.ddtheta, tab.rate_cap, state, 0.3, 1e-3, *o)
-print(json.dumps([out[-1].tolist(), state.tolist(), o[2].tolist()]))
+    warp_step(g, state, tab.theta, tab.dtheta, tab.ddtheta, tab.rate_cap, 0.3, 1e-3, *o)
+print(json.dumps([out[-1].tolist(), state[:, 0].tolist(), o[2].tolist()]))
 """
 
 

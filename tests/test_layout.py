@@ -39,7 +39,7 @@ from sulpes.controllers.base import GUARD_ROWS, check_guard_rows, guarded_io
 from sulpes.controllers.outer import OUTER_GAINS, OUTER_MEMORY
 from sulpes.errors import ConfigError
 from sulpes.jit import njit
-from sulpes.signals import IO_ROWS, IO_SIGNALS, MOTOR_TORQUE
+from sulpes.signals import ASSIST_TORQUE, IO_ROWS, IO_SIGNALS, MOTOR_TORQUE
 from sulpes.studies.gains import PER_JOINT_KEYS
 from tests.conftest import ROOT
 
@@ -111,7 +111,9 @@ def test_the_same_kernel_builds_once_its_diagnostics_are_declared():
 
 def test_the_guard_rows_catch_a_write_past_the_declared_rows():
     buffer, io = guarded_io(IO_ROWS + 1, 3)
-    assert io.flags.c_contiguous and io.shape == (IO_ROWS + 1, 3) and not io.any()
+    assert io.flags.c_contiguous and io.shape == (IO_ROWS + 1, 3)
+    assert np.isnan(io[ASSIST_TORQUE]).all()  # no τ_r until a controller writes one
+    assert not np.delete(io, ASSIST_TORQUE, axis=0).any()
 
     class Named:
         name, diagnostic_names, kernel = "x", ("a",), None

@@ -1,8 +1,15 @@
 """The future-work laws (issue 12) as numba kernels over plain arrays (STYLE.md §15).
 
-Each law is written once, here, as a function of per-joint arrays; gains and state travel in
-namedtuples of arrays, so a kernel mutates its state in place and allocates nothing.  The thin
-:class:`~sulpes.controllers.trainer.Trainer` calls them from ``step()``.  ``NUMBA_DISABLE_JIT=1``
+Each law is written once, here, as a function of per-joint arrays.  Its gains and its state
+travel as two 2-D arrays laid out as the paper's laws' are (:class:`~sulpes.controllers.layout.
+Layout`, STYLE §20): one row per named quantity, declared once here (``ASSIST_GAINS``,
+``ASSIST_STATE``, ...), one column per joint (per channel for the angle filter); a scalar is
+broadcast along its row and read from column 0.  A kernel indexes them by name
+(``p[AG.error_time, 0]``, ``s[AS.log_scale, i]``), mutates its state in place and allocates
+nothing; a history of variable length (the assist's lap window, the predictor's commands) and
+the phase table travel as arrays of their own.  The thin
+:class:`~sulpes.controllers.trainer.Trainer` packs them through the layouts and calls the
+kernels from ``step()``.  ``NUMBA_DISABLE_JIT=1``
 runs the very same functions as Python (:func:`sulpes.jit.njit` compiles them).
 
 Laws (docs/future-work.md derives and cites each):
@@ -39,149 +46,184 @@ Laws (docs/future-work.md derives and cites each):
 from __future__ import annotations
 
 import math
-from collections import namedtuple
 
 import numpy as np
 
+from sulpes.controllers.layout import Layout, StaleKernelError
 from sulpes.controllers.ulm import tde_input, tde_law
 from sulpes.jit import njit
 
 __all__ = [
-    "FilterGains", "FilterState", "position_filter",
-    "AssistGains", "AssistState", "assist_update",
-    "WarpGains", "WarpState", "warp_step", "table_sample",
-    "PredictorGains", "PredictorState", "delay_predictor",
+    "FILTER_GAINS", "FILTER_STATE", "position_filter",
+    "ASSIST_GAINS", "ASSIST_SUMS", "ASSIST_STATE", "assist_update",
+    "WARP_GAINS", "WARP_STATE", "warp_step", "table_sample",
+    "PREDICTOR_GAINS", "PREDICTOR_STATE", "PREDICTED", "delay_predictor", "push_command",
 ]
+
+
+@njit
+def _check_rows(gains, state, rows):  # type: ignore[no-untyped-def]
+    # StaleKernelError unless ``gains`` and ``state`` have the row counts ``rows`` (the layouts
+    # the kernel was compiled with): two integer compares per call.
+    if gains.shape[0] != rows[0] or state.shape[0] != rows[1]:
+        raise StaleKernelError("kernel arguments", "rows", "have other row counts than the "
+                               "gain and state layouts the kernel was compiled with",
+                               "Pass the arrays packed by the layouts of "
+                               "sulpes.controllers.future_laws (as the Trainer does).")
 
 
 # ----------------------------------------------------------------------------------------------
 # 1. Noise: lag-free angle filter (steady-state Kalman filter with the velocity as input)
 
-FilterGains = namedtuple("FilterGains", ["gain"])
-"""``gain``: L per channel, shape (c,), in (0, 1]."""
-FilterState = namedtuple("FilterState", ["started", "angle", "velocity"])
-"""``started`` (1,) 0/1; ``angle`` x̂ (c,) [rad]; ``velocity`` the previous measured v (c,)."""
+FILTER_GAINS = Layout("angle filter gains", "gain")
+"""``gain``: L per channel, in (0, 1]."""
+FILTER_STATE = Layout("angle filter state", "started", "angle", "velocity")
+"""``started`` 0/1; ``angle`` x̂ [rad]; ``velocity`` the previous measured v [rad/s]; per
+channel."""
+FG, FS = FILTER_GAINS.index, FILTER_STATE.index
+_FILTER_ROWS = (FILTER_GAINS.size, FILTER_STATE.size)
 
 
 @njit
-def position_filter(gain, started, angle, velocity, meas_angle, meas_velocity, dt, out):  # type: ignore[no-untyped-def]
-    # One sample of the filter for every channel; writes x̂_k into out and the state.
-    c = meas_angle.shape[0]
-    for i in range(c):
-        if started[0] == 0.0:
+def position_filter(p, s, meas_angle, meas_velocity, dt, out):  # type: ignore[no-untyped-def]
+    """One sample of the filter for every channel (column): writes x̂_k into ``out`` and the
+    state ``s`` (rows :data:`FILTER_STATE`); ``p``: gains (rows :data:`FILTER_GAINS`)."""
+    _check_rows(p, s, _FILTER_ROWS)
+    for i in range(meas_angle.shape[0]):
+        if s[FS.started, i] == 0.0:
             x = meas_angle[i]
         else:
-            x = angle[i] + 0.5 * dt * (velocity[i] + meas_velocity[i])
-            x = x + gain[i] * (meas_angle[i] - x)
-        angle[i] = x
-        velocity[i] = meas_velocity[i]
+            x = s[FS.angle, i] + 0.5 * dt * (s[FS.velocity, i] + meas_velocity[i])
+            x = x + p[FG.gain, i] * (meas_angle[i] - x)
+        s[FS.angle, i] = x
+        s[FS.velocity, i] = meas_velocity[i]
+        s[FS.started, i] = 1.0
         out[i] = x
-    started[0] = 1.0
 
 
 # ----------------------------------------------------------------------------------------------
 # 2. Ability-adaptive assistance (impedance scale σ)
 
-AssistGains = namedtuple("AssistGains", [
-    "error_min", "error_max", "gain_error", "error_time", "calibration_time", "share_full",
-    "log_min", "log_max", "rate_max", "ability_rate", "fixed_reference"])
-"""Per joint (n,): e*_min, e*_max [rad].  Scalars as (1,) arrays: γ_e [1/s], T_e [s], T_cal [s]
-(one lap), the torque share s_full of a fully able patient, ln σ_min, ln σ_max, ρ [1/s], the
-largest |dâ/dt| [1/s], and 1 where τ̄_ref is given (the state's ``reference`` holds it and
-the calibration lap only fills the lap window) or 0 where the calibration lap measures it."""
-AssistState = namedtuple("AssistState", [
-    "clock", "error", "window", "sums", "lap", "reference", "log_scale", "ability", "target"])
-"""``clock`` (4,): time since start [s], started flag, ring index, samples held; per joint
-(n,): ē [rad] (first-order, T_e), τ̄_ref [N·m] (the calibration lap's mean |τ_r|), ln σ,
-e* [rad]; ``window`` (W, 2n): the running sums of |e| and |τ_r| after each of the last W
-samples; ``sums`` (2n,) the running sums now; ``lap`` (2n,) the lap means ⟨|e|⟩, ⟨|τ_r|⟩;
-``ability`` (1,) â."""
+ASSIST_GAINS = Layout("assist gains", "error_min", "error_max", "gain_error", "error_time",
+                      "calibration_time", "share_full", "log_min", "log_max", "rate_max",
+                      "ability_rate", "fixed_reference")
+"""Per joint: e*_min, e*_max [rad].  Scalars (broadcast): γ_e [1/s], T_e [s], T_cal [s] (one
+lap), the torque share s_full of a fully able patient, ln σ_min, ln σ_max, ρ [1/s], the largest
+|dâ/dt| [1/s], and 1 where τ̄_ref is given (the state's ``reference`` holds it and the
+calibration lap only fills the lap window) or 0 where the calibration lap measures it."""
+ASSIST_SUMS = Layout("assist sums", "error", "torque")
+"""The two running sums (and lap means): of |e| [rad] and of |τ_r| [N·m]."""
+ASSIST_STATE = Layout("assist state", "time", "started", "ring", "held", "error", "reference",
+                      "log_scale", "target", ("sums", ASSIST_SUMS), ("lap", ASSIST_SUMS),
+                      "ability")
+"""Scalars (broadcast): the time since start [s], the started flag, the ring index and the
+samples held of the lap window, the ability â.  Per joint: ē [rad] (first-order, T_e), τ̄_ref
+[N·m] (the calibration lap's mean |τ_r|, or the given one), ln σ, e* [rad]; the running sums
+now and the lap means ⟨|e|⟩, ⟨|τ_r|⟩ (blocks of :data:`ASSIST_SUMS` rows).  The lap window,
+an array of its own of shape (W, ASSIST_SUMS.size, n), holds the running sums after each of
+the last W samples."""
+AG, AS, SU = ASSIST_GAINS.index, ASSIST_STATE.index, ASSIST_SUMS.index
+_ASSIST_ROWS = (ASSIST_GAINS.size, ASSIST_STATE.size)
 
 
 @njit
-def assist_update(error_min, error_max, gain_error, error_time, calibration_time, share_full,  # type: ignore[no-untyped-def]
-                  log_min, log_max, rate_max, ability_rate, fixed_reference, clock, error,
-                  window, sums, lap,
-                  reference, log_scale, ability, target, abs_error, abs_torque, lap_samples,
-                  progress, dt):
-    # One control period.  Lap means (a moving window over the current lap, ``lap_samples``
-    # samples, at most W) of |e| and |τ_r| give the ability â: the assistive torque against
-    # the calibration lap's (while ``progress``, the task's own time — the phase under a time
-    # warp — is below T_cal), gated by the tracking error.  â sets the error allowance e*(â);
-    # ln σ moves so that the first-order mean ē holds e*, within bounds and rate limits.
+def assist_update(p, s, window, abs_error, abs_torque, lap_samples, progress, dt):  # type: ignore[no-untyped-def]
+    """One control period of the ability estimate and the impedance scale: gains ``p`` (rows
+    :data:`ASSIST_GAINS`), state ``s`` (rows :data:`ASSIST_STATE`) and its lap ``window``.
+
+    Lap means (a moving window over the current lap, ``lap_samples`` samples, at most W) of
+    |e| and |τ_r| give the ability â: the assistive torque against the calibration lap's
+    (while ``progress``, the task's own time — the phase under a time warp — is below T_cal),
+    gated by the tracking error.  â sets the error allowance e*(â); ln σ moves so that the
+    first-order mean ē holds e*, within bounds and rate limits.
+    """
+    _check_rows(p, s, _ASSIST_ROWS)
     n = abs_error.shape[0]
     capacity = window.shape[0]
-    started = clock[1] != 0.0
-    be = 1.0 - math.exp(-dt / error_time[0])
-    t = clock[0]
-    k = int(clock[2])
-    held = int(clock[3])
+    started = s[AS.started, 0] != 0.0
+    be = 1.0 - math.exp(-dt / p[AG.error_time, 0])
+    t = s[AS.time, 0]
+    k = int(s[AS.ring, 0])
+    held = int(s[AS.held, 0])
+    sums, lap = s[AS.sums], s[AS.lap]
     for i in range(n):
-        sums[i] += abs_error[i]
-        sums[n + i] += abs_torque[i]
-        error[i] = abs_error[i] if not started else error[i] + be * (abs_error[i] - error[i])
-    for c in range(2 * n):
-        window[k, c] = sums[c]
+        sums[SU.error, i] += abs_error[i]
+        sums[SU.torque, i] += abs_torque[i]
+        error = s[AS.error, i]
+        s[AS.error, i] = abs_error[i] if not started else error + be * (abs_error[i] - error)
+    for r in range(sums.shape[0]):
+        for i in range(n):
+            window[k, r, i] = sums[r, i]
     if held < capacity:
         held += 1
     length = min(max(int(lap_samples), 1), held)
-    for c in range(2 * n):
-        if length == held and held < capacity:
-            lap[c] = sums[c] / held  # everything since the start
-        else:
-            length = min(length, capacity - 1)
-            lap[c] = (sums[c] - window[(k - length) % capacity, c]) / length
+    whole = length == held and held < capacity  # everything since the start
+    if not whole:
+        length = min(length, capacity - 1)
+    for r in range(sums.shape[0]):
+        for i in range(n):
+            if whole:
+                lap[r, i] = sums[r, i] / held
+            else:
+                lap[r, i] = (sums[r, i] - window[(k - length) % capacity, r, i]) / length
     k = (k + 1) % capacity
-    calibrating = progress < calibration_time[0]
+    calibrating = progress < p[AG.calibration_time, 0]
     total = 0.0
     total_ref = 0.0
     worst = 0.0
     for i in range(n):
-        if calibrating and fixed_reference[0] == 0.0:
-            reference[i] = lap[n + i]
-        total += lap[n + i]
-        total_ref += reference[i]
-        ratio = lap[i] / target[i]
+        if calibrating and p[AG.fixed_reference, 0] == 0.0:
+            s[AS.reference, i] = lap[SU.torque, i]
+        total += lap[SU.torque, i]
+        total_ref += s[AS.reference, i]
+        ratio = lap[SU.error, i] / s[AS.target, i]
         if ratio > worst:
             worst = ratio
     if calibrating or total_ref <= 0.0:
         wanted = 0.0
     else:
         independence = 1.0 - total / total_ref
-        wanted = min(max(independence / share_full[0], 0.0), 1.0)
+        wanted = min(max(independence / p[AG.share_full, 0], 0.0), 1.0)
         wanted = wanted * min(max(2.0 - worst, 0.0), 1.0)
-    step = ability_rate[0] * dt
-    a = ability[0] + min(max(wanted - ability[0], -step), step)
-    ability[0] = min(max(a, 0.0), 1.0)
+    step = p[AG.ability_rate, 0] * dt
+    before = s[AS.ability, 0]
+    a = before + min(max(wanted - before, -step), step)
+    ability = min(max(a, 0.0), 1.0)
+    rate_max, log_min, log_max = p[AG.rate_max, 0], p[AG.log_min, 0], p[AG.log_max, 0]
     for i in range(n):
-        target[i] = error_min[i] + ability[0] * (error_max[i] - error_min[i])
-        rate = gain_error[0] * (error[i] / target[i] - 1.0)
-        rate = min(max(rate, -rate_max[0]), rate_max[0])
-        value = log_scale[i] + dt * rate
-        log_scale[i] = min(max(value, log_min[0]), log_max[0])
-    clock[0] = t + dt
-    clock[1] = 1.0
-    clock[2] = k
-    clock[3] = held
+        s[AS.target, i] = p[AG.error_min, i] + ability * (p[AG.error_max, i]
+                                                          - p[AG.error_min, i])
+        rate = p[AG.gain_error, 0] * (s[AS.error, i] / s[AS.target, i] - 1.0)
+        rate = min(max(rate, -rate_max), rate_max)
+        value = s[AS.log_scale, i] + dt * rate
+        s[AS.log_scale, i] = min(max(value, log_min), log_max)
+    for i in range(s.shape[1]):
+        s[AS.ability, i] = ability
+        s[AS.time, i] = t + dt
+        s[AS.started, i] = 1.0
+        s[AS.ring, i] = k
+        s[AS.held, i] = held
 
 
 # ----------------------------------------------------------------------------------------------
 # 3. Training speed: time warp over a tabulated θ_d(s)
 
-WarpGains = namedtuple("WarpGains", [
-    "period_min", "period_max", "nominal_period", "time_constant", "accel_max", "step",
-    "theta", "dtheta", "ddtheta", "rate_cap"])
-"""Scalars as (1,) arrays: T_min, T_max, T_0, τ_s [s], s̈_max [1/s], grid step Δs [s]; tables on
-s = k Δs: θ_d (N, n) [rad], θ_d′ (N, n) [rad/s], θ_d″ (N, n) [rad/s²], r_cap (N,) (the largest
-ṡ the velocity constraint allows ahead of s)."""
-WarpState = namedtuple("WarpState", ["phase"])
-"""``phase`` (4,): s [s], ṡ, s̈ [1/s], started flag."""
+WARP_GAINS = Layout("warp gains", "period_min", "period_max", "nominal_period", "time_constant",
+                    "accel_max", "step")
+"""Scalars (broadcast): T_min, T_max, T_0, τ_s [s], s̈_max [1/s], the phase table's grid step
+Δs [s].  The table (θ_d (N, n) [rad], θ_d′ (N, n) [rad/s], θ_d″ (N, n) [rad/s²] on s = k Δs,
+and r_cap (N,), the largest ṡ the velocity constraint allows ahead of s) travels as arrays of
+its own."""
+WARP_STATE = Layout("warp state", "phase", "rate", "accel", "started")
+"""Scalars (broadcast): the phase s [s], ṡ, s̈ [1/s], the started flag."""
+WG, WS = WARP_GAINS.index, WARP_STATE.index
+_WARP_ROWS = (WARP_GAINS.size, WARP_STATE.size)
 
 
 @njit
 def table_sample(step, theta, dtheta, ddtheta, s, out_theta, out_dtheta, out_ddtheta):  # type: ignore[no-untyped-def]
     # θ_d(s), θ_d′(s), θ_d″(s) by cubic Hermite interpolation (θ from θ, θ′; θ′ from θ′, θ″)
-    # and linear θ″; s is clamped to the table.
+    # and linear θ″; s is clamped to the table.  ``step``: Δs in its first entry.
     last = theta.shape[0] - 1
     x = s / step[0]
     if x < 0.0:
@@ -207,90 +249,103 @@ def table_sample(step, theta, dtheta, ddtheta, s, out_theta, out_dtheta, out_ddt
 
 
 @njit
-def warp_step(period_min, period_max, nominal_period, time_constant, accel_max, step, theta,  # type: ignore[no-untyped-def]
-              dtheta, ddtheta, rate_cap, phase, ability, dt, out_theta, out_dtheta,
+def warp_step(p, s, theta, dtheta, ddtheta, rate_cap, ability, dt, out_theta, out_dtheta,  # type: ignore[no-untyped-def]
               out_ddtheta):
-    # θ_d, θ̇_d, θ̈_d at the current phase, then advance the phase by dt.  Returns the period
-    # T(â) asked for by the ability [s].
-    s, sdot = phase[0], phase[1]
-    period = period_max[0] - ability * (period_max[0] - period_min[0])
-    target = nominal_period[0] / period
+    """θ_d, θ̇_d, θ̈_d at the current phase, then advance the phase by ``dt``: gains ``p``
+    (rows :data:`WARP_GAINS`), state ``s`` (rows :data:`WARP_STATE`), the phase table
+    ``theta``, ``dtheta``, ``ddtheta``, ``rate_cap``.  Returns the period T(â) asked for by the
+    ability [s]."""
+    _check_rows(p, s, _WARP_ROWS)
+    phase, sdot = s[WS.phase, 0], s[WS.rate, 0]
+    period = p[WG.period_max, 0] - ability * (p[WG.period_max, 0] - p[WG.period_min, 0])
+    target = p[WG.nominal_period, 0] / period
     last = rate_cap.shape[0] - 1
-    j = int(s / step[0])
+    j = int(phase / p[WG.step, 0])
     if j > last:
         j = last
     if j < 0:
         j = 0
     if rate_cap[j] < target:
         target = rate_cap[j]
-    sddot = (target - sdot) / time_constant[0]
-    sddot = min(max(sddot, -accel_max[0]), accel_max[0])
-    table_sample(step, theta, dtheta, ddtheta, s, out_theta, out_dtheta, out_ddtheta)
-    n = out_theta.shape[0]
-    for i in range(n):
+    accel_max = p[WG.accel_max, 0]
+    sddot = (target - sdot) / p[WG.time_constant, 0]
+    sddot = min(max(sddot, -accel_max), accel_max)
+    table_sample(p[WG.step], theta, dtheta, ddtheta, phase, out_theta, out_dtheta, out_ddtheta)
+    for i in range(out_theta.shape[0]):
         d1 = out_dtheta[i]
         out_ddtheta[i] = out_ddtheta[i] * sdot * sdot + d1 * sddot
         out_dtheta[i] = d1 * sdot
-    phase[0] = s + dt * sdot + 0.5 * dt * dt * sddot
-    phase[1] = sdot + dt * sddot
-    phase[2] = sddot
-    phase[3] = 1.0
+    for i in range(s.shape[1]):
+        s[WS.phase, i] = phase + dt * sdot + 0.5 * dt * dt * sddot
+        s[WS.rate, i] = sdot + dt * sddot
+        s[WS.accel, i] = sddot
+        s[WS.started, i] = 1.0
     return period
 
 
 # ----------------------------------------------------------------------------------------------
 # 4. Hardware timing: predictor over a measurement delay of d control periods
 
-PredictorGains = namedtuple("PredictorGains", ["alpha", "delay_steps"])
-"""``alpha`` α per joint (n,) [1/(kg·m²)]; ``delay_steps`` (1,) d ≥ 0 (float holding an int)."""
-PredictorState = namedtuple("PredictorState", ["started", "commands", "prev_motor_velocity",
-                                               "prev_link_velocity", "prev_prediction"])
-"""``started`` (1,): the number of samples seen; ``commands`` (d_max + 1, n): the last commands
-u_{k−1}, u_{k−2}, … (row 0 newest); the previous delayed θ̇_m and θ̇_l and the previous
-predicted θ̇_m (n,)."""
+PREDICTOR_GAINS = Layout("predictor gains", "alpha", "delay_steps")
+"""``alpha`` α per joint [1/(kg·m²)]; ``delay_steps`` d ≥ 0 (a float holding an int,
+broadcast)."""
+PREDICTOR_STATE = Layout("predictor state", "started", "prev_motor_velocity",
+                         "prev_link_velocity", "prev_prediction")
+"""``started``: the number of samples seen (broadcast); per joint, the previous delayed θ̇_m
+and θ̇_l and the previous predicted θ̇_m [rad/s].  The command history, an array of its own of
+shape (d_max + 1, n), holds u_{k−1}, u_{k−2}, … (row 0 newest; :func:`push_command`)."""
+PREDICTED = Layout("predictor output", "theta_motor", "dtheta_motor", "theta_link",
+                   "dtheta_link", "applied_torque")
+"""The rows :func:`delay_predictor` writes: the predicted motor and link states and the TDE
+input u' that goes with them."""
+PG, PS, PO = PREDICTOR_GAINS.index, PREDICTOR_STATE.index, PREDICTED.index
+_PREDICTOR_ROWS = (PREDICTOR_GAINS.size, PREDICTOR_STATE.size)
 
 
 @njit
-def delay_predictor(alpha, delay_steps, started, commands, prev_motor_velocity,  # type: ignore[no-untyped-def]
-                    prev_link_velocity, prev_prediction, theta_m, dtheta_m, theta_l, dtheta_l,
-                    dt, out_theta_m, out_dtheta_m, out_theta_l, out_dtheta_l, out_applied):
-    # Predict the states at the present instant from measurements d·dt old.
+def delay_predictor(p, s, commands, theta_m, dtheta_m, theta_l, dtheta_l, dt, out):  # type: ignore[no-untyped-def]
+    """Predict the states at the present instant from measurements d·dt old: gains ``p``
+    (rows :data:`PREDICTOR_GAINS`), state ``s`` (rows :data:`PREDICTOR_STATE`), the command
+    history ``commands``; writes the rows of ``out`` (:data:`PREDICTED`)."""
     # Motor: ÿ = F + αu with F from the delay-aligned TDE (10), F = Δẏ/h − α u_{k−1−d}
     # (tde_law on the delayed velocities and the command that acted between them); the commands
     # u_{k−d} … u_{k−1} that acted since the measurement are integrated exactly (ZOH).
     # Link: constant acceleration over the delay, acceleration by backward difference.
-    # out_applied is the input u' with (v̂_k − v̂_{k−1})/h − α u' = F (tde_input, the inverse
-    # of (10)): handed to a TDE that differentiates the predicted velocity, it makes that TDE's
-    # estimate the delay-aligned F (differencing the prediction alone would extrapolate F by d
-    # samples, unstable for d ≥ 2).
+    # The applied_torque row is the input u' with (v̂_k − v̂_{k−1})/h − α u' = F (tde_input,
+    # the inverse of (10)): handed to a TDE that differentiates the predicted velocity, it
+    # makes that TDE's estimate the delay-aligned F (differencing the prediction alone would
+    # extrapolate F by d samples, unstable for d ≥ 2).
     # The first d samples are younger than d periods (the loop holds its first sample), so the
     # horizon is min(d, samples seen).
-    d = min(int(delay_steps[0]), int(started[0]))
-    n = theta_m.shape[0]
-    for i in range(n):
-        if started[0] == 0.0 or d == 0:
+    _check_rows(p, s, _PREDICTOR_ROWS)
+    seen = s[PS.started, 0]
+    d = min(int(p[PG.delay_steps, 0]), int(seen))
+    for i in range(theta_m.shape[0]):
+        alpha = p[PG.alpha, i]
+        if seen == 0.0 or d == 0:
             acc_l = 0.0
             f = 0.0
         else:
-            acc_l = (dtheta_l[i] - prev_link_velocity[i]) / dt
-            f = tde_law(dtheta_m[i], prev_motor_velocity[i], alpha[i], commands[d, i], dt)
+            acc_l = (dtheta_l[i] - s[PS.prev_link_velocity, i]) / dt
+            f = tde_law(dtheta_m[i], s[PS.prev_motor_velocity, i], alpha, commands[d, i], dt)
         y = theta_m[i]
         v = dtheta_m[i]
         for j in range(d - 1, -1, -1):
-            a = f + alpha[i] * commands[j, i]
+            a = f + alpha * commands[j, i]
             y = y + dt * v + 0.5 * dt * dt * a
             v = v + dt * a
         big = d * dt
-        out_theta_m[i] = y
-        out_dtheta_m[i] = v
-        out_theta_l[i] = theta_l[i] + big * dtheta_l[i] + 0.5 * big * big * acc_l
-        out_dtheta_l[i] = dtheta_l[i] + big * acc_l
-        previous = v if started[0] == 0.0 else prev_prediction[i]
-        out_applied[i] = tde_input(v, previous, alpha[i], f, dt)
-        prev_motor_velocity[i] = dtheta_m[i]
-        prev_link_velocity[i] = dtheta_l[i]
-        prev_prediction[i] = v
-    started[0] += 1.0
+        out[PO.theta_motor, i] = y
+        out[PO.dtheta_motor, i] = v
+        out[PO.theta_link, i] = theta_l[i] + big * dtheta_l[i] + 0.5 * big * big * acc_l
+        out[PO.dtheta_link, i] = dtheta_l[i] + big * acc_l
+        previous = v if seen == 0.0 else s[PS.prev_prediction, i]
+        out[PO.applied_torque, i] = tde_input(v, previous, alpha, f, dt)
+        s[PS.prev_motor_velocity, i] = dtheta_m[i]
+        s[PS.prev_link_velocity, i] = dtheta_l[i]
+        s[PS.prev_prediction, i] = v
+    for i in range(s.shape[1]):
+        s[PS.started, i] = seen + 1.0
 
 
 def push_command(commands: np.ndarray, u: np.ndarray) -> None:

@@ -38,14 +38,15 @@ import numpy as np
 
 from sulpes.controllers.base import Controller, per_joint
 from sulpes.controllers.future_laws import (
-    AssistGains,
-    AssistState,
-    FilterGains,
-    FilterState,
-    PredictorGains,
-    PredictorState,
-    WarpGains,
-    WarpState,
+    ASSIST_GAINS,
+    ASSIST_STATE,
+    ASSIST_SUMS,
+    FILTER_GAINS,
+    FILTER_STATE,
+    PREDICTED,
+    PREDICTOR_GAINS,
+    PREDICTOR_STATE,
+    WARP_STATE,
     assist_update,
     delay_predictor,
     position_filter,
@@ -80,6 +81,9 @@ __all__ = [
 :data:`TRAINER_PRESETS`) live in :mod:`sulpes.controllers.trainer_params` and are re-exported
 here."""
 
+AG, AS = ASSIST_GAINS.index, ASSIST_STATE.index
+WS, PG, PO = WARP_STATE.index, PREDICTOR_GAINS.index, PREDICTED.index
+
 
 class Trainer(Controller):
     """UPPAC with the future-work stages around it; see the module docstring."""
@@ -104,36 +108,20 @@ class Trainer(Controller):
         self.table = phase_table
         if params.assist is not None:
             a = params.assist
-            e_max = per_joint("assist.error_max", a.error_max, n, positive=True)
-            e_min = per_joint("assist.error_min", a.error_min, n, positive=True)
-            if np.any(e_min > e_max):
-                raise ConfigError("assist.error_min", a.error_min, "must not exceed error_max")
-            self._assist_gains = AssistGains(
-                error_min=e_min, error_max=e_max, gain_error=np.array([a.gain_error]),
-                error_time=np.array([a.error_time]),
-                calibration_time=np.array([a.lap_time]),
-                share_full=np.array([a.share_full]),
-                log_min=np.array([math.log(a.scale_min)]),
-                log_max=np.array([math.log(a.scale_max)]), rate_max=np.array([a.rate_max]),
-                ability_rate=np.array([a.ability_rate]),
-                fixed_reference=np.array([0.0 if a.reference_torque is None else 1.0]))
+            self._assist_gains = a.gains(n)
             self._reference = None if a.reference_torque is None else per_joint(
                 "assist.reference_torque", a.reference_torque, n, positive=True)
         if params.speed is not None and phase_table is not None:
-            sp = params.speed
-            self._warp_gains = WarpGains(
-                period_min=np.array([sp.period_min]), period_max=np.array([sp.period_max]),
-                nominal_period=np.array([sp.nominal_period]),
-                time_constant=np.array([sp.time_constant]), accel_max=np.array([sp.accel_max]),
-                step=np.array([phase_table.step]),
-                theta=np.ascontiguousarray(phase_table.theta, dtype=float),
-                dtheta=np.ascontiguousarray(phase_table.dtheta, dtype=float),
-                ddtheta=np.ascontiguousarray(phase_table.ddtheta, dtype=float),
-                rate_cap=np.ascontiguousarray(phase_table.rate_cap, dtype=float))
+            self._warp_gains = params.speed.gains(phase_table, n)
+            self._warp_table = (np.ascontiguousarray(phase_table.theta, dtype=float),
+                                np.ascontiguousarray(phase_table.dtheta, dtype=float),
+                                np.ascontiguousarray(phase_table.ddtheta, dtype=float),
+                                np.ascontiguousarray(phase_table.rate_cap, dtype=float))
+            """θ_d, θ_d′, θ_d″ and r_cap of the phase table, as :func:`warp_step` reads them."""
         if params.predictor is not None:
-            self._predictor_gains = PredictorGains(
-                alpha=per_joint("uppac.alpha", params.uppac.alpha, n, positive=True),
-                delay_steps=np.zeros(1))
+            self._predictor_gains = PREDICTOR_GAINS.pack({
+                "alpha": per_joint("uppac.alpha", params.uppac.alpha, n, positive=True),
+                "delay_steps": 0.0}, n)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -141,23 +129,26 @@ class Trainer(Controller):
         n, p = self.n, self.params
         self.inner.reset()
         self._filter_dt = math.nan
-        self._filter_gain = FilterGains(gain=np.ones(2 * n))
-        self._filter_state = FilterState(started=np.zeros(1), angle=np.zeros(2 * n),
-                                         velocity=np.zeros(2 * n))
+        # The angle filters' channels: θ_l of every joint, then θ_m (gains set at the first
+        # sample, for its control period).
+        self._filter_gains = FILTER_GAINS.zeros(2 * n)
+        self._filter_state = FILTER_STATE.zeros(2 * n)
         if p.assist is not None:
-            self._assist_state = AssistState(
-                clock=np.zeros(4), error=np.zeros(n), window=np.zeros((1, 2 * n)),
-                sums=np.zeros(2 * n), lap=np.zeros(2 * n),
-                reference=np.zeros(n) if self._reference is None else self._reference.copy(),
-                log_scale=np.full(n, math.log(p.assist.scale_initial)), ability=np.zeros(1),
-                target=self._assist_gains.error_min.copy())
+            self._assist_state = ASSIST_STATE.pack({
+                "time": 0.0, "started": 0.0, "ring": 0.0, "held": 0.0, "error": 0.0,
+                "reference": 0.0 if self._reference is None else self._reference,
+                "log_scale": math.log(p.assist.scale_initial),
+                "target": self._assist_gains[AG.error_min], "sums": 0.0,
+                "lap": 0.0, "ability": 0.0}, n)
+            self._assist_window = np.zeros((1, ASSIST_SUMS.size, n))
+            """The lap window of :func:`assist_update`, sized at the first sample."""
         if p.speed is not None:
-            self._warp_state = WarpState(phase=np.array([0.0, p.speed.initial_rate, 0.0, 0.0]))
+            self._warp_state = WARP_STATE.pack({"phase": 0.0, "rate": p.speed.initial_rate,
+                                                "accel": 0.0, "started": 0.0}, n)
         if p.predictor is not None:
-            self._predictor_state = PredictorState(
-                started=np.zeros(1), commands=np.zeros((p.predictor.max_steps + 1, n)),
-                prev_motor_velocity=np.zeros(n), prev_link_velocity=np.zeros(n),
-                prev_prediction=np.zeros(n))
+            self._predictor_state = PREDICTOR_STATE.zeros(n)
+            self._commands = np.zeros((p.predictor.max_steps + 1, n))
+            """The predictor's command history (row 0 newest)."""
         self._t_start: float | None = None
         self._cue = (0.0, 0.0, p.speed.initial_rate if p.speed is not None else 1.0, 0.0)
         self._history: dict[str, np.ndarray] = {}
@@ -216,7 +207,8 @@ class Trainer(Controller):
     @property
     def assist_scale(self) -> np.ndarray | None:
         """σ per joint, or None without the assist stage."""
-        return np.exp(self._assist_state.log_scale) if self.params.assist is not None else None
+        return np.exp(self._assist_state[AS.log_scale]) if self.params.assist is not None \
+            else None
 
     # ------------------------------------------------------------------ stages
     def _predict(self, m: Measurement, dt: float) -> Measurement:
@@ -228,7 +220,7 @@ class Trainer(Controller):
             raise ConfigError("predictor.delay", self.params.predictor.delay,
                               f"must be a whole number (<= {self.params.predictor.max_steps}) "
                               f"of control periods ({dt:g} s)")
-        g.delay_steps[0] = steps
+        g[PG.delay_steps] = steps
         n = self.n
         if m.applied_torque is not None:
             # The drive's report of the torque that acted over the last period is u_{k-1} after
@@ -236,34 +228,32 @@ class Trainer(Controller):
             # torques made the TDE's estimate grow without bound under saturation.)
             applied = np.asarray(m.applied_torque, dtype=float)
             known = np.isfinite(applied)
-            st.commands[0, known] = applied[known]
-        out = [np.empty(n) for _ in range(5)]
-        delay_predictor(g.alpha, g.delay_steps, st.started, st.commands,
-                        st.prev_motor_velocity, st.prev_link_velocity, st.prev_prediction,
-                        np.asarray(m.theta_motor, dtype=float),
+            self._commands[0, known] = applied[known]
+        out = np.empty((PREDICTED.size, n))
+        delay_predictor(g, st, self._commands, np.asarray(m.theta_motor, dtype=float),
                         np.asarray(m.dtheta_motor, dtype=float),
                         np.asarray(m.theta_link, dtype=float),
-                        np.asarray(m.dtheta_link, dtype=float), dt, *out)
+                        np.asarray(m.dtheta_link, dtype=float), dt, out)
         # UPPAC's TDE differentiates the predicted velocity and subtracts the drive's report;
         # the predictor's u' makes that estimate the delay-aligned F (see delay_predictor).
-        return dataclasses.replace(m, theta_motor=out[0], dtheta_motor=out[1],
-                                   theta_link=out[2], dtheta_link=out[3],
-                                   applied_torque=out[4] if steps else m.applied_torque)
+        return dataclasses.replace(m, theta_motor=out[PO.theta_motor],
+                                   dtheta_motor=out[PO.dtheta_motor],
+                                   theta_link=out[PO.theta_link],
+                                   dtheta_link=out[PO.dtheta_link],
+                                   applied_torque=out[PO.applied_torque] if steps
+                                   else m.applied_torque)
 
     def _filter(self, m: Measurement, dt: float) -> Measurement:
         af = self.params.angle_filter
         assert af is not None
         n = self.n
         if dt != self._filter_dt:
-            self._filter_gain.gain[:n] = 1.0 - math.exp(-af.bandwidth * dt)
-            self._filter_gain.gain[n:] = 1.0 - math.exp(-af.bandwidth * dt) if af.motor else 1.0
+            self._filter_gains = af.gains(n, dt)
             self._filter_dt = dt
         angles = np.concatenate([m.theta_link, m.theta_motor]).astype(float)
         rates = np.concatenate([m.dtheta_link, m.dtheta_motor]).astype(float)
         out = np.empty(2 * n)
-        st = self._filter_state
-        position_filter(self._filter_gain.gain, st.started, st.angle, st.velocity, angles, rates,
-                        dt, out)
+        position_filter(self._filter_gains, self._filter_state, angles, rates, dt, out)
         return dataclasses.replace(m, theta_link=out[:n], theta_motor=out[n:])
 
     # ------------------------------------------------------------------ step
@@ -279,23 +269,23 @@ class Trainer(Controller):
         diag: dict[str, np.ndarray] = {}
         theta_d, dtheta_d, ddtheta_d = reference.theta, reference.dtheta, reference.ddtheta
         if p.speed is not None:
-            g, ph = self._warp_gains, self._warp_state.phase
-            s, sdot = float(ph[0]), float(ph[1])
-            ability = float(self._assist_state.ability[0])
+            ws = self._warp_state
+            s, sdot = float(ws[WS.phase, 0]), float(ws[WS.rate, 0])
+            ability = float(self._assist_state[AS.ability, 0])
             theta_d, dtheta_d, ddtheta_d = np.empty(self.n), np.empty(self.n), np.empty(self.n)
             t_k = measurement.t - self._t_start
-            period = warp_step(g.period_min, g.period_max, g.nominal_period, g.time_constant,
-                               g.accel_max, g.step, g.theta, g.dtheta, g.ddtheta, g.rate_cap,
-                               ph, ability, dt, theta_d, dtheta_d, ddtheta_d)
-            self._cue = (t_k, s, sdot, float(ph[2]))
+            period = warp_step(self._warp_gains, ws, *self._warp_table, ability, dt, theta_d,
+                               dtheta_d, ddtheta_d)
+            accel = float(ws[WS.accel, 0])
+            self._cue = (t_k, s, sdot, accel)
             diag.update(phase=np.array(s), phase_rate=np.array(sdot),
-                        phase_accel=np.array(float(ph[2])), period_target=np.array(period),
+                        phase_accel=np.array(accel), period_target=np.array(period),
                         period=np.array(p.speed.nominal_period / sdot),
                         theta_d_used=theta_d.copy(), dtheta_d_used=dtheta_d.copy(),
                         ddtheta_d_used=ddtheta_d.copy())
         error = theta_d - m.theta_link
         if p.assist is not None:
-            sigma = np.exp(self._assist_state.log_scale)
+            sigma = np.exp(self._assist_state[AS.log_scale])
             inner_ref = Reference(t=reference.t, theta=m.theta_link + sigma * error,
                                   dtheta=m.dtheta_link + sigma * (dtheta_d - m.dtheta_link),
                                   ddtheta=ddtheta_d)
@@ -309,26 +299,23 @@ class Trainer(Controller):
             tau_r = np.asarray(command.assist_torque_ref, dtype=float)
             longest = p.assist.lap_time if p.speed is None else \
                 p.speed.period_max * p.assist.lap_time / p.speed.nominal_period
-            if st.clock[1] == 0.0:
+            if st[AS.started, 0] == 0.0:
                 # the lap window, sized for this control period and the slowest lap
-                st = st._replace(window=np.zeros((max(round(longest / dt), 2), 2 * self.n)))
-                self._assist_state = st
+                self._assist_window = np.zeros((max(round(longest / dt), 2), ASSIST_SUMS.size,
+                                                self.n))
             # one lap: the nominal one, or with the time warp the current one (T_0/ṡ scaled)
             lap_time = p.assist.lap_time if p.speed is None else \
-                p.assist.lap_time / max(float(self._warp_state.phase[1]), 1e-6)
-            lap_samples = min(round(lap_time / dt), st.window.shape[0] - 1)
+                p.assist.lap_time / max(float(self._warp_state[WS.rate, 0]), 1e-6)
+            lap_samples = min(round(lap_time / dt), self._assist_window.shape[0] - 1)
             # the calibration lap is one lap of the task: in time, or in phase under the warp
-            progress = float(st.clock[0]) if p.speed is None else float(self._warp_state.phase[0])
-            assist_update(a.error_min, a.error_max, a.gain_error, a.error_time,
-                          a.calibration_time, a.share_full, a.log_min, a.log_max, a.rate_max,
-                          a.ability_rate, a.fixed_reference, st.clock, st.error, st.window,
-                          st.sums, st.lap,
-                          st.reference, st.log_scale, st.ability, st.target, np.abs(error),
-                          np.abs(tau_r), float(lap_samples), progress, dt)
-            diag.update(assist_scale=sigma, ability=np.array(float(st.ability[0])),
-                        error_filtered=st.error.copy(), error_target=st.target.copy())
+            progress = float(st[AS.time, 0]) if p.speed is None \
+                else float(self._warp_state[WS.phase, 0])
+            assist_update(a, st, self._assist_window, np.abs(error), np.abs(tau_r),
+                          float(lap_samples), progress, dt)
+            diag.update(assist_scale=sigma, ability=np.array(float(st[AS.ability, 0])),
+                        error_filtered=st[AS.error].copy(), error_target=st[AS.target].copy())
         if p.predictor is not None:
-            push_command(self._predictor_state.commands, np.asarray(command.motor_torque))
+            push_command(self._commands, np.asarray(command.motor_torque))
         diag["deflection"] = command.diagnostics["theta_r"] - m.theta_link
         diag["theta_link_used"] = np.asarray(m.theta_link, dtype=float).copy()
         diagnostics = {**command.diagnostics, **diag}

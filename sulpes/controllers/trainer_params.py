@@ -4,7 +4,8 @@
 :class:`TrainerParams`; every class here is also importable from
 :mod:`sulpes.controllers.trainer` and :mod:`sulpes.controllers`.  They are plain frozen
 dataclasses, checked when built: a bad value raises :class:`~sulpes.errors.ConfigError` with what
-is wrong.
+is wrong.  A stage's :meth:`gains` packs its kernel's gain rows through the kernel's layout
+(:mod:`sulpes.controllers.future_laws`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from sulpes.controllers.future_laws import ASSIST_GAINS, FILTER_GAINS, WARP_GAINS
+from sulpes.controllers.layout import per_joint
 from sulpes.controllers.uppac import UppacParams
 from sulpes.errors import ConfigError
 
@@ -46,6 +49,16 @@ class AngleFilterParams:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.bandwidth) and self.bandwidth > 0):
             raise ConfigError("angle_filter.bandwidth", self.bandwidth, "must be > 0 rad/s")
+
+    def gains(self, n: int, dt: float) -> np.ndarray:
+        """The rows of :data:`~sulpes.controllers.future_laws.FILTER_GAINS` for ``n`` joints
+        at the control period ``dt`` [s]: the channels θ_l of every joint, then θ_m (L = 1
+        where :attr:`motor` is off: the measured θ_m passes)."""
+        rows = FILTER_GAINS.pack({"gain": 1.0}, 2 * n)
+        rows[FILTER_GAINS.row("gain"), :n] = 1.0 - math.exp(-self.bandwidth * dt)
+        rows[FILTER_GAINS.row("gain"), n:] = 1.0 - math.exp(-self.bandwidth * dt) \
+            if self.motor else 1.0
+        return rows
 
 
 @dataclass(frozen=True)
@@ -96,6 +109,25 @@ class AssistParams:
             raise ConfigError("assist.scale_min/scale_initial/scale_max",
                               (self.scale_min, self.scale_initial, self.scale_max),
                               "need 0 < scale_min <= scale_initial <= scale_max")
+
+    def gains(self, n: int) -> np.ndarray:
+        """The rows of :data:`~sulpes.controllers.future_laws.ASSIST_GAINS` for ``n`` joints.
+
+        Raises:
+            ConfigError: ``error_min`` or ``error_max`` is not one positive number per joint,
+                or ``error_min`` exceeds ``error_max``.
+        """
+        e_max = per_joint("assist.error_max", self.error_max, n, positive=True)
+        e_min = per_joint("assist.error_min", self.error_min, n, positive=True)
+        if np.any(e_min > e_max):
+            raise ConfigError("assist.error_min", self.error_min, "must not exceed error_max")
+        return ASSIST_GAINS.pack({
+            "error_min": e_min, "error_max": e_max, "gain_error": self.gain_error,
+            "error_time": self.error_time, "calibration_time": self.lap_time,
+            "share_full": self.share_full, "log_min": math.log(self.scale_min),
+            "log_max": math.log(self.scale_max), "rate_max": self.rate_max,
+            "ability_rate": self.ability_rate,
+            "fixed_reference": 0.0 if self.reference_torque is None else 1.0}, n)
 
 
 @dataclass(frozen=True)
@@ -152,6 +184,14 @@ class SpeedParams:
             value = getattr(self, key)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"speed.{key}", value, "must be finite and > 0")
+
+    def gains(self, table: PhaseTable, n: int) -> np.ndarray:
+        """The rows of :data:`~sulpes.controllers.future_laws.WARP_GAINS` for ``n`` joints
+        over the phase table ``table``."""
+        return WARP_GAINS.pack({
+            "period_min": self.period_min, "period_max": self.period_max,
+            "nominal_period": self.nominal_period, "time_constant": self.time_constant,
+            "accel_max": self.accel_max, "step": table.step}, n)
 
 
 @dataclass(frozen=True)

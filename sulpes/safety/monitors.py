@@ -11,8 +11,8 @@ with a stated time to react, judged on what the controller asks and reports, nev
 
 The first two run on the controller's command before any shaping (:func:`_monitor_controller`),
 the third per joint on the shaped one (:func:`_windup`); both are called by
-``supervisor_command`` (:mod:`sulpes.safety.stop`) while the supervisor assists.  Their memory
-rows and event codes are in :mod:`sulpes.safety.layout`.
+``supervisor_command`` (:mod:`sulpes.safety.stop`) while the supervisor assists.  The rows of
+their arrays and their event codes are declared in :mod:`sulpes.safety.layout`.
 """
 
 from __future__ import annotations
@@ -20,28 +20,11 @@ from __future__ import annotations
 import math
 
 from sulpes.jit import njit
-from sulpes.safety.layout import (
-    _CMD_OVER,
-    _G_COMMAND_CYCLES,
-    _G_COMMAND_FACTOR,
-    _G_TORQUE_LIMIT,
-    _G_TRACKING_BOUND,
-    _G_TRACKING_CYCLES,
-    _G_WINDUP_CYCLES,
-    _G_WINDUP_GROWTH,
-    _K_COMMAND,
-    _K_TRACKING,
-    _K_WINDUP,
-    _T_COMMAND,
-    _T_TRACKING,
-    _T_WINDUP,
-    _TRACK_OVER,
-    _WIND_COUNT,
-    _WIND_START,
-    _stop,
-)
+from sulpes.safety.layout import KINDS, LIMITS, MEMORY, TEMPLATES, _stop
 
 __all__: list[str] = []
+
+L, M, K, T = LIMITS.index, MEMORY.index, KINDS.index, TEMPLATES.index
 
 
 @njit
@@ -50,29 +33,29 @@ def _monitor_controller(g, mem, sc, rep, ev, torque, assist, has_assist, spring)
     ``command_factor`` × the limit, and the felt spring torque away from its τ_r."""
     n = torque.shape[0]
     for j in range(n):
-        limit = g[_G_TORQUE_LIMIT, j]
+        limit = g[L.torque_limit, j]
         ratio = abs(torque[j]) / limit
-        if ratio > g[_G_COMMAND_FACTOR, 0]:
-            mem[_CMD_OVER, j] += 1.0
+        if ratio > g[L.command_factor, 0]:
+            mem[M.cmd_over, j] += 1.0
         else:
-            mem[_CMD_OVER, j] = 0.0
-        if mem[_CMD_OVER, j] >= g[_G_COMMAND_CYCLES, 0]:
-            _stop(sc, rep, ev, _K_COMMAND, j, _T_COMMAND, 0, ratio)
-            mem[_CMD_OVER, j] = 0.0
+            mem[M.cmd_over, j] = 0.0
+        if mem[M.cmd_over, j] >= g[L.command_cycles, 0]:
+            _stop(sc, rep, ev, K.command_limit, j, T.command, 0, ratio)
+            mem[M.cmd_over, j] = 0.0
     if not has_assist:
         return
     for j in range(n):
         error = abs(spring[j] - assist[j])
         if not math.isfinite(assist[j]):
-            mem[_TRACK_OVER, j] = 0.0
+            mem[M.track_over, j] = 0.0
             continue
-        if error > g[_G_TRACKING_BOUND, j]:
-            mem[_TRACK_OVER, j] += 1.0
+        if error > g[L.tracking_bound, j]:
+            mem[M.track_over, j] += 1.0
         else:
-            mem[_TRACK_OVER, j] = 0.0
-        if mem[_TRACK_OVER, j] >= g[_G_TRACKING_CYCLES, 0]:
-            _stop(sc, rep, ev, _K_TRACKING, j, _T_TRACKING, 0, error)
-            mem[_TRACK_OVER, j] = 0.0
+            mem[M.track_over, j] = 0.0
+        if mem[M.track_over, j] >= g[L.tracking_cycles, 0]:
+            _stop(sc, rep, ev, K.tracking, j, T.tracking, 0, error)
+            mem[M.track_over, j] = 0.0
 
 
 
@@ -81,13 +64,13 @@ def _windup(g, mem, sc, rep, ev, j, torque, o, limit):  # type: ignore[no-untype
     """Wind-up on joint ``j``: the controller's command ``torque[j]`` that the supervisor clips
     to ``o`` (its limit ``limit``) and that keeps growing."""
     if abs(torque[j] - o) > 1e-9 * limit:
-        if mem[_WIND_COUNT, j] == 0.0:
-            mem[_WIND_START, j] = abs(torque[j])
-        mem[_WIND_COUNT, j] += 1.0
-        grown = abs(torque[j]) - mem[_WIND_START, j]
-        if mem[_WIND_COUNT, j] >= g[_G_WINDUP_CYCLES, 0] and \
-                grown >= g[_G_WINDUP_GROWTH, 0] * limit:
-            _stop(sc, rep, ev, _K_WINDUP, j, _T_WINDUP, 0, grown)
-            mem[_WIND_COUNT, j] = 0.0
+        if mem[M.wind_count, j] == 0.0:
+            mem[M.wind_start, j] = abs(torque[j])
+        mem[M.wind_count, j] += 1.0
+        grown = abs(torque[j]) - mem[M.wind_start, j]
+        if mem[M.wind_count, j] >= g[L.windup_cycles, 0] and \
+                grown >= g[L.windup_growth, 0] * limit:
+            _stop(sc, rep, ev, K.windup, j, T.windup, 0, grown)
+            mem[M.wind_count, j] = 0.0
     else:
-        mem[_WIND_COUNT, j] = 0.0
+        mem[M.wind_count, j] = 0.0

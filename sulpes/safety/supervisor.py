@@ -55,7 +55,8 @@ define; each part lives in a module of its own in ``sulpes/safety/``:
 * :mod:`sulpes.safety.params`: :class:`SupervisorParams` (every limit, with its units), their
   validation, and :class:`SafetyEvent`;
 * :mod:`sulpes.safety.layout`: the states (:data:`NORMAL`, :data:`STOPPING`,
-  :data:`STOPPED`), the compiled kernels' memory layout and event codes, and the helpers they
+  :data:`STOPPED`), the layouts of the compiled kernels' arrays (limits, memory, scalars,
+  channels, the event table: named rows, indexed by name) and event codes, and the helpers they
   share;
 * :mod:`sulpes.safety.sensors`: the sensor checks and the monitors on the measurement (1 and
   2 above: :func:`supervisor_check`);
@@ -71,48 +72,19 @@ from typing import Any
 
 import numpy as np
 
-from sulpes.jit import pack_rows
 from sulpes.safety.layout import (
-    _DTL,
-    _DTM,
-    _EVENT_COLUMNS,
-    _HAS_ENVELOPE,
-    _HAS_HELD_CMD,
-    _HAS_LAST_CMD,
-    _HAS_OUTSIDE,
-    _HELD_CMD,
-    _LAST_CMD,
-    _MEMORY_ROWS,
-    _SCALARS,
-    _STATE,
-    _STOP_KINDS,
-    _T_COMMAND,
-    _T_FROZEN,
-    _T_MISSED,
-    _T_NO_FIRST,
-    _T_NONFINITE,
-    _T_RAMP_IN,
-    _T_RANGE,
-    _T_RATE,
-    _T_REACQUIRE,
-    _T_REJECTED,
-    _T_REJECTED_HELD,
-    _T_RUN,
-    _T_SPEED,
-    _T_STOP,
-    _T_STOPPED,
-    _T_TRACKING,
-    _T_WATCHDOG,
-    _T_WINDUP,
-    _TL,
-    _TM,
-    _TS,
+    CHANNEL_ROWS,
     CHANNELS,
+    EVENT,
     EVENT_KINDS,
+    LIMITS,
+    MEMORY,
     NORMAL,
+    REPORTED,
+    SCALARS,
     STOPPED,
     STOPPING,
-    SupervisorLimits,
+    TEMPLATES,
 )
 from sulpes.safety.params import HOLD_BANDWIDTH as HOLD_BANDWIDTH
 from sulpes.safety.params import SafetyEvent, SupervisorParams, validated_limits
@@ -129,8 +101,10 @@ __all__ = ["SupervisorParams", "Supervisor", "SafetyEvent", "Rejoin", "NORMAL", 
            "STOPPED", "REJOIN_TIME"]
 # Imported ``X as X`` above: re-exported from the modules that now define them, for code that
 # imports them from here (HOLD_BANDWIDTH, unbounded_per_joint, MATCH_TIME, REJOIN_SPEED,
-# impedance_gains; CHANNELS, EVENT_KINDS, SupervisorLimits, supervisor_check and
-# supervisor_command are used here).
+# impedance_gains; CHANNELS, EVENT_KINDS, supervisor_check and supervisor_command are used
+# here).
+
+M, S, C, E, T = MEMORY.index, SCALARS.index, CHANNEL_ROWS.index, EVENT.index, TEMPLATES.index
 
 
 class Supervisor:
@@ -151,18 +125,13 @@ class Supervisor:
         self.hold_stiffness = limits["hold_stiffness"]
         self.hold_damping = limits["hold_damping"]
         self.tracking_bound = limits["tracking_bound"]
-        self._limits = pack_rows(SupervisorLimits._fields, {
-            "torque_limit": self.torque_limit, "lower": self.lower, "upper": self.upper,
-            "speed": self.speed, "rate": self.rate, "spring_rate": self.spring_rate,
-            "stop_rate": self.stop_rate, "ramp_rate": self.ramp_rate,
-            "hold_stiffness": self.hold_stiffness, "hold_damping": self.hold_damping,
-            "tracking_bound": self.tracking_bound,
-            **{key: getattr(params, key) for key in SupervisorLimits._fields[8:18]},
-            **{key: getattr(params, key) for key in SupervisorLimits._fields[21:]}}, n)
-        self._memory = np.zeros((_MEMORY_ROWS, n))
-        self._scalars = np.zeros(_SCALARS)
-        self._reported = np.zeros((_STOP_KINDS, n + 1))
-        self._codes = np.zeros((32 * n + 16, _EVENT_COLUMNS))
+        # The per-joint limits as validated, the others as given (scalars, broadcast).
+        self._limits = LIMITS.pack({name: limits[name] if name in limits
+                                    else getattr(params, name) for name in LIMITS.names}, n)
+        self._memory = MEMORY.zeros(n)
+        self._scalars = np.zeros(SCALARS.size)
+        self._reported = REPORTED.zeros(n + 1)
+        self._codes = np.zeros((32 * n + 16, EVENT.size))
         """Event codes written by the last kernel call (bounded per call: see the kernels)."""
         self._no_torque = np.zeros(n)
         self.events: list[SafetyEvent] = []
@@ -173,24 +142,24 @@ class Supervisor:
     @property
     def state(self) -> int:
         """NORMAL, STOPPING or STOPPED."""
-        return int(self._scalars[_STATE])
+        return int(self._scalars[S.state])
 
     @state.setter
     def state(self, value: int) -> None:
-        self._scalars[_STATE] = value
+        self._scalars[S.state] = value
 
     def _start_fresh(self, ramp_in: bool, after_reset: bool = False) -> None:
-        """Every memory afresh, except the command the drive held (``_HELD_CMD``)."""
+        """Every memory afresh, except the command the drive held (``M.held_cmd``)."""
         mem, sc = self._memory, self._scalars
-        held, has_held = mem[_HELD_CMD].copy(), sc[_HAS_HELD_CMD]
+        held, has_held = mem[M.held_cmd].copy(), sc[S.has_held_cmd]
         mem[:] = 0.0
         sc[:] = 0.0
-        mem[_HELD_CMD], sc[_HAS_HELD_CMD] = held, has_held
-        sc[_STATE] = NORMAL
-        sc[_HAS_ENVELOPE] = 1.0 if ramp_in else 0.0  # ramp-in window, from zero half-width
+        mem[M.held_cmd], sc[S.has_held_cmd] = held, has_held
+        sc[S.state] = NORMAL
+        sc[S.has_envelope] = 1.0 if ramp_in else 0.0  # ramp-in window, from zero half-width
         # Joints outside the range at the first sample after a reset, not yet back: unknown
         # until that sample after a reset, none at the start.
-        sc[_HAS_OUTSIDE] = 0.0 if after_reset else 1.0
+        sc[S.has_outside] = 0.0 if after_reset else 1.0
         self._reported[:] = 0.0
         self._stop_reason = ""
 
@@ -199,8 +168,8 @@ class Supervisor:
         and the felt spring torque is held to the ramp-in from the one at the reset."""
         self.events.append(SafetyEvent(t, "reset", None, "explicit reset; assist ramps in"))
         mem, sc = self._memory, self._scalars
-        mem[_HELD_CMD] = mem[_LAST_CMD]
-        sc[_HAS_HELD_CMD] = sc[_HAS_LAST_CMD]
+        mem[M.held_cmd] = mem[M.last_cmd]
+        sc[S.has_held_cmd] = sc[S.has_last_cmd]
         self._start_fresh(ramp_in=True, after_reset=True)
 
     @property
@@ -211,48 +180,48 @@ class Supervisor:
     def _reason(self, template: int, name: str, joint: int, number: Any,
                 torque: np.ndarray | None) -> str:
         margin = self.params.range_margin
-        if template == _T_NO_FIRST:
+        if template == T.no_first:
             return f"{name} has no valid first sample"
-        if template == _T_REACQUIRE:
+        if template == T.reacquire:
             return f"{name} settled at a new level; accepted"
-        if template == _T_REJECTED_HELD:
+        if template == T.rejected_held:
             return f"{name} sample {number!r} rejected; held"
-        if template == _T_RUN:
+        if template == T.run:
             return f"{name}: {int(number)} bad samples in a row"
-        if template == _T_REJECTED:
+        if template == T.rejected:
             return f"{name} sample {number!r} rejected"
-        if template == _T_FROZEN:
+        if template == T.frozen:
             return f"{name} has not changed for {number:.3f} s while driven"
-        if template == _T_RANGE:
+        if template == T.range:
             return (f"link angle {number:.4f} rad outside "
                     f"[{self.lower[joint]:g}, {self.upper[joint]:g}] ± {margin:g}")
-        if template == _T_SPEED:
+        if template == T.speed:
             return f"link speed {number:.3f} rad/s beyond {self.speed[joint]:g} rad/s"
-        if template == _T_RATE:
+        if template == T.rate:
             return f"spring-torque rate {number:.1f} N·m/s beyond {self.spring_rate[joint]:g} N·m/s"
-        if template == _T_MISSED:
+        if template == T.missed:
             return f"no command ({int(number)} in a row); ramping down"
-        if template == _T_WATCHDOG:
+        if template == T.watchdog:
             return f"{int(number)} missed cycles in a row"
-        if template == _T_NONFINITE:
+        if template == T.nonfinite:
             return f"command {np.asarray(torque).tolist()} rejected; held"
-        if template == _T_STOP:
+        if template == T.stop:
             return f"protective stop ({EVENT_KINDS[int(number)]})"
-        if template == _T_STOPPED:
+        if template == T.stopped:
             return "motor held where the stop began; the spring carries the arm"
-        if template == _T_COMMAND:
+        if template == T.command:
             return (f"controller asks {number:.3g} × the drive's limit "
                     f"{self.torque_limit[joint]:g} N·m for {self.params.command_cycles} cycles "
                     f"(bound {self.params.command_factor:g} ×)")
-        if template == _T_TRACKING:
+        if template == T.tracking:
             return (f"felt spring torque {number:.3g} N·m away from the controller's assist "
                     f"reference for {self.params.tracking_cycles} cycles (bound "
                     f"{self.tracking_bound[joint]:g} N·m)")
-        if template == _T_WINDUP:
+        if template == T.windup:
             return (f"command grew by {number:.3g} N·m while clipped for "
                     f"{self.params.windup_cycles} cycles (bound {self.params.windup_growth:g} × "
                     f"{self.torque_limit[joint]:g} N·m)")
-        if template == _T_RAMP_IN:
+        if template == T.ramp_in:
             return (f"felt spring torque {number:.3g} N·m away from the one at the restart, "
                     f"beyond the ramp-in of {self.ramp_rate[joint]:g} N·m/s "
                     f"(+ {self.params.ramp_in_tolerance:g} N·m)")
@@ -263,11 +232,12 @@ class Supervisor:
         if count > self._codes.shape[0]:
             raise RuntimeError(f"supervisor: {count} events in one sample overflow the table "
                                f"of {self._codes.shape[0]}")
-        for kind_code, joint_code, template, channel, number in self._codes[:count]:
-            kind = EVENT_KINDS[int(kind_code)]
-            joint = None if joint_code < 0 else int(joint_code)
-            reason = self._reason(int(template), CHANNELS[int(channel)], int(joint_code),
-                                  number, torque)
+        for code in self._codes[:count]:
+            kind = EVENT_KINDS[int(code[E.kind])]
+            joint_code = int(code[E.joint])
+            joint = None if joint_code < 0 else joint_code
+            reason = self._reason(int(code[E.template]), CHANNELS[int(code[E.channel])],
+                                  joint_code, code[E.number], torque)
             if kind == "stop":
                 previous = self.events[-1]
                 self._stop_reason = f"{previous.kind}: {previous.reason}"
@@ -276,7 +246,7 @@ class Supervisor:
     # ----------------------------------------------------------------- sensors
     def check(self, m: Measurement, dt: float) -> Measurement:
         """A plausible measurement: bad samples replaced by the held prediction."""
-        out = np.empty((5, self.n))
+        out = np.empty((CHANNEL_ROWS.size, self.n))
         count = supervisor_check(
             self._limits, self._memory, self._scalars, self._reported, self._codes,
             np.asarray(m.theta_motor, dtype=float), np.asarray(m.theta_link, dtype=float),
@@ -284,8 +254,9 @@ class Supervisor:
             np.asarray(m.spring_torque, dtype=float), float(m.t), float(dt), out)
         if count:
             self._record(m.t, count)
-        return Measurement(t=m.t, theta_motor=out[_TM], dtheta_motor=out[_DTM],
-                           theta_link=out[_TL], dtheta_link=out[_DTL], spring_torque=out[_TS],
+        return Measurement(t=m.t, theta_motor=out[C.theta_motor],
+                           dtheta_motor=out[C.dtheta_motor], theta_link=out[C.theta_link],
+                           dtheta_link=out[C.dtheta_link], spring_torque=out[C.spring_torque],
                            applied_torque=m.applied_torque)
 
     # ----------------------------------------------------------------- command
