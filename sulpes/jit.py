@@ -8,8 +8,8 @@ as plain Python, so a debugger steps through exactly the code that runs compiled
 
 Gains and state cross the Python–numba boundary as a few 2-D arrays (one row per named field,
 one column per joint), because numba's call cost grows with every argument it has to type.
-Inside the compiled code each law reads them through a ``namedtuple`` view built by a small
-``*_view`` function, so the law itself reads ``g.k_a[i]`` rather than ``p[0, i]``.
+Their rows are declared once, as a :class:`~sulpes.controllers.layout.Layout`, and a law reads
+them by name through the layout's index (``p[G.c2, i]``), never by a counted offset.
 
 **The disk cache is never stale.**  numba checks a cached function against its own file only,
 but a compiled function carries the code of every function it calls (and the constants it
@@ -30,13 +30,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar, cast
 
-import numpy as np
 from numba import njit as _numba_njit
 from numba.core import caching as _caching
 
 __all__ = ["compile_notice", "kernel_sources_digest", "mark_compiled", "module_closure",
-           "module_stamp", "njit",
-           "pack_rows"]
+           "module_stamp", "njit"]
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -207,15 +205,3 @@ def njit(function: F) -> F:
     has one (a function typed at a prompt or in ``python -c`` compiles without a cache)."""
     cached = os.path.isfile(function.__code__.co_filename)
     return cast(F, _numba_njit(cache=cached)(function))
-
-
-def pack_rows(fields: tuple[str, ...], values: dict[str, Any], m: int) -> np.ndarray:
-    """One row per field of ``fields``, each broadcast to ``m`` columns, as a float array.
-
-    The order of ``fields`` is the order that the matching ``*_view`` function reads; building
-    both from the same ``namedtuple._fields`` keeps them in step.
-    """
-    rows = np.empty((len(fields), m))
-    for k, name in enumerate(fields):
-        rows[k] = np.broadcast_to(np.asarray(values[name], dtype=float), (m,))
-    return rows

@@ -16,81 +16,72 @@ and the classes here (which the metrics use on whole logs) call them.
 from __future__ import annotations
 
 import math
-from collections import namedtuple
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
 from sulpes.controllers.base import per_joint
+from sulpes.controllers.layout import Layout
 from sulpes.errors import ConfigError
-from sulpes.jit import njit, pack_rows
+from sulpes.jit import njit
 
-__all__ = ["FunnelParams", "Funnel", "FunnelGains", "FunnelSample", "LensGains", "LensParams",
-           "Lens", "funnel_at", "funnel_gains", "lens_bound", "lens_gains"]
+__all__ = ["FUNNEL_GAINS", "FunnelParams", "Funnel", "FunnelSample", "LENS_GAINS", "LensParams",
+           "Lens", "funnel_at", "lens_bound"]
 
-FunnelGains = namedtuple("FunnelGains", "l0 lf u0 uf kl ku")
-"""μ_zl0, μ_zlf, μ_zu0, μ_zuf [rad] and k_zl, k_zu [1/s], each shape (m,)."""
-LensGains = namedtuple("LensGains", "amplitude scale limit")
-"""μ_a [rad/s], the argument scale [1/rad] (μ_x = μ_a cos(scale·z)) and the guard on |scale·z|."""
+FUNNEL_GAINS = Layout("funnel gains", "l0", "lf", "u0", "uf", "kl", "ku")
+"""The rows :class:`Funnel` packs: μ_zl0, μ_zlf, μ_zu0, μ_zuf [rad] and k_zl, k_zu [1/s]."""
+LENS_GAINS = Layout("lens gains", "amplitude", "scale", "limit")
+"""The rows :class:`Lens` packs: μ_a [rad/s], the argument scale [1/rad] (μ_x = μ_a
+cos(scale·z)) and the guard on |scale·z|."""
+F, LG = FUNNEL_GAINS.index, LENS_GAINS.index
 ARGUMENT_LIMIT = 0.49 * math.pi
 """Largest |scale · z| used (SPEC §8 guard); beyond it the bound is clamped."""
 
 
 @njit
-def funnel_gains(rows):  # type: ignore[no-untyped-def]
-    """The :class:`FunnelGains` view of ``rows`` (shape (6, m))."""
-    return FunnelGains(rows[0], rows[1], rows[2], rows[3], rows[4], rows[5])
-
-
-@njit
-def lens_gains(rows):  # type: ignore[no-untyped-def]
-    """The :class:`LensGains` view of ``rows`` (shape (3, m))."""
-    return LensGains(rows[0], rows[1], rows[2])
-
-
-@njit
 def funnel_at(g, i, t):  # type: ignore[no-untyped-def]
-    """Eqs. (13)–(14) for joint ``i`` at time ``t`` [s] since the start.
+    """Eqs. (13)–(14) for joint ``i`` at time ``t`` [s] since the start; ``g``: the rows of
+    :data:`FUNNEL_GAINS`.
 
     Returns (μ_zl, μ̇_zl, μ̈_zl, μ_zu, μ̇_zu, μ̈_zu) [rad, rad/s, rad/s²].
     """
-    dl = (g.l0[i] - g.lf[i]) * math.exp(-g.kl[i] * t)
-    du = (g.u0[i] - g.uf[i]) * math.exp(-g.ku[i] * t)
-    return (dl + g.lf[i], -g.kl[i] * dl, g.kl[i] * g.kl[i] * dl,
-            du + g.uf[i], -g.ku[i] * du, g.ku[i] * g.ku[i] * du)
+    kl, ku = g[F.kl, i], g[F.ku, i]
+    dl = (g[F.l0, i] - g[F.lf, i]) * math.exp(-kl * t)
+    du = (g[F.u0, i] - g[F.uf, i]) * math.exp(-ku * t)
+    return (dl + g[F.lf, i], -kl * dl, kl * kl * dl,
+            du + g[F.uf, i], -ku * du, ku * ku * du)
 
 
 @njit
 def lens_bound(g, i, z1):  # type: ignore[no-untyped-def]
-    """μ_x(z_1) of (~50) for joint ``i``, its slope dμ_x/dz, and whether the guard clamped.
+    """μ_x(z_1) of (~50) for joint ``i``, its slope dμ_x/dz, and whether the guard clamped;
+    ``g``: the rows of :data:`LENS_GAINS`.
 
     The clamp keeps μ_x > 0, so the barrier functions stay defined; a clamp means the guarantee
     failed and the caller must count it.
     """
-    arg = g.scale[i] * z1
-    clamped = abs(arg) > g.limit[i]
+    scale, limit, amplitude = g[LG.scale, i], g[LG.limit, i], g[LG.amplitude, i]
+    arg = scale * z1
+    clamped = abs(arg) > limit
     if clamped:
-        arg = min(max(arg, -g.limit[i]), g.limit[i])
-    return (g.amplitude[i] * math.cos(arg), -g.amplitude[i] * g.scale[i] * math.sin(arg),
-            clamped)
+        arg = min(max(arg, -limit), limit)
+    return (amplitude * math.cos(arg), -amplitude * scale * math.sin(arg), clamped)
 
 
 @njit
-def _funnel_table(p, t, out):  # type: ignore[no-untyped-def]
-    g = funnel_gains(p)
+def _funnel_table(g, t, out):  # type: ignore[no-untyped-def]
     for k in range(t.shape[0]):
-        for i in range(p.shape[1]):
+        for i in range(g.shape[1]):
             b = funnel_at(g, i, t[k])
             for r in range(6):
                 out[r, k, i] = b[r]
 
 
 @njit
-def _lens_table(p, z, out):  # type: ignore[no-untyped-def]
-    g = lens_gains(p)
+def _lens_table(g, z, out):  # type: ignore[no-untyped-def]
     for k in range(z.shape[0]):
-        for i in range(p.shape[1]):
+        for i in range(g.shape[1]):
             mu, slope, clamped = lens_bound(g, i, z[k, i])
             out[0, k, i], out[1, k, i], out[2, k, i] = mu, slope, 1.0 if clamped else 0.0
 
@@ -139,7 +130,7 @@ class Funnel:
         if np.any(self.lf > self.l0) or np.any(self.uf > self.u0):
             raise ConfigError("funnel", params, "a funnel must not widen: final <= initial")
 
-        self.gains = pack_rows(FunnelGains._fields, {
+        self.gains = FUNNEL_GAINS.pack({
             "l0": self.l0, "lf": self.lf, "u0": self.u0, "uf": self.uf, "kl": self.kl,
             "ku": self.ku}, n)
 
@@ -185,9 +176,9 @@ class Lens:
         """Argument scale: μ_x = μ_a cos(scale · z)."""
         self.argument_limit = ARGUMENT_LIMIT
         """Largest |scale · z| used (SPEC §8 guard); beyond it the bound is clamped."""
-        self.gains = pack_rows(LensGains._fields, {
+        self.gains = LENS_GAINS.pack({
             "amplitude": self.amplitude, "scale": self.scale, "limit": ARGUMENT_LIMIT}, n)
-        self._closing_gains = pack_rows(LensGains._fields, {
+        self._closing_gains = LENS_GAINS.pack({
             "amplitude": self.amplitude, "scale": self.scale, "limit": math.pi / 2}, n)
 
     def bound(self, z1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

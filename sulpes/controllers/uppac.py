@@ -31,16 +31,14 @@ import numpy as np
 
 from sulpes.controllers.base import KernelController, io_layout
 from sulpes.controllers.funnels import (
+    FUNNEL_GAINS,
+    LENS_GAINS,
     Funnel,
-    FunnelGains,
     FunnelParams,
     Lens,
-    LensGains,
     LensParams,
     funnel_at,
-    funnel_gains,
     lens_bound,
-    lens_gains,
 )
 from sulpes.controllers.iblf import b_term, kernel
 from sulpes.controllers.layout import Layout, check_rows, gain
@@ -70,10 +68,6 @@ GUARD_KINDS = ("funnel", "lens", "velocity", "virtual_control")
 DIAGNOSTICS = ("theta_r", "dtheta_r", "ddtheta_r", "z1", "z2", "virtual_control", "mu_x",
                "mu_zl", "mu_zu", "K1", "K2", "F_hat", "zeta1_sum", "zeta2_sum", "guard_events")
 """Rows :func:`uppac_step` writes after the I/O rows (``guard_events``: cumulative, per joint)."""
-FUNNEL_GAINS = Layout("funnel gains", *FunnelGains._fields)
-"""The rows :class:`~sulpes.controllers.funnels.Funnel` packs (its ``FunnelGains`` fields)."""
-LENS_GAINS = Layout("lens gains", *LensGains._fields)
-"""The rows :class:`~sulpes.controllers.funnels.Lens` packs (its ``LensGains`` fields)."""
 GUARDS = Layout("uppac guards", *GUARD_KINDS)
 """One counter row per kind of guard."""
 
@@ -148,7 +142,7 @@ def uppac_step(p, s, zeta, r1, r2, io, t, dt):  # type: ignore[no-untyped-def]
     """
     check_rows(p, s, io, _ROWS)
     outer_g, outer_m, tde, guards = p[G.outer], s[M.outer], s[M.tde], s[M.guards]
-    funnel, lens = funnel_gains(p[G.funnel]), lens_gains(p[G.lens])
+    funnel, lens = p[G.funnel], p[G.lens]
     nodes = zeta.shape[2]
     x1, q1 = np.empty(6), np.empty(nodes)
     x2, q2 = np.empty(17), np.empty(nodes)
