@@ -35,6 +35,8 @@ _EXPORTS = {
     "Command": "sulpes.signals",
     "SimulationResult": "sulpes.sim.result",
     "simulate": "sulpes.sim.loop",
+    "Resume": "sulpes.sim.resume",
+    "PlantSetup": "sulpes.sim.setup",
 }
 
 __all__ = [*_EXPORTS, "__version__"]
@@ -59,6 +61,8 @@ if TYPE_CHECKING:
     from sulpes.signals import Command, Measurement, Reference
     from sulpes.sim.loop import simulate
     from sulpes.sim.result import SimulationResult
+    from sulpes.sim.resume import Resume
+    from sulpes.sim.setup import PlantSetup
     from sulpes.tasks import CircleTask, JointTrajectory, solve_joint_trajectory
 
 

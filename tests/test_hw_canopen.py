@@ -40,6 +40,7 @@ from sulpes.hw.emulator import DriveEmulator  # noqa: E402
 from sulpes.hw.runtime import LoopParams, RealTimeLoop  # noqa: E402
 from sulpes.model.robot import load_robot, shipped_urdf  # noqa: E402
 from sulpes.signals import Command, Measurement, Reference  # noqa: E402
+from sulpes.sim.setup import plant_setup  # noqa: E402
 from sulpes.studies.scenarios import case1, plant_times  # noqa: E402
 from sulpes.tasks import solve_joint_trajectory  # noqa: E402
 
@@ -55,13 +56,14 @@ def setup() -> dict[str, Any]:
     robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
     scenario = dataclasses.replace(case1(3.0), dt=H)
     trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
-    return {"robot": robot, "scenario": scenario, "trajectory": trajectory}
+    return {"robot": robot, "plant": plant_setup(robot, scenario, trajectory),
+            "trajectory": trajectory}
 
 
 def _emulator(setup: dict[str, Any], watchdog: int) -> Any:
     params = DriveParams(torque_limit=tuple(setup["robot"].torque_limit),
                          watchdog_periods=watchdog)
-    return DriveEmulator(setup["robot"], setup["scenario"], setup["trajectory"],
+    return DriveEmulator(setup["robot"], setup["plant"], setup["trajectory"],
                          channel=f"test-{uuid.uuid4().hex[:8]}", params=params).start()
 
 

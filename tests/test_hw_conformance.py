@@ -29,6 +29,7 @@ canopen = pytest.importorskip("canopen", reason="the hw extra: pip install 'sulp
 from sulpes.hw.eds import EDS_PATH  # noqa: E402
 from sulpes.hw.emulator import DriveEmulator  # noqa: E402
 from sulpes.model.robot import load_robot, shipped_urdf  # noqa: E402
+from sulpes.sim.setup import plant_setup  # noqa: E402
 from sulpes.studies.scenarios import case1, plant_times  # noqa: E402
 from sulpes.tasks import solve_joint_trajectory  # noqa: E402
 
@@ -80,7 +81,8 @@ def plant() -> dict[str, Any]:
     robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
     scenario = dataclasses.replace(case1(3.0), dt=5e-4)
     trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
-    return {"robot": robot, "scenario": scenario, "trajectory": trajectory}
+    return {"robot": robot, "setup": plant_setup(robot, scenario, trajectory),
+            "trajectory": trajectory}
 
 
 class Bus:
@@ -105,7 +107,7 @@ class Bus:
                 setattr(node, name, WAIT)
             self.nodes[node_id] = node
         try:
-            self.emulator = DriveEmulator(plant["robot"], plant["scenario"],
+            self.emulator = DriveEmulator(plant["robot"], plant["setup"],
                                           plant["trajectory"], channel=self.channel).start()
         except BaseException:
             self.network.disconnect()

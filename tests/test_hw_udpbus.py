@@ -102,13 +102,15 @@ def test_the_hub_delivers_by_filter_in_order(hub: Any) -> None:
 @pytest.fixture(scope="module")
 def setup() -> dict[str, Any]:
     from sulpes.model.robot import load_robot, shipped_urdf
+    from sulpes.sim.setup import plant_setup
     from sulpes.studies.scenarios import case1, plant_times
     from sulpes.tasks import solve_joint_trajectory
 
     robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
     scenario = dataclasses.replace(case1(3.0), dt=5e-4)
     trajectory = solve_joint_trajectory(robot, scenario.task, plant_times(scenario))
-    return {"robot": robot, "scenario": scenario, "trajectory": trajectory}
+    return {"robot": robot, "plant": plant_setup(robot, scenario, trajectory),
+            "trajectory": trajectory}
 
 
 def test_the_emulator_in_its_own_process(setup: dict[str, Any]) -> None:
@@ -118,7 +120,7 @@ def test_the_emulator_in_its_own_process(setup: dict[str, Any]) -> None:
     robot = setup["robot"]
     params = DriveParams(torque_limit=tuple(robot.torque_limit.tolist()), watchdog_periods=20)
     period = 0.01
-    with EmulatorProcess(robot, setup["scenario"], setup["trajectory"], plant_dt=5e-4,
+    with EmulatorProcess(robot, setup["plant"], setup["trajectory"], plant_dt=5e-4,
                          params=params) as emulator:
         assert emulator.channel.startswith("127.0.0.1:")
         drive = CanopenDrive(robot.nq, channel=emulator.channel, interface="udp")

@@ -46,10 +46,11 @@ from sulpes.model.patient import (
     patient_stage,
     schedule_on,
 )
-from sulpes.model.plant import droop_equilibrium
 from sulpes.model.robot import Robot
 from sulpes.safety.faults import FaultInjector
 from sulpes.sim.loop import simulate
+from sulpes.sim.resume import Resume
+from sulpes.sim.setup import droop_start
 from sulpes.studies.scenarios import Scenario, make_controller
 from sulpes.tasks import JointTrajectory, solve_joint_trajectory
 
@@ -321,21 +322,46 @@ class CueStage(PatientStage):
 
 def run_acting(robot: Robot, scenario: Scenario, controller: Any, trajectory: JointTrajectory,
                model: PatientModel, *, need: np.ndarray | None = None,
-               stage: PatientStage | None = None) -> tuple[Any, PatientStage]:
+               stage: PatientStage | None = None,
+               resume: Resume | None = None) -> tuple[Any, PatientStage]:
     """``controller`` through ``scenario`` with the acting patient ``model`` in the loop (its
-    stage through the link-torque channel), from :func:`~sulpes.model.plant.droop_equilibrium` with
-    the
-    patient's start torque as ``relief``.
+    stage through the link-torque channel), from SPEC §11's droop-equilibrium start
+    (:func:`~sulpes.sim.setup.droop_start`) with the patient's start torque as ``relief``.
     The scenario's own patient (5) is replaced by ``model.base``.  Returns the result and the
-    stage (the patient's true state: :attr:`PatientStage.history`)."""
+    stage (the patient's true state: :attr:`PatientStage.history`).
+
+    Args:
+        robot: The plant's robot.
+        scenario: The run (its ``duration`` is this run's, or this chunk's, length).
+        controller: A controller object or a registered name.
+        trajectory: The joint reference on the plant grid from the run's start.
+        model: The acting patient.
+        need: τ_need on ``trajectory``'s grid, if already computed.
+        stage: The patient's stage; default :func:`~sulpes.model.patient.patient_stage` on
+            ``trajectory``.  A stage indexes its tables by the time since 0, so a run in
+            chunks builds it once on the whole run's reference and passes it to every chunk.
+        resume: Continue an earlier chunk (:meth:`Resume.of` its result) with the same
+            controller and ``stage`` on the reference from the chunk's end time: the end state
+            replaces the droop start.  (A fresh run starts at 0: the stage's tables and its
+            start torque are those of t = 0.)
+
+    Raises:
+        ConfigError: ``resume`` without the earlier chunk's ``stage`` (a fresh stage would
+            restart the patient's true state).
+    """
+    if resume is not None and stage is None:
+        raise ConfigError("stage", None, "a continued acting run needs the earlier chunk's "
+                          "stage (the patient's true state goes on)",
+                          "Pass stage= the stage that run_acting returned for that chunk.")
     sc = dataclasses.replace(scenario, patient=model.base)
     if stage is None:
         stage = patient_stage(model, robot, trajectory, sc.dt, need=need)
-    first = trajectory.reference(0)
-    start = droop_equilibrium(robot, first, impedance_stiffness=sc.admittance.impedance_stiffness,
-                              offset=np.asarray(sc.initial_offset, dtype=float),
-                              relief=stage.initial_torque(np.asarray(first.theta, dtype=float),
-                                                          np.asarray(first.dtheta, dtype=float)))
+    start = None
+    if resume is None:
+        first = trajectory.reference(0)
+        start = droop_start(robot, sc, trajectory,
+                            relief=stage.initial_torque(np.asarray(first.theta, dtype=float),
+                                                        np.asarray(first.dtheta, dtype=float)))
     if isinstance(controller, str):
         controller = make_controller(sc, controller, robot.nq, robot=robot)
     # simulate, not run_scenario: run_scenario gives an adaptive-speed trainer the paper's
@@ -343,6 +369,7 @@ def run_acting(robot: Robot, scenario: Scenario, controller: Any, trajectory: Jo
     result = simulate(robot, controller, task=sc.task, patient=sc.patient,
                       duration=sc.duration, plant_dt=sc.dt, control_period=sc.control_period,
                       measurement_delay=sc.measurement_delay, initial_state=start,
+                      resume=resume,
                       noise=sc.noise, seed=sc.seed, trajectory=trajectory, faults=stage,
                       metadata={"scenario": {"case": sc.case, "description": sc.description,
                                              "initial_offset": np.asarray(

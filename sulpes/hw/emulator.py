@@ -1,9 +1,11 @@
 """A CiA 402 SEA drive emulator on a CAN bus: the plant behind the real protocol.
 
 :class:`DriveEmulator` holds one ``canopen`` :class:`~canopen.LocalNode` per joint, each with
-the shipped EDS (:mod:`sulpes.hw.eds`), and runs the SEA plant of the scenario
-(:func:`sulpes.hw.sim.scenario_plant`) behind them.  It answers on python-can's ``virtual``
-bus (in this process) or on Linux ``socketcan`` (``vcan0``) where that exists.
+the shipped EDS (:mod:`sulpes.hw.eds`), and runs the SEA plant of a
+:class:`~sulpes.sim.setup.PlantSetup` behind them (:func:`sulpes.sim.setup.plant_setup`: the
+start of ``run_scenario`` and of :class:`~sulpes.hw.sim.SimDrive`).  It answers on
+python-can's ``virtual`` bus (in this process) or on Linux ``socketcan`` (``vcan0``) where
+that exists.
 
 What it does, as a drive would (CiA 301 / CiA 402):
 
@@ -81,9 +83,9 @@ from sulpes.hw.emulator_node import (
     SYNC_COB_ID,
     NodeServices,
 )
-from sulpes.hw.sim import scenario_plant
+from sulpes.hw.sim import require_setup, sim_plant
 from sulpes.model.robot import Robot
-from sulpes.studies.scenarios import Scenario
+from sulpes.sim.setup import PlantSetup
 from sulpes.tasks import JointTrajectory
 
 _NOTIFIER_CYCLE = 0.05
@@ -98,7 +100,10 @@ class DriveEmulator(NodeServices):
     """``n`` emulated CiA 402 SEA drives (node IDs ``node_ids``) sharing one plant.
 
     Args:
-        robot, scenario, trajectory: The plant, as for :class:`~sulpes.hw.sim.SimDrive`.
+        robot, setup, trajectory: The plant, as for :class:`~sulpes.hw.sim.SimDrive`:
+            ``setup`` is the patient, noise, seed and start state
+            (:func:`sulpes.sim.setup.plant_setup` of a scenario), ``trajectory`` the
+            reference on the plant grid (the patient's θ_d).
         channel: Bus channel (``virtual``: any name shared with the master; ``socketcan``:
             e.g. ``vcan0``).
         interface: python-can interface.
@@ -106,16 +111,22 @@ class DriveEmulator(NodeServices):
         plant_dt: Plant step h [s]; default the trajectory's grid step.
         params: Firmware limits; default the robot's torque limits.
         eds: The EDS the nodes hold.
+        clock: The drive's clock [s]; tests replace it.
+
+    Raises:
+        ConfigError: ``setup`` is not a :class:`~sulpes.sim.setup.PlantSetup`, or the
+            trajectory is not on a grid of step ``plant_dt``.
     """
 
-    def __init__(self, robot: Robot, scenario: Scenario, trajectory: JointTrajectory, *,
+    def __init__(self, robot: Robot, setup: PlantSetup, trajectory: JointTrajectory, *,
                  channel: str = "sulpes", interface: str = "virtual",
                  node_ids: Sequence[int] | None = None, plant_dt: float | None = None,
                  params: DriveParams | None = None, eds: str | Path = EDS_PATH,
                  clock: Callable[[], float] = time.perf_counter) -> None:
+        require_setup(setup, "DriveEmulator")
         self.robot = robot
         self.n = robot.nq
-        self.scenario = scenario
+        self.setup = setup
         self.trajectory = trajectory
         self.channel = channel
         self.interface = interface
@@ -156,14 +167,14 @@ class DriveEmulator(NodeServices):
         """SYNCs received."""
         self.port: int | None = None
         """The udp bus hub's port (``interface="udp"``, channel ``hub:127.0.0.1:0``)."""
-        self.plant, _ = scenario_plant(robot, scenario, trajectory, self.plant_dt)
+        self.plant = sim_plant(robot, setup, trajectory, self.plant_dt)
 
     # ----------------------------------------------------------------- life cycle
     def start(self) -> DriveEmulator:
         """Connect to the bus, create the nodes (each sends its boot-up frame and is
         PRE-OPERATIONAL), start the watchdog thread."""
         canopen = require_extra("canopen")
-        warm, _ = scenario_plant(self.robot, self.scenario, self.trajectory, self.plant_dt)
+        warm = sim_plant(self.robot, self.setup, self.trajectory, self.plant_dt)
         for _ in range(3):  # compile what compiles before any SYNC has to wait for it
             warm.step(np.zeros(self.n))
             warm.measure()

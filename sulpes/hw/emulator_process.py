@@ -25,8 +25,9 @@ from typing import Any
 
 from sulpes.errors import HardwareError
 from sulpes.hw.cia402 import DriveParams
+from sulpes.hw.sim import require_setup
 from sulpes.model.robot import Robot
-from sulpes.studies.scenarios import Scenario
+from sulpes.sim.setup import PlantSetup
 from sulpes.tasks import JointTrajectory
 
 __all__ = ["EmulatorProcess", "start_emulator", "emulator_events"]
@@ -35,7 +36,7 @@ _START_TIMEOUT = 120.0
 """How long the child may take to import, compile and join [s] (a cold numba cache)."""
 
 
-def _serve(conn: Connection, robot: Robot, scenario: Scenario, trajectory: JointTrajectory,
+def _serve(conn: Connection, robot: Robot, setup: PlantSetup, trajectory: JointTrajectory,
            plant_dt: float, params: DriveParams, realtime: int) -> None:
     """The child: start the emulator as the udp bus hub, say its port, answer the host."""
     from sulpes.hw.emulator import DriveEmulator
@@ -43,7 +44,7 @@ def _serve(conn: Connection, robot: Robot, scenario: Scenario, trajectory: Joint
 
     try:
         enter_realtime(realtime)
-        emulator = DriveEmulator(robot, scenario, trajectory, channel="hub:127.0.0.1:0",
+        emulator = DriveEmulator(robot, setup, trajectory, channel="hub:127.0.0.1:0",
                                  interface="udp", plant_dt=plant_dt, params=params).start()
     except BaseException as err:  # the host must hear why, not wait for the timeout
         conn.send(("error", f"{type(err).__name__}: {err}"))
@@ -74,13 +75,15 @@ class EmulatorProcess:
     """:class:`~sulpes.hw.emulator.DriveEmulator` in a child process, on the udp bus.
 
     Args:
-        robot, scenario, trajectory, plant_dt, params: As for the emulator.
+        robot, setup, trajectory, plant_dt, params: As for the emulator (``setup``: a
+            :class:`~sulpes.sim.setup.PlantSetup`, sent to the child).
         realtime: The child's SCHED_FIFO priority (0: the normal scheduler).
     """
 
-    def __init__(self, robot: Robot, scenario: Scenario, trajectory: JointTrajectory, *,
+    def __init__(self, robot: Robot, setup: PlantSetup, trajectory: JointTrajectory, *,
                  plant_dt: float, params: DriveParams, realtime: int = 0) -> None:
-        self._args = (robot, scenario, trajectory, float(plant_dt), params, int(realtime))
+        require_setup(setup, "EmulatorProcess")  # here, not in the child after its start
+        self._args = (robot, setup, trajectory, float(plant_dt), params, int(realtime))
         self._process: Any = None
         self._conn: Connection | None = None
         self.channel = ""
@@ -152,7 +155,7 @@ class EmulatorProcess:
         self.stop()
 
 
-def start_emulator(robot: Robot, scenario: Scenario, trajectory: JointTrajectory,
+def start_emulator(robot: Robot, setup: PlantSetup, trajectory: JointTrajectory,
                    interface: str, channel: str | None, *, plant_dt: float,
                    params: DriveParams, realtime: int = 0,
                    ) -> tuple[Any, str | None, Callable[[], None]]:
@@ -165,7 +168,7 @@ def start_emulator(robot: Robot, scenario: Scenario, trajectory: JointTrajectory
         The emulator (or None), the channel to join, and the undo of the scheduling switch.
     """
     if interface == "udp" and channel is None:
-        emulator = EmulatorProcess(robot, scenario, trajectory, plant_dt=plant_dt,
+        emulator = EmulatorProcess(robot, setup, trajectory, plant_dt=plant_dt,
                                    params=params,
                                    realtime=max(1, realtime - 1) if realtime else 0).start()
         return emulator, emulator.channel, _nothing
@@ -176,7 +179,7 @@ def start_emulator(robot: Robot, scenario: Scenario, trajectory: JointTrajectory
         channel = channel or f"sulpes-{uuid.uuid4().hex[:8]}"
         _, restore = enter_realtime(realtime)
         try:
-            local = DriveEmulator(robot, scenario, trajectory, channel=channel,
+            local = DriveEmulator(robot, setup, trajectory, channel=channel,
                                   interface=interface, plant_dt=plant_dt, params=params).start()
         except BaseException:
             restore()

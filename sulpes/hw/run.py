@@ -43,7 +43,7 @@ from sulpes.hw.runtime import (
     timing_summary,
 )
 from sulpes.model.robot import Robot
-from sulpes.sim.setup import run_reference
+from sulpes.sim.setup import plant_setup, run_reference
 from sulpes.studies.scenarios import Scenario
 from sulpes.tasks import JointTrajectory
 
@@ -169,8 +169,9 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
     Raises:
         ResultFileError: The folder holds a run and ``force`` is False (checked before the
             run starts).
-        ConfigError: Unknown backend, bad rate or duration, or no rate (neither ``rate_hz``
-            nor the scenario's control period).
+        ConfigError: Unknown backend, bad rate or duration, no rate (neither ``rate_hz``
+            nor the scenario's control period), or a scenario with a simulated measurement
+            delay (the backends have their own).
     """
     rate_hz = control_rate(scenario, rate_hz)
     duration = scenario.duration if duration is None else duration
@@ -185,6 +186,11 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
                         floor_duration=floor_duration)
     scenario = dataclasses.replace(scenario, duration=duration)
     trajectory = reference_for(robot, scenario, duration, plant_dt)
+    # the plant of the sim backend and of the drive emulator: run_scenario's start
+    from sulpes.hw.sim import no_measurement_delay
+
+    no_measurement_delay(scenario)
+    setup = plant_setup(robot, scenario, trajectory)
     drive_params = DriveParams(torque_limit=tuple(robot.torque_limit.tolist()),
                                watchdog_periods=watchdog_periods)
     sup = None
@@ -196,17 +202,14 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
     restore: Callable[[], None] = _nothing
     drive: Drive
     if backend == "sim":
-        from sulpes.hw.sim import SimDrive, no_measurement_delay
-        from sulpes.sim.setup import plant_setup
+        from sulpes.hw.sim import SimDrive
 
-        no_measurement_delay(scenario)
-        drive = SimDrive(robot, plant_setup(robot, scenario, trajectory), trajectory,
-                         plant_dt=plant_dt, params=drive_params)
+        drive = SimDrive(robot, setup, trajectory, plant_dt=plant_dt, params=drive_params)
     else:
         from sulpes.hw.canopen_drive import CanopenDrive
         from sulpes.hw.emulator_process import start_emulator
 
-        emulator, channel, restore = start_emulator(robot, scenario, trajectory, interface,
+        emulator, channel, restore = start_emulator(robot, setup, trajectory, interface,
                                                     channel, plant_dt=plant_dt,
                                                     params=drive_params, realtime=realtime)
         if channel is None:

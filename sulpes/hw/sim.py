@@ -44,10 +44,11 @@ from sulpes.model.plant import PlantState, SeaPlant
 from sulpes.model.robot import Robot
 from sulpes.signals import Measurement
 from sulpes.sim.loop_setup import half_steps
-from sulpes.sim.setup import PlantSetup, StartDefinition, plant_setup
+from sulpes.sim.setup import PlantSetup
 from sulpes.tasks import JointTrajectory
 
-__all__ = ["SimDrive", "describe_fault", "no_measurement_delay", "scenario_plant", "sim_plant"]
+__all__ = ["SimDrive", "describe_fault", "no_measurement_delay", "require_setup",
+           "sim_plant"]
 
 
 class _PatientLoad:
@@ -70,6 +71,20 @@ class _PatientLoad:
         return self.patient.torque(t, theta, dtheta, self._theta[i], self._dtheta[i])
 
 
+def require_setup(setup: Any, taker: str) -> None:
+    """Refuse anything but a :class:`~sulpes.sim.setup.PlantSetup` where ``taker`` (the sim
+    backend, the drive emulator) builds its plant.
+
+    Raises:
+        ConfigError: ``setup`` is something else (a whole scenario, say).
+    """
+    if not isinstance(setup, PlantSetup):
+        raise ConfigError("setup", type(setup).__name__, f"{taker} takes a PlantSetup "
+                          "(patient, noise, seed, start state), not a whole scenario",
+                          "Build one with sulpes.sim.setup.plant_setup(robot, scenario, "
+                          "trajectory).")
+
+
 def sim_plant(robot: Robot, setup: PlantSetup, trajectory: JointTrajectory,
               plant_dt: float) -> SeaPlant:
     """The sim backend's plant: ``setup``'s start, patient load, noise and seed
@@ -79,11 +94,7 @@ def sim_plant(robot: Robot, setup: PlantSetup, trajectory: JointTrajectory,
         ConfigError: ``setup`` is not a :class:`~sulpes.sim.setup.PlantSetup`, or the
             trajectory is not on a grid of step ``plant_dt``.
     """
-    if not isinstance(setup, PlantSetup):
-        raise ConfigError("setup", type(setup).__name__, "the sim backend takes a PlantSetup "
-                          "(patient, noise, seed, start state)",
-                          "Build one with sulpes.sim.setup.plant_setup(robot, scenario, "
-                          "trajectory).")
+    require_setup(setup, "the sim backend's plant")
     steps = np.diff(trajectory.t[:2])
     if len(trajectory) < 2 or abs(float(steps[0]) - plant_dt) > 1e-12 * max(plant_dt, 1.0):
         raise ConfigError("trajectory", len(trajectory),
@@ -104,20 +115,6 @@ def no_measurement_delay(scenario: Any) -> None:
         raise ConfigError("scenario.measurement_delay", delay,
                           "the hardware backends have their own, real delays",
                           "Set it to 0 for hw runs.")
-
-
-def scenario_plant(robot: Robot, scenario: StartDefinition, trajectory: JointTrajectory,
-                   plant_dt: float) -> tuple[SeaPlant, PlantState]:
-    """The plant of ``run_scenario`` for a run definition (the drive emulator's): its
-    :func:`~sulpes.sim.setup.plant_setup` through :func:`sim_plant`, and the start state.
-
-    Raises:
-        ConfigError: The trajectory is not on a grid of step ``plant_dt``, or the scenario asks
-            for a measurement delay (use ``simulate`` for that).
-    """
-    no_measurement_delay(scenario)
-    setup = plant_setup(robot, scenario, trajectory)
-    return sim_plant(robot, setup, trajectory, plant_dt), setup.initial_state
 
 
 def describe_fault(events: Sequence[DriveEvent]) -> str | None:
@@ -152,11 +149,7 @@ class SimDrive(Drive):
     def __init__(self, robot: Robot, setup: PlantSetup, trajectory: JointTrajectory, *,
                  plant_dt: float | None = None, params: DriveParams | None = None,
                  clock: Callable[[], float] = time.perf_counter) -> None:
-        if not isinstance(setup, PlantSetup):
-            raise ConfigError("setup", type(setup).__name__, "SimDrive takes a PlantSetup "
-                              "(patient, noise, seed, start state), not a whole scenario",
-                              "Build one with sulpes.sim.setup.plant_setup(robot, scenario, "
-                              "trajectory).")
+        require_setup(setup, "SimDrive")
         self.robot = robot
         self.setup = setup
         self.trajectory = trajectory
