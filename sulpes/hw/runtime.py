@@ -47,8 +47,6 @@ always runs, and the drive is never left energised.
 
 from __future__ import annotations
 
-import contextlib
-import copy
 import gc
 import math
 import sys
@@ -70,6 +68,7 @@ from sulpes.hw.floor import (
     wait_until,
 )
 from sulpes.hw.loop_types import STATUS_MEANINGS, STATUSES, LoopParams, LoopRun
+from sulpes.hw.loop_work import record_sample, warm_up
 from sulpes.hw.outcome import (
     _decide,
     controller_state,
@@ -79,18 +78,11 @@ from sulpes.hw.outcome import (
 from sulpes.model.plant import NonFiniteCommandError
 from sulpes.safety.cycle import Cycle
 from sulpes.signals import (
-    APPLIED,
     DDTHETA_D,
     DTHETA_D,
-    DTHETA_L,
-    DTHETA_M,
     IO_ROWS,
     MOTOR_TORQUE,
-    TAU_S,
     THETA_D,
-    THETA_L,
-    THETA_M,
-    Measurement,
 )
 from sulpes.tasks import JointTrajectory
 
@@ -259,7 +251,7 @@ class RealTimeLoop:
         # No collector pauses inside the loop: everything it writes is preallocated.
         gc.disable()
         try:
-            for key, value in _warm_up(controller, traj, period, n, sup).items():
+            for key, value in warm_up(controller, traj, period, n, sup).items():
                 # The diagnostics' arrays too: allocating them in the first cycle (MBs for a
                 # long run) would make it late.
                 diagnostics[key] = np.full((cycles, *np.shape(value)), np.nan)
@@ -332,7 +324,7 @@ class RealTimeLoop:
                     out, drive_out, cdiag, ctrl_ran = cycle(m.t, period, io, m, held)
                 except NonFiniteCommandError:
                     # The guard: nothing is written; the drive is quick-stopped below.
-                    _record(k, m.t, io, meas, meas_t)
+                    record_sample(k, m.t, io, meas, meas_t)
                     command[k] = io[MOTOR_TORQUE]
                     raise
                 wanted = io[MOTOR_TORQUE].copy()
@@ -355,7 +347,7 @@ class RealTimeLoop:
                     consecutive += 1
                 else:
                     consecutive = 0
-                _record(k, m.t, io, meas, meas_t)
+                record_sample(k, m.t, io, meas, meas_t)
                 command[k] = wanted
                 drive_command[k] = out
                 ref["theta"][k], ref["dtheta"][k], ref["ddtheta"][k] = \
@@ -428,46 +420,3 @@ class RealTimeLoop:
             except Exception as err:  # the reason is a report; the stop must go on
                 told = f"(its fault record could not be read: {err})"
         return "the drive left OPERATION_ENABLED" + (f": {told}" if told else "")
-
-
-def _warm_up(controller: Controller, traj: JointTrajectory, period: float, n: int,
-             supervisor: Any) -> dict[str, Any]:
-    """A few cycles on a made-up sample before the clock starts: a compiled controller compiles
-    on its first call, which must not be a cycle.  They run the same pipeline
-    (:class:`~sulpes.safety.cycle.Cycle`) on a scratch I/O array, with throwaway copies of the
-    controller and the supervisor, so that the run's controller starts as ``simulate``'s does
-    (a :class:`~sulpes.safety.Rejoin` that had run would take the run's first reset for a
-    restart).  A controller that cannot be copied is warmed up itself, then reset.  Returns a
-    plain controller's last diagnostics (their names and shapes)."""
-    with contextlib.suppress(Exception):  # not copyable: warm the run's own, reset after
-        controller = copy.deepcopy(controller)
-    controller.reset()
-    theta = np.asarray(traj.theta[0], dtype=float)
-    zero = np.zeros(n)
-    sample = Measurement(t=0.0, theta_motor=theta.copy(), dtheta_motor=zero.copy(),
-                         theta_link=theta.copy(), dtheta_link=zero.copy(),
-                         spring_torque=zero.copy(), applied_torque=zero.copy())
-    spare = type(supervisor)(supervisor.params, supervisor.n) if supervisor is not None \
-        else None
-    _, io = guarded_io(IO_ROWS + len(controller.diagnostic_names), n)
-    io[THETA_D], io[DTHETA_D], io[DDTHETA_D] = theta, traj.dtheta[0], traj.ddtheta[0]
-    scratch = Cycle(controller, supervisor=spare)
-    diagnostics: dict[str, Any] = {}
-    for _ in range(3):
-        _, _, found, _ = scratch(0.0, period, io, sample, zero)
-        diagnostics = dict(found or {})
-    return diagnostics
-
-
-def _record(k: int, t: float, io: np.ndarray, meas: dict[str, np.ndarray],
-            meas_t: np.ndarray) -> None:
-    """Record cycle ``k``'s measurement as the controller was given it (the I/O array's
-    measurement rows, after planted sensor faults and the supervisor's check), as ``simulate``
-    logs it."""
-    meas_t[k] = t
-    meas["theta_link"][k] = io[THETA_L]
-    meas["dtheta_link"][k] = io[DTHETA_L]
-    meas["theta_motor"][k] = io[THETA_M]
-    meas["dtheta_motor"][k] = io[DTHETA_M]
-    meas["spring_torque"][k] = io[TAU_S]
-    meas["applied_torque"][k] = io[APPLIED]
