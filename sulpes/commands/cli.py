@@ -95,7 +95,8 @@ def _parser() -> argparse.ArgumentParser:
     swp.set_defaults(func=cmd_sweep)
 
     flt = sub.add_parser("faults", help="the fault campaign of FAULTS.md: invariants, stops")
-    flt.add_argument("--controller", help="one of uppac, nnsmc, blftc (default: all three)")
+    flt.add_argument("--controller", help="uppac, nnsmc, blftc, pd, or an extension: uppac_kf, "
+                     "uppac_aan, uppac_speed, uppac_hw (default: uppac, nnsmc and blftc)")
     flt.add_argument("--out", default="runs/faults", help="output folder (default runs/faults)")
     flt.add_argument("--after", type=float, default=2.0,
                      help="seconds simulated after each fault's start (default 2)")

@@ -120,11 +120,13 @@ def cmd_faults(args: argparse.Namespace) -> int:
         run_campaign,
         write_campaign,
     )
-    from sulpes.studies.scenarios import PAPER_CONTROLLERS
+    from sulpes.studies.scenarios import PAPER_CONTROLLERS, check_controller_name
 
     out = Path(args.out)
     if (out / "faults.md").exists() and not args.force:
         raise SulpesError(f"{out / 'faults.md'} exists; choose another --out or pass --force.")
+    if args.controller:
+        check_controller_name(args.controller, "--controller")
     controllers = [args.controller] if args.controller else list(PAPER_CONTROLLERS)
     cases = fault_cases(after=args.after)
     if args.only:
