@@ -21,7 +21,6 @@ from sulpes.controllers.future_laws import (
     PREDICTED,
     PREDICTOR_GAINS,
     PREDICTOR_STATE,
-    WARP_GAINS,
     WARP_STATE,
     assist_update,
     delay_predictor,
@@ -197,7 +196,8 @@ def test_delay_predictor_is_exact_on_the_ultra_local_model() -> None:
     # ÿ = F + αu with constant F, ZOH input: the prediction over d periods is exact.
     alpha, f_true, dt, d = np.array([1.0, 0.8]), np.array([0.7, -1.3]), 1e-3, 3
     rng = np.random.default_rng(5)
-    gains = PREDICTOR_GAINS.pack({"alpha": alpha, "delay_steps": float(d)}, 2)
+    gains = PREDICTOR_GAINS.pack({"alpha": alpha, "delay_steps": float(d), "link_gain": 0.0,
+                                  "spring_stiffness": 30.0, "spring_damping": 2.0}, 2)
     state, commands = PREDICTOR_STATE.zeros(2), np.zeros((d + 2, 2))
     y, v = np.zeros(2), np.zeros(2)
     history: list[tuple[np.ndarray, np.ndarray]] = []
@@ -220,6 +220,42 @@ def test_delay_predictor_is_exact_on_the_ultra_local_model() -> None:
         acc = f_true + alpha * u
         y = y + dt * v + 0.5 * dt * dt * acc
         v = v + dt * acc
+
+
+def test_delay_predictor_link_model_follows_the_spring_torque() -> None:
+    # Link θ̈_l = F_l + β τ_s, motor ÿ = F + αu − α τ_s, τ_s = K_s(θ_m − θ_l) + B_s(θ̇_m − θ̇_l):
+    # a stiff spring and a light link (the K_a-mode regime).  Over 2 periods of 2 ms the link
+    # model predicts the link many times better than a constant acceleration (β = 0), whose
+    # error it was built to remove; both see the same delayed samples.
+    alpha, beta, k_s, b_s = 1.25, 38.0, 30.0, 2.0
+    f_l, dt, d, sub = -3.0, 2e-3, 2, 200
+    po = PREDICTED.index
+    errors = {}
+    for link_gain in (beta, 0.0):
+        gains = PREDICTOR_GAINS.pack({"alpha": alpha, "delay_steps": float(d),
+                                      "link_gain": link_gain, "spring_stiffness": k_s,
+                                      "spring_damping": b_s}, 1)
+        state, commands = PREDICTOR_STATE.zeros(1), np.zeros((d + 2, 1))
+        x = np.array([0.0, 0.2, 0.01, 0.0])  # θ_l, θ̇_l, θ_m, θ̇_m
+        history, worst = [], 0.0
+        out = PREDICTED.zeros(1)
+        rng = np.random.default_rng(11)
+        for k in range(60):
+            history.append(x.copy())
+            old = history[max(k - d, 0)]
+            delay_predictor(gains, state, commands, old[2:3], old[3:4], old[0:1], old[1:2], dt,
+                            out)
+            if k > d + 2:
+                worst = max(worst, abs(float(out[po.dtheta_link, 0] - x[1])))
+            u = float(rng.normal(0, 0.5))
+            push_command(commands, np.array([u]))
+            h = dt / sub
+            for _ in range(sub):  # the true plant, fine Euler steps
+                tau = k_s * (x[2] - x[0]) + b_s * (x[3] - x[1])
+                acc = np.array([f_l + beta * tau, alpha * (u - tau)])
+                x = x + h * np.array([x[1], acc[0], x[3], acc[1]])
+        errors[link_gain] = worst
+    assert errors[beta] < 0.2 * errors[0.0]
 
 
 def _measurement(t: float = 0.0) -> Measurement:
@@ -459,12 +495,16 @@ def test_cue_stage_aims_the_acting_patient_at_the_trainers_cue() -> None:
                                atol=1e-9)
 
 
-def test_uppac_hw_on_case_2_with_a_period_of_delay_never_commands_a_nan():
+def test_uppac_hw_holds_case_2_at_1_ms_with_a_period_of_delay() -> None:
     # SPEC case 2 (the paper's measurement noise) at a 1 ms control period with 1 ms of delay,
     # 20 s: the predictor's history once held the asked-for torques, whose TDE estimate grew
-    # without bound while the drive saturated (inf − inf = NaN at 8.43 s).
+    # without bound while the drive saturated (inf − inf = NaN at 8.43 s); then B_a = 10 left
+    # the K_a mode of the shoulder too lightly damped and the link-encoder noise rang it up
+    # until z_1 left the funnel at 1.85 s.  Holds: finite, both constraint ratios < 1 against
+    # the funnel and lens the controller enforces (the paper's), no guard, no saturation.
     import dataclasses
 
+    from sulpes.future.measures import holds
     from sulpes.model.robot import load_robot
     from sulpes.studies.scenarios import case2, run_scenario
 
@@ -474,3 +514,22 @@ def test_uppac_hw_on_case_2_with_a_period_of_delay_never_commands_a_nan():
     assert np.all(np.isfinite(result.motor_torque_cmd))
     assert np.all(np.isfinite(result.diagnostics["F_hat"]))
     assert float(np.max(np.abs(result.diagnostics["F_hat"]))) < 1e4
+    ok, info = holds(result, scenario)
+    assert ok, info
+    assert max(info["max_funnel_ratio"]) < 0.8 and max(info["max_velocity_ratio"]) < 0.95
+
+
+def test_uppac_hw_holds_case_1_at_the_canopen_timing() -> None:
+    # Over CANopen the I/O delay is one SYNC period: 2 ms at 500 Hz.  The constant-acceleration
+    # link extrapolation left the elbow's K_a mode unstable there (funnel left at 0.06 s); the
+    # link model θ̈_l = F_l + τ_s/M_jj and the B_a cap hold it.
+    import dataclasses
+
+    from sulpes.future.measures import holds
+    from sulpes.model.robot import load_robot
+    from sulpes.studies.scenarios import case1, run_scenario
+
+    robot = load_robot("sulpes_arm")
+    scenario = dataclasses.replace(case1(5.0), control_period=2e-3, measurement_delay=2e-3)
+    ok, info = holds(run_scenario(robot, scenario, "uppac_hw"), scenario)
+    assert ok, info

@@ -39,8 +39,8 @@ Laws (docs/future-work.md derives and cites each):
 
 * :func:`delay_predictor` — a Smith/Artstein-type predictor of the motor and link states over a
   measurement delay of d control periods, with the ultra-local model ÿ = F + αu on the motor
-  side (F from the delay-aligned time-delay estimate) and a constant-acceleration model on the
-  link side.
+  side (F from the delay-aligned time-delay estimate) and the link's own ultra-local model
+  θ̈_l = F_l + β τ_s on the link side, driven by the predicted spring torque.
 """
 
 from __future__ import annotations
@@ -286,14 +286,18 @@ def warp_step(p, s, theta, dtheta, ddtheta, rate_cap, ability, dt, out_theta, ou
 # ----------------------------------------------------------------------------------------------
 # 4. Hardware timing: predictor over a measurement delay of d control periods
 
-PREDICTOR_GAINS = Layout("predictor gains", "alpha", "delay_steps")
-"""``alpha`` α per joint [1/(kg·m²)]; ``delay_steps`` d ≥ 0 (a float holding an int,
-broadcast)."""
+PREDICTOR_GAINS = Layout("predictor gains", "alpha", "delay_steps", "link_gain",
+                         "spring_stiffness", "spring_damping")
+"""Per joint: ``alpha`` α [1/(kg·m²)] of the motor's ultra-local model, ``link_gain`` β
+[1/(kg·m²)] of the link's (0: a constant link acceleration over the delay), the spring's
+``spring_stiffness`` K_s [N·m/rad] and ``spring_damping`` B_s [N·m·s/rad]; ``delay_steps`` d ≥ 0
+(a float holding an int, broadcast)."""
 PREDICTOR_STATE = Layout("predictor state", "started", "prev_motor_velocity",
-                         "prev_link_velocity", "prev_prediction")
+                         "prev_link_velocity", "prev_prediction", "prev_spring_torque")
 """``started``: the number of samples seen (broadcast); per joint, the previous delayed θ̇_m
-and θ̇_l and the previous predicted θ̇_m [rad/s].  The command history, an array of its own of
-shape (d_max + 1, n), holds u_{k−1}, u_{k−2}, … (row 0 newest; :func:`push_command`)."""
+and θ̇_l [rad/s], the previous predicted θ̇_m [rad/s] and the previous delayed spring torque
+K_s(θ_m − θ_l) + B_s(θ̇_m − θ̇_l) [N·m].  The command history, an array of its own of shape
+(d_max + 1, n), holds u_{k−1}, u_{k−2}, … (row 0 newest; :func:`push_command`)."""
 PREDICTED = Layout("predictor output", "theta_motor", "dtheta_motor", "theta_link",
                    "dtheta_link", "applied_torque")
 """The rows :func:`delay_predictor` writes: the predicted motor and link states and the TDE
@@ -310,7 +314,14 @@ def delay_predictor(p, s, commands, theta_m, dtheta_m, theta_l, dtheta_l, dt, ou
     # Motor: ÿ = F + αu with F from the delay-aligned TDE (10), F = Δẏ/h − α u_{k−1−d}
     # (tde_law on the delayed velocities and the command that acted between them); the commands
     # u_{k−d} … u_{k−1} that acted since the measurement are integrated exactly (ZOH).
-    # Link: constant acceleration over the delay, acceleration by backward difference.
+    # Link: the link's own ultra-local model θ̈_l = F_l + β τ_s, driven by the spring torque
+    # τ_s = K_s(θ_m − θ_l) + B_s(θ̇_m − θ̇_l) of the predicted motor and link states, F_l from
+    # the delay-aligned TDE F_l = Δθ̇_l/h − β τ̄_s (τ̄_s the mean of the two delayed samples'),
+    # held over the delay; each period is integrated with the acceleration linear between its
+    # ends (the end's τ_s from an Euler guess of the link).  β = 0 is a constant acceleration
+    # Δθ̇_l/h over the delay.  (Extrapolating the link acceleration of 1.5 periods ago missed
+    # the spring-driven change of the acceleration: the K_a mode, ~340 rad/s on the elbow, turns
+    # 0.7 rad per 2 ms period.)
     # The applied_torque row is the input u' with (v̂_k − v̂_{k−1})/h − α u' = F (tde_input,
     # the inverse of (10)): handed to a TDE that differentiates the predicted velocity, it
     # makes that TDE's estimate the delay-aligned F (differencing the prediction alone would
@@ -322,28 +333,43 @@ def delay_predictor(p, s, commands, theta_m, dtheta_m, theta_l, dtheta_l, dt, ou
     d = min(int(p[PG.delay_steps, 0]), int(seen))
     for i in range(theta_m.shape[0]):
         alpha = p[PG.alpha, i]
+        beta = p[PG.link_gain, i]
+        k_s = p[PG.spring_stiffness, i]
+        b_s = p[PG.spring_damping, i]
+        spring = k_s * (theta_m[i] - theta_l[i]) + b_s * (dtheta_m[i] - dtheta_l[i])
         if seen == 0.0 or d == 0:
-            acc_l = 0.0
+            f_l = 0.0
             f = 0.0
         else:
-            acc_l = (dtheta_l[i] - s[PS.prev_link_velocity, i]) / dt
+            f_l = (dtheta_l[i] - s[PS.prev_link_velocity, i]) / dt \
+                - beta * 0.5 * (spring + s[PS.prev_spring_torque, i])
             f = tde_law(dtheta_m[i], s[PS.prev_motor_velocity, i], alpha, commands[d, i], dt)
         y = theta_m[i]
         v = dtheta_m[i]
+        yl = theta_l[i]
+        vl = dtheta_l[i]
         for j in range(d - 1, -1, -1):
             a = f + alpha * commands[j, i]
-            y = y + dt * v + 0.5 * dt * dt * a
-            v = v + dt * a
-        big = d * dt
+            y_next = y + dt * v + 0.5 * dt * dt * a
+            v_next = v + dt * a
+            a_l = f_l + beta * (k_s * (y - yl) + b_s * (v - vl))
+            yl_guess = yl + dt * vl + 0.5 * dt * dt * a_l
+            vl_guess = vl + dt * a_l
+            a_l_end = f_l + beta * (k_s * (y_next - yl_guess) + b_s * (v_next - vl_guess))
+            yl = yl + dt * vl + dt * dt * (a_l / 3.0 + a_l_end / 6.0)
+            vl = vl + 0.5 * dt * (a_l + a_l_end)
+            y = y_next
+            v = v_next
         out[PO.theta_motor, i] = y
         out[PO.dtheta_motor, i] = v
-        out[PO.theta_link, i] = theta_l[i] + big * dtheta_l[i] + 0.5 * big * big * acc_l
-        out[PO.dtheta_link, i] = dtheta_l[i] + big * acc_l
+        out[PO.theta_link, i] = yl
+        out[PO.dtheta_link, i] = vl
         previous = v if seen == 0.0 else s[PS.prev_prediction, i]
         out[PO.applied_torque, i] = tde_input(v, previous, alpha, f, dt)
         s[PS.prev_motor_velocity, i] = dtheta_m[i]
         s[PS.prev_link_velocity, i] = dtheta_l[i]
         s[PS.prev_prediction, i] = v
+        s[PS.prev_spring_torque, i] = spring
     for i in range(s.shape[1]):
         s[PS.started, i] = seen + 1.0
 

@@ -10,7 +10,7 @@ name               stages
 ``uppac_kf``       angle filters (noise) → UPPAC
 ``uppac_aan``      angle filters → ability-adaptive impedance → UPPAC
 ``uppac_speed``    angle filters → ability-adaptive impedance → time-warped reference → UPPAC
-``uppac_hw``       delay predictor → UPPAC with gains reshaped for a 1 kHz loop
+``uppac_hw``       delay predictor → angle filters → UPPAC, gains for a 0.5–1 kHz loop
 =================  =========================================================================
 
 Per sample::
@@ -119,9 +119,7 @@ class Trainer(Controller):
                                 np.ascontiguousarray(phase_table.rate_cap, dtype=float))
             """θ_d, θ_d′, θ_d″ and r_cap of the phase table, as :func:`warp_step` reads them."""
         if params.predictor is not None:
-            self._predictor_gains = PREDICTOR_GAINS.pack({
-                "alpha": per_joint("uppac.alpha", params.uppac.alpha, n, positive=True),
-                "delay_steps": 0.0}, n)
+            self._predictor_gains = params.predictor.gains(params.uppac, n)
         self.reset()
 
     # ------------------------------------------------------------------ state

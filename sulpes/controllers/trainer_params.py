@@ -16,7 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.future_laws import ASSIST_GAINS, FILTER_GAINS, WARP_GAINS
+from sulpes.controllers.future_laws import (
+    ASSIST_GAINS,
+    FILTER_GAINS,
+    PREDICTOR_GAINS,
+    WARP_GAINS,
+)
 from sulpes.controllers.layout import per_joint
 from sulpes.controllers.uppac import UppacParams
 from sulpes.errors import ConfigError
@@ -202,6 +207,38 @@ class PredictorParams:
     """The measurement delay to compensate [s] (a whole number of control periods)."""
     max_steps: int = 64
     """Largest d the command history holds."""
+    link_gain: Any = 0.0
+    """β per joint [1/(kg·m²)]: the input gain of the link's ultra-local model
+    θ̈_l = F_l + β τ_s over the delay, a nominal inverse link inertia (as α is the motor's);
+    0 extrapolates a constant link acceleration.  An underestimate is safe (β/2 holds on the
+    shipped arm at 2 ms / 2 ms), an overestimate is not (2β diverges)."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.delay) and self.delay >= 0):
+            raise ConfigError("predictor.delay", self.delay, "must be finite and >= 0 s")
+        beta = np.atleast_1d(np.asarray(self.link_gain, dtype=float))
+        if beta.ndim != 1 or not np.all(np.isfinite(beta) & (beta >= 0)):
+            raise ConfigError("predictor.link_gain", self.link_gain,
+                              "must be finite and >= 0 per joint [1/(kg·m²)]",
+                              "Give 1/M_jj, the diagonal of the link inertia, or 0.")
+
+    def gains(self, uppac: UppacParams, n: int) -> np.ndarray:
+        """The rows of :data:`~sulpes.controllers.future_laws.PREDICTOR_GAINS` for ``n`` joints:
+        α from the inner UPPAC's ``uppac``, β (:attr:`link_gain`), K_s and B_s from its outer
+        loop; ``delay_steps`` 0 (the trainer sets d at the first sample, for its period).
+
+        Raises:
+            ConfigError: A gain is not one finite number per joint (α, K_s, B_s > 0).
+        """
+        outer = uppac.outer
+        return PREDICTOR_GAINS.pack({
+            "alpha": per_joint("uppac.alpha", uppac.alpha, n, positive=True),
+            "delay_steps": 0.0,
+            "link_gain": per_joint("predictor.link_gain", self.link_gain, n, nonnegative=True),
+            "spring_stiffness": per_joint("uppac.outer.spring_stiffness",
+                                          outer.spring_stiffness, n, positive=True),
+            "spring_damping": per_joint("uppac.outer.spring_damping", outer.spring_damping, n,
+                                        positive=True)}, n)
 
 
 @dataclass(frozen=True)

@@ -46,7 +46,7 @@ def speed_trainer(scenario: Scenario, robot: Robot) -> Trainer:
 
 def _preset(name: str) -> Any:
     def build(scenario: Scenario, n: int, robot: Robot | None) -> Controller:
-        return make_trainer(name, scenario, n, delay=scenario.measurement_delay)
+        return make_trainer(name, scenario, n, delay=scenario.measurement_delay, robot=robot)
 
     build.__qualname__ = f"build_{name}"
     return build
@@ -73,4 +73,6 @@ for _name in FUTURE_CONTROLLERS:
     register_controller(
         ControllerEntry(_name, _speed, gains="uppac", needs_robot=True, cue_load=_cue_load,
                         keeps_history=True) if _name == "uppac_speed"
-        else ControllerEntry(_name, _preset(_name), gains="uppac"))
+        # uppac_hw's predictor models the link with the robot's inertia (link_inertia)
+        else ControllerEntry(_name, _preset(_name), gains="uppac",
+                             needs_robot=_name == "uppac_hw"))

@@ -56,12 +56,15 @@ from sulpes.tasks import JointTrajectory, solve_joint_trajectory
 
 __all__ = ["error_allowance", "share_bound", "phase_table", "make_trainer", "hardware_gains",
            "CueLoad", "CueStage", "task_torque", "acting_share_bound", "need_tables",
-           "run_acting", "HW_IMPEDANCE_DAMPING", "HW_C2"]
+           "run_acting", "HW_IMPEDANCE_DAMPING", "HW_C2", "HW_LOOP_GAIN", "link_inertia"]
 
-HW_IMPEDANCE_DAMPING = 10.0
-"""B_a of the hardware-timing variant [N·m·s/rad] (the paper's 300; see docs/future-work.md)."""
+HW_IMPEDANCE_DAMPING = 20.0
+"""B_a of the hardware-timing variant [N·m·s/rad] (the paper's 300; see docs/future-work.md),
+with and without a delay; capped per joint by :data:`HW_LOOP_GAIN`."""
 HW_C2 = 250.0
 """c_2 of the hardware-timing variant [1/s] (the paper's 500)."""
+HW_LOOP_GAIN = 0.8
+"""The largest B_a h/M_jj of the hardware-timing variant (:func:`hardware_gains`)."""
 
 
 def phase_table(robot: Robot, task: Any, horizon: float, *, step: float = 1e-3,
@@ -139,14 +142,35 @@ def share_bound(robot: Robot, theta: np.ndarray, patient: Patient,
     return float(np.sum(np.minimum(k_p * error, gravity)) / np.sum(gravity))
 
 
-def hardware_gains(scenario: Scenario, delay: float = 0.0) -> tuple[AdmittanceParams, Any]:
-    """The hardware-timing variant's outer loop and UPPAC gains: c_2 = 250 and B_a = 20 without
-    a delay, 10 with one (the predictor's extrapolated link velocity doubles the gain of the
-    −(B_a/B_s)θ̇_l path at the Nyquist frequency, so B_a halves)."""
-    damping = HW_IMPEDANCE_DAMPING if delay > 0 else 2 * HW_IMPEDANCE_DAMPING
+def hardware_gains(scenario: Scenario, delay: float = 0.0, *,
+                   inertia: Any = None) -> tuple[AdmittanceParams, Any]:
+    """The hardware-timing variant's outer loop and UPPAC gains: c_2 = 250 and B_a = 20, with
+    a delay B_a,j = min(20, 0.8 M_jj/h) per joint, h the control period and M_jj the link
+    inertia ``inertia`` (the diagonal of M; without it B_a = 20).
+
+    B_a = 20 damps the K_a mode (√(K_a/M_jj), up to ≈ 340 rad/s on the elbow) enough that case 2's
+    link-encoder noise, which reaches the motor reference as K_a·noise/B_s, does not ring it
+    up (B_a = 10 leaves the funnel at 1.85 s on case 2 at 1 ms / 1 ms, with or without a delay).
+    B_a h/M_jj is the loop gain per period of the −(B_a/B_s)θ̇_l path (docs/future-work.md §4);
+    above ≈ 1 the light elbow diverges once the loop is a period late (2 ms / 2 ms); without a
+    delay the cap is not needed and B_a = 10 on the elbow diverges at 2 ms (measured)."""
+    h = scenario.control_period if scenario.control_period is not None else scenario.dt
+    damping: Any = HW_IMPEDANCE_DAMPING
+    if inertia is not None and delay > 0:
+        m = per_joint("inertia", inertia, None, positive=True)
+        cap = np.minimum(HW_IMPEDANCE_DAMPING, HW_LOOP_GAIN * m / h)
+        damping = float(cap[0]) if np.all(cap == cap[0]) else tuple(float(b) for b in cap)
     adm = dataclasses.replace(scenario.admittance, impedance_damping=damping)
     uppac = dataclasses.replace(scenario.uppac, outer=adm, c2=HW_C2)
     return adm, uppac
+
+
+def link_inertia(robot: Robot) -> np.ndarray:
+    """The diagonal of the link inertia M(θ) at the robot's zero posture [kg·m²]: the
+    hardware-timing variant's nominal link inertia (its predictor's β = 1/M_jj and its B_a cap,
+    :func:`hardware_gains`).  For the shipped arm the arm is stretched there, so M_11 is its
+    largest and β_1 an underestimate, the safe side."""
+    return np.diag(robot.mass_matrix(np.zeros(robot.nq))).astype(float).copy()
 
 
 class CueLoad(FaultInjector):
@@ -186,12 +210,16 @@ class CueLoad(FaultInjector):
 def make_trainer(preset: str, scenario: Scenario, n: int, *,
                  assist: AssistParams | None = None, speed: SpeedParams | None = None,
                  table: PhaseTable | None = None, delay: float = 0.0,
-                 history: tuple[str, ...] = ()) -> Trainer:
+                 history: tuple[str, ...] = (), robot: Robot | None = None) -> Trainer:
     """A :class:`Trainer` preset with the scenario's UPPAC gains.
 
     ``uppac_kf``: angle filters; ``uppac_aan``: + ability-adaptive impedance (``assist``);
     ``uppac_speed``: + adaptive speed (``speed``, ``table``); ``uppac_hw``: delay
-    predictor for ``delay`` seconds and the reshaped gains of :func:`hardware_gains`.
+    predictor for ``delay`` seconds, the angle filters and the reshaped gains of
+    :func:`hardware_gains`; with
+    ``robot``, its :func:`link_inertia` sets the predictor's link model (β = 1/M_jj) and caps
+    B_a (without it the link acceleration is extrapolated and B_a = 20: enough up to 1 ms of
+    period and delay, not at 2 ms / 2 ms).
     """
     uppac = scenario.controller_params("uppac")
     if preset == "uppac_kf":
@@ -205,9 +233,15 @@ def make_trainer(preset: str, scenario: Scenario, n: int, *,
                                assist=assist or AssistParams(), speed=speed or SpeedParams(),
                                name=preset, history=history)
     elif preset == "uppac_hw":
-        _, hw = hardware_gains(scenario, delay)
-        params = TrainerParams(uppac=hw, predictor=PredictorParams(delay=delay)
-                               if delay > 0 else None, name=preset, history=history)
+        inertia = None if robot is None else link_inertia(robot)
+        _, hw = hardware_gains(scenario, delay, inertia=inertia)
+        predictor = None if delay <= 0 else PredictorParams(
+            delay=delay, link_gain=0.0 if inertia is None else tuple(1.0 / inertia))
+        # The angle filters remove case 2's encoder noise before it reaches the motor
+        # reference as K_a·noise/B_s (std u 41 -> 0.6 N·m at 2 ms / 2 ms; without them the
+        # elbow's motor velocity crosses its lens there).
+        params = TrainerParams(uppac=hw, angle_filter=AngleFilterParams(), predictor=predictor,
+                               name=preset, history=history)
     else:
         raise ConfigError("preset", preset,
                           "unknown; available: uppac_kf, uppac_aan, uppac_speed, uppac_hw")

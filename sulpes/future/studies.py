@@ -28,9 +28,11 @@ from sulpes.future.options import StudyOptions
 from sulpes.future.setup import (
     HW_C2,
     HW_IMPEDANCE_DAMPING,
+    HW_LOOP_GAIN,
     CueStage,
     acting_share_bound,
     error_allowance,
+    link_inertia,
     make_trainer,
     need_tables,
     phase_table,
@@ -345,7 +347,7 @@ def study_timing(robot: Robot, options: StudyOptions,
                                     "effective_delay_s": effective}
             for label, row in (("paper", row_p), ("variant", row_v)):
                 controller: Any = "uppac" if label == "paper" else make_trainer(
-                    "uppac_hw", sc, robot.nq, delay=effective)
+                    "uppac_hw", sc, robot.nq, delay=effective, robot=robot)
                 try:
                     result = run_scenario(robot, sc, controller, trajectory=traj)
                     ok, info = holds(result, sc)
@@ -362,6 +364,7 @@ def study_timing(robot: Robot, options: StudyOptions,
     out = {"control_period_s": list(options.control_periods), "delay_s": list(options.delays),
            "paper_holds": paper, "variant_holds": variant}
     return out, {"cells": cells, "duration_s": options.timing_duration,
-                 "variant_gains": {"impedance_damping_with_delay": HW_IMPEDANCE_DAMPING,
-                                   "impedance_damping_without_delay": 2 * HW_IMPEDANCE_DAMPING,
+                 "variant_gains": {"impedance_damping_max": HW_IMPEDANCE_DAMPING,
+                                   "impedance_loop_gain_max": HW_LOOP_GAIN,
+                                   "link_inertia": link_inertia(robot).tolist(),
                                    "c2": HW_C2}}

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from sulpes.future.options import StudyOptions
-from sulpes.future.setup import HW_C2, HW_IMPEDANCE_DAMPING
+from sulpes.future.setup import HW_C2, HW_IMPEDANCE_DAMPING, HW_LOOP_GAIN
 from sulpes.future.verdicts import baseline_checks, num, target_verdicts
 
 __all__ = ["report_text"]
@@ -148,9 +148,11 @@ def report_text(fut: dict[str, Any], det: dict[str, Any], options: StudyOptions,
         "",
         *_grid_table(fut["timing"], "paper_holds"),
         "",
-        f"uppac_hw (B_a = {2 * HW_IMPEDANCE_DAMPING:g} without delay and "
-        f"{HW_IMPEDANCE_DAMPING:g} with one, instead of 300; c_2 = {HW_C2:g} instead of 500; "
-        "delay predictor; K_a, K_s, B_s, c_1, the funnels and the lens unchanged):",
+        f"uppac_hw (B_a = {HW_IMPEDANCE_DAMPING:g}, with a delay min({HW_IMPEDANCE_DAMPING:g}, "
+        f"{HW_LOOP_GAIN:g} M_jj/h) per joint, instead of "
+        f"300; c_2 = {HW_C2:g} instead of 500; delay predictor with the link model "
+        "θ̈_l = F_l + τ_s/M_jj; angle filters; K_a, K_s, B_s, c_1, the funnels and the lens "
+        "unchanged):",
         "",
         *_grid_table(fut["timing"], "variant_holds"),
         "",

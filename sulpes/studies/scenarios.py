@@ -76,8 +76,9 @@ def extensions() -> tuple[str, ...]:
     """The registered controllers that hold no gain table of their own: the paper's future
     work built around UPPAC, registered by :mod:`sulpes.future` (noise filters,
     ability-adaptive assistance, adaptive training speed, the 1 kHz hardware-timing variant).
-    ``uppac_speed`` needs the robot for its phase table (the task's IK over the phase):
-    :func:`make_controller` takes ``robot=`` for it, and :func:`run_scenario` passes it."""
+    ``uppac_speed`` needs the robot for its phase table (the task's IK over the phase) and
+    ``uppac_hw`` for its link inertia: :func:`make_controller` takes ``robot=`` for them, and
+    :func:`run_scenario` passes it."""
     return tuple(name for name in controller_names() if name not in GAIN_TABLES)
 
 
@@ -181,7 +182,8 @@ def make_controller(scenario: Scenario, name: str, n: int, *,
     """Build controller ``name`` (:data:`CONTROLLERS`) with the scenario's gains.
 
     ``robot`` is needed by a controller whose entry says so (``uppac_speed``: its phase table
-    is the task's IK on the robot, :func:`sulpes.future.phase_table`).
+    is the task's IK on the robot, :func:`sulpes.future.phase_table`; ``uppac_hw``: the link
+    inertia of :func:`sulpes.future.setup.link_inertia`).
 
     Raises:
         ConfigError: Unknown name, or a controller that needs the robot without ``robot``.
@@ -189,8 +191,9 @@ def make_controller(scenario: Scenario, name: str, n: int, *,
     entry = controller_entry(name)
     if entry.needs_robot:
         if robot is None:
-            raise ConfigError("controller", name, "needs the robot: its phase table is the "
-                              "task's inverse kinematics on it",
+            raise ConfigError("controller", name, "needs the robot (uppac_speed: its phase "
+                              "table is the task's inverse kinematics on it; uppac_hw: its link "
+                              "inertia sets the predictor's link model and caps B_a)",
                               "Pass robot=... to make_controller, or give the name to "
                               "run_scenario.")
         if robot.nq != n:
