@@ -37,7 +37,7 @@ from sulpes.jit import njit
 from sulpes.signals import Measurement, Reference
 
 __all__ = ["AdmittanceParams", "ImpedanceAdmittance", "OUTER_GAINS", "OUTER_MEMORY",
-           "OuterLoopOutput", "impedance_torque", "outer_law"]
+           "OuterLoopOutput", "impedance_torque", "impedance_torques", "outer_law"]
 
 
 @njit
@@ -45,10 +45,22 @@ def impedance_torque(stiffness, damping, theta_d, dtheta_d, theta_l, dtheta_l): 
     """Eq. (6): τ_r = K_a (θ_d − θ_l) + B_a (θ̇_d − θ̇_l) [N·m].
 
     ``stiffness`` K_a [N·m/rad], ``damping`` B_a [N·m·s/rad]; θ_d, θ_l [rad], θ̇_d, θ̇_l
-    [rad/s].  Compiled; numbers (one joint, one sample: :func:`outer_law`) or float arrays
-    that broadcast as numpy's (per-joint gains (n,) against logs (N, n): the metrics).
+    [rad/s].  Compiled, on numbers (one joint, one sample: :func:`outer_law`); on whole arrays
+    call :func:`impedance_torques`.
     """
     return stiffness * (theta_d - theta_l) + damping * (dtheta_d - dtheta_l)
+
+
+_IMPEDANCE_TORQUE = getattr(impedance_torque, "py_func", impedance_torque)
+
+
+def impedance_torques(stiffness: Any, damping: Any, theta_d: Any, dtheta_d: Any, theta_l: Any,
+                      dtheta_l: Any) -> np.ndarray:
+    """Eq. (6) on float arrays that broadcast as numpy's (per-joint gains (n,) against logs
+    (N, n): the metrics) [N·m]: the arithmetic of :func:`impedance_torque` itself, run by
+    numpy (the same numbers), so that a run does not compile an array copy of the law."""
+    return np.asarray(_IMPEDANCE_TORQUE(stiffness, damping, theta_d, dtheta_d, theta_l,
+                                        dtheta_l), dtype=float)
 
 
 @njit

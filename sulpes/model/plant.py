@@ -55,6 +55,7 @@ from sulpes.model.plant_kernel import (
     plant_work,
     rk4_stage,
     spring_torque,
+    spring_torques,
 )
 from sulpes.model.robot import Robot
 from sulpes.signals import Measurement, Reference
@@ -73,6 +74,7 @@ __all__ = [
     "end_stop_torque",
     "max_stable_step",
     "spring_torque",
+    "spring_torques",
     # the rest of the compiled core (sulpes.model.plant_kernel), importable from here as before
     "ABA_CONVENTION", "C_BM", "C_BP", "C_BS", "C_JM", "C_KP", "C_KS", "C_LIMIT", "C_STOP_B",
     "C_STOP_HIGH", "C_STOP_K", "C_STOP_LOW", "K_ROW", "PATIENT_ROWS", "TAU_LINK", "TAU_M",
@@ -245,8 +247,7 @@ class SeaPlant:
     # ----------------------------------------------------------------- dynamics
     def spring_torque(self) -> np.ndarray:
         """True SEA torque τ_s, SPEC eq. (3), shape (n,) [N·m]."""
-        return np.asarray(spring_torque(self._k, self._b, self._qm, self._ql, self._vm,
-                                        self._vl))
+        return spring_torques(self._k, self._b, self._qm, self._ql, self._vm, self._vl)
 
     def saturate(self, motor_torque: np.ndarray) -> np.ndarray:
         """τ_m clipped to the drive's torque limits, shape (n,) [N·m]."""
@@ -303,7 +304,7 @@ class SeaPlant:
             ql, qm = ql + self._draw(), qm + self._draw()
             if self._noise.on_velocity:
                 vl, vm = vl + self._draw(), vm + self._draw()
-        tau_s = np.asarray(spring_torque(self._k, self._b, qm, ql, vm, vl))
+        tau_s = spring_torques(self._k, self._b, qm, ql, vm, vl)
         return Measurement(t=self.t, theta_motor=qm.copy(), dtheta_motor=vm.copy(),
                            theta_link=ql.copy(), dtheta_link=vl.copy(), spring_torque=tau_s,
                            applied_torque=self.last_applied())

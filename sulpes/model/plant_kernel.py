@@ -17,6 +17,7 @@ sensors and the loop's log.  Everything here is also importable from :mod:`sulpe
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -30,7 +31,8 @@ __all__ = [
     "C_BM", "C_BP", "C_BS", "C_JM", "C_KP", "C_KS", "C_LIMIT", "C_STOP_B", "C_STOP_HIGH",
     "C_STOP_K", "C_STOP_LOW", "END_STOP_DAMPING", "END_STOP_STIFFNESS", "K_ROW", "PATIENT_ROWS",
     "TAU_LINK", "TAU_M", "WORK_ROWS", "XS_ROW", "X_QL", "X_QM", "X_VL", "X_VM",
-    "EndStops", "PlantState", "end_stop_torque", "plant_work", "rk4_stage", "spring_torque",
+    "STAGE", "EndStops", "PlantState", "end_stop_torque", "plant_work", "rk4_stage",
+    "spring_torque", "spring_torques",
 ]
 
 
@@ -57,14 +59,35 @@ WORK_ROWS = 37
 PATIENT_ROWS = 5
 """Rows of the patient grid ``pat``, each on the half-step grid: θ_d, θ̇_d, τ_tremor, k_p, θ̈_d."""
 
+STAGE = tuple(np.int64(s) for s in range(5))
+"""The stage numbers 0 … 4 of :func:`rk4_stage` as numpy integers, for compiled callers.
+
+numba compiles a function called from compiled code once per *literal* argument value: called
+as ``rk4_stage(4, ...)``, ``rk4_stage(0, ...)`` … it compiled six copies of the stage (about
+three seconds each on a first run).  ``STAGE[s]`` is typed ``int64``, so every compiled caller
+shares one (LLVM still sees the constant where it inlines the stage)."""
+
 
 @njit
 def spring_torque(stiffness, damping, theta_m, theta_l, dtheta_m, dtheta_l):  # type: ignore[no-untyped-def]
     """Eq. (3): τ_s = K_s (θ_m − θ_l) + B_s (θ̇_m − θ̇_l) [N·m].
 
-    Compiled; :func:`rk4_stage` calls it per joint at every RK4 stage, the plant's sensors and
-    the loop's log on whole arrays (shapes broadcast as numpy's)."""
+    Compiled, on numbers: :func:`rk4_stage` calls it per joint at every RK4 stage.  On whole
+    arrays call :func:`spring_torques`."""
     return stiffness * (theta_m - theta_l) + damping * (dtheta_m - dtheta_l)
+
+
+_SPRING_TORQUE = getattr(spring_torque, "py_func", spring_torque)
+
+
+def spring_torques(stiffness: Any, damping: Any, theta_m: Any, theta_l: Any, dtheta_m: Any,
+                   dtheta_l: Any) -> np.ndarray:
+    """Eq. (3) on whole arrays (shapes broadcast as numpy's) [N·m]: the plant's sensors, the
+    loop's log.  The arithmetic of :func:`spring_torque` itself, run by numpy (the same
+    numbers), so that a run does not compile an array copy of it (a second or so on a first
+    run, for whole-array arithmetic that numpy does as fast)."""
+    return np.asarray(_SPRING_TORQUE(stiffness, damping, theta_m, theta_l, dtheta_m, dtheta_l),
+                      dtype=float)
 
 
 @njit
@@ -95,7 +118,8 @@ def rk4_stage(s, h, w, accel, pat, j):  # type: ignore[no-untyped-def]
     stage writes its state (rows 20–23), its link torque τ_s + τ_p (row 24, the patient (5) at
     half-step ``j`` of ``pat``, plus the end stops' :func:`end_stop_torque` where a link is
     beyond its range) and the rest of its derivative (motor side, eq. 2).
-    ``pat`` has shape (5, half steps, c); column ``col`` of ``w`` reads column ``col % c``.
+    ``pat`` has shape (5, half steps, c); column ``col`` of ``w`` reads column ``col % c``
+    (``j`` is not read when ``s`` = 4).  Compiled callers pass ``s`` as :data:`STAGE` ``[s]``.
     """
     m = w.shape[1]
     c = pat.shape[2]

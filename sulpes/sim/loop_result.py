@@ -21,7 +21,7 @@ import pinocchio as pin
 from sulpes.controllers.base import Controller, jsonable
 from sulpes.model.dynamics import compiled_dynamics
 from sulpes.model.patient import Patient
-from sulpes.model.plant import PlantState, SensorNoise, spring_torque
+from sulpes.model.plant import PlantState, SensorNoise, spring_torques
 from sulpes.model.robot import Robot
 from sulpes.sim.loop_advance import Logs
 from sulpes.sim.loop_setup import LOG_SIGNALS, Run, Timing
@@ -57,7 +57,7 @@ def assemble(robot: Robot, run: Run, timing: Timing, logs: Logs, index: int, *,
     if logs.supervisor_state is not None:
         diagnostics["supervisor_state"] = logs.supervisor_state
     t_log = timing.log_times
-    signals["spring_torque"] = spring_torque(robot.spring_stiffness, robot.spring_damping,
+    signals["spring_torque"] = spring_torques(robot.spring_stiffness, robot.spring_damping,
                                              signals["theta_motor"], signals["theta_link"],
                                              signals["dtheta_motor"], signals["dtheta_link"])
     p_endpoint = endpoint_positions(robot, signals["theta_link"])

@@ -25,7 +25,7 @@ from numba import njit as _numba_njit
 
 from sulpes.jit import module_stamp, njit
 from sulpes.model.featherstone import aba
-from sulpes.model.plant_kernel import TAU_LINK, XS_ROW, rk4_stage
+from sulpes.model.plant_kernel import STAGE, TAU_LINK, XS_ROW, rk4_stage
 from sulpes.signals import MOTOR_TORQUE
 from sulpes.sim.ticks import actuate, sense
 
@@ -58,14 +58,14 @@ def integrate(substeps, j, h, w, pat, accel, const, work, n, buf):  # type: igno
     for sub in range(substeps):
         jj = 2 * (j + sub)
         if sub > 0:
-            rk4_stage(4, h, w, accel, pat, 0)
-            rk4_stage(0, h, w, accel, pat, jj)
+            rk4_stage(STAGE[4], h, w, accel, pat, jj)
+            rk4_stage(STAGE[0], h, w, accel, pat, jj)
         aba_columns(const, work, w, accel, n, buf)
-        rk4_stage(1, h, w, accel, pat, jj + 1)
+        rk4_stage(STAGE[1], h, w, accel, pat, jj + 1)
         aba_columns(const, work, w, accel, n, buf)
-        rk4_stage(2, h, w, accel, pat, jj + 1)
+        rk4_stage(STAGE[2], h, w, accel, pat, jj + 1)
         aba_columns(const, work, w, accel, n, buf)
-        rk4_stage(3, h, w, accel, pat, jj + 2)
+        rk4_stage(STAGE[3], h, w, accel, pat, jj + 2)
         aba_columns(const, work, w, accel, n, buf)
 
 

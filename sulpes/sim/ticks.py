@@ -31,6 +31,7 @@ from sulpes.model.plant_kernel import (
     C_KP,
     C_KS,
     C_LIMIT,
+    STAGE,
     TAU_M,
     X_QL,
     X_QM,
@@ -86,7 +87,7 @@ def sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel):  # type: ign
     is sample ``j`` of the plant grid.
     """
     if i > 0:
-        rk4_stage(4, h, w, accel, pat, 0)
+        rk4_stage(STAGE[4], h, w, accel, pat, j)
     m = w.shape[1]
     c = pat.shape[2]
     slot = i % ring.shape[0]
@@ -140,7 +141,7 @@ def actuate(k, j, w, io, drive, pat, log, h, accel):  # type: ignore[no-untyped-
             log[_L.drive_command, k, col] = drive[col]
             for r in range(IO_ROWS, io.shape[0]):
                 log[_LOG_ROWS + r - IO_ROWS, k, col] = io[r, col]
-    rk4_stage(0, h, w, accel, pat, 2 * j)
+    rk4_stage(STAGE[0], h, w, accel, pat, 2 * j)
     return True
 
 

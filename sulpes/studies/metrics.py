@@ -26,7 +26,7 @@ controller's admittance deflection Δθ (its θ_r minus the link angle it measur
 sensor noise on the link encoder does not pass for tracking error.  Without noise this is the
 controller's own z_1.  The torque
 error τ_r − τ_s uses the true spring torque and τ_r of eq. (6) evaluated on the true link state
-by the controllers' own :func:`~sulpes.controllers.outer.impedance_torque` (with exact sensors
+by the controllers' own :func:`~sulpes.controllers.outer.impedance_torques` (with exact sensors
 this is the controller's own τ_r).
 """
 
@@ -39,7 +39,7 @@ import numpy as np
 
 from sulpes.controllers import Funnel, Lens
 from sulpes.controllers.base import per_joint
-from sulpes.controllers.outer import impedance_torque
+from sulpes.controllers.outer import impedance_torques
 from sulpes.errors import ConfigError
 from sulpes.sim.result import SimulationResult
 from sulpes.studies.scenarios import Scenario
@@ -89,8 +89,8 @@ def signals_for_metrics(result: SimulationResult, scenario: Scenario) -> dict[st
     adm = scenario.admittance
     k_a = per_joint("impedance_stiffness", adm.impedance_stiffness, n)
     b_a = per_joint("impedance_damping", adm.impedance_damping, n)
-    tau_r_true = np.asarray(impedance_torque(k_a, b_a, result.theta_d, result.dtheta_d,
-                                             result.theta_link, result.dtheta_link))
+    tau_r_true = impedance_torques(k_a, b_a, result.theta_d, result.dtheta_d,
+                                   result.theta_link, result.dtheta_link)
     uppac = scenario.uppac
     funnel = Funnel(uppac.funnel, n)
     lens = Lens(uppac.lens, n)
