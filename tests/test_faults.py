@@ -81,6 +81,56 @@ def test_fault_row(arm, band, name):
     assert outcome.passed, outcome.line
 
 
+# uppac_hw (the trainer preset for hardware, with its own command limit, angle filters and
+# start at the admittance's balance; the delay rows are another issue's and not run
+# here): the rows that its design fixed, and those that still fail, measured.  noise_10x
+# passes here and its 3 s row does not: the supervisor's spring-rate monitor reads the noisy
+# measured τ_s, whose noise alone reaches 482 N·m/s over 3 samples (limit 500), and a true
+# rate of 23 N·m/s at 1.767 s tips it into a stop (the funnel and the invariants hold).
+HW_FIXED = ("bias", "noise_10x", "stiffness_minus_30", "stiffness_plus_30")
+HW_KNOWN_FAILURES: dict[str, tuple[set[str], str]] = {
+    "saturation": ({"tracking"}, "pushing into a locked joint: the admittance's motor reference "
+                   "runs away (τ_r grows with the reference, Δθ̇ = (τ_r − K_sΔθ)/B_s), the "
+                   "motor cannot follow inside its lens and leaves the funnel before the "
+                   "tracking monitor stops; a reference governor that fixed it made "
+                   "mass_plus_50, missed_cycles and overspeed fail"),
+    "overspeed": ({"ramp_in", "resumed"},
+                  "the 3 s row passes (the command limit removed the spasm sample's 2.7× the "
+                  "limit); here the reset comes 0.35 s after the stop with the link still "
+                  "swinging, the restarted law damps it through B_a, the felt torque leaves "
+                  "the 50 N·m/s ramp-in by 0.51 N·m and the ramp-in monitor stops 15 ms after "
+                  "the reset (as UPPAC's 1 s row)"),
+    "motor_inertia_minus_50": ({"tracking"},
+                               "β = 1/(αJ_m) reaches 2–2.5 (SPEC §6: J_m > 1/(2α)): the TDE "
+                               "loop rings, 337 guard events, dτ_s/dt 419 N·m/s; an α centred on a ±35 % spread fixes the 3 s row "
+                               "but makes the 1 kHz variant diverge at 2 ms and at 1 ms with "
+                               "1 ms of delay, so α stays the paper's"),
+    "startup_error": ({"invariants", "ramp_in_start", "settled", "spring_rate", "stop"},
+                      "the start state is not at rest with gravity: the elbow accelerates at "
+                      "130 rad/s² from the first sample, so the spring's damping alone moves "
+                      "the felt torque by B_s·θ̈_l·h ≈ 0.026 N·m in the first 0.1 ms against an "
+                      "envelope of 0.005 N·m, before a model-free law has any measurement of "
+                      "the fall; the spring-rate monitor stops"),
+}
+
+
+@pytest.fixture(scope="module")
+def hw_band(arm):
+    return reference_band(arm, "uppac_hw")
+
+
+@pytest.mark.parametrize("name", HW_FIXED + tuple(HW_KNOWN_FAILURES))
+def test_uppac_hw_fault_row(arm, hw_band, name):
+    import sulpes.future  # noqa: F401  (registers uppac_hw)
+
+    outcome = run_case(arm, CASES[name], "uppac_hw", hw_band)
+    if name in HW_KNOWN_FAILURES:
+        checks, reason = HW_KNOWN_FAILURES[name]
+        assert set(outcome.failed) == checks, outcome.line
+        pytest.xfail(reason)
+    assert outcome.passed, outcome.line
+
+
 def test_mass_mismatch_keeps_uppac_in_its_funnel(arm, band):
     for name in ("mass_minus_50", "mass_plus_50"):
         outcome = run_case(arm, CASES[name], "uppac", band)

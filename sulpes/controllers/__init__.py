@@ -23,6 +23,7 @@ from sulpes.controllers.trainer import (
     TRAINER_PRESETS,
     AngleFilterParams,
     AssistParams,
+    LimitParams,
     PhaseTable,
     PredictorParams,
     SpeedParams,
@@ -70,6 +71,7 @@ __all__ = [
     "AssistParams",
     "SpeedParams",
     "PredictorParams",
+    "LimitParams",
     "PhaseTable",
     "TRAINER_PRESETS",
 ]

@@ -58,6 +58,7 @@ from sulpes.controllers.trainer_params import (
     TRAINER_PRESETS,
     AngleFilterParams,
     AssistParams,
+    LimitParams,
     PhaseTable,
     PredictorParams,
     SpeedParams,
@@ -73,6 +74,7 @@ __all__ = [
     "SpeedParams",
     "PhaseTable",
     "PredictorParams",
+    "LimitParams",
     "TrainerParams",
     "Trainer",
     "TRAINER_PRESETS",
@@ -118,6 +120,11 @@ class Trainer(Controller):
                                 np.ascontiguousarray(phase_table.ddtheta, dtype=float),
                                 np.ascontiguousarray(phase_table.rate_cap, dtype=float))
             """θ_d, θ_d′, θ_d″ and r_cap of the phase table, as :func:`warp_step` reads them."""
+        self._torque_limit = None if params.limits is None else np.broadcast_to(
+            np.asarray(params.limits.torque_limit, dtype=float), (n,)).copy()
+        self._has_run = False
+        """Whether the trainer has stepped since it was built (a reset after that is a
+        restart, which :class:`~sulpes.safety.Rejoin` handles)."""
         if params.predictor is not None:
             self._predictor_gains = params.predictor.gains(params.uppac, n)
         self.reset()
@@ -127,6 +134,7 @@ class Trainer(Controller):
         n, p = self.n, self.params
         self.inner.reset()
         self._filter_dt = math.nan
+        self._filter_t: float | None = None
         # The angle filters' channels: θ_l of every joint, then θ_m (gains set at the first
         # sample, for its control period).
         self._filter_gains = FILTER_GAINS.zeros(2 * n)
@@ -148,6 +156,7 @@ class Trainer(Controller):
             self._commands = np.zeros((p.predictor.max_steps + 1, n))
             """The predictor's command history (row 0 newest)."""
         self._t_start: float | None = None
+        self._start: tuple[float, np.ndarray] | None = None
         self._cue = (0.0, 0.0, p.speed.initial_rate if p.speed is not None else 1.0, 0.0)
         self._history: dict[str, np.ndarray] = {}
         self._history_count = 0
@@ -245,6 +254,9 @@ class Trainer(Controller):
         af = self.params.angle_filter
         assert af is not None
         n = self.n
+        last, self._filter_t = self._filter_t, m.t
+        if last is not None and abs(m.t - last - dt) > 0.5 * dt and m.t > last:
+            dt = m.t - last  # missed cycles: predict over the time that really passed
         if dt != self._filter_dt:
             self._filter_gains = af.gains(n, dt)
             self._filter_dt = dt
@@ -253,6 +265,39 @@ class Trainer(Controller):
         out = np.empty(2 * n)
         position_filter(self._filter_gains, self._filter_state, angles, rates, dt, out)
         return dataclasses.replace(m, theta_link=out[:n], theta_motor=out[n:])
+
+    def _balance(self, m: Measurement, ref: Reference) -> Reference:
+        """The start at the admittance's balance (:attr:`LimitParams.start_time`).
+
+        On the run's first sample the impedance (6) of the inner UPPAC is offset by
+        δ_0 = (K_sΔθ(0) − τ_r(0))/K_a, so that it asks for the torque that the admittance's
+        nominal spring model K_s reads in the measured deflection Δθ(0) = θ_m − θ_l: then
+        Δθ̇(0) = (τ_r − K_sΔθ)/B_s = 0 (SPEC §5, (7)), and the motor reference does not jump
+        where the real spring differs from K_s (a −30 % spring at case 1's start: 1.67 rad/s,
+        beyond the lens's 1.5).  δ_0 fades out over T_0 as w(s) = 1 − 10s³ + 15s⁴ − 6s⁵.  A
+        restart after a protective stop is left to :class:`~sulpes.safety.Rejoin`, which starts
+        τ_r at the felt torque."""
+        limits = self.params.limits
+        assert limits is not None and limits.start_time > 0
+        outer = self.inner.outer
+        theta_l = np.asarray(m.theta_link, dtype=float)
+        dtheta_l = np.asarray(m.dtheta_link, dtype=float)
+        if not self._has_run:
+            tau_0 = outer.k_a * (ref.theta - theta_l) + outer.b_a * (ref.dtheta - dtheta_l)
+            deflection = np.asarray(m.theta_motor, dtype=float) - theta_l
+            offset = (outer.k_s * deflection - tau_0) / outer.k_a
+            self._start = (m.t, np.where(np.isfinite(offset), offset, 0.0))
+        if self._start is None:
+            return ref
+        t_0, offset = self._start
+        s = max(m.t - t_0, 0.0) / limits.start_time
+        if s >= 1.0:
+            self._start = None
+            return ref
+        w = 1.0 - s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s)
+        dw = -30.0 * s * s * (1.0 - s) ** 2 / limits.start_time
+        return Reference(t=ref.t, theta=ref.theta + w * offset, dtheta=ref.dtheta + dw * offset,
+                         ddtheta=ref.ddtheta)
 
     # ------------------------------------------------------------------ step
     def step(self, measurement: Measurement, reference: Reference, dt: float) -> Command:
@@ -291,7 +336,15 @@ class Trainer(Controller):
             sigma = np.ones(self.n)
             inner_ref = Reference(t=reference.t, theta=theta_d, dtheta=dtheta_d,
                                   ddtheta=ddtheta_d)
+        if p.limits is not None and p.limits.start_time > 0:
+            inner_ref = self._balance(m, inner_ref)
+        self._has_run = True
         command = self.inner.step(m, inner_ref, dt)
+        motor_torque = np.asarray(command.motor_torque, dtype=float)
+        if self._torque_limit is not None:
+            # the command limit inside the law: what is asked is what the drive can give
+            diag["motor_torque_law"] = motor_torque.copy()
+            motor_torque = np.clip(motor_torque, -self._torque_limit, self._torque_limit)
         if p.assist is not None:
             a, st = self._assist_gains, self._assist_state
             tau_r = np.asarray(command.assist_torque_ref, dtype=float)
@@ -313,13 +366,13 @@ class Trainer(Controller):
             diag.update(assist_scale=sigma, ability=np.array(float(st[AS.ability, 0])),
                         error_filtered=st[AS.error].copy(), error_target=st[AS.target].copy())
         if p.predictor is not None:
-            push_command(self._commands, np.asarray(command.motor_torque))
+            push_command(self._commands, motor_torque)
         diag["deflection"] = command.diagnostics["theta_r"] - m.theta_link
         diag["theta_link_used"] = np.asarray(m.theta_link, dtype=float).copy()
         diagnostics = {**command.diagnostics, **diag}
         if p.history:
             self._keep(diagnostics)
-        return Command(motor_torque=command.motor_torque,
+        return Command(motor_torque=motor_torque,
                        assist_torque_ref=command.assist_torque_ref, diagnostics=diagnostics)
 
     def parameters(self) -> dict[str, Any]:

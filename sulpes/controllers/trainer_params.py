@@ -32,6 +32,7 @@ __all__ = [
     "SpeedParams",
     "PhaseTable",
     "PredictorParams",
+    "LimitParams",
     "TrainerParams",
     "TRAINER_PRESETS",
 ]
@@ -242,6 +243,32 @@ class PredictorParams:
 
 
 @dataclass(frozen=True)
+class LimitParams:
+    """Limits the trainer keeps inside its own law, so that what it asks for is what the
+    drive can do, and how it starts (``uppac_hw``)."""
+
+    torque_limit: Any = math.inf
+    """τ_max per joint [N·m]: the command saturates at ±τ_max inside the law (the drive's
+    limit, from the URDF), so invariant I2 holds on the command itself.  UPPAC's TDE (10)
+    takes the drive's report of the applied torque (``drive_feedback``), and its NN adaptation
+    holds while the report differs from its own command (``anti_windup``)."""
+    start_time: float = 0.0
+    """T_0 [s]: the run's start at the admittance's own balance.  On the first sample
+    the impedance (6) is offset by δ_0 = (K_sΔθ(0) − τ_r(0))/K_a, so that it asks for the
+    torque the admittance's nominal spring model K_s reads in the measured deflection
+    (Δθ̇(0) = 0: no jump of the motor reference where the real spring differs from K_s); δ_0
+    fades out over T_0 as w(s) = 1 − 10s³ + 15s⁴ − 6s⁵.  0 switches it off."""
+
+    def __post_init__(self) -> None:
+        value = np.asarray(self.torque_limit, dtype=float)
+        if value.ndim > 1 or not np.all(value > 0) or np.any(np.isnan(value)):
+            raise ConfigError("limits.torque_limit", self.torque_limit,
+                              "must be > 0 N·m per joint (inf for none)")
+        if not (math.isfinite(self.start_time) and self.start_time >= 0):
+            raise ConfigError("limits.start_time", self.start_time, "must be >= 0 s")
+
+
+@dataclass(frozen=True)
 class TrainerParams:
     """A :class:`~sulpes.controllers.trainer.Trainer`: UPPAC's gains and the optional stages."""
 
@@ -251,6 +278,7 @@ class TrainerParams:
     assist: AssistParams | None = None
     speed: SpeedParams | None = None
     predictor: PredictorParams | None = None
+    limits: LimitParams | None = None
     name: str = "trainer"
     history: tuple[str, ...] = ()
     """Diagnostics the trainer also keeps itself, every sample, in

@@ -73,6 +73,6 @@ for _name in FUTURE_CONTROLLERS:
     register_controller(
         ControllerEntry(_name, _speed, gains="uppac", needs_robot=True, cue_load=_cue_load,
                         keeps_history=True) if _name == "uppac_speed"
-        # uppac_hw's predictor models the link with the robot's inertia (link_inertia)
+        # uppac_hw takes the robot: its link inertia (predictor, B_a cap) and torque limit
         else ControllerEntry(_name, _preset(_name), gains="uppac",
                              needs_robot=_name == "uppac_hw"))

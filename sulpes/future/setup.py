@@ -28,6 +28,7 @@ from sulpes.controllers.future_laws import table_sample
 from sulpes.controllers.trainer import (
     AngleFilterParams,
     AssistParams,
+    LimitParams,
     PhaseTable,
     PredictorParams,
     SpeedParams,
@@ -65,6 +66,8 @@ HW_C2 = 250.0
 """c_2 of the hardware-timing variant [1/s] (the paper's 500)."""
 HW_LOOP_GAIN = 0.8
 """The largest B_a h/M_jj of the hardware-timing variant (:func:`hardware_gains`)."""
+HW_START_TIME = 0.5
+"""T_0 of the hardware variant's start at the admittance's balance [s] [ASSUMED]."""
 
 
 def phase_table(robot: Robot, task: Any, horizon: float, *, step: float = 1e-3,
@@ -153,7 +156,11 @@ def hardware_gains(scenario: Scenario, delay: float = 0.0, *,
     up (B_a = 10 leaves the funnel at 1.85 s on case 2 at 1 ms / 1 ms, with or without a delay).
     B_a h/M_jj is the loop gain per period of the −(B_a/B_s)θ̇_l path (docs/future-work.md §4);
     above ≈ 1 the light elbow diverges once the loop is a period late (2 ms / 2 ms); without a
-    delay the cap is not needed and B_a = 10 on the elbow diverges at 2 ms (measured)."""
+    delay the cap is not needed and B_a = 10 on the elbow diverges at 2 ms (measured).  The NN
+    adaptation holds while the drive reports a clip (``anti_windup``).  α stays the paper's: an
+    α centred on a ±35 % motor-inertia spread, α = 1/((1 − 0.35²) J_m), passes the campaign's
+    −50 % row at 0.1 ms but makes the elbow diverge at 2 ms and at 1 ms with 1 ms of delay
+    (measured before the B_a cap)."""
     h = scenario.control_period if scenario.control_period is not None else scenario.dt
     damping: Any = HW_IMPEDANCE_DAMPING
     if inertia is not None and delay > 0:
@@ -161,7 +168,7 @@ def hardware_gains(scenario: Scenario, delay: float = 0.0, *,
         cap = np.minimum(HW_IMPEDANCE_DAMPING, HW_LOOP_GAIN * m / h)
         damping = float(cap[0]) if np.all(cap == cap[0]) else tuple(float(b) for b in cap)
     adm = dataclasses.replace(scenario.admittance, impedance_damping=damping)
-    uppac = dataclasses.replace(scenario.uppac, outer=adm, c2=HW_C2)
+    uppac = dataclasses.replace(scenario.uppac, outer=adm, c2=HW_C2, anti_windup=True)
     return adm, uppac
 
 
@@ -219,7 +226,8 @@ def make_trainer(preset: str, scenario: Scenario, n: int, *,
     :func:`hardware_gains`; with
     ``robot``, its :func:`link_inertia` sets the predictor's link model (β = 1/M_jj) and caps
     B_a (without it the link acceleration is extrapolated and B_a = 20: enough up to 1 ms of
-    period and delay, not at 2 ms / 2 ms).
+    period and delay, not at 2 ms / 2 ms), and its :class:`LimitParams` keep the drive's torque
+    limit inside the law and start the run at the admittance's balance.
     """
     uppac = scenario.controller_params("uppac")
     if preset == "uppac_kf":
@@ -240,8 +248,10 @@ def make_trainer(preset: str, scenario: Scenario, n: int, *,
         # The angle filters remove case 2's encoder noise before it reaches the motor
         # reference as K_a·noise/B_s (std u 41 -> 0.6 N·m at 2 ms / 2 ms; without them the
         # elbow's motor velocity crosses its lens there).
+        limits = None if robot is None else LimitParams(
+            torque_limit=np.asarray(robot.torque_limit, dtype=float), start_time=HW_START_TIME)
         params = TrainerParams(uppac=hw, angle_filter=AngleFilterParams(), predictor=predictor,
-                               name=preset, history=history)
+                               limits=limits, name=preset, history=history)
     else:
         raise ConfigError("preset", preset,
                           "unknown; available: uppac_kf, uppac_aan, uppac_speed, uppac_hw")
