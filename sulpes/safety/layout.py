@@ -20,8 +20,9 @@ declaration.  This module holds
 * the event codes: the kinds (:data:`KINDS`; the first ones, :data:`REPORTED`, can stop and are
   the rows of the "reported once per stop" table, columns joint + 1), the reason templates
   (:data:`TEMPLATES`) and the columns of the event table (:data:`EVENT`);
-* the three helpers every kernel calls: ``_clip`` (``np.clip`` of one float), ``_emit`` (write
-  one event code) and ``_stop`` (begin a protective stop, reported once per stop).
+* the helpers every kernel calls: ``_clip`` (``np.clip`` of one float), ``_emit`` (write one
+  event code), ``_stop`` (begin a protective stop, reported once per stop) and ``_in_a_row``
+  (a limit beyond its bound for N cycles in a row: the monitors' time to react).
 
 The kernels write what happened as event codes (kind, joint, reason template, channel,
 number) into a preallocated table; ``Supervisor._record`` turns them into
@@ -164,3 +165,18 @@ def _stop(sc, rep, ev, kind, joint, template, channel, number):  # type: ignore[
     if sc[S.state] == NORMAL:
         sc[S.state] = STOPPING
         _emit(sc, ev, K.stop, joint, T.stop, channel, kind)
+
+
+@njit
+def _in_a_row(mem, row, j, beyond, cycles):  # type: ignore[no-untyped-def]
+    """A monitored limit's time to react: count in ``mem[row, j]`` the cycles in a row that
+    ``beyond`` holds (a cycle within the bound starts it again); True when the count reaches
+    ``cycles``, which starts it again too (the caller then stops)."""
+    if beyond:
+        mem[row, j] += 1.0
+    else:
+        mem[row, j] = 0.0
+    if mem[row, j] >= cycles:
+        mem[row, j] = 0.0
+        return True
+    return False

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 
 from sulpes.jit import njit
-from sulpes.safety.layout import KINDS, LIMITS, MEMORY, TEMPLATES, _stop
+from sulpes.safety.layout import KINDS, LIMITS, MEMORY, TEMPLATES, _in_a_row, _stop
 
 __all__: list[str] = []
 
@@ -35,13 +35,9 @@ def _monitor_controller(g, mem, sc, rep, ev, torque, assist, has_assist, spring)
     for j in range(n):
         limit = g[L.torque_limit, j]
         ratio = abs(torque[j]) / limit
-        if ratio > g[L.command_factor, 0]:
-            mem[M.cmd_over, j] += 1.0
-        else:
-            mem[M.cmd_over, j] = 0.0
-        if mem[M.cmd_over, j] >= g[L.command_cycles, 0]:
+        if _in_a_row(mem, M.cmd_over, j, ratio > g[L.command_factor, 0],
+                     g[L.command_cycles, 0]):
             _stop(sc, rep, ev, K.command_limit, j, T.command, 0, ratio)
-            mem[M.cmd_over, j] = 0.0
     if not has_assist:
         return
     for j in range(n):
@@ -49,13 +45,9 @@ def _monitor_controller(g, mem, sc, rep, ev, torque, assist, has_assist, spring)
         if not math.isfinite(assist[j]):
             mem[M.track_over, j] = 0.0
             continue
-        if error > g[L.tracking_bound, j]:
-            mem[M.track_over, j] += 1.0
-        else:
-            mem[M.track_over, j] = 0.0
-        if mem[M.track_over, j] >= g[L.tracking_cycles, 0]:
+        if _in_a_row(mem, M.track_over, j, error > g[L.tracking_bound, j],
+                     g[L.tracking_cycles, 0]):
             _stop(sc, rep, ev, K.tracking, j, T.tracking, 0, error)
-            mem[M.track_over, j] = 0.0
 
 
 

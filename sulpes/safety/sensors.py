@@ -33,6 +33,7 @@ from sulpes.safety.layout import (
     TEMPLATES,
     _clip,
     _emit,
+    _in_a_row,
     _stop,
 )
 
@@ -190,13 +191,9 @@ def _monitor(g, mem, sc, rep, ev, theta_l, dtheta_l, spring, dt):  # type: ignor
     if sc[S.has_last_spring] != 0.0:
         for j in range(n):
             rate = abs(spring[j] - mem[M.last_spring, j]) / dt
-            if rate > g[L.spring_rate, j]:
-                mem[M.rate_viol, j] += 1.0
-            else:
-                mem[M.rate_viol, j] = 0.0
-            if mem[M.rate_viol, j] >= g[L.rate_violation_samples, 0]:
+            if _in_a_row(mem, M.rate_viol, j, rate > g[L.spring_rate, j],
+                         g[L.rate_violation_samples, 0]):
                 _stop(sc, rep, ev, K.spring_rate, j, T.rate, 0, rate)
-                mem[M.rate_viol, j] = 0.0
     for j in range(n):
         mem[M.last_spring, j] = spring[j]
     sc[S.has_last_spring] = 1.0
