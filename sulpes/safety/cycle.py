@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from sulpes.controllers.base import Controller
+from sulpes.errors import ConfigError
 from sulpes.model.plant import NonFiniteCommandError
 from sulpes.signals import (
     APPLIED,
@@ -102,15 +103,9 @@ class Cycle:
         self.faults = faults
         self.resets = sorted(float(r) for r in resets)
         if self.resets and supervisor is None:
-            from sulpes.errors import ConfigError
             raise ConfigError("supervisor_resets", self.resets, "a restart resets the "
                               "supervisor, and there is none", "Give a supervisor, or no "
                               "resets.")
-
-    @property
-    def staged(self) -> bool:
-        """Whether a supervisor or a fault injector is in the cycle."""
-        return self.supervisor is not None or self.faults is not None
 
     def __call__(self, t: float, period: float, io: np.ndarray, true: Measurement | None,
                  held: np.ndarray
