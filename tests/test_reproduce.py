@@ -160,3 +160,28 @@ def test_the_warm_up_changes_no_number(arm):
     after = run_scenario(arm, short, "uppac")
     assert np.array_equal(before.motor_torque, after.motor_torque)
     assert np.array_equal(before.theta_link, after.theta_link)
+
+
+def test_figures_drawn_side_by_side_are_the_serial_ones(case1_short, tmp_path):
+    """Forked workers draw byte-identical files, named and ordered as the serial ones."""
+    from sulpes.studies.report import write_figures
+    from sulpes.studies.scenarios import scenario
+
+    (tmp_path / "serial").mkdir()
+    (tmp_path / "forked").mkdir()
+    serial = write_figures(tmp_path / "serial", 1, case1_short.results, scenario(1, 2.2))
+    forked = write_figures(tmp_path / "forked", 1, case1_short.results, scenario(1, 2.2),
+                           workers=2)
+    assert forked == serial == case1_short.figures
+    for name in serial:
+        assert (tmp_path / "forked" / name).read_bytes() == (tmp_path / "serial" / name
+                                                            ).read_bytes(), name
+
+
+def test_reproduce_without_figures_writes_none_and_links_none(arm, tmp_path, case1_short):
+    out = reproduce_case(1, tmp_path / "case1", duration=2.2, robot=arm, figures=False,
+                         results=case1_short.results)
+    assert out.figures == []
+    assert sorted(p.name for p in out.folder.iterdir()) == ["metrics.json", "report.md"]
+    assert "![" not in (out.folder / "report.md").read_text()
+    assert out.metrics["controllers"] == case1_short.metrics["controllers"]

@@ -79,6 +79,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="output folder (default runs/reproduce)")
     rep.add_argument("--duration", type=float, help="simulated time [s] (default: the case's)")
     rep.add_argument("--save-runs", action="store_true", help="also keep each run's full log")
+    rep.add_argument("--no-figures", action="store_true",
+                     help="write metrics and reports only (the figures take about half the "
+                          "time; figures already in --out stay as they are)")
     rep.add_argument("--force", action="store_true", help="overwrite existing outputs")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
     rep.set_defaults(func=cmd_reproduce)

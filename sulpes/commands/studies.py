@@ -62,10 +62,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             from sulpes.studies.reproduce import reproduce_cases
 
             outputs = reproduce_cases(folders, duration=args.duration, force=args.force,
-                                      save_runs=args.save_runs)
+                                      save_runs=args.save_runs, figures=not args.no_figures)
         else:
             outputs = [reproduce_case(case, folder, duration=args.duration, force=args.force,
-                                      save_runs=args.save_runs,
+                                      save_runs=args.save_runs, figures=not args.no_figures,
                                       progress=progress(case) if show else None)
                        for case, folder in folders.items()]
     finally:

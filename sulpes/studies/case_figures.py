@@ -5,7 +5,9 @@ controller in its one colour and line style (:data:`CONTROLLER_STYLES`).
 from __future__ import annotations
 
 import math
+import multiprocessing
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,9 +91,18 @@ class _Figure:
                  height: float = 2.1) -> None:
         import matplotlib.pyplot as plt
 
-        self.fig, self.axes = plt.subplots(rows, cols, squeeze=False, layout="constrained",
-                                           figsize=(width * cols, height * rows + 0.8))
-        self.fig.suptitle(title)
+        # Fixed margins in inches instead of matplotlib's constrained layout, which costs
+        # half of a figure's drawing time: every panel has the same furniture (a one-line
+        # title, tick labels, a y label), so one set of gaps fits them all.
+        size = (width * cols, height * rows + 0.8)
+        self.fig, self.axes = plt.subplots(rows, cols, squeeze=False, figsize=size)
+        left, right, top, bottom, gap_w, gap_h = 0.95, 0.2, 0.6, 0.8, 1.0, 0.6
+        panel_w = (size[0] - left - right - (cols - 1) * gap_w) / cols
+        panel_h = (size[1] - top - bottom - (rows - 1) * gap_h) / rows
+        self.fig.subplots_adjust(left=left / size[0], right=1 - right / size[0],
+                                 top=1 - top / size[1], bottom=bottom / size[1],
+                                 wspace=gap_w / panel_w, hspace=gap_h / panel_h)
+        self.fig.suptitle(title, y=1 - 0.15 / size[1], va="top")
 
     def finish(self, path: Path, names: Sequence[str], references: Sequence[tuple[str, Any]] = ()
                ) -> None:
@@ -100,8 +111,8 @@ class _Figure:
 
         handles = [Line2D([], [], **style_of(n, i).kwargs()) for i, n in enumerate(names)]
         handles += [Line2D([], [], label=label, **kw) for label, kw in references]
-        self.fig.legend(handles=handles, loc="outside lower center", ncols=len(handles),
-                        fontsize=9, frameon=False)
+        self.fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0),
+                        ncols=len(handles), fontsize=9, frameon=False)
         for ax in self.axes.flat:
             if ax.axison:
                 ax.grid(alpha=0.3)
@@ -137,12 +148,13 @@ def _time_views(fig: _Figure, row: int, col: int, t: np.ndarray,
 
 
 def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
-                  scenario: Scenario) -> list[str]:
+                  scenario: Scenario, workers: int = 1) -> list[str]:
     """PNG figures matching the paper's Figs. 3–8 (case 1) or 9–13 (case 2); returns names.
 
     Each controller keeps its :data:`CONTROLLER_STYLES` entry in every figure.  Signals whose
     curves coincide get one panel per controller on its own scale, and the first
-    :data:`STARTUP_S` seconds get panels of their own.
+    :data:`STARTUP_S` seconds get panels of their own.  ``workers`` > 1 draws the figures
+    in that many forked processes (Linux); the files do not depend on it.
     """
     import matplotlib
 
@@ -164,8 +176,9 @@ def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
     lens = Lens(scenario.uppac.lens, n)
     sl = _decimate(len(t))
     rows_per = 1 + len(names)
-    files = []
-    for offset, kind in enumerate(kinds):
+
+    def draw(offset: int) -> str:
+        kind = kinds[offset]
         number = first + offset
         title = f"Case {case}, Fig. {number}: {kind.replace('_', ' ')}"
         filename = f"fig{number:02d}_{kind}.png"
@@ -289,8 +302,7 @@ def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
                     fig.axes[-1, j].set_xlabel("t [s]")
             names_here = ["uppac"] if "uppac" in results else []
             fig.finish(out / filename, names_here)
-            files.append(filename)
-            continue
+            return filename
         else:  # control_input
             fig = _Figure(rows_per, 2 * n, title, width=4.4)
             for j in range(n):
@@ -300,5 +312,24 @@ def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
                 _time_views(fig, 0, 2 * j, t, inputs, f"u {joints[j]} [N·m]", joints[j])
                 _time_views(fig, 0, 2 * j + 1, t, rates, f"u̇ {joints[j]} [N·m/s]", joints[j])
         fig.finish(out / filename, names, refs)
-        files.append(filename)
-    return files
+        return filename
+
+    count = min(workers, len(kinds))
+    if count < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return [draw(offset) for offset in range(len(kinds))]
+    # Forked workers inherit the runs and ``draw``; only the figure numbers travel.
+    _FORKED["draw"] = draw
+    try:
+        context = multiprocessing.get_context("fork")
+        with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
+            return list(pool.map(_draw_forked, range(len(kinds))))
+    finally:
+        _FORKED.clear()
+
+
+_FORKED: dict[str, Any] = {}
+"""What the forked workers of :func:`write_figures` inherit (set just before the fork)."""
+
+
+def _draw_forked(offset: int) -> str:
+    return str(_FORKED["draw"](offset))

@@ -111,6 +111,8 @@ def reproduce_case(
     workers: int | None = None,
     results: dict[str, SimulationResult] | None = None,
     compile_time: float | None = None,
+    metrics: dict[str, dict[str, Any]] | None = None,
+    figure_workers: int | None = None,
 ) -> CaseOutput:
     """Run the paper's case ``case`` for each controller and write its outputs to ``out``.
 
@@ -131,6 +133,9 @@ def reproduce_case(
             controllers in one pool); then nothing is simulated here.
         compile_time: With ``results``: the seconds their warm-up took (``compile_time_s``).
             Without, this function times its own :func:`warm_up`.
+        metrics: With ``results``: their :func:`compute_metrics`, if already computed.
+        figure_workers: Processes that draw the figures (Linux fork); default ``workers``,
+            or one per core.
 
     Raises:
         ResultFileError: An output exists and ``force`` is False.
@@ -140,6 +145,7 @@ def reproduce_case(
     robot = robot if robot is not None else load_robot(shipped_urdf("sulpes_arm.urdf"))
     run_def = scenario(case, duration)
     per_controller: dict[str, dict[str, Any]] = {}
+    known = dict(metrics or {})
     names = list(controllers)
     if results is not None:
         results = dict(results)
@@ -156,7 +162,10 @@ def reproduce_case(
         context = multiprocessing.get_context("fork")
         try:
             with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
-                results.update(zip(names, pool.map(_run_shared, names), strict=True))
+                for name, (result, measured) in zip(names, pool.map(_run_shared, names),
+                                                    strict=True):
+                    results[name] = result
+                    known[name] = measured
         finally:
             _SHARED.clear()
     for name in controllers:
@@ -169,7 +178,8 @@ def reproduce_case(
         if callback is not None:
             callback(1.0)
         results[name] = result
-        per_controller[name] = compute_metrics(result, run_def)
+        per_controller[name] = (known[name] if name in known
+                                else compute_metrics(result, run_def))
     results = {name: results[name] for name in controllers}
     document = metrics_document(run_def, per_controller, compile_time_s=compile_time)
     claims = case_claims(case, document)
@@ -182,13 +192,15 @@ def reproduce_case(
             for name, result in results.items():
                 result.save(stage / f"{name}.npz", overwrite=True)
         write_metrics(stage / "metrics.json", document)
-        names = write_figures(stage, case, results, run_def) if figures else []
+        names = (write_figures(stage, case, results, run_def,
+                               workers=figure_workers or workers or os.cpu_count() or 1)
+                 if figures else [])
         (stage / "report.md").write_text(render_report(case, run_def, document, claims, names))
     return CaseOutput(case, folder, document, results, names)
 
 
 def reproduce_cases(folders: dict[int, Path], *, duration: float | None = None,
-                    force: bool = False, save_runs: bool = False,
+                    force: bool = False, save_runs: bool = False, figures: bool = True,
                     workers: int | None = None) -> list[CaseOutput]:
     """Reproduce several cases, every (case, controller) run side by side in one pool.
 
@@ -209,7 +221,7 @@ def reproduce_cases(folders: dict[int, Path], *, duration: float | None = None,
                   key=lambda job: -definitions[job[0]].duration)
     if count < 2 or "fork" not in multiprocessing.get_all_start_methods():
         return [reproduce_case(case, folder, duration=duration, force=force,
-                               save_runs=save_runs, robot=robot, workers=1)
+                               save_runs=save_runs, robot=robot, workers=1, figures=figures)
                 for case, folder in folders.items()]
     context = multiprocessing.get_context("fork")
     _SHARED.update(robot=robot, definitions=definitions)
@@ -226,8 +238,10 @@ def reproduce_cases(folders: dict[int, Path], *, duration: float | None = None,
     finally:
         _SHARED.clear()
     return [reproduce_case(case, folder, duration=duration, force=force, save_runs=save_runs,
-                           robot=robot, compile_time=compiled[case],
-                           results={name: runs[(case, name)] for name in PAPER_CONTROLLERS})
+                           robot=robot, compile_time=compiled[case], figures=figures,
+                           figure_workers=count,
+                           results={name: runs[(case, name)][0] for name in PAPER_CONTROLLERS},
+                           metrics={name: runs[(case, name)][1] for name in PAPER_CONTROLLERS})
             for case, folder in folders.items()]
 
 
@@ -240,15 +254,19 @@ def _solve_shared(case: int) -> Any:
     return solve_joint_trajectory(_SHARED["robot"], definition.task, plant_times(definition))
 
 
-def _run_job(job: tuple[int, str]) -> SimulationResult:
+def _run_job(job: tuple[int, str]) -> tuple[SimulationResult, dict[str, Any]]:
+    """One (case, controller) run and its metrics, both computed in the worker."""
     case, name = job
-    return run_scenario(_SHARED["robot"], _SHARED["definitions"][case], name,
-                        trajectory=_SHARED["trajectories"][case])
+    definition = _SHARED["definitions"][case]
+    result = run_scenario(_SHARED["robot"], definition, name,
+                          trajectory=_SHARED["trajectories"][case])
+    return result, compute_metrics(result, definition)
 
 
-def _run_shared(name: str) -> SimulationResult:
-    return run_scenario(_SHARED["robot"], _SHARED["scenario"], name,
-                        trajectory=_SHARED["trajectory"])
+def _run_shared(name: str) -> tuple[SimulationResult, dict[str, Any]]:
+    result = run_scenario(_SHARED["robot"], _SHARED["scenario"], name,
+                          trajectory=_SHARED["trajectory"])
+    return result, compute_metrics(result, _SHARED["scenario"])
 
 
 def total_wall_time(outputs: Sequence[CaseOutput]) -> float:
