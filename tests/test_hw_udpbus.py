@@ -178,3 +178,33 @@ def test_the_backend_delay_reaches_the_predictor(monkeypatch: pytest.MonkeyPatch
             assert predictor is not None and predictor.delay == pytest.approx(delay)
     assert hw_run_module.io_delay("canopen", 500.0) == pytest.approx(2e-3)
     assert hw_run_module.io_delay("sim", 1000.0) == 0.0
+
+
+def test_the_controller_is_built_for_the_rate_the_loop_runs_at(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--rate`` without a config's ``[run] control_period``: the controller is built for the
+    loop's period, not the plant step (uppac_hw caps its impedance damping by the period; built
+    for 0.1 ms over a 2 ms CANopen loop it kept B_a = 20 on the elbow and left its funnel in
+    30 ms)."""
+    from sulpes.hw import run as hw_run_module
+    from sulpes.model.robot import load_robot, shipped_urdf
+    from sulpes.studies.config import RunConfig
+    from sulpes.studies.scenarios import case1, make_controller
+
+    built: list[Any] = []
+    monkeypatch.setattr(hw_run_module, "hw_run",
+                        lambda robot, scenario, controller, out, **o: built.append(controller))
+    urdf = shipped_urdf("sulpes_arm.urdf")
+    config = RunConfig(urdf=urdf, sea=None, controller="uppac_hw", scenario=case1(1.0))
+    assert config.scenario.control_period is None
+    robot = load_robot(urdf)
+    for backend, delay in (("canopen", 2e-3), ("sim", 0.0)):
+        built.clear()
+        hw_run_module.hw_run_config(config, "unused", backend=backend, rate_hz=500.0)
+        expected = make_controller(dataclasses.replace(case1(1.0), control_period=2e-3,
+                                                       measurement_delay=delay),
+                                   "uppac_hw", 2, robot=robot)
+        got = built[0].params.uppac.outer.impedance_damping
+        assert np.allclose(got, expected.params.uppac.outer.impedance_damping), backend
+        if delay:
+            assert np.asarray(got)[1] < 20.0  # the elbow's cap at 2 ms

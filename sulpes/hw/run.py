@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -109,13 +110,18 @@ def hw_run_config(config: RunConfig, out: str | Path, *, backend: str,
     rate = control_rate(run.scenario, rate_hz, config.source)
     delay = io_delay(backend, rate, options.get("actuation", "sync"))
     controller = run.controller
-    if delay > 0:
-        # The controller is told the backend's delay as the scenario's measurement delay
-        # (uppac_hw builds its predictor for it); the plant itself has no added delay.
+    period = run.scenario.control_period if run.scenario.control_period is not None \
+        else run.scenario.dt
+    if delay > 0 or not math.isclose(period, 1.0 / rate, rel_tol=1e-9):
+        # The controller is built for the period the loop runs at (``--rate`` may differ from
+        # the config's; uppac_hw caps its impedance damping by it) and told the backend's
+        # delay as the scenario's measurement delay (uppac_hw builds its predictor for it);
+        # the plant itself has no added delay.
         from sulpes.studies.scenarios import make_controller
 
-        controller = make_controller(dataclasses.replace(run.scenario, measurement_delay=delay),
-                                     config.controller, robot.nq, robot=robot)
+        timing = dataclasses.replace(run.scenario, control_period=1.0 / rate,
+                                     measurement_delay=delay)
+        controller = make_controller(timing, config.controller, robot.nq, robot=robot)
     return hw_run(robot, run.scenario, controller, out, backend=backend, rate_hz=rate,
                   duration=run.scenario.duration, config_document=run.document, **options)
 
