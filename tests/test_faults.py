@@ -84,9 +84,9 @@ def test_fault_row(arm, band, name):
 # uppac_hw (the trainer preset for hardware, with its own command limit, angle filters and
 # start at the admittance's balance; the delay rows are another issue's and not run
 # here): the rows that its design fixed, and those that still fail, measured.  noise_10x
-# passes here and its 3 s row does not: the supervisor's spring-rate monitor reads the noisy
-# measured τ_s, whose noise alone reaches 482 N·m/s over 3 samples (limit 500), and a true
-# rate of 23 N·m/s at 1.767 s tips it into a stop (the funnel and the invariants hold).
+# passes here and in its 3 s row since the supervisor's spring-rate monitor measures its rate
+# over its 3-sample window (sample to sample, the noise alone read 858 N·m/s and tipped the
+# 3 s row into a stop at 1.767 s; over the window it reads at most 304 N·m/s).
 HW_FIXED = ("bias", "noise_10x", "stiffness_minus_30", "stiffness_plus_30")
 HW_KNOWN_FAILURES: dict[str, tuple[set[str], str]] = {
     "saturation": ({"tracking"}, "pushing into a locked joint: the admittance's motor reference "

@@ -129,6 +129,51 @@ def test_spring_torque_rate_stops():
     assert sup.stopped and any(e.kind == "spring_rate" for e in sup.events)
 
 
+def test_spring_rate_is_measured_over_its_window_and_acts_after_two_windows():
+    """A rate beyond the limit stops once two windows (3 samples each) have seen it in a row,
+    4 samples after it began, not before."""
+    sup = Supervisor(params(spring_torque_rate_limit=100.0), 2)
+    for k in range(4):
+        sup.check(sample(k * H, spring=(8.0, 1.0)), H)
+    for k in range(4, 10):
+        sup.check(sample(k * H, spring=(8.0 + 0.012 * (k - 3), 1.0)), H)  # 120 N·m/s
+        if k < 7:
+            assert not sup.stopped, k
+    rate = [e for e in sup.events if e.kind == "spring_rate"]
+    assert len(rate) == 1 and rate[0].joint == 0 and rate[0].t == pytest.approx(7 * H)
+
+
+def test_a_one_sample_spring_torque_outlier_is_not_a_rate_but_a_step_is():
+    for shape, stops in (({20: 1.0}, False), ({20: 1.0, 21: 1.0}, True)):
+        sup = Supervisor(params(), 2)
+        for k in range(40):
+            sup.check(sample(k * H, spring=(8.0 + shape.get(k, 0.0), 1.0)), H)
+        assert sup.stopped == stops, shape
+    sup = Supervisor(params(), 2)
+    for k in range(40):  # a 1 N·m step: 3333 N·m/s over the window
+        sup.check(sample(k * H, spring=(8.0 + (1.0 if k >= 20 else 0.0), 1.0)), H)
+    assert sup.stopped and sup.events[0].kind == "spring_rate"
+    assert sup.events[0].t == pytest.approx(21 * H)
+
+
+def test_sensor_noise_that_sample_differences_read_as_a_rate_does_not_stop():
+    """Spring-torque noise of ±0.04 N·m reads 800 N·m/s sample to sample at 10 kHz; its change
+    over the 3-sample window is at most 267 N·m/s, within the 500 N·m/s limit."""
+    sup = Supervisor(params(), 2)
+    for k in range(400):
+        sup.check(sample(k * H, spring=(8.0 + 0.04 * (-1) ** k, 1.0)), H)
+    assert not sup.stopped and not [e for e in sup.events if e.kind == "spring_rate"]
+    sup = Supervisor(params(rate_violation_samples=1), 2)  # a window of one sample reads 800
+    for k in range(4):
+        sup.check(sample(k * H, spring=(8.0 + 0.04 * (-1) ** k, 1.0)), H)
+    assert sup.stopped and sup.events[0].kind == "spring_rate"
+
+
+def test_spring_rate_window_longer_than_its_memory_is_refused():
+    with pytest.raises(ConfigError, match="rate_violation_samples.*at most 16"):
+        Supervisor(params(rate_violation_samples=17), 2)
+
+
 def test_stop_holds_the_motor_where_it_began_and_needs_an_explicit_reset():
     sup = Supervisor(params(hold_stiffness=2000.0, hold_damping=80.0, ramp_in_rate=50.0), 2)
     m = sup.check(sample(0.0), H)
@@ -269,9 +314,11 @@ def test_ramp_in_at_start_holds_the_felt_spring_torque_to_its_ramp():
     first = sup.command(0.0, H, np.array([-900.0, 300.0]), m)
     # The drive starts from the spring's torque, rate-limited (100 N·m per sample) ...
     np.testing.assert_allclose(first, [8.0 - 100.0, 1.0 + 100.0])
-    # ... and a felt torque that leaves (8, 1) faster than 50 N·m/s (+ 0.5 N·m) stops.
+    # ... and a felt torque that leaves (8, 1) faster than 50 N·m/s (+ 0.5 N·m) stops (at
+    # 490 N·m/s: within the spring-rate limit, 500 N·m/s, which a window of samples measures
+    # to the last bit).
     for k in range(1, 200):
-        felt = (8.0 - 500.0 * k * H, 1.0)
+        felt = (8.0 - 490.0 * k * H, 1.0)
         m = sup.check(sample(k * H, spring=felt, dtheta_m=(0.0, 0.0), dtheta_l=(0.0, 0.0)),
                       H)
         sup.command(k * H, H, np.array([-900.0, 300.0]), m)
@@ -279,7 +326,7 @@ def test_ramp_in_at_start_holds_the_felt_spring_torque_to_its_ramp():
             break
     ramp = [e for e in sup.events if e.kind == "ramp_in"]
     assert len(ramp) == 1 and ramp[0].joint == 0
-    assert ramp[0].t == pytest.approx(12 * H)         # 450 N·m/s × 12 samples > 0.5 + 50·H
+    assert ramp[0].t == pytest.approx(12 * H)         # 440 N·m/s × 12 samples > 0.5 + 50·H
 
 
 def test_a_reset_lets_a_fallen_arm_back_into_its_range_but_not_further_out():

@@ -22,7 +22,9 @@ declaration.  This module holds
   (:data:`TEMPLATES`) and the columns of the event table (:data:`EVENT`);
 * the helpers every kernel calls: ``_clip`` (``np.clip`` of one float), ``_emit`` (write one
   event code), ``_stop`` (begin a protective stop, reported once per stop) and ``_in_a_row``
-  (a limit beyond its bound for N cycles in a row: the monitors' time to react).
+  (a limit beyond its bound for N cycles in a row: the controller monitors' time to react;
+  the spring-rate monitor measures its rate over a window of samples instead,
+  :data:`SPRING_WINDOW_MAX`).
 
 The kernels write what happened as event codes (kind, joint, reason template, channel,
 number) into a preallocated table; ``Supervisor._record`` turns them into
@@ -35,9 +37,9 @@ from __future__ import annotations
 from sulpes.controllers.layout import Layout
 from sulpes.jit import njit
 
-__all__ = ["NORMAL", "STOPPING", "STOPPED", "LIMITS", "MEMORY", "SCALARS", "CHANNELS",
-           "POSITION_CHANNELS", "CHANNEL_ROWS", "POSITION_ROWS", "EVENT_KINDS", "STOP_KINDS",
-           "KINDS", "REPORTED", "TEMPLATES", "EVENT"]
+__all__ = ["NORMAL", "STOPPING", "STOPPED", "SPRING_WINDOW_MAX", "SPRING_SLOTS", "LIMITS",
+           "MEMORY", "SCALARS", "CHANNELS", "POSITION_CHANNELS", "CHANNEL_ROWS", "POSITION_ROWS",
+           "EVENT_KINDS", "STOP_KINDS", "KINDS", "REPORTED", "TEMPLATES", "EVENT"]
 
 NORMAL, STOPPING, STOPPED = 0, 1, 2
 """Supervisor states: assisting; stopping (the motor is being brought to its hold); stopped
@@ -68,6 +70,11 @@ CHANNEL_ROWS = Layout("supervisor channels", *CHANNELS)
 POSITION_ROWS = Layout("supervisor position channels", *POSITION_CHANNELS)
 """One row per encoder channel: the per-encoder blocks of memory."""
 
+SPRING_WINDOW_MAX = 16
+"""The longest spring-rate window (``rate_violation_samples``) the memory has room for."""
+SPRING_SLOTS = SPRING_WINDOW_MAX + 1
+"""The spring-rate window's ring of samples: the window's samples and the one before it."""
+
 MEMORY = Layout(
     "supervisor memory",
     ("last", CHANNEL_ROWS),        # last good value of each channel
@@ -75,8 +82,8 @@ MEMORY = Layout(
     ("bad", CHANNEL_ROWS),         # rejected samples in a row
     ("unchanged", POSITION_ROWS),  # since when theta_motor / theta_link repeat [s]
     ("raw_prev", POSITION_ROWS),   # previous raw theta_motor / theta_link
-    "rate_viol",    # spring-rate violations in a row
-    "last_spring",  # last checked spring torque [N·m]
+    ("spring_window", SPRING_SLOTS),  # the last checked spring torques, a ring [N·m]
+    "rate_viol",    # spring-rate windows in a row beyond the limit
     "envelope",     # ramp-in half-width [N·m]
     "center",       # ramp-in centre: the felt spring torque at the (re)start [N·m]
     "outside",      # joint outside its range at the first sample after a reset (1/0)
@@ -101,7 +108,11 @@ SCALARS = Layout(
     ("has_last", CHANNEL_ROWS),         # the channel has a last value (1/0)
     ("has_unchanged", POSITION_ROWS),   # the encoder has a time since it repeats
     ("has_raw_prev", POSITION_ROWS),    # the encoder has a previous raw value
-    "has_last_spring", "has_envelope", "has_center", "has_outside", "has_last_cmd",
+    "spring_unknown",                   # this sample's spring torque is a placeholder (1/0)
+    "spring_count",                     # spring torques in the ring (up to the window)
+    "spring_head",                      # the ring's slot of the present sample
+    ("spring_dt", SPRING_SLOTS),        # the ring's sample intervals [s]
+    "has_envelope", "has_center", "has_outside", "has_last_cmd",
     "has_held_cmd",
     "stop_started",                     # the stop's hold has begun (1/0)
     "standstill",                       # standstill reported (1/0)

@@ -19,6 +19,7 @@ import numpy as np
 
 from sulpes.controllers.base import per_joint
 from sulpes.errors import ConfigError
+from sulpes.safety.layout import SPRING_WINDOW_MAX
 
 __all__ = ["SupervisorParams", "SafetyEvent", "HOLD_BANDWIDTH", "unbounded_per_joint",
            "validated_limits"]
@@ -76,7 +77,13 @@ class SupervisorParams:
     watchdog_stop_cycles: int = 20
     """Missed controller cycles in a row that stop (libfranka: 20)."""
     rate_violation_samples: int = 3
-    """Samples in a row above the spring-torque rate limit that stop."""
+    """The spring-rate monitor's window [samples], at most 16: the measured spring torque's
+    change across its last ``rate_violation_samples`` samples, over the window's length, is
+    the rate checked against ``spring_torque_rate_limit``; beyond it in two windows in a row
+    stops, so a rate is acted on ``rate_violation_samples`` + 1 samples after it began.  Over
+    a window, not sample to sample, which differentiates the sensor noise; two windows, so
+    that a one-sample outlier (at the new end of one window and the old end of another, never
+    two in a row for a window of 2 samples or more) is not taken for a rate."""
     standstill_speed: float = 0.05
     """Motor speed below which a stopped drive is at standstill [rad/s]."""
     hold_stiffness: Any = 2500.0
@@ -203,6 +210,10 @@ def validated_limits(params: SupervisorParams, n: int) -> dict[str, np.ndarray]:
         value = getattr(params, key)
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ConfigError(f"supervisor.{key}", value, "must be a whole number >= 1")
+    if params.rate_violation_samples > SPRING_WINDOW_MAX:
+        raise ConfigError("supervisor.rate_violation_samples", params.rate_violation_samples,
+                          f"the spring-rate window holds at most {SPRING_WINDOW_MAX} samples",
+                          f"Give 1 to {SPRING_WINDOW_MAX}.")
     for key in ("range_margin", "spike_threshold", "velocity_jump", "freeze_time",
                 "freeze_torque", "standstill_speed", "command_factor", "windup_growth",
                 "carry_time", "ramp_in_tolerance"):

@@ -30,6 +30,7 @@ from sulpes.safety.layout import (
     MEMORY,
     NORMAL,
     SCALARS,
+    SPRING_SLOTS,
     TEMPLATES,
     _clip,
     _emit,
@@ -143,6 +144,7 @@ def _check_spring(g, mem, sc, rep, ev, value, out):  # type: ignore[no-untyped-d
     has_last = S.has_last.start + ch
     last_row, bad_row = M.last.start + ch, M.bad.start + ch
     known = sc[has_last] != 0.0
+    sc[S.spring_unknown] = 0.0
     for j in range(value.shape[0]):
         x = value[j]
         o = x
@@ -152,7 +154,11 @@ def _check_spring(g, mem, sc, rep, ev, value, out):  # type: ignore[no-untyped-d
             _emit(sc, ev, K.dropout, j, T.rejected, ch, x)
             if bad > g[L.max_hold_samples, 0]:
                 _stop(sc, rep, ev, K.dropout, j, T.run, ch, bad)
-            o = mem[last_row, j] if known else 0.0
+            if known:
+                o = mem[last_row, j]
+            else:  # no good value yet: a placeholder, which the spring-rate window skips
+                o = 0.0
+                sc[S.spring_unknown] = 1.0
         else:
             mem[bad_row, j] = 0.0
         mem[last_row, j] = o
@@ -188,15 +194,35 @@ def _monitor(g, mem, sc, rep, ev, theta_l, dtheta_l, spring, dt):  # type: ignor
     for j in range(n):
         if abs(dtheta_l[j]) > g[L.speed, j]:
             _stop(sc, rep, ev, K.overspeed, j, T.speed, 0, dtheta_l[j])
-    if sc[S.has_last_spring] != 0.0:
+    # The spring-torque rate over the window of the last ``rate_violation_samples`` samples:
+    # its change across the window over the window's length, beyond the limit in two windows
+    # in a row.  A difference of consecutive samples differentiates the sensor noise instead
+    # (at 10 kHz, 10x the paper's noise alone reads 858 N·m/s sample to sample and 304 over 3
+    # samples, for a true rate of 20); a one-sample outlier is at an end of two windows that
+    # are never in a row.
+    if sc[S.spring_unknown] != 0.0:  # a placeholder: the window starts after it
+        sc[S.spring_count] = 0.0
         for j in range(n):
-            rate = abs(spring[j] - mem[M.last_spring, j]) / dt
-            if _in_a_row(mem, M.rate_viol, j, rate > g[L.spring_rate, j],
-                         g[L.rate_violation_samples, 0]):
-                _stop(sc, rep, ev, K.spring_rate, j, T.rate, 0, rate)
+            mem[M.rate_viol, j] = 0.0
+        return
+    window = int(g[L.rate_violation_samples, 0])
+    head = int(sc[S.spring_head])
+    values, intervals = M.spring_window.start, S.spring_dt.start
     for j in range(n):
-        mem[M.last_spring, j] = spring[j]
-    sc[S.has_last_spring] = 1.0
+        mem[values + head, j] = spring[j]
+    sc[intervals + head] = dt
+    if sc[S.spring_count] >= window:
+        span = 0.0
+        for i in range(window):
+            span += sc[intervals + (head - i) % SPRING_SLOTS]
+        oldest = values + (head - window) % SPRING_SLOTS
+        for j in range(n):
+            rate = abs(spring[j] - mem[oldest, j]) / span
+            if _in_a_row(mem, M.rate_viol, j, rate > g[L.spring_rate, j], 2):
+                _stop(sc, rep, ev, K.spring_rate, j, T.rate, 0, rate)
+    else:
+        sc[S.spring_count] += 1.0
+    sc[S.spring_head] = (head + 1) % SPRING_SLOTS
 
 
 @njit
