@@ -7,7 +7,9 @@ either (misses, the longest run of misses, latency and jitter percentiles) the s
 :class:`~sulpes.hw.runtime.RealTimeLoop` measures this floor just before every run, so that a
 run's misses are read against what the machine gave an empty loop at that moment.
 
-``python -m sulpes.hw.floor --rate 1000 --duration 10 [--realtime 50]`` prints the floor alone.
+``python -m sulpes.hw.floor --rate 1000 --duration 10 [--realtime 50] [--compiled]`` prints the
+floor alone; ``--compiled`` runs :func:`compiled_empty_loop`, the same loop with no Python in
+its cycles, which tells the host's misses from the interpreter's.
 A backend cannot do better than this; on a shared machine it is set by the other processes and
 by the hypervisor, not by sulpes.  A benchmark that prints figures, not a test.
 """
@@ -27,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FloorRun", "empty_loop", "floor", "miss_runs", "percentiles", "set_timer_slack",
-           "timing_figures", "wait_until"]
+__all__ = ["FloorRun", "compiled_empty_loop", "empty_loop", "floor", "miss_runs", "percentiles",
+           "set_timer_slack", "timing_figures", "wait_until"]
 
 _PR_SET_TIMERSLACK = 29
 _PR_GET_TIMERSLACK = 30
@@ -104,6 +106,75 @@ def empty_loop(rate_hz: float, duration: float, *, spin: float = 250e-6, miss_li
     return FloorRun(rate_hz, spin, miss_limit, jitter, latency, missed)
 
 
+def compiled_empty_loop(rate_hz: float, duration: float, *, miss_limit: int = 3,
+                        start_delay: float = 5e-3) -> FloorRun:
+    """The empty loop compiled, with no Python at all in its cycles: one numba kernel, run
+    with the GIL released, that sleeps to each absolute deadline with ``clock_nanosleep``
+    (``CLOCK_MONOTONIC``, ``TIMER_ABSTIME``) and reads the clock on waking.  The same
+    deadlines and miss rule as :func:`empty_loop` (no active wait: the kernel's sleep is the
+    wait).  What it misses is the host's: the kernel, the hypervisor and the other processes,
+    not the interpreter.  Linux only (``libc``'s ``clock_nanosleep``); compiled on each call
+    (a kernel that calls ``ctypes`` cannot use numba's disk cache), about a second.
+
+    Raises:
+        HardwareError: The C library or its clock functions are not available here.
+    """
+    kernel = _compiled_kernel()
+    period_ns = max(round(1e9 / rate_hz), 1)
+    cycles = max(round(duration * rate_hz), 1)
+    late = np.zeros(cycles, dtype=np.int64)
+    kernel(period_ns, 4, round(1e6), late)          # compiled and warmed on 4 short cycles
+    kernel(period_ns, cycles, round(start_delay * 1e9), late)
+    period = period_ns * 1e-9
+    jitter = late * 1e-9
+    missed = jitter >= period
+    jitter = np.where(missed, np.nan, jitter)
+    latency = np.where(missed, np.nan, 0.0)
+    return FloorRun(rate_hz, 0.0, miss_limit, jitter, latency, missed)
+
+
+_KERNEL: list[Any] = []
+
+
+def _compiled_kernel() -> Any:
+    """The compiled empty loop's kernel (built once per process)."""
+    if _KERNEL:
+        return _KERNEL[0]
+    from numba import njit as numba_njit
+
+    from sulpes.errors import HardwareError
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        sleep, gettime = libc.clock_nanosleep, libc.clock_gettime
+    except (OSError, AttributeError) as err:
+        raise HardwareError(f"the compiled floor needs libc's clock_nanosleep and "
+                            f"clock_gettime (Linux): {err}") from err
+    sleep.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
+    sleep.restype = ctypes.c_int
+    gettime.argtypes = [ctypes.c_int, ctypes.c_void_p]
+    gettime.restype = ctypes.c_int
+    monotonic = int(getattr(time, "CLOCK_MONOTONIC", 1))
+    absolute = 1  # TIMER_ABSTIME
+
+    def loop(period_ns, cycles, start_ns, late):  # type: ignore[no-untyped-def]
+        spec = np.zeros(2, np.int64)   # struct timespec: tv_sec, tv_nsec (64-bit Linux)
+        now = np.zeros(2, np.int64)
+        gettime(monotonic, now.ctypes.data)
+        deadline = now[0] * 1_000_000_000 + now[1] + start_ns
+        for k in range(cycles):
+            spec[0] = deadline // 1_000_000_000
+            spec[1] = deadline % 1_000_000_000
+            sleep(monotonic, absolute, spec.ctypes.data, 0)
+            gettime(monotonic, now.ctypes.data)
+            late[k] = now[0] * 1_000_000_000 + now[1] - deadline
+            deadline += period_ns
+        return 0
+
+    _KERNEL.append(numba_njit(nogil=True, cache=False)(loop))
+    return _KERNEL[0]
+
+
 def percentiles(values: np.ndarray) -> dict[str, float | None]:
     """p50, p99 and max of the finite entries of ``values`` (None where there are none)."""
     finite = values[np.isfinite(values)]
@@ -154,9 +225,10 @@ def enter_realtime(priority: int) -> tuple[str, Callable[[], None]]:
 
 
 def floor(rate_hz: float, duration: float, *, spin: float = 250e-6, realtime: int = 0,
-          miss_limit: int = 3) -> dict[str, Any]:
+          miss_limit: int = 3, compiled: bool = False) -> dict[str, Any]:
     """The figures of an empty loop (:func:`timing_figures`), under ``realtime`` (SCHED_FIFO
-    priority, 0: the normal scheduler), with the loop's timer slack."""
+    priority, 0: the normal scheduler), with the loop's timer slack; ``compiled``: the
+    compiled empty loop (:func:`compiled_empty_loop`), the host's own floor."""
     if not (math.isfinite(rate_hz) and rate_hz > 0 and math.isfinite(duration) and duration > 0):
         from sulpes.errors import ConfigError
 
@@ -164,12 +236,14 @@ def floor(rate_hz: float, duration: float, *, spin: float = 250e-6, realtime: in
     scheduler, restore = enter_realtime(realtime)
     slack = set_timer_slack(1)
     try:
-        run = empty_loop(rate_hz, duration, spin=spin, miss_limit=miss_limit)
+        run = (compiled_empty_loop(rate_hz, duration, miss_limit=miss_limit) if compiled
+               else empty_loop(rate_hz, duration, spin=spin, miss_limit=miss_limit))
     finally:
         if slack is not None:
             set_timer_slack(slack)
         restore()
     return {"rate_hz": rate_hz, "scheduler": scheduler,
+            "loop": "compiled (no Python in the cycle)" if compiled else "python",
             **timing_figures(run.jitter, run.latency, run.missed, miss_limit),
             "load_average": [round(x, 2) for x in os.getloadavg()]}
 
@@ -180,9 +254,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=10.0)
     parser.add_argument("--realtime", type=int, default=0)
     parser.add_argument("--spin", type=float, default=250e-6, help="active wait [s]")
+    parser.add_argument("--compiled", action="store_true",
+                        help="the loop compiled, no Python in its cycles: the host's floor")
     args = parser.parse_args(argv)
-    print(json.dumps(floor(args.rate, args.duration, spin=args.spin, realtime=args.realtime),
-                     indent=2))
+    print(json.dumps(floor(args.rate, args.duration, spin=args.spin, realtime=args.realtime,
+                           compiled=args.compiled), indent=2))
     return 0
 
 
