@@ -150,8 +150,9 @@ def test_the_emulator_in_its_own_process(setup: dict[str, Any]) -> None:
 
 def test_the_backend_delay_reaches_the_predictor(monkeypatch: pytest.MonkeyPatch) -> None:
     """``hw_run_config`` builds the controller for the backend's stated I/O delay: uppac_hw's
-    predictor gets one SYNC period over canopen (sync actuation), none on sim or on receipt;
-    the plant's scenario keeps no measurement delay."""
+    predictor gets one SYNC period over canopen (sync actuation), as a delay of the actuation
+    (the drive samples its torque report with its sensors), none on sim or on receipt; the
+    plant's scenario keeps no measurement delay."""
     from sulpes.hw import run as hw_run_module
     from sulpes.model.robot import shipped_urdf
     from sulpes.studies.config import RunConfig
@@ -176,6 +177,8 @@ def test_the_backend_delay_reaches_the_predictor(monkeypatch: pytest.MonkeyPatch
             assert predictor is None
         else:
             assert predictor is not None and predictor.delay == pytest.approx(delay)
+            # the delay is the actuation's: the drive's report sits that far back
+            assert predictor.feedback_delay == pytest.approx(delay)
     assert hw_run_module.io_delay("canopen", 500.0) == pytest.approx(2e-3)
     assert hw_run_module.io_delay("sim", 1000.0) == 0.0
 

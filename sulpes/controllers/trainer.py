@@ -228,14 +228,21 @@ class Trainer(Controller):
                               f"must be a whole number (<= {self.params.predictor.max_steps}) "
                               f"of control periods ({dt:g} s)")
         g[PG.delay_steps] = steps
+        lag = round(self.params.predictor.feedback_delay / dt)
+        if abs(lag * dt - self.params.predictor.feedback_delay) > 1e-9:
+            raise ConfigError("predictor.feedback_delay", self.params.predictor.feedback_delay,
+                              f"must be a whole number of control periods ({dt:g} s)")
         n = self.n
         if m.applied_torque is not None:
-            # The drive's report of the torque that acted over the last period is u_{k-1} after
-            # the drive's clip: the history holds what acted, not what was asked.  (Asked-for
-            # torques made the TDE's estimate grow without bound under saturation.)
+            # The drive's report of the torque that acted over the period before it was taken,
+            # after the drive's clip: the history holds what acted, not what was asked.
+            # (Asked-for torques made the TDE's estimate grow without bound under saturation.)
+            # With the delay in the sensors that is u_{k-1} (row 0); with the delay in the
+            # actuation the report is sampled with the sensors, u_{k-1-lag} (row lag): in row 0
+            # it shifted the history by a period and the elbow diverged over CANopen at 500 Hz.
             applied = np.asarray(m.applied_torque, dtype=float)
             known = np.isfinite(applied)
-            self._commands[0, known] = applied[known]
+            self._commands[lag, known] = applied[known]
         out = np.empty((PREDICTED.size, n))
         delay_predictor(g, st, self._commands, np.asarray(m.theta_motor, dtype=float),
                         np.asarray(m.dtheta_motor, dtype=float),
@@ -374,6 +381,19 @@ class Trainer(Controller):
             self._keep(diagnostics)
         return Command(motor_torque=motor_torque,
                        assist_torque_ref=command.assist_torque_ref, diagnostics=diagnostics)
+
+    def with_actuation_delay(self) -> Trainer:
+        """This trainer for an I/O whose delay is the actuation's: the drive samples its
+        applied-torque report with its sensors and the command acts :attr:`PredictorParams.delay
+        <sulpes.controllers.trainer_params.PredictorParams.delay>` later (a hardware backend's
+        ``io_delay``: CANopen with SYNC actuation), so the report is placed that far back in the
+        predictor's command history (``feedback_delay`` = ``delay``).  A new, reset trainer;
+        without a predictor, one with the same parameters."""
+        p = self.params
+        if p.predictor is not None:
+            p = dataclasses.replace(p, predictor=dataclasses.replace(
+                p.predictor, feedback_delay=p.predictor.delay))
+        return Trainer(p, self.n, phase_table=self.table)
 
     def parameters(self) -> dict[str, Any]:
         out = super().parameters()

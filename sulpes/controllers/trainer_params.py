@@ -214,9 +214,24 @@ class PredictorParams:
     0 extrapolates a constant link acceleration.  An underestimate is safe (β/2 holds on the
     shipped arm at 2 ms / 2 ms), an overestimate is not (2β diverges)."""
 
+    feedback_delay: float = 0.0
+    """How much of ``delay`` lies in the actuation [s], which says where the drive's
+    applied-torque report sits in the command history: 0 where the delay is the sensors' and the
+    report is the setpoint of the period just gone, u_{k−1} (``simulate``'s
+    ``measurement_delay``); ``delay`` where the drive samples its report with its sensors and
+    the command acts that much later (CANopen with SYNC actuation, where the command of SYNC k
+    acts from SYNC k+1 and the report at SYNC k is the torque that acted from SYNC k−1: the
+    command u_{k−2}).  A whole number of control periods, at most ``delay``."""
+
     def __post_init__(self) -> None:
         if not (math.isfinite(self.delay) and self.delay >= 0):
             raise ConfigError("predictor.delay", self.delay, "must be finite and >= 0 s")
+        if not (math.isfinite(self.feedback_delay)
+                and 0 <= self.feedback_delay <= self.delay * (1 + 1e-9)):
+            raise ConfigError("predictor.feedback_delay", self.feedback_delay,
+                              f"must be between 0 and the delay ({self.delay:g} s)",
+                              "Give 0 for a delay of the sensors, the delay for one of the "
+                              "actuation.")
         beta = np.atleast_1d(np.asarray(self.link_gain, dtype=float))
         if beta.ndim != 1 or not np.all(np.isfinite(beta) & (beta >= 0)):
             raise ConfigError("predictor.link_gain", self.link_gain,

@@ -217,6 +217,7 @@ class CueLoad(FaultInjector):
 def make_trainer(preset: str, scenario: Scenario, n: int, *,
                  assist: AssistParams | None = None, speed: SpeedParams | None = None,
                  table: PhaseTable | None = None, delay: float = 0.0,
+                 feedback_delay: float = 0.0,
                  history: tuple[str, ...] = (), robot: Robot | None = None) -> Trainer:
     """A :class:`Trainer` preset with the scenario's UPPAC gains.
 
@@ -244,7 +245,8 @@ def make_trainer(preset: str, scenario: Scenario, n: int, *,
         inertia = None if robot is None else link_inertia(robot)
         _, hw = hardware_gains(scenario, delay, inertia=inertia)
         predictor = None if delay <= 0 else PredictorParams(
-            delay=delay, link_gain=0.0 if inertia is None else tuple(1.0 / inertia))
+            delay=delay, link_gain=0.0 if inertia is None else tuple(1.0 / inertia),
+            feedback_delay=feedback_delay)
         # The angle filters remove case 2's encoder noise before it reaches the motor
         # reference as K_a·noise/B_s (std u 41 -> 0.6 N·m at 2 ms / 2 ms; without them the
         # elbow's motor velocity crosses its lens there).

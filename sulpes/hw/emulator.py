@@ -24,10 +24,12 @@ What it does, as a drive would (CiA 301 / CiA 402):
   1-255, 0x6087 = 0), 0x08000022 a change the present state forbids (0x1006 while operating,
   0x6087/0x605A/0x605E during a stop).  The controlword (0x6040) drives the CiA 402 state
   machine of :class:`~sulpes.hw.cia402.DriveLogic`, which acts on it at once;
-* on each SYNC (0x80): the physics is stepped to the SYNC's arrival in whole plant steps, the
-  target torques received since the last SYNC become active (synchronous RPDO, CiA 301), and
-  each TPDO is sent, on every n-th SYNC for transmission type n, with the values sampled at
-  that SYNC;
+* on each SYNC (0x80): the physics is stepped to the SYNC's arrival in whole plant steps (to
+  the step boundary at or before it; the SYNCs are kept mid-step, locked to the master's grid),
+  the target torques received since the last SYNC become active from that boundary
+  (synchronous RPDO, CiA 301), and each TPDO is sent, on every n-th SYNC for transmission type
+  n, with the values sampled there: the command computed from SYNC k's sample acts from SYNC
+  k+1, one period after it, and 0x6077 at SYNC k is the torque that acted from SYNC k-1;
 * the drive watchdog: a thread that looks every quarter period; when an axis that is in the
   cyclic exchange has had no target for 0x2001 × 0x1006 (3 periods) the abort connection
   option code 0x6007 acts (1, the default: a fault, the torque ramps to zero at the torque slope
@@ -152,9 +154,9 @@ class DriveEmulator(NodeServices):
         self._max_permille = [u.max_torque_permille for u in self.units]
         self._t_start = math.nan
         self._physics_start: float | None = None
-        self._sample_step = -1
-        """The plant step whose state the next SYNC samples (-1: not known yet)."""
-        self._latched: tuple[int, Any, np.ndarray] | None = None
+        self._sync_phase: float | None = None
+        """The earliest SYNC time on the master's grid (0x1006) seen since the physics
+        started [s] (:meth:`_follow_sync`)."""
         self._steps = 0
         self._tau = np.zeros(self.n)
         self._values: list[dict[tuple[int, int], int]] = [{} for _ in range(self.n)]
@@ -243,49 +245,49 @@ class DriveEmulator(NodeServices):
         """The drive's clock [s] since :meth:`start`."""
         return self._clock() - self._t_start
 
-    def _advance(self, t: float, *, ahead: bool = False) -> None:
-        """Step the plant to drive time ``t`` (whole plant steps), once the brake is open.
+    def _advance(self, t: float) -> None:
+        """Step the plant to drive time ``t`` in whole plant steps (the steps that have ended
+        by ``t``), once the brake is open.
 
-        ``ahead`` (the firmware thread): also the step that has begun by ``t``; its torque
-        (zero-order hold at the step's start) is already known, so the SYNC that falls in it
-        finds the physics done.  The state that the next SYNC samples is measured on the way
-        (:meth:`_sample` takes it from there)."""
+        Never further: a SYNC's targets act from the plant-step boundary at or before it, the
+        one its sample is taken at (:meth:`_sample`).  A step run ahead of its time holds the
+        old torque over that boundary: the targets then acted a step h after the sample (at
+        500 Hz and h = 0.5 ms on two of three cycles: 2.5 ms instead of 2 ms)."""
         if self._physics_start is None:
             return
         h = self.plant_dt
-        target = math.floor((t - self._physics_start) / h + 1e-9) + (1 if ahead else 0)
+        target = math.floor((t - self._physics_start) / h + 1e-9)
         logic, tau, plant = self.logic, self._tau, self.plant
-        while True:
-            if self._steps == self._sample_step and self._latched is None:
-                self._latched = (self._steps, plant.measure(), plant.last_applied().copy())
-            if self._steps >= target:
-                return
+        while self._steps < target:
             ts = self._physics_start + self._steps * h
             logic.watchdog(ts)
             logic.torque(ts, tau)
             plant.step(tau)
             self._steps += 1
 
-    def _sample(self, t: float | None = None) -> None:
-        """Latch every axis's actual values from the plant (at a SYNC at drive time ``t``): the
-        state at a plant-step boundary within one step h of ``t``, measured when the physics
-        passed it (the one the SYNC was expected at, else the plant's present state, which the
-        firmware thread may have stepped up to h ahead); the state the next SYNC is expected
-        at is then the one to measure on the way."""
-        latched, self._latched = self._latched, None
-        if t is not None and self._physics_start is not None:
-            h = self.plant_dt
-            step = math.floor((t - self._physics_start) / h + 1e-9)
-            self._sample_step = math.floor((t + self.logic.period - self._physics_start) / h
-                                           + 1e-9) if math.isfinite(self.logic.period) else -1
-            if latched is not None and abs(latched[0] - step) <= 1:
-                _, m, applied = latched
-            else:
-                m, applied = self.plant.measure(), self.plant.last_applied()
-        else:
-            m = self.plant.measure()
-            applied = self.plant.last_applied() if self._physics_start is not None \
-                else np.zeros(self.n)
+    def _follow_sync(self, t: float) -> None:
+        """Keep the SYNCs mid-step as a drive locks its cycle to the SYNC: the master sends
+        each on its grid or late, never early, so a SYNC earlier on the grid (of 0x1006) than
+        the first was shows that the first came late; the plant-step boundaries move earlier by
+        as much (modulo h; at most one step is run at once to catch up).  Without this a first
+        SYNC 1.3 ms late left the others at 0.9 of their step, and their jitter moved the
+        targets' boundary by a step on one cycle of three (1.5 or 2.5 ms instead of 2 ms)."""
+        period = self.logic.period
+        if self._physics_start is None or self._sync_phase is None \
+                or not math.isfinite(period) or period <= 0:
+            return
+        early = self._sync_phase + round((t - self._sync_phase) / period) * period - t
+        if early > 0:
+            self._sync_phase -= early
+            self._physics_start -= early % self.plant_dt
+
+    def _sample(self) -> None:
+        """Latch every axis's actual values from the plant as it stands: at a SYNC, the state
+        at the plant-step boundary at or before the SYNC (:meth:`_advance`), from which the
+        targets the SYNC makes active act; 0x6077 is the torque of the step before it."""
+        m = self.plant.measure()
+        applied = self.plant.last_applied() if self._physics_start is not None \
+            else np.zeros(self.n)
         # Python floats: round() of a numpy scalar costs ~2 µs, of a float ~0.1 µs.
         theta_m, dtheta_m = m.theta_motor.tolist(), m.dtheta_motor.tolist()
         theta_l, dtheta_l = m.theta_link.tolist(), m.dtheta_link.tolist()
@@ -312,12 +314,15 @@ class DriveEmulator(NodeServices):
             if self._physics_start is None and self.logic.operating:
                 # SYNCs then fall mid-step: their jitter does not move them across steps.
                 self._physics_start = t - 0.5 * self.plant_dt
+                self._sync_phase = t
+            else:
+                self._follow_sync(t)
             self._advance(t)
             operational = [a for a in range(self.n) if self._nmt(a) == OPERATIONAL]
             self.logic.sync(t, operational)
             self.logic.watchdog(t)
             self.logic.torque(t)
-            self._sample(t)
+            self._sample()
             if self._drop_measurements > 0:
                 self._drop_measurements -= 1
                 self._report()
@@ -375,19 +380,20 @@ class DriveEmulator(NodeServices):
                 self._report()
     # ----------------------------------------------------------------- watchdog
     def _watch(self) -> None:
-        """The firmware's own thread: steps the physics just after each plant step begins
-        (so that a SYNC finds it done) and runs the drive watchdog a few times per period."""
+        """The firmware's own thread: steps the physics just after each plant step ends (so
+        that a SYNC finds it done up to the boundary before it) and runs the drive watchdog a
+        few times per period."""
         while not self._stop.is_set():
             period = self.logic.period
             wait = max(self.plant_dt, 0.25 * period) if math.isfinite(period) else 0.005
             if self._physics_start is not None:
-                begins = self._physics_start + self._steps * self.plant_dt
-                wait = min(wait, max(begins - self.now() + 20e-6, 50e-6))
+                ends = self._physics_start + (self._steps + 1) * self.plant_dt
+                wait = min(wait, max(ends - self.now() + 20e-6, 50e-6))
             if self._stop.wait(min(wait, 0.005)):
                 return
             with self._lock:
                 t = self.now()
-                self._advance(t, ahead=True)
+                self._advance(t)
                 self.logic.watchdog(t)
                 self.logic.torque(t)
                 self._report()

@@ -70,8 +70,11 @@ class LoopParams:
     loop's last heartbeat would be ``hang_limit`` old (at most this much later), so it wakes
     about once per hang limit while the loop runs, and it adds at most this to the detection
     time."""
-    start_delay: float = 5e-3
-    """Time from enabling the drive to the first deadline [s]."""
+    start_delay: float = 0.05
+    """Time from the start of enabling the drive to the first deadline [s].  It must cover
+    the enable itself: the CANopen backend walks each node's state machine by SDO (14 transfers
+    for two nodes, 4-6 ms against the udp emulator on a shared 2-core machine), and with the
+    former 5 ms the first cycles began late and often ran into the miss limit."""
     switch_interval: float = 1e-4
     """The interpreter's thread switch interval during the run [s] (``sys.setswitchinterval``;
     Python's default is 5 ms): how long a thread that has data (a CAN frame, the watchdog) may

@@ -116,12 +116,19 @@ def hw_run_config(config: RunConfig, out: str | Path, *, backend: str,
         # The controller is built for the period the loop runs at (``--rate`` may differ from
         # the config's; uppac_hw caps its impedance damping by it) and told the backend's
         # delay as the scenario's measurement delay (uppac_hw builds its predictor for it);
-        # the plant itself has no added delay.
+        # the plant itself has no added delay.  That delay is the actuation's: the drive
+        # samples its applied-torque report with its sensors (0x6077 at SYNC k is the torque
+        # of the command of SYNC k-2), which a trainer's predictor is told
+        # (Trainer.with_actuation_delay; in simulate's measurement delay the report is the
+        # command of k-1).
+        from sulpes.controllers.trainer import Trainer
         from sulpes.studies.scenarios import make_controller
 
         timing = dataclasses.replace(run.scenario, control_period=1.0 / rate,
                                      measurement_delay=delay)
         controller = make_controller(timing, config.controller, robot.nq, robot=robot)
+        if isinstance(controller, Trainer):
+            controller = controller.with_actuation_delay()
     return hw_run(robot, run.scenario, controller, out, backend=backend, rate_hz=rate,
                   duration=run.scenario.duration, config_document=run.document, **options)
 
