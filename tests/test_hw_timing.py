@@ -154,3 +154,13 @@ def test_uppac_hw_holds_case_1_with_the_canopen_io(setup: dict[str, Any]) -> Non
     funnel_max, velocity_max = np.max(ratios, axis=0)
     assert funnel_max < 0.2, funnel_max
     assert velocity_max < 1.0, velocity_max
+
+
+@pytest.mark.parametrize("bad", [-1e-3, 3e-3, float("nan")])
+def test_a_feedback_delay_outside_the_delay_is_refused(bad: float) -> None:
+    from sulpes.controllers.trainer_params import PredictorParams
+    from sulpes.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="predictor.feedback_delay"):
+        PredictorParams(delay=2e-3, feedback_delay=bad)
+    assert PredictorParams(delay=2e-3, feedback_delay=2e-3).feedback_delay == 2e-3

@@ -185,3 +185,14 @@ def test_reproduce_without_figures_writes_none_and_links_none(arm, tmp_path, cas
     assert sorted(p.name for p in out.folder.iterdir()) == ["metrics.json", "report.md"]
     assert "![" not in (out.folder / "report.md").read_text()
     assert out.metrics["controllers"] == case1_short.metrics["controllers"]
+    # over an earlier run with --force, the earlier run's figures go; a user's file stays
+    import shutil
+
+    earlier = tmp_path / "earlier"
+    shutil.copytree(case1_short.folder, earlier)
+    (earlier / "notes.txt").write_text("mine")
+    assert len(list(earlier.glob("fig*.png"))) == 6
+    reproduce_case(1, earlier, duration=2.2, robot=arm, figures=False, force=True,
+                   results=case1_short.results)
+    assert sorted(p.name for p in earlier.iterdir()) == ["metrics.json", "notes.txt",
+                                                        "report.md"]

@@ -363,3 +363,15 @@ def test_continuous_joints_have_no_range_or_speed_monitor():
         Supervisor(params(position_lower=(math.nan, 0.0)), 2)
     with pytest.raises(ConfigError, match="velocity_limit"):
         Supervisor(params(velocity_limit=(-math.inf, 3.0)), 2)
+
+
+def test_held_spring_torque_samples_are_skipped_by_the_rate_window():
+    """A dropout the supervisor holds (3 samples, within max_hold_samples) under a true rate of
+    300 N·m/s (limit 500) is no rate: held samples are not in the window (the held value then
+    the true one read 500 N·m/s over two windows and stopped); 3 NaN samples at the start too."""
+    for rate, first in ((300.0, 20), (0.0, 0)):
+        sup = Supervisor(params(), 2)
+        for k in range(60):
+            x = 8.0 + rate * k * H
+            sup.check(sample(k * H, spring=(math.nan if first <= k < first + 3 else x, 1.0)), H)
+        assert not [e for e in sup.events if e.kind == "spring_rate"], rate

@@ -81,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--save-runs", action="store_true", help="also keep each run's full log")
     rep.add_argument("--no-figures", action="store_true",
                      help="write metrics and reports only (the figures take about half the "
-                          "time; figures already in --out stay as they are)")
+                          "time; with --force, an earlier run's figures in --out are removed)")
     rep.add_argument("--force", action="store_true", help="overwrite existing outputs")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
     rep.set_defaults(func=cmd_reproduce)

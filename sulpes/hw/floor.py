@@ -113,8 +113,8 @@ def compiled_empty_loop(rate_hz: float, duration: float, *, miss_limit: int = 3,
     (``CLOCK_MONOTONIC``, ``TIMER_ABSTIME``) and reads the clock on waking.  The same
     deadlines and miss rule as :func:`empty_loop` (no active wait: the kernel's sleep is the
     wait).  What it misses is the host's: the kernel, the hypervisor and the other processes,
-    not the interpreter.  Linux only (``libc``'s ``clock_nanosleep``); compiled on each call
-    (a kernel that calls ``ctypes`` cannot use numba's disk cache), about a second.
+    not the interpreter.  Linux only (``libc``'s ``clock_nanosleep``); compiled
+    (a kernel that calls ``ctypes`` cannot use numba's disk cache) once per process, about a second.
 
     Raises:
         HardwareError: The C library or its clock functions are not available here.
@@ -123,7 +123,7 @@ def compiled_empty_loop(rate_hz: float, duration: float, *, miss_limit: int = 3,
     period_ns = max(round(1e9 / rate_hz), 1)
     cycles = max(round(duration * rate_hz), 1)
     late = np.zeros(cycles, dtype=np.int64)
-    kernel(period_ns, 4, round(1e6), late)          # compiled and warmed on 4 short cycles
+    kernel(period_ns, 4, round(1e6), np.zeros(4, dtype=np.int64))  # warmed on 4 short cycles
     kernel(period_ns, cycles, round(start_delay * 1e9), late)
     period = period_ns * 1e-9
     jitter = late * 1e-9
@@ -165,7 +165,8 @@ def _compiled_kernel() -> Any:
         for k in range(cycles):
             spec[0] = deadline // 1_000_000_000
             spec[1] = deadline % 1_000_000_000
-            sleep(monotonic, absolute, spec.ctypes.data, 0)
+            while sleep(monotonic, absolute, spec.ctypes.data, 0) == 4:  # EINTR: a signal
+                pass
             gettime(monotonic, now.ctypes.data)
             late[k] = now[0] * 1_000_000_000 + now[1] - deadline
             deadline += period_ns

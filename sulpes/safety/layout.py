@@ -108,7 +108,8 @@ SCALARS = Layout(
     ("has_last", CHANNEL_ROWS),         # the channel has a last value (1/0)
     ("has_unchanged", POSITION_ROWS),   # the encoder has a time since it repeats
     ("has_raw_prev", POSITION_ROWS),    # the encoder has a previous raw value
-    "spring_unknown",                   # this sample's spring torque is a placeholder (1/0)
+    "spring_unknown",                   # this sample's spring torque is held or a placeholder
+    "spring_gap",                       # time since the ring's last sample, skipped ones [s]
     "spring_count",                     # spring torques in the ring (up to the window)
     "spring_head",                      # the ring's slot of the present sample
     ("spring_dt", SPRING_SLOTS),        # the ring's sample intervals [s]

@@ -77,10 +77,12 @@ class SupervisorParams:
     watchdog_stop_cycles: int = 20
     """Missed controller cycles in a row that stop (libfranka: 20)."""
     rate_violation_samples: int = 3
-    """The spring-rate monitor's window [samples], at most 16: the measured spring torque's
-    change across its last ``rate_violation_samples`` samples, over the window's length, is
-    the rate checked against ``spring_torque_rate_limit``; beyond it in two windows in a row
-    stops, so a rate is acted on ``rate_violation_samples`` + 1 samples after it began.  Over
+    """The spring-rate monitor's window [sample intervals], at most 16: the measured spring
+    torque's change over its last ``rate_violation_samples`` intervals (from the sample that
+    many before to the present one), over the window's length, is the rate checked against
+    ``spring_torque_rate_limit``; beyond it in two windows in a row stops, so a rate is acted
+    on ``rate_violation_samples`` + 1 samples after it began.  Samples the supervisor holds
+    (a dropout) are not in the window; their time is.  Over
     a window, not sample to sample, which differentiates the sensor noise; two windows, so
     that a one-sample outlier (at the new end of one window and the old end of another, never
     two in a row for a window of 2 samples or more) is not taken for a rate."""

@@ -154,11 +154,8 @@ def _check_spring(g, mem, sc, rep, ev, value, out):  # type: ignore[no-untyped-d
             _emit(sc, ev, K.dropout, j, T.rejected, ch, x)
             if bad > g[L.max_hold_samples, 0]:
                 _stop(sc, rep, ev, K.dropout, j, T.run, ch, bad)
-            if known:
-                o = mem[last_row, j]
-            else:  # no good value yet: a placeholder, which the spring-rate window skips
-                o = 0.0
-                sc[S.spring_unknown] = 1.0
+            o = mem[last_row, j] if known else 0.0
+            sc[S.spring_unknown] = 1.0  # held or a placeholder: the spring-rate window skips it
         else:
             mem[bad_row, j] = 0.0
         mem[last_row, j] = o
@@ -200,17 +197,16 @@ def _monitor(g, mem, sc, rep, ev, theta_l, dtheta_l, spring, dt):  # type: ignor
     # (at 10 kHz, 10x the paper's noise alone reads 858 N·m/s sample to sample and 304 over 3
     # samples, for a true rate of 20); a one-sample outlier is at an end of two windows that
     # are never in a row.
-    if sc[S.spring_unknown] != 0.0:  # a placeholder: the window starts after it
-        sc[S.spring_count] = 0.0
-        for j in range(n):
-            mem[M.rate_viol, j] = 0.0
+    if sc[S.spring_unknown] != 0.0:  # held or a placeholder: its time goes to the next sample
+        sc[S.spring_gap] += dt
         return
     window = int(g[L.rate_violation_samples, 0])
     head = int(sc[S.spring_head])
     values, intervals = M.spring_window.start, S.spring_dt.start
     for j in range(n):
         mem[values + head, j] = spring[j]
-    sc[intervals + head] = dt
+    sc[intervals + head] = dt + sc[S.spring_gap]
+    sc[S.spring_gap] = 0.0
     if sc[S.spring_count] >= window:
         span = 0.0
         for i in range(window):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import sys
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -19,7 +20,8 @@ from sulpes.studies.claims import DISPLAY_NAMES, _sci
 from sulpes.studies.metrics import signals_for_metrics
 from sulpes.studies.scenarios import Scenario
 
-__all__ = ["CONTROLLER_STYLES", "STARTUP_S", "LineStyle", "style_of", "write_figures"]
+__all__ = ["CONTROLLER_STYLES", "STARTUP_S", "LineStyle", "figure_kinds", "figure_names",
+           "style_of", "write_figures"]
 
 
 @dataclass(frozen=True)
@@ -147,6 +149,18 @@ def _time_views(fig: _Figure, row: int, col: int, t: np.ndarray,
     fig.axes[row + len(series), col].set_xlabel("t [s]")
 
 
+def figure_kinds(case: int) -> list[str]:
+    """What the figures of case ``case`` show, in the paper's order."""
+    return ["motor_tracking", "phase_portrait", "assistive_torque", "endpoint",
+            "adaptive_weights"] + (["control_input"] if case == 1 else [])
+
+
+def figure_names(case: int) -> list[str]:
+    """The file names :func:`write_figures` gives the figures of case ``case``."""
+    first = 3 if case == 1 else 9
+    return [f"fig{first + i:02d}_{kind}.png" for i, kind in enumerate(figure_kinds(case))]
+
+
 def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
                   scenario: Scenario, workers: int = 1) -> list[str]:
     """PNG figures matching the paper's Figs. 3–8 (case 1) or 9–13 (case 2); returns names.
@@ -163,8 +177,7 @@ def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
     from sulpes.controllers import Funnel, Lens
 
     first = 3 if case == 1 else 9
-    kinds = ["motor_tracking", "phase_portrait", "assistive_torque", "endpoint",
-             "adaptive_weights"] + (["control_input"] if case == 1 else [])
+    kinds = figure_kinds(case)
     names = list(results)
     signals = {k: signals_for_metrics(r, scenario) for k, r in results.items()}
     lead = "uppac" if "uppac" in results else names[0]
@@ -315,7 +328,7 @@ def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
         return filename
 
     count = min(workers, len(kinds))
-    if count < 2 or "fork" not in multiprocessing.get_all_start_methods():
+    if count < 2 or not sys.platform.startswith("linux"):  # fork is safe on Linux only
         return [draw(offset) for offset in range(len(kinds))]
     # Forked workers inherit the runs and ``draw``; only the figure numbers travel.
     _FORKED["draw"] = draw

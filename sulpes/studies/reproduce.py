@@ -27,6 +27,7 @@ from sulpes.atomic import staging_folder
 from sulpes.errors import ResultFileError
 from sulpes.model.robot import Robot, load_robot, shipped_urdf
 from sulpes.sim.result import SimulationResult
+from sulpes.studies.case_figures import figure_names
 from sulpes.studies.metrics import compute_metrics
 from sulpes.studies.report import case2_claims, case_claims, render_report, write_figures
 from sulpes.studies.scenarios import (
@@ -124,7 +125,8 @@ def reproduce_case(
         robot: The plant's robot; default the shipped ``sulpes_arm.urdf``.
         force: Overwrite existing outputs.
         save_runs: Also save each controller's full log as ``<name>.npz``.
-        figures: Write the PNG figures.
+        figures: Write the PNG figures (with ``force`` and without figures, those of an
+            earlier run in ``out`` are removed: they would not be this run's).
         progress: ``(controller, fraction)`` callback (only when the controllers run in this
             process, ``workers=1``).
         workers: Processes that run the controllers side by side (Linux fork); default one
@@ -196,6 +198,9 @@ def reproduce_case(
                                workers=figure_workers or workers or os.cpu_count() or 1)
                  if figures else [])
         (stage / "report.md").write_text(render_report(case, run_def, document, claims, names))
+    if force and not figures:  # the figures of an earlier run would not be this run's
+        for name in figure_names(case):
+            (folder / name).unlink(missing_ok=True)
     return CaseOutput(case, folder, document, results, names)
 
 
