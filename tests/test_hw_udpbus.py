@@ -197,16 +197,16 @@ def test_the_controller_is_built_for_the_rate_the_loop_runs_at(
     built: list[Any] = []
     monkeypatch.setattr(hw_run_module, "hw_run",
                         lambda robot, scenario, controller, out, **o: built.append(controller))
-    import sulpes.studies.scenarios as scenarios_module
+    import sulpes.studies.config as config_module
 
     timings: list[Any] = []
-    make = scenarios_module.make_controller
+    make = config_module.make_controller
 
     def capture(scenario: Any, *args: Any, **kwargs: Any) -> Any:
         timings.append((scenario.control_period, scenario.measurement_delay))
         return make(scenario, *args, **kwargs)
 
-    monkeypatch.setattr(scenarios_module, "make_controller", capture)
+    monkeypatch.setattr(config_module, "make_controller", capture)
     urdf = shipped_urdf("sulpes_arm.urdf")
     config = RunConfig(urdf=urdf, sea=None, controller="uppac_hw", scenario=case1(1.0))
     assert config.scenario.control_period is None

@@ -122,11 +122,10 @@ def hw_run_config(config: RunConfig, out: str | Path, *, backend: str,
         # (Trainer.with_actuation_delay; in simulate's measurement delay the report is the
         # command of k-1).
         from sulpes.controllers.trainer import Trainer
-        from sulpes.studies.scenarios import make_controller
 
         timing = dataclasses.replace(run.scenario, control_period=1.0 / rate,
                                      measurement_delay=delay)
-        controller = make_controller(timing, config.controller, robot.nq, robot=robot)
+        controller = config.build_controller(timing, robot)
         if isinstance(controller, Trainer):
             controller = controller.with_actuation_delay()
     return hw_run(robot, run.scenario, controller, out, backend=backend, rate_hz=rate,

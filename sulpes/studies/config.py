@@ -112,7 +112,7 @@ class RunConfig:
                 message names the file and the key's path in it (``uppac.c2``).
         """
         sc = self._sized(robot)
-        self._controller(sc, robot)
+        self.build_controller(sc, robot)
         return sc
 
     def resolve(self, robot: Robot) -> ResolvedRun:
@@ -127,12 +127,17 @@ class RunConfig:
         """
         sc = self._sized(robot)
         return ResolvedRun(config=self, robot=robot, scenario=sc,
-                           controller=self._controller(sc, robot),
+                           controller=self.build_controller(sc, robot),
                            document=resolved_config(self, robot, scenario=sc))
 
-    def _controller(self, sc: Scenario, robot: Robot) -> Controller:
-        """The configured controller, built with ``sc``'s gains; its refusal names the file
-        and the key's path in it."""
+    def build_controller(self, sc: Scenario, robot: Robot) -> Controller:
+        """The configured controller, built with ``sc``'s gains and timing (``sulpes hw run``
+        builds it for the loop's period and the backend's delay); its refusal names the file
+        and the key's path in it.
+
+        Raises:
+            ConfigError: The controller refuses a value; the message names the config file.
+        """
         try:
             return make_controller(sc, self.controller, robot.nq, robot=robot)
         except ConfigError as err:
