@@ -105,15 +105,33 @@ def test_a_sync_reports_the_state_from_which_its_targets_act(bus: Any) -> None:
 
 def test_a_late_first_sync_does_not_move_the_later_ones_across_steps(bus: Any) -> None:
     """The first SYNC of the cyclic exchange 1.3 ms late (a slow first cycle) and the others on
-    the master's grid with up to 0.2 ms of jitter: every period is T/h plant steps from one
-    SYNC's switch to the next (without following the SYNC, the others fell at 0.9 of their step
-    and the jitter moved the switch by a step on one cycle of three)."""
+    the master's grid with up to 0.2 ms of jitter: from the second SYNC after it (two SYNCs
+    agree that the first was late) every period is T/h plant steps from one SYNC's switch to
+    the next (without following the SYNC, the others fell at 0.9 of their step and the jitter
+    moved the switch by a step on one cycle of three)."""
     emulator = bus[0]
     grid = 1.0
     _sync_at(bus, grid + 1.3e-3)
     steps = []
     for k, jitter in enumerate([0.0, 0.2e-3, 0.0, 0.1e-3, 0.2e-3, 0.0, 0.05e-3, 0.2e-3],
                                start=1):
+        _sync_at(bus, grid + k * T + jitter)
+        steps.append(emulator._steps)
+    assert np.diff(steps[1:]).tolist() == [round(T / H)] * (len(steps) - 2)
+
+
+def test_one_sync_more_than_half_a_period_late_does_not_move_the_step_grid(bus: Any) -> None:
+    """A SYNC 6.4 ms late (T = 10 ms) reads as 3.6 ms early on the grid; the on-time SYNC after
+    it does not, so the grid stays: every later period is T/h steps, jitter of 0.2 ms included
+    (moved by 3.6 ms mod h = 0.1 ms, the SYNCs sat at 0.7 of their step and the jitter carried
+    them across)."""
+    emulator = bus[0]
+    grid = 1.0
+    for k in range(3):
+        _sync_at(bus, grid + k * T)
+    _sync_at(bus, grid + 3 * T + 6.4e-3)
+    steps = []
+    for k, jitter in enumerate([0.0, 0.2e-3, 0.0, 0.2e-3, 0.2e-3, 0.0, 0.2e-3], start=4):
         _sync_at(bus, grid + k * T + jitter)
         steps.append(emulator._steps)
     assert np.diff(steps).tolist() == [round(T / H)] * (len(steps) - 1)

@@ -154,6 +154,9 @@ class DriveEmulator(NodeServices):
         self._max_permille = [u.max_torque_permille for u in self.units]
         self._t_start = math.nan
         self._physics_start: float | None = None
+        self._early: float | None = None
+        """How much earlier on the SYNC grid the last SYNC was than the phase [s], waiting for
+        the next SYNC to agree (:meth:`_follow_sync`)."""
         self._sync_phase: float | None = None
         """The earliest SYNC time on the master's grid (0x1006) seen since the physics
         started [s] (:meth:`_follow_sync`)."""
@@ -271,15 +274,26 @@ class DriveEmulator(NodeServices):
         the first was shows that the first came late; the plant-step boundaries move earlier by
         as much (modulo h; at most one step is run at once to catch up).  Without this a first
         SYNC 1.3 ms late left the others at 0.9 of their step, and their jitter moved the
-        targets' boundary by a step on one cycle of three (1.5 or 2.5 ms instead of 2 ms)."""
+        targets' boundary by a step on one cycle of three (1.5 or 2.5 ms instead of 2 ms).
+
+        Two SYNCs in a row must agree (within h/2; the smaller shift is taken): one SYNC more
+        than half a period late also reads as early on the grid, and the on-time SYNC after it
+        does not (a single late SYNC moved the step grid for good)."""
         period = self.logic.period
         if self._physics_start is None or self._sync_phase is None \
                 or not math.isfinite(period) or period <= 0:
             return
         early = self._sync_phase + round((t - self._sync_phase) / period) * period - t
-        if early > 0:
-            self._sync_phase -= early
-            self._physics_start -= early % self.plant_dt
+        if early <= 0:
+            self._early = None
+            return
+        seen, self._early = self._early, early
+        if seen is None or abs(early - seen) > 0.5 * self.plant_dt:
+            return
+        shift = min(early, seen)
+        self._early = None
+        self._sync_phase -= shift
+        self._physics_start -= shift % self.plant_dt
 
     def _sample(self) -> None:
         """Latch every axis's actual values from the plant as it stands: at a SYNC, the state
@@ -315,6 +329,7 @@ class DriveEmulator(NodeServices):
                 # SYNCs then fall mid-step: their jitter does not move them across steps.
                 self._physics_start = t - 0.5 * self.plant_dt
                 self._sync_phase = t
+                self._early = None
             else:
                 self._follow_sync(t)
             self._advance(t)
