@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -109,25 +108,20 @@ def hw_run_config(config: RunConfig, out: str | Path, *, backend: str,
     run = config.resolve(robot)
     rate = control_rate(run.scenario, rate_hz, config.source)
     delay = io_delay(backend, rate, options.get("actuation", "sync"))
-    controller = run.controller
-    period = run.scenario.control_period if run.scenario.control_period is not None \
-        else run.scenario.dt
-    if delay > 0 or not math.isclose(period, 1.0 / rate, rel_tol=1e-9):
-        # The controller is built for the period the loop runs at (``--rate`` may differ from
-        # the config's; uppac_hw caps its impedance damping by it) and told the backend's
-        # delay as the scenario's measurement delay (uppac_hw builds its predictor for it);
-        # the plant itself has no added delay.  That delay is the actuation's: the drive
-        # samples its applied-torque report with its sensors (0x6077 at SYNC k is the torque
-        # of the command of SYNC k-2), which a trainer's predictor is told
-        # (Trainer.with_actuation_delay; in simulate's measurement delay the report is the
-        # command of k-1).
-        from sulpes.controllers.trainer import Trainer
+    # The controller is built for the period the loop runs at (``--rate`` may differ from the
+    # config's; uppac_hw caps its impedance damping by it) and told the backend's delay as the
+    # scenario's measurement delay (uppac_hw builds its predictor for it); the plant itself has
+    # no added delay.  That delay is the actuation's: the drive samples its applied-torque
+    # report with its sensors (0x6077 at SYNC k is the torque of the command of SYNC k-2),
+    # which a trainer's predictor is told (Trainer.with_actuation_delay; in simulate's
+    # measurement delay the report is the command of k-1).
+    from sulpes.controllers.trainer import Trainer
 
-        timing = dataclasses.replace(run.scenario, control_period=1.0 / rate,
-                                     measurement_delay=delay)
-        controller = config.build_controller(timing, robot)
-        if isinstance(controller, Trainer):
-            controller = controller.with_actuation_delay()
+    timing = dataclasses.replace(run.scenario, control_period=1.0 / rate,
+                                 measurement_delay=delay)
+    controller = config.build_controller(timing, robot)
+    if isinstance(controller, Trainer) and delay > 0:
+        controller = controller.with_actuation_delay()
     return hw_run(robot, run.scenario, controller, out, backend=backend, rate_hz=rate,
                   duration=run.scenario.duration, config_document=run.document, **options)
 

@@ -191,7 +191,7 @@ def _monitor(g, mem, sc, rep, ev, theta_l, dtheta_l, spring, dt):  # type: ignor
     for j in range(n):
         if abs(dtheta_l[j]) > g[L.speed, j]:
             _stop(sc, rep, ev, K.overspeed, j, T.speed, 0, dtheta_l[j])
-    # The spring-torque rate over the window of the last ``rate_violation_samples`` samples:
+    # The spring-torque rate over the window of the last ``rate_violation_samples`` intervals:
     # its change across the window over the window's length, beyond the limit in two windows
     # in a row.  A difference of consecutive samples differentiates the sensor noise instead
     # (at 10 kHz, 10x the paper's noise alone reads 858 N·m/s sample to sample and 304 over 3

@@ -113,7 +113,6 @@ def reproduce_case(
     results: dict[str, SimulationResult] | None = None,
     compile_time: float | None = None,
     metrics: dict[str, dict[str, Any]] | None = None,
-    figure_workers: int | None = None,
 ) -> CaseOutput:
     """Run the paper's case ``case`` for each controller and write its outputs to ``out``.
 
@@ -129,15 +128,14 @@ def reproduce_case(
             earlier run in ``out`` are removed: they would not be this run's).
         progress: ``(controller, fraction)`` callback (only when the controllers run in this
             process, ``workers=1``).
-        workers: Processes that run the controllers side by side (Linux fork); default one
-            per core, at most one per controller; results do not depend on it.
+        workers: Processes that run the controllers side by side, then draw the figures
+            (Linux fork); default one per core, at most one per controller for the runs;
+            results do not depend on it.
         results: The runs, if already simulated (:func:`reproduce_cases` runs every case's
             controllers in one pool); then nothing is simulated here.
         compile_time: With ``results``: the seconds their warm-up took (``compile_time_s``).
             Without, this function times its own :func:`warm_up`.
         metrics: With ``results``: their :func:`compute_metrics`, if already computed.
-        figure_workers: Processes that draw the figures (Linux fork); default ``workers``,
-            or one per core.
 
     Raises:
         ResultFileError: An output exists and ``force`` is False.
@@ -195,7 +193,7 @@ def reproduce_case(
                 result.save(stage / f"{name}.npz", overwrite=True)
         write_metrics(stage / "metrics.json", document)
         names = (write_figures(stage, case, results, run_def,
-                               workers=figure_workers or workers or os.cpu_count() or 1)
+                               workers=workers or os.cpu_count() or 1)
                  if figures else [])
         (stage / "report.md").write_text(render_report(case, run_def, document, claims, names))
     if force and not figures:  # the figures of an earlier run would not be this run's
@@ -244,7 +242,7 @@ def reproduce_cases(folders: dict[int, Path], *, duration: float | None = None,
         _SHARED.clear()
     return [reproduce_case(case, folder, duration=duration, force=force, save_runs=save_runs,
                            robot=robot, compile_time=compiled[case], figures=figures,
-                           figure_workers=count,
+                           workers=count,
                            results={name: runs[(case, name)][0] for name in PAPER_CONTROLLERS},
                            metrics={name: runs[(case, name)][1] for name in PAPER_CONTROLLERS})
             for case, folder in folders.items()]
