@@ -8,10 +8,14 @@
 (a) Controller step latency through the ``Controller`` interface (``step()`` with a
     ``Measurement``, returning a ``Command``), p50/p99/p99.9 over warm steps on case-1
     measurements, with and without diagnostics, beside one empty Python method call.
+(a') One forward-dynamics call on each path (the generated C ABA of sulpes.model.native, the
+    numba ABA of sulpes.model.featherstone, from compiled code; ``pin.aba`` from Python), on
+    the shipped arm and the 7-joint Panda.
 (b) The closed loop, case 1, UPPAC, h = 1e-4 s: the whole ``run_scenario`` call (the loop,
     building the controller and the result, forward kinematics of the log) and the loop alone
-    (the run's own ``wall_time_s``), as real-time factors and µs per step, on the compiled ABA
-    (sulpes.model.dynamics, a whole block of samples per compiled call) beside the baseline of the
+    (the run's own ``wall_time_s``), as real-time factors and µs per step, on the generated C
+    ABA and on the numba ABA (sulpes.model.dynamics, a whole block of samples per compiled
+    call, ``SULPES_DYNAMICS=numba`` for the second) beside the baseline of the
     same run on ``pin.aba`` (``SULPES_DYNAMICS=pinocchio``: the four calls per step that RK4
     needs, from Python), and the four ``pin.aba`` calls alone.  Best of three each.  The loop's
     cost per step is also given as p50/p99/p99.9 over the ~100 stretches between its progress
@@ -35,6 +39,7 @@ A sweep row whose runs failed is reported as FAILED, and the benchmark then exit
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import subprocess
 import sys
@@ -98,6 +103,57 @@ def controller_latency(steps: int) -> None:
     print("    target: UPPAC p50 <= 3 µs, p99 <= 10 µs")
 
 
+def forward_dynamics_candidates(calls: int = 200_000) -> None:
+    """(a') One forward-dynamics call on each path, on the shipped arm and on the 7-joint
+    Panda (its fingers locked), from compiled code (a numba loop) and ``pin.aba`` from Python."""
+    from numba import njit
+
+    from sulpes.model.dynamics import CompiledDynamics
+    from sulpes.model.native import build, forward
+    from sulpes.model.resources import example_robot_data_urdf
+
+    @njit
+    def loop(const, work, entry, q, v, tau, out, count):  # type: ignore[no-untyped-def]
+        for _ in range(count):
+            q[0] += 1e-12
+            forward(const, work, entry, q, v, tau, out)
+
+    panda = pin.buildModelFromUrdf(str(example_robot_data_urdf("panda")))
+    panda = pin.buildReducedModel(panda, [panda.getJointId("panda_finger_joint1"),
+                                          panda.getJointId("panda_finger_joint2")],
+                                  pin.neutral(panda))
+    print(f"(a') forward dynamics per call [µs], {calls} calls (best of 3)")
+    for label, model in (("shipped 2-joint arm", load_robot(shipped_urdf()).model),
+                         ("Panda, 7 joints", panda)):
+        numba_path = CompiledDynamics.from_model(model)
+        started = time.perf_counter()
+        library = build(numba_path.const)
+        built = time.perf_counter() - started
+        n = model.nq
+        q, v, tau, out = np.full(n, 0.3), np.full(n, 0.1), np.ones(n), np.zeros(n)
+        figures = {}
+        for name, entry in (("numba ABA", 0), ("generated C ABA", library.entry)):
+            loop(numba_path.const, numba_path.work, entry, q, v, tau, out, 10)
+            best = math.inf
+            for _ in range(3):
+                begin = time.perf_counter()
+                loop(numba_path.const, numba_path.work, entry, q, v, tau, out, calls)
+                best = min(best, time.perf_counter() - begin)
+            figures[name] = 1e6 * best / calls
+        data = model.createData()
+        best = math.inf
+        for _ in range(3):
+            begin = time.perf_counter()
+            for _ in range(calls // 10):
+                pin.aba(model, data, q, v, tau, ABA_CONVENTION)
+            best = min(best, time.perf_counter() - begin)
+        figures["pin.aba from Python (baseline)"] = 1e6 * best / (calls // 10)
+        line = ", ".join(f"{k} {v:.3f}" for k, v in figures.items())
+        print(f"    {label}: {line}; generated C / numba "
+              f"{figures['numba ABA'] / figures['generated C ABA']:.1f}× faster "
+              f"({'compiled' if library.compiled else 'loaded'} in {built:.2f} s)")
+
+
 def _dynamics(choice: str) -> None:
     """Choose the plant's forward dynamics for the runs that follow (sulpes.model.dynamics)."""
     os.environ["SULPES_DYNAMICS"] = choice
@@ -144,7 +200,7 @@ def closed_loop(duration: float) -> None:
         return time.perf_counter() - begin
 
     figures = {}
-    for choice in ("compiled", "pinocchio"):
+    for choice in ("compiled", "numba", "pinocchio"):
         _dynamics(choice)
         run_scenario(robot, case1(0.01), "uppac")  # numba's cache loads
         figures[choice] = _timed_runs(robot, scenario, trajectory)
@@ -153,7 +209,8 @@ def closed_loop(duration: float) -> None:
     print(f"(b) closed loop, case 1, UPPAC, {duration:g} s at h = 1e-4 ({steps} steps), "
           "best of 3")
     print(f"    reference IK (solved once per task): {ik:7.2f} s")
-    for choice, label in (("compiled", "compiled ABA"), ("pinocchio", "pin.aba (baseline)")):
+    for choice, label in (("compiled", "generated C ABA"), ("numba", "numba ABA"),
+                          ("pinocchio", "pin.aba (baseline)")):
         call, loop, per_step = figures[choice]
         print(f"    {label}:")
         print(f"      whole run_scenario call: {call:7.2f} s   real-time factor "
@@ -285,6 +342,7 @@ def main() -> int:
     print(f"python {sys.version.split()[0]}, pinocchio {pin.__version__}, numpy {np.__version__},"
           f" {os.cpu_count()} cores, load average {load:.1f} at the start")
     controller_latency(args.steps)
+    forward_dynamics_candidates()
     closed_loop(args.duration)
     if not args.quick:
         panda_loop(args.duration)

@@ -120,7 +120,7 @@ def test_whole_run_matches_the_pin_aba_path(monkeypatch):
     compiled = _case1_run(robot)
     monkeypatch.setenv("SULPES_DYNAMICS", "pinocchio")
     oracle = _case1_run(robot)
-    assert compiled.metadata["dynamics"] == "compiled"
+    assert compiled.metadata["dynamics"] == "native"
     assert oracle.metadata["dynamics"] == "pinocchio"
     # the same arithmetic but the ABA's rounding (≤ 1e-15 relative): 0.5 s of case 1 stays
     # within round-off of the oracle
@@ -149,7 +149,7 @@ def test_supervised_run_uses_the_compiled_plant_too(monkeypatch):
     monkeypatch.setenv("SULPES_DYNAMICS", "pinocchio")
     supervisor = Supervisor(SupervisorParams.for_robot(robot), robot.nq)
     oracle = _case1_run(robot, duration=0.2, supervisor=supervisor)
-    assert compiled.metadata["dynamics"] == "compiled"
+    assert compiled.metadata["dynamics"] == "native"
     np.testing.assert_allclose(compiled.theta_link, oracle.theta_link, rtol=0, atol=1e-12)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -219,4 +221,33 @@ def test_faults_only_with_an_unknown_case_names_the_real_ones(tmp_path, capsys):
     assert main(["faults", "--only", "dropout_eleven", "--out", str(tmp_path), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "dropout_eleven" in err and "dropout_ten" in err
+    assert not (tmp_path / "faults.md").exists()
+
+
+def test_rows_in_workers_give_the_rows_run_one_after_another(arm):
+    # rows are seeded one by one, so forked workers give the same outcomes, in the table's
+    # order, with progress and done in that order too
+    from sulpes.studies.campaign import fault_cases, run_campaign
+
+    cases = [c for c in fault_cases(after=0.3) if c.name in ("dropout_ten", "bias",
+                                                              "saturation")]
+    seen: dict[int, list[str]] = {1: [], 2: []}
+    runs = {}
+    for workers in (1, 2):
+        runs[workers] = run_campaign(arm, ["pd"], cases=cases, workers=workers,
+                                     progress=seen[workers].append,
+                                     done=lambda o, w=workers: seen[w].append(o.case))
+    assert seen[1] == seen[2] == [x for c in cases for x in (f"pd {c.name}", c.name)]
+    import json
+
+    def as_text(outcomes):
+        return [json.dumps(dataclasses.asdict(o), default=str, sort_keys=True)
+                for o in outcomes]
+
+    assert as_text(runs[1]) == as_text(runs[2])
+
+
+def test_faults_workers_must_be_positive(tmp_path, capsys):
+    assert main(["faults", "--workers", "0", "--out", str(tmp_path), "--quiet"]) == 2
+    assert "--workers 0: must be at least 1" in capsys.readouterr().err
     assert not (tmp_path / "faults.md").exists()

@@ -104,6 +104,9 @@ def _parser() -> argparse.ArgumentParser:
     flt.add_argument("--after", type=float, default=2.0,
                      help="seconds simulated after each fault's start (default 2)")
     flt.add_argument("--only", help="comma-separated case names to run")
+    flt.add_argument("--workers", type=int,
+                     help="rows run side by side in this many processes (default: one per "
+                          "core; 1 runs them one after another)")
     flt.add_argument("--skip-margins", action="store_true",
                      help="skip the critical-duration and delay-margin searches")
     flt.add_argument("--force", action="store_true", help="overwrite existing outputs")

@@ -114,10 +114,9 @@ def cmd_faults(args: argparse.Namespace) -> int:
     from sulpes.model.robot import load_robot, shipped_urdf
     from sulpes.studies.campaign import (
         campaign_table,
-        critical_duration,
-        delay_margin,
         fault_cases,
         run_campaign,
+        run_margins,
         write_campaign,
     )
     from sulpes.studies.scenarios import PAPER_CONTROLLERS, check_controller_name
@@ -141,8 +140,12 @@ def cmd_faults(args: argparse.Namespace) -> int:
     from sulpes.progress import Progress
 
     show = show_progress(args)
+    workers = args.workers
+    if workers is not None and workers < 1:
+        raise SulpesError(f"--workers {workers}: must be at least 1 (1 runs the rows one after "
+                          "another; leave it out for one process per core)")
     with Progress("faults", len(controllers) * len(cases), unit="row", enabled=show) as bar:
-        outcomes = run_campaign(robot, controllers, cases=cases,
+        outcomes = run_campaign(robot, controllers, cases=cases, workers=workers,
                                 progress=(lambda label: bar.advance(0, label)) if show else None,
                                 done=(lambda outcome: bar.advance(1)) if show else None)
     extras: dict[str, Any] = {}
@@ -154,19 +157,8 @@ def cmd_faults(args: argparse.Namespace) -> int:
         skipped.append("Critical durations and delay margins: skipped (--skip-margins).")
     else:
         with Progress("margins", 3 * len(controllers), unit="search", enabled=show) as bar:
-            for controller in controllers:
-                bar.note(f"{controller} critical freeze")
-                extras[f"{controller} critical freeze [s]"] = critical_duration(
-                    robot, "freeze", controller)
-                bar.advance(1, f"{controller} critical dropout")
-                extras[f"{controller} critical dropout [s]"] = critical_duration(
-                    robot, "dropout", controller)
-                bar.advance(1, f"{controller} delay margin")
-                margin, verdicts = delay_margin(robot, controller)
-                extras[f"{controller} delay margin [s]"] = margin
-                extras[f"{controller} delays tried"] = {f"{d * 1e3:g} ms": ok
-                                                        for d, ok in verdicts.items()}
-                bar.advance(1)
+            extras = run_margins(robot, controllers, workers=workers,
+                                 done=(lambda label: bar.advance(1, label)) if show else None)
     mark_compiled()
     write_campaign(out, outcomes, extras, force=args.force, cases=cases, skipped=skipped)
     print(campaign_table(outcomes))

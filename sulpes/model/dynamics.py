@@ -6,12 +6,18 @@ is a crossing from Python that keeps the rest of the step out of compiled code. 
 takes the model's constants (joint placements, axes, spatial inertias, armature, gravity) out
 of Pinocchio once, when a robot is loaded, and runs the articulated-body algorithm on them in
 numba (:func:`aba`), so that a whole control period, or a whole run, is one compiled call.
+Where it can, it also generates and compiles C for the arm's structure
+(:mod:`sulpes.model.native`: about 0.08 µs per call on the 2-joint arm, against 0.4 µs for the
+numba ABA), and compiled code calls whichever passed its check through :func:`forward`.
 
 **Pinocchio stays the model and the oracle.**  :func:`compiled_dynamics` compares the compiled
 ABA with ``pin.aba`` at random states before it is used; if they differ by more than
 :data:`AGREEMENT` (relative to the size of the acceleration), or the model has a joint this ABA
 does not know, it refuses the compiled path with a :class:`CompiledDynamicsWarning` and the run
-uses ``pin.aba``.  ``SULPES_DYNAMICS=pinocchio`` in the environment chooses ``pin.aba`` always.
+uses ``pin.aba``; the generated C ABA is checked the same way, and a refusal of it (or a
+machine where it cannot be built: no C compiler, no CasADi) leaves the numba ABA, with a
+warning.  ``SULPES_DYNAMICS=numba`` in the environment skips the generated C,
+``SULPES_DYNAMICS=pinocchio`` chooses ``pin.aba`` always.
 
 Supported joints: revolute and prismatic joints about any axis (Pinocchio's ``RX``, ``RY``,
 ``RZ``, ``RevoluteUnaligned``, ``PX``, ``PY``, ``PZ``, ``PrismaticUnaligned``) in a tree rooted
@@ -28,6 +34,7 @@ workspace), so compiled code takes it as two arguments; the kernels are in
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import warnings
@@ -66,11 +73,14 @@ from sulpes.model.featherstone import (  # noqa: F401  (the kernels and their co
     W_VEL,
     WORK_COLUMNS,
     aba,
+    aba_entry,
     frame_positions,
 )
+from sulpes.model.native import NativeABA, NativeUnavailableError, forward
+from sulpes.model.native import build as build_native
 
-__all__ = ["AGREEMENT", "CompiledDynamics", "CompiledDynamicsWarning", "aba",
-           "compiled_dynamics", "dynamics_choice", "frame_positions"]
+__all__ = ["AGREEMENT", "DYNAMICS_CHOICES", "CompiledDynamics", "CompiledDynamicsWarning", "aba",
+           "compiled_dynamics", "dynamics_choice", "forward", "frame_positions"]
 
 AGREEMENT = 1e-10
 """Largest difference allowed between the compiled ABA and ``pin.aba`` [relative to
@@ -78,6 +88,8 @@ max(1, |θ̈|)], at every one of :data:`CHECK_STATES` random states."""
 CHECK_STATES = 64
 """Random states (q in the joint range, speeds and torques of the arm's own scale) at which a
 model's compiled ABA is compared with ``pin.aba`` when it is built."""
+CHECK_SEED = 20240917
+"""The seed of the check's random states (the same check every time)."""
 _KINDS = {"JointModelRX": (REVOLUTE, (1.0, 0.0, 0.0)), "JointModelRY": (REVOLUTE, (0.0, 1.0, 0.0)),
           "JointModelRZ": (REVOLUTE, (0.0, 0.0, 1.0)), "JointModelPX": (PRISMATIC, (1.0, 0.0, 0.0)),
           "JointModelPY": (PRISMATIC, (0.0, 1.0, 0.0)),
@@ -104,6 +116,21 @@ class CompiledDynamics:
     work: np.ndarray
     agreement: float
     """The largest difference from ``pin.aba`` measured when it was built (relative)."""
+    native: NativeABA | None = None
+    """The generated C ABA of the arm's structure (:mod:`sulpes.model.native`) where it was
+    built and passed its check; ``None``: the numba ABA."""
+
+    @property
+    def entry(self) -> int:
+        """The address compiled code passes to :func:`sulpes.model.native.forward`: the
+        generated library's entry point, else the numba ABA's
+        (:func:`~sulpes.model.featherstone.aba_entry`)."""
+        return aba_entry() if self.native is None else self.native.entry
+
+    @property
+    def kind(self) -> str:
+        """``"native"`` (the generated C ABA) or ``"numba"``."""
+        return "numba" if self.native is None else "native"
 
     @property
     def nq(self) -> int:
@@ -146,13 +173,15 @@ class CompiledDynamics:
 
     def copy(self) -> CompiledDynamics:
         """The same constants with a workspace of its own."""
-        return CompiledDynamics(self.const, np.zeros_like(self.work), self.agreement)
+        return CompiledDynamics(self.const, np.zeros_like(self.work), self.agreement,
+                                self.native)
 
     def forward(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """θ̈ = FD(q, v, τ) [rad/s²] (SPEC eq. 1 solved for the acceleration), by :func:`aba`."""
         out = np.zeros(self.nq)
-        aba(self.const, self.work, np.ascontiguousarray(q, dtype=float),
-            np.ascontiguousarray(v, dtype=float), np.ascontiguousarray(tau, dtype=float), out)
+        forward(self.const, self.work, self.entry, np.ascontiguousarray(q, dtype=float),
+                np.ascontiguousarray(v, dtype=float), np.ascontiguousarray(tau, dtype=float),
+                out)
         return out
 
     def positions(self, theta: np.ndarray, joint: int, point: np.ndarray) -> np.ndarray:
@@ -205,23 +234,31 @@ class CompiledDynamics:
         return worst
 
 
+DYNAMICS_CHOICES = ("compiled", "numba", "pinocchio")
+"""What ``SULPES_DYNAMICS`` may ask for: ``compiled`` (the default: the generated C ABA of
+:mod:`sulpes.model.native`, else the numba ABA, else ``pin.aba``, each checked against
+``pin.aba`` first), ``numba`` (the numba ABA, else ``pin.aba``), ``pinocchio`` (``pin.aba``)."""
+
+
 def dynamics_choice() -> str:
-    """``"compiled"`` or ``"pinocchio"``: the forward dynamics the environment asks for
-    (``SULPES_DYNAMICS``; default ``compiled``, which falls back to Pinocchio by itself).
+    """One of :data:`DYNAMICS_CHOICES`: the forward dynamics the environment asks for
+    (``SULPES_DYNAMICS``; default ``compiled``, which falls back by itself).
 
     Raises:
         ConfigError: ``SULPES_DYNAMICS`` is set to anything else.
     """
     raw = os.environ.get("SULPES_DYNAMICS", "")
     choice = raw.strip().lower() or "compiled"
-    if choice not in ("compiled", "pinocchio"):
-        raise ConfigError("SULPES_DYNAMICS", raw, "must be 'compiled' or 'pinocchio'",
-                          "Unset it for the compiled ABA (checked against pin.aba), or set "
-                          "it to 'pinocchio' to run on pin.aba itself.")
+    if choice not in DYNAMICS_CHOICES:
+        raise ConfigError("SULPES_DYNAMICS", raw, "must be 'compiled', 'numba' or 'pinocchio'",
+                          "Unset it for the fastest checked forward dynamics, set it to "
+                          "'numba' to skip the generated C ABA, or to 'pinocchio' to run on "
+                          "pin.aba itself.")
     return choice
 
 
-_BUILT: weakref.WeakKeyDictionary[Any, CompiledDynamics | None] = weakref.WeakKeyDictionary()
+_BUILT: weakref.WeakKeyDictionary[Any, dict[str, CompiledDynamics | None]] = \
+    weakref.WeakKeyDictionary()
 
 
 def compiled_dynamics(model: Any, *, label: str = "the robot") -> CompiledDynamics | None:
@@ -232,25 +269,26 @@ def compiled_dynamics(model: Any, *, label: str = "the robot") -> CompiledDynami
     :class:`CompiledDynamicsWarning`, saying why; ``SULPES_DYNAMICS=pinocchio`` returns
     ``None`` without a warning.
     """
-    if dynamics_choice() == "pinocchio":
+    choice = dynamics_choice()
+    if choice == "pinocchio":
         return None
     try:
-        return _BUILT[model]
+        return _BUILT[model][choice]
     except (KeyError, TypeError):
         pass
-    built: CompiledDynamics | None
+    built: CompiledDynamics | None = None
+    reason = ""
     try:
         candidate = CompiledDynamics.from_model(model)
-        rng = np.random.default_rng(20240917)
-        error = max(candidate.disagreement(model, rng, CHECK_STATES),
-                    candidate.kinematics_disagreement(model, rng, 8))
-        if error > AGREEMENT:
-            reason = (f"it differs from pin.aba (or Pinocchio's kinematics) by {error:.3g} at "
-                      f"a random state, more than {AGREEMENT:g}")
-            built = None
-        else:
-            built = CompiledDynamics(candidate.const, candidate.work, error)
-            reason = ""
+        if choice == "compiled":
+            built = _native(candidate, model, label)
+        if built is None:  # the numba ABA, checked the same way
+            error = _disagreement(candidate, model)
+            if error > AGREEMENT:
+                reason = (f"it differs from pin.aba (or Pinocchio's kinematics) by {error:.3g} "
+                          f"at a random state, more than {AGREEMENT:g}")
+            else:
+                built = dataclasses.replace(candidate, agreement=error)
     except ValueError as refusal:
         built, reason = None, str(refusal)
     except Exception as failure:  # numba could not compile (no compiler, a broken install)
@@ -260,5 +298,35 @@ def compiled_dynamics(model: Any, *, label: str = "the robot") -> CompiledDynami
                       "pin.aba (the same physics, slower)", CompiledDynamicsWarning,
                       stacklevel=2)
     with contextlib.suppress(TypeError):  # a model that takes no weak reference: built again
-        _BUILT[model] = built
+        _BUILT.setdefault(model, {})[choice] = built
     return built
+
+
+def _disagreement(candidate: CompiledDynamics, model: Any) -> float:
+    """The check of a candidate: its largest difference from ``pin.aba`` at
+    :data:`CHECK_STATES` seeded random states and from Pinocchio's kinematics at 8."""
+    rng = np.random.default_rng(CHECK_SEED)
+    return max(candidate.disagreement(model, rng, CHECK_STATES),
+               candidate.kinematics_disagreement(model, rng, 8))
+
+
+def _native(candidate: CompiledDynamics, model: Any, label: str) -> CompiledDynamics | None:
+    """``candidate`` with the generated C ABA of its structure where that builds and passes
+    the check; else ``None`` (the numba ABA is tried next), with a
+    :class:`CompiledDynamicsWarning` that says why."""
+    try:
+        library = build_native(candidate.const)
+    except NativeUnavailableError as why:
+        warnings.warn(f"generated C forward dynamics unavailable for {label}: {why}; the run "
+                      "uses the numba ABA (the same physics, slower)", CompiledDynamicsWarning,
+                      stacklevel=3)
+        return None
+    native = dataclasses.replace(candidate, native=library)
+    error = _disagreement(native, model)
+    if not error <= AGREEMENT:
+        warnings.warn(f"generated C forward dynamics refused for {label}: it differs from "
+                      f"pin.aba by {error:.3g} at a random state, more than {AGREEMENT:g}; the "
+                      "run uses the numba ABA (the same physics, slower)",
+                      CompiledDynamicsWarning, stacklevel=3)
+        return None
+    return dataclasses.replace(native, agreement=error)

@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import math
 
+from numba import carray, cfunc, types
+from numba import config as _numba_config
 from numba import njit as _numba_njit
 
 from sulpes.jit import njit
 
-__all__ = ["CONST_COLUMNS", "PRISMATIC", "REVOLUTE", "WORK_COLUMNS", "aba", "frame_positions"]
+__all__ = ["CONST_COLUMNS", "ENTRY_SIGNATURE", "PRISMATIC", "REVOLUTE", "WORK_COLUMNS", "aba",
+           "aba_entry", "frame_positions"]
 
 REVOLUTE, PRISMATIC = 0, 1
 """Joint kinds of :class:`CompiledDynamics`."""
@@ -305,3 +308,34 @@ def frame_positions(const, work, theta, joint, point, out):  # type: ignore[no-u
             x, y, z = nx, ny, nz
             i = int(const[i, C_PARENT])
         out[k, 0], out[k, 1], out[k, 2] = x, y, z
+
+
+_POINTER = types.CPointer(types.float64)
+ENTRY_SIGNATURE = types.void(_POINTER, _POINTER, _POINTER, _POINTER, _POINTER, _POINTER,
+                             types.int64)
+"""The C signature of a forward-dynamics entry point: ``void f(const double *const_, double
+*work, const double *q, const double *v, const double *tau, double *qdd, long long n)``, the
+arrays of :func:`aba` as pointers to their (C-contiguous) data and ``n`` the joints.  The
+generated C ABA of :mod:`sulpes.model.native` has it, and so has :func:`aba_entry`."""
+
+
+def _aba_c(k, work, q, v, tau, out, n):  # type: ignore[no-untyped-def]
+    aba(carray(k, (n, CONST_COLUMNS)), carray(work, (n + 1, WORK_COLUMNS)), carray(q, (n,)),
+        carray(v, (n,)), carray(tau, (n,)), carray(out, (n,)))
+
+
+_ENTRY: list[object] = []
+
+
+def aba_entry() -> int:
+    """The address of :func:`aba` as a C function of :data:`ENTRY_SIGNATURE`, for compiled
+    code that calls forward dynamics through an address
+    (:func:`sulpes.model.native.forward`).  Compiled on the first call (cached on disk), so a
+    run that uses the generated C ABA never compiles this one.  0 when numba is disabled
+    (``NUMBA_DISABLE_JIT=1``: :func:`sulpes.model.native.forward` then runs :func:`aba` as
+    plain Python)."""
+    if getattr(_numba_config, "DISABLE_JIT", False):
+        return 0
+    if not _ENTRY:
+        _ENTRY.append(cfunc(ENTRY_SIGNATURE, cache=True)(_aba_c))
+    return int(_ENTRY[0].address)  # type: ignore[attr-defined]

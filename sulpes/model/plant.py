@@ -24,7 +24,7 @@ import numpy as np
 import pinocchio as pin
 
 from sulpes.errors import ConfigError, SulpesError, TimeStepError
-from sulpes.model.dynamics import aba, compiled_dynamics
+from sulpes.model.dynamics import compiled_dynamics, forward
 from sulpes.model.plant_kernel import (
     C_BM,
     C_BP,
@@ -282,7 +282,8 @@ class SeaPlant:
             if self._link_torque is not None:
                 tau_link += self._link_torque(t + offset * h, q, v)
             if self._dynamics is not None:
-                aba(self._dynamics.const, self._dynamics.work, q, v, tau_link, self._accel)
+                forward(self._dynamics.const, self._dynamics.work, self._dynamics.entry, q, v,
+                        tau_link, self._accel)
                 accel = self._accel
             else:
                 accel = pin.aba(self._model, self._data, q, v, tau_link, ABA_CONVENTION)

@@ -74,8 +74,9 @@ class Logs:
     applied: np.ndarray | None = None
     """The drive's torque over the last period, shape (runs · n,)."""
     dynamics: str = "pinocchio"
-    """The forward dynamics the plant ran on: ``"compiled"`` (:mod:`sulpes.model.dynamics`, checked
-    against ``pin.aba``) or ``"pinocchio"`` (``pin.aba`` itself)."""
+    """The forward dynamics the plant ran on, each checked against ``pin.aba``
+    (:mod:`sulpes.model.dynamics`): ``"native"`` (the generated C ABA), ``"numba"`` (the numba
+    ABA) or ``"pinocchio"`` (``pin.aba`` itself)."""
 
 
 def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
@@ -148,7 +149,7 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
                                                     "(KernelController)")
     accel = np.zeros(m)
     report_every = max(samples // 100, 1)
-    used = "compiled" if dynamics is not None else "pinocchio"
+    used = "pinocchio" if dynamics is None else dynamics.kind
     wall_start = time.perf_counter()
     try:
         if dynamics is not None:
@@ -191,7 +192,7 @@ def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseS
     each sample runs its stages and then :func:`~sulpes.sim.runner.integrate` in one call."""
     h, period, substeps, lag = timing.plant_dt, timing.period, timing.substeps, timing.lag
     samples, log_every, first = timing.samples, timing.log_every, timing.first
-    const, work = dynamics.const, dynamics.work
+    const, work, entry = dynamics.const, dynamics.work, dynamics.entry
     buf = np.zeros((4, n))
     block = noise_block.shape[0]
     run = run_for(getattr(cycle.controller, "kernel", None)) if tick is not None else None
@@ -205,7 +206,7 @@ def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseS
             end = min(samples, (i // block + 1) * block,
                       (i // report_every + 1) * report_every)
             stopped = run(i, end, first, substeps, period, log_every, noise_block, w, pat, ring,
-                          lag, io, log, h, accel, const, work, n, buf, kernel_args)
+                          lag, io, log, h, accel, const, work, entry, n, buf, kernel_args)
             if stopped < end:
                 k = stopped // log_every if stopped % log_every == 0 else -1
                 _refuse(io[MOTOR_TORQUE], (first + stopped) * period, k, io, log)
@@ -216,7 +217,7 @@ def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseS
             _tick_with_stages(i, j, i % block, k, (first + i) * period, period, w, pat,
                               noise_block, ring, lag, io, log, h, accel, cycle, observer,
                               extra_diag, timing.logged, supervisor_state)
-            integrate(substeps, j, h, w, pat, accel, const, work, n, buf)
+            integrate(substeps, j, h, w, pat, accel, const, work, entry, n, buf)
             i += 1
         if progress is not None and (i % report_every == 0 or i == samples):
             progress(i / samples)

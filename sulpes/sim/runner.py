@@ -10,7 +10,7 @@ report), so a 20 s run at 0.1 ms makes about a hundred crossings from Python ins
 a million.
 
 The arithmetic is the loop's own: the same :func:`~sulpes.model.plant.rk4_stage`, the same tick, in
-the same order; only ``pin.aba`` is replaced by :func:`~sulpes.model.dynamics.aba`, which agrees
+the same order; only ``pin.aba`` is replaced by :func:`~sulpes.model.native.forward`, which agrees
 with
 it to :data:`~sulpes.model.dynamics.AGREEMENT` (checked when the robot's dynamics are built).
 """
@@ -24,7 +24,7 @@ from typing import Any
 from numba import njit as _numba_njit
 
 from sulpes.jit import module_stamp, njit
-from sulpes.model.featherstone import aba
+from sulpes.model.native import forward
 from sulpes.model.plant_kernel import STAGE, TAU_LINK, XS_ROW, rk4_stage
 from sulpes.signals import MOTOR_TORQUE
 from sulpes.sim.ticks import actuate, sense
@@ -33,9 +33,10 @@ __all__ = ["aba_columns", "integrate", "run_for"]
 
 
 @njit
-def aba_columns(const, work, w, accel, n, buf):  # type: ignore[no-untyped-def]
+def aba_columns(const, work, entry, w, accel, n, buf):  # type: ignore[no-untyped-def]
     """``accel`` ← the link acceleration of every run (``n`` columns each) of the work array
-    ``w`` at its stage state (rows θ_l, θ̇_l of the stage and its link torque).  ``buf`` is
+    ``w`` at its stage state (rows θ_l, θ̇_l of the stage and its link torque), by
+    :func:`sulpes.model.native.forward` (``entry``: the generated C ABA, or 0).  ``buf`` is
     (4, n) scratch."""
     for r in range(w.shape[1] // n):
         for j in range(n):
@@ -43,13 +44,13 @@ def aba_columns(const, work, w, accel, n, buf):  # type: ignore[no-untyped-def]
             buf[0, j] = w[XS_ROW, col]
             buf[1, j] = w[XS_ROW + 1, col]
             buf[2, j] = w[TAU_LINK, col]
-        aba(const, work, buf[0], buf[1], buf[2], buf[3])
+        forward(const, work, entry, buf[0], buf[1], buf[2], buf[3])
         for j in range(n):
             accel[r * n + j] = buf[3, j]
 
 
 @njit
-def integrate(substeps, j, h, w, pat, accel, const, work, n, buf):  # type: ignore[no-untyped-def]
+def integrate(substeps, j, h, w, pat, accel, const, work, entry, n, buf):  # type: ignore[no-untyped-def]
     """The plant over one control period: ``substeps`` RK4 steps of ``h`` [s] from plant
     step ``j``, the first one prepared by the tick (stage 1 ready in ``w``).
 
@@ -60,17 +61,17 @@ def integrate(substeps, j, h, w, pat, accel, const, work, n, buf):  # type: igno
         if sub > 0:
             rk4_stage(STAGE[4], h, w, accel, pat, jj)
             rk4_stage(STAGE[0], h, w, accel, pat, jj)
-        aba_columns(const, work, w, accel, n, buf)
+        aba_columns(const, work, entry, w, accel, n, buf)
         rk4_stage(STAGE[1], h, w, accel, pat, jj + 1)
-        aba_columns(const, work, w, accel, n, buf)
+        aba_columns(const, work, entry, w, accel, n, buf)
         rk4_stage(STAGE[2], h, w, accel, pat, jj + 1)
-        aba_columns(const, work, w, accel, n, buf)
+        aba_columns(const, work, entry, w, accel, n, buf)
         rk4_stage(STAGE[3], h, w, accel, pat, jj + 2)
-        aba_columns(const, work, w, accel, n, buf)
+        aba_columns(const, work, entry, w, accel, n, buf)
 
 
 def _run(i0, i1, first, substeps, period, log_every, noise, w, pat, ring, lag, io, log, h, accel,  # type: ignore[no-untyped-def]
-         const, work, n, buf, kernel_args):
+         const, work, entry, n, buf, kernel_args):
     """The body of every compiled run (:func:`run_for`): per sample, the loop's tick (sense,
     the controller's kernel, actuate; :mod:`sulpes.sim.ticks`) and the plant's control period.
     ``_KERNEL`` is the controller's kernel, a global of each copy of this function."""
@@ -82,7 +83,7 @@ def _run(i0, i1, first, substeps, period, log_every, noise, w, pat, ring, lag, i
         _KERNEL(*kernel_args, io, t, period)  # type: ignore[name-defined]  # noqa: F821
         if not actuate(k, j, w, io, io[MOTOR_TORQUE], pat, log, h, accel):
             return i
-        integrate(substeps, j, h, w, pat, accel, const, work, n, buf)
+        integrate(substeps, j, h, w, pat, accel, const, work, entry, n, buf)
     return i1
 
 
@@ -92,7 +93,7 @@ _RUNS: dict[Any, Any] = {}
 def run_for(kernel: Any) -> Any:
     """The compiled run of a controller's ``kernel`` (``kernel(*kernel_args, io, t, dt)``):
     ``run(i0, i1, first, substeps, period, log_every, noise, w, pat, ring, lag, io, log, h,
-    accel, const, work, n, buf, kernel_args) -> int`` advances samples ``i0`` … ``i1`` − 1
+    accel, const, work, entry, n, buf, kernel_args) -> int`` advances samples ``i0`` … ``i1`` − 1
     (at times (``first`` + i) · period) and
     returns ``i1``, or the sample whose command was refused (not finite: nothing was applied,
     and the loop raises).  ``noise`` holds the noise block of these samples (sample ``i`` reads

@@ -59,10 +59,11 @@ from sulpes.studies.campaign_run import (
     reference_band,
     run_campaign,
     run_case,
+    run_margins,
     simulate_case,
 )
 
 __all__ = ["FaultCase", "CaseOutcome", "Check", "fault_cases", "run_case", "judge",
-           "run_campaign", "critical_duration", "delay_margin", "campaign_table",
+           "run_campaign", "run_margins", "critical_duration", "delay_margin", "campaign_table",
            "write_campaign", "campaign_markdown", "simulate_case", "reference_band", "H", "ALL",
            "STOP_TIME"]

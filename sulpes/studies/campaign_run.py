@@ -11,8 +11,12 @@ case's plant mismatch in the loop; :func:`run_case` judges it
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING
+import multiprocessing
+import os
+import signal
+from collections.abc import Callable, Generator, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -35,7 +39,7 @@ if TYPE_CHECKING:
     from sulpes import SimulationResult
 
 __all__ = ["simulate_case", "run_case", "reference_band", "critical_duration", "delay_margin",
-           "run_campaign"]
+           "run_campaign", "run_margins"]
 
 
 def _scenario(case: FaultCase, base: Scenario) -> Scenario:
@@ -132,16 +136,110 @@ def delay_margin(robot: Robot, controller: str = "uppac", *,
 def run_campaign(robot: Robot, controllers: Sequence[str] = PAPER_CONTROLLERS, *,
                  cases: Sequence[FaultCase] | None = None, seed: int = 0,
                  progress: Callable[[str], None] | None = None,
-                 done: Callable[[CaseOutcome], None] | None = None) -> list[CaseOutcome]:
-    """Every case × controller; ``progress`` is told each row's name as it starts, ``done``
-    each row's outcome as it ends."""
-    outcomes = []
-    for controller in controllers:
-        band = reference_band(robot, controller, seed)
-        for case in cases if cases is not None else fault_cases():
+                 done: Callable[[CaseOutcome], None] | None = None,
+                 workers: int | None = 1) -> list[CaseOutcome]:
+    """Every case × controller; ``progress`` is told each row's name as it starts (as the
+    table reaches it, with workers), ``done`` each row's outcome as it ends, in the table's
+    order.
+
+    ``workers`` > 1 (None: one per core) runs the rows side by side in forked processes (Linux;
+    elsewhere one after another).  Every row is seeded on its own, so the outcomes are the
+    same however many run at once."""
+    names = list(controllers)
+    todo = list(cases if cases is not None else fault_cases())
+    bands = dict(zip(names, _map(_band_job, [(c, seed) for c in names], robot, workers),
+                     strict=True))
+    jobs = [(case, controller, bands[controller], seed) for controller in names
+            for case in todo]
+    outcomes: list[CaseOutcome] = []
+    results = _map(_case_job, jobs, robot, workers)
+    try:
+        for case, controller, _, _ in jobs:
             if progress is not None:
                 progress(f"{controller} {case.name}")
-            outcomes.append(run_case(robot, case, controller, band, seed=seed))
+            outcomes.append(next(results))
             if done is not None:
                 done(outcomes[-1])
+    finally:
+        results.close()
     return outcomes
+
+
+def run_margins(robot: Robot, controllers: Sequence[str] = PAPER_CONTROLLERS, *,
+                seed: int = 0, done: Callable[[str], None] | None = None,
+                workers: int | None = 1) -> dict[str, Any]:
+    """Each controller's critical freeze and dropout (:func:`critical_duration`) and delay
+    margin (:func:`delay_margin`), as the campaign's report lists them; ``done`` is told each
+    search's label as it ends.  ``workers`` as :func:`run_campaign`'s."""
+    jobs = [(controller, search, seed) for controller in controllers
+            for search in ("critical freeze", "critical dropout", "delay margin")]
+    extras: dict[str, Any] = {}
+    results = _map(_margin_job, jobs, robot, workers)
+    try:
+        for (controller, search, _), value in zip(jobs, results, strict=True):
+            if search == "delay margin":
+                margin, verdicts = value
+                extras[f"{controller} delay margin [s]"] = margin
+                extras[f"{controller} delays tried"] = {f"{d * 1e3:g} ms": ok
+                                                        for d, ok in verdicts.items()}
+            else:
+                extras[f"{controller} {search} [s]"] = value
+            if done is not None:
+                done(f"{controller} {search}")
+    finally:
+        results.close()
+    return extras
+
+
+def _band_job(robot: Robot, job: tuple[str, int]) -> float:
+    return reference_band(robot, job[0], job[1])
+
+
+def _case_job(robot: Robot, job: tuple[FaultCase, str, float, int]) -> CaseOutcome:
+    case, controller, band, seed = job
+    return run_case(robot, case, controller, band, seed=seed)
+
+
+def _margin_job(robot: Robot, job: tuple[str, str, int]) -> Any:
+    controller, search, seed = job
+    if search == "delay margin":
+        return delay_margin(robot, controller, seed=seed)
+    return critical_duration(robot, search.split()[1], controller, seed=seed)
+
+
+_SHARED: dict[str, Any] = {}
+"""What forked workers inherit (set just before the fork): the robot."""
+
+
+def _shared_call(call: tuple[Callable[[Robot, Any], Any], Any]) -> Any:
+    function, job = call
+    return function(_SHARED["robot"], job)
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+
+
+def _map(function: Callable[[Robot, Any], Any], jobs: list[Any], robot: Robot,
+         workers: int | None) -> Generator[Any, None, None]:
+    """``function(robot, job)`` of every job, in order: in forked workers where ``workers``
+    (None: one per core) and the jobs allow more than one and the platform forks, else here.
+    A Ctrl-C (or any error) stops the workers at once."""
+    count = min(workers if workers is not None else os.cpu_count() or 1, len(jobs))
+    if count < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        for job in jobs:
+            yield function(robot, job)
+        return
+    _SHARED["robot"] = robot
+    pool = ProcessPoolExecutor(max_workers=count, mp_context=multiprocessing.get_context("fork"),
+                               initializer=_ignore_sigint)
+    try:
+        yield from pool.map(_shared_call, [(function, job) for job in jobs])
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.terminate()
+        raise
+    finally:
+        pool.shutdown()
+        _SHARED.clear()
