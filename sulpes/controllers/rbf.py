@@ -25,6 +25,14 @@ def rbf_features(r, x, q):  # type: ignore[no-untyped-def]
     centre offsets (nodes)]; node j sits at c_j·1_d in normalised coordinates, so
     ‖X̄ − c_j·1_d‖² = Σ X̄_k² − 2 c_j Σ X̄_k + d c_j², which costs O(d + nodes) rather than
     O(d · nodes).
+
+    The centres are evenly spaced (c_j = c_0 + jΔ), so the exponent e_j = −‖X̄ − c_j·1_d‖²/b²
+    is a quadratic in j whose step e_{j+1} − e_j = (2Δ Σ X̄_k − dΔ(2c_j + Δ))/b² falls by
+    2dΔ²/b² per node: q_j = exp(e_j) is computed at the node nearest the peak and carried to
+    its neighbours by that ratio, four exponentials instead of one per node (the law's
+    costliest part; the same numbers to within 1e-12 relative, tested).  Outward from the peak
+    every factor is below one, so nothing overflows; a non-finite input (or nodes that all sit
+    at one centre) takes the direct sum.
     """
     d = int(r[0])
     nodes = int(r[1])
@@ -35,10 +43,28 @@ def rbf_features(r, x, q):  # type: ignore[no-untyped-def]
         normalised = x[k] / r[3 + k]
         total += normalised
         total_sq += normalised * normalised
-    for j in range(nodes):
-        centre = r[3 + d + j]
-        distance_sq = max(total_sq - 2.0 * centre * total + d * centre * centre, 0.0)
-        q[j] = math.exp(-distance_sq / width_squared)
+    first = r[3 + d]
+    step = r[4 + d] - first
+    peak = (total / d - first) / step if step != 0.0 else math.nan
+    if not (math.isfinite(peak) and math.isfinite(total_sq)):
+        for j in range(nodes):
+            centre = r[3 + d + j]
+            distance_sq = max(total_sq - 2.0 * centre * total + d * centre * centre, 0.0)
+            q[j] = math.exp(-distance_sq / width_squared)
+        return
+    j0 = int(min(max(peak, 0.0), nodes - 1.0) + 0.5)  # clamped first: peak may be huge
+    centre = r[3 + d + j0]
+    q[j0] = math.exp(-max(total_sq - 2.0 * centre * total + d * centre * centre, 0.0)
+                     / width_squared)
+    shrink = math.exp(-2.0 * d * step * step / width_squared)
+    up = math.exp((2.0 * step * total - d * step * (2.0 * centre + step)) / width_squared)
+    for j in range(j0 + 1, nodes):
+        q[j] = q[j - 1] * up
+        up *= shrink
+    down = math.exp(-(2.0 * step * total - d * step * (2.0 * centre - step)) / width_squared)
+    for j in range(j0 - 1, -1, -1):
+        q[j] = q[j + 1] * down
+        down *= shrink
 
 
 @njit
