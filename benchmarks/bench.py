@@ -109,6 +109,7 @@ def forward_dynamics_candidates(calls: int = 200_000) -> None:
     from numba import njit
 
     from sulpes.model.dynamics import CompiledDynamics
+    from sulpes.model.featherstone import aba_entry
     from sulpes.model.native import build, forward
     from sulpes.model.resources import example_robot_data_urdf
 
@@ -132,7 +133,7 @@ def forward_dynamics_candidates(calls: int = 200_000) -> None:
         n = model.nq
         q, v, tau, out = np.full(n, 0.3), np.full(n, 0.1), np.ones(n), np.zeros(n)
         figures = {}
-        for name, entry in (("numba ABA", 0), ("generated C ABA", library.entry)):
+        for name, entry in (("numba ABA", aba_entry()), ("generated C ABA", library.entry)):
             loop(numba_path.const, numba_path.work, entry, q, v, tau, out, 10)
             best = math.inf
             for _ in range(3):

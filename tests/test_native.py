@@ -151,3 +151,10 @@ def test_a_run_on_the_generated_aba_compiles_no_numba_aba(tmp_path):
     done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
                           text=True, timeout=600, check=True)
     assert done.stdout.split() == ["native", "0", "0"], done.stderr[-2000:]
+
+
+def test_no_entry_gives_nan_not_a_crash():
+    compiled = CompiledDynamics.from_model(load_robot("sulpes_arm").model)
+    out = np.zeros(2)
+    native.forward(compiled.const, compiled.work, 0, np.zeros(2), np.zeros(2), np.zeros(2), out)
+    assert np.isnan(out).all()

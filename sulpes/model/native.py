@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import math
 import os
 import shutil
 import subprocess
@@ -164,7 +165,12 @@ else:
         ``entry``: the generated library's entry point or the numba ABA's
         (:attr:`sulpes.model.dynamics.CompiledDynamics.entry`).  The arrays as
         :func:`~sulpes.model.featherstone.aba`'s, each C-contiguous.  One indirect call, so
-        a run compiles no ABA it does not use."""
+        a run compiles no ABA it does not use.  An address of 0 (no entry) gives NaN: a run
+        on it fails its guard rather than the process."""
+        if entry == 0:
+            for i in range(out.shape[0]):
+                out[i] = math.nan
+            return
         call_native(entry, const, work, q, v, tau, out)
 
 
