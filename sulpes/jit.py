@@ -33,8 +33,8 @@ from typing import Any, TypeVar, cast
 from numba import njit as _numba_njit
 from numba.core import caching as _caching
 
-__all__ = ["compile_notice", "kernel_sources_digest", "mark_compiled", "module_closure",
-           "module_stamp", "njit"]
+__all__ = ["compile_notice", "imported_stamp", "kernel_sources_digest", "mark_compiled",
+           "module_closure", "module_stamp", "njit"]
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -124,19 +124,38 @@ def module_stamp(py_file: str) -> str:
     return digest.hexdigest()
 
 
+@functools.cache
+def imported_stamp(py_file: str) -> str:
+    """SHA-256 over every module of this package that a file outside it imports, directly or
+    not ("" when it imports none)."""
+    closure = [p for p in module_closure(py_file) if _in_package(str(p))]
+    if not closure:
+        return ""
+    digest = hashlib.sha256()
+    for path in closure:
+        digest.update(path.relative_to(_PACKAGE).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
 class _PackageStamp:
     """A numba cache locator whose source stamp is :func:`module_stamp` (the module and all it
-    imports from the package), for the functions of this package only (any other function goes
-    to numba's own locators)."""
+    imports from the package), for the functions of this package; and, for a function of any
+    other file that imports from the package (a user's kernel reading ``IO_ROWS``, say),
+    numba's own stamp of that file together with :func:`imported_stamp`, so that a new sulpes
+    compiles it again.  Any other function goes to numba's own locators."""
 
     _py_file: str
 
     def get_source_stamp(self) -> Any:
-        return ("sulpes", module_stamp(self._py_file))
+        if _in_package(self._py_file):
+            return ("sulpes", module_stamp(self._py_file))
+        return (super().get_source_stamp(), "sulpes",  # type: ignore[misc]
+                imported_stamp(self._py_file))
 
     @classmethod
     def from_function(cls, py_func: Any, py_file: str) -> Any:
-        if not _in_package(py_file):
+        if not _in_package(py_file) and not imported_stamp(py_file):
             return None
         return super().from_function(py_func, py_file)  # type: ignore[misc]
 

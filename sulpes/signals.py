@@ -14,14 +14,16 @@ __all__ = ["Command", "IO_ROWS", "IO_SIGNALS", "Measurement", "Reference"]
 
 IO_SIGNALS = ("theta_link", "dtheta_link", "theta_motor", "dtheta_motor", "spring_torque",
               "theta_d", "dtheta_d", "ddtheta_d", "applied_torque", "motor_torque",
-              "assist_torque_ref")
+              "assist_torque_ref", "sample_time")
 """Rows of a controller's I/O array (see :meth:`~sulpes.controllers.Controller.compute`): the
 measurement, the reference, the drive's applied-torque report (NaN when it gives none), then
-what the controller writes, τ_m and τ_r.  The controller's diagnostics follow, one row each."""
+what the controller writes, τ_m and τ_r, then the time [s] at which the measurement was taken
+(every column the same; older than the period's time by the sensors' delay, NaN where
+unknown).  The controller's diagnostics follow, one row each."""
 IO_ROWS = len(IO_SIGNALS)
 """Number of rows before the diagnostics."""
 (THETA_L, DTHETA_L, THETA_M, DTHETA_M, TAU_S, THETA_D, DTHETA_D, DDTHETA_D, APPLIED, MOTOR_TORQUE,
- ASSIST_TORQUE) = range(IO_ROWS)
+ ASSIST_TORQUE, SAMPLE_TIME) = range(IO_ROWS)
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,15 @@ class Measurement:
     """Drive feedback: the motor torque the drive applied over the previous period, after its
     saturation (zero before the first period) [N·m], shape (n,); ``None`` if the drive does not
     report it."""
+    sample_time: float | None = None
+    """When the sensors took this sample [s], where it is older than ``t`` (a delay in the
+    sensors or on the way); ``None``: at ``t``.  A controller may read the sample's age
+    ``t − sample_time`` (the trainer's delay predictor does)."""
+
+    @property
+    def taken(self) -> float:
+        """When the sample was taken [s]: :attr:`sample_time`, else :attr:`t`."""
+        return self.t if self.sample_time is None else self.sample_time
 
 
 @dataclass(frozen=True)

@@ -180,6 +180,32 @@ def test_cache_stamp_covers_what_a_compiled_function_carries():
     assert all(Path(p).is_file() for p in jit.module_closure(runner.__file__))
 
 
+def test_a_users_kernel_that_imports_sulpes_is_stamped_with_what_it_imports(tmp_path):
+    # a user's kernel reads sulpes constants (IO_ROWS, the layouts) and numba checks a cached
+    # function against its own file only: without sulpes in its stamp, a new sulpes (one more
+    # I/O row) left a user's kernel writing its diagnostics into the wrong row
+    from sulpes import jit
+    from sulpes.jit import _install_locators, _PackageStamp
+
+    _install_locators()
+    user = tmp_path / "my_law.py"
+    user.write_text("from sulpes.signals import IO_ROWS\n\ndef law(io):\n    io[IO_ROWS] = 1\n")
+    plain = tmp_path / "plain.py"
+    plain.write_text("def law(io):\n    io[0] = 1\n")
+    stamp = jit.imported_stamp(str(user))
+    assert stamp and stamp == jit.imported_stamp(str(user))  # over signals.py and its imports
+    assert jit.imported_stamp(str(plain)) == ""
+    namespace: dict = {}
+    exec(compile(user.read_text(), str(user), "exec"), namespace)
+    locator = next(loc for loc in (cls.from_function(namespace["law"], str(user))
+                                   for cls in __import__("numba").core.caching.CacheImpl
+                                   ._locator_classes) if loc is not None)
+    assert isinstance(locator, _PackageStamp)
+    assert locator.get_source_stamp()[-1] == stamp
+    assert _PackageStamp.from_function.__func__(_PackageStamp, namespace["law"],
+                                                str(plain)) is None
+
+
 @pytest.mark.parametrize("name,robot", list(_shipped_robots()), ids=lambda v: v
                          if isinstance(v, str) else "")
 def test_forward_kinematics_agrees_with_pinocchio(name, robot):

@@ -83,13 +83,16 @@ def test_fault_row(arm, band, name):
     assert outcome.passed, outcome.line
 
 
-# uppac_hw (the trainer preset for hardware, with its own command limit, angle filters and
-# start at the admittance's balance; the delay rows are another issue's and not run
-# here): the rows that its design fixed, and those that still fail, measured.  noise_10x
+# uppac_hw (the trainer preset for hardware, with its own command limit, angle filters,
+# start at the admittance's balance and a delay predictor that follows each sample's age):
+# the rows that its design fixed, and those that still fail, measured.  delay_1ms and
+# delay_2ms pass since the predictor reads how old each sample is (it has no nominal delay
+# here, and a predictor built for one delay diverged under another).  noise_10x
 # passes here and in its 3 s row since the supervisor's spring-rate monitor measures its rate
 # over its 3-sample window (sample to sample, the noise alone read 858 N·m/s and tipped the
 # 3 s row into a stop at 1.767 s; over the window it reads at most 304 N·m/s).
-HW_FIXED = ("bias", "noise_10x", "stiffness_minus_30", "stiffness_plus_30")
+HW_FIXED = ("bias", "noise_10x", "stiffness_minus_30", "stiffness_plus_30", "delay_1ms",
+            "delay_2ms")
 HW_KNOWN_FAILURES: dict[str, tuple[set[str], str]] = {
     "saturation": ({"tracking"}, "pushing into a locked joint: the admittance's motor reference "
                    "runs away (τ_r grows with the reference, Δθ̇ = (τ_r − K_sΔθ)/B_s), the "

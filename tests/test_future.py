@@ -197,7 +197,8 @@ def test_delay_predictor_is_exact_on_the_ultra_local_model() -> None:
     alpha, f_true, dt, d = np.array([1.0, 0.8]), np.array([0.7, -1.3]), 1e-3, 3
     rng = np.random.default_rng(5)
     gains = PREDICTOR_GAINS.pack({"alpha": alpha, "delay_steps": float(d), "link_gain": 0.0,
-                                  "spring_stiffness": 30.0, "spring_damping": 2.0}, 2)
+                                  "spring_stiffness": 30.0, "spring_damping": 2.0,
+                                  "sample_steps": 1.0}, 2)
     state, commands = PREDICTOR_STATE.zeros(2), np.zeros((d + 2, 2))
     y, v = np.zeros(2), np.zeros(2)
     history: list[tuple[np.ndarray, np.ndarray]] = []
@@ -234,7 +235,7 @@ def test_delay_predictor_link_model_follows_the_spring_torque() -> None:
     for link_gain in (beta, 0.0):
         gains = PREDICTOR_GAINS.pack({"alpha": alpha, "delay_steps": float(d),
                                       "link_gain": link_gain, "spring_stiffness": k_s,
-                                      "spring_damping": b_s}, 1)
+                                      "spring_damping": b_s, "sample_steps": 1.0}, 1)
         state, commands = PREDICTOR_STATE.zeros(1), np.zeros((d + 2, 1))
         x = np.array([0.0, 0.2, 0.01, 0.0])  # θ_l, θ̇_l, θ_m, θ̇_m
         history, worst = [], 0.0

@@ -173,8 +173,9 @@ def test_the_backend_delay_reaches_the_predictor(monkeypatch: pytest.MonkeyPatch
         scenario, controller = built[0]
         assert scenario.measurement_delay == 0
         predictor = controller.params.predictor
+        assert predictor is not None  # uppac_hw always has one: it follows each sample's age
         if delay is None:
-            assert predictor is None
+            assert predictor.delay == 0.0 and predictor.feedback_delay == 0.0
         else:
             assert predictor is not None and predictor.delay == pytest.approx(delay)
             # the delay is the actuation's: the drive's report sits that far back

@@ -28,6 +28,7 @@ from sulpes.signals import (
     IO_ROWS,
     IO_SIGNALS,
     MOTOR_TORQUE,
+    SAMPLE_TIME,
     TAU_S,
     THETA_D,
     THETA_L,
@@ -62,11 +63,13 @@ class Controller(ABC):
         :class:`KernelController` writes its diagnostics as rows and returns ``None``.
         """
         applied = io[APPLIED]
+        taken = float(io[SAMPLE_TIME, 0]) if io.shape[1] else math.nan
         measurement = Measurement(
             t=t, theta_motor=io[THETA_M].copy(), dtheta_motor=io[DTHETA_M].copy(),
             theta_link=io[THETA_L].copy(), dtheta_link=io[DTHETA_L].copy(),
             spring_torque=io[TAU_S].copy(),
-            applied_torque=None if np.isnan(applied).all() else applied.copy())
+            applied_torque=None if np.isnan(applied).all() else applied.copy(),
+            sample_time=taken if math.isfinite(taken) and taken != t else None)
         reference = Reference(t=t, theta=io[THETA_D].copy(), dtheta=io[DTHETA_D].copy(),
                               ddtheta=io[DDTHETA_D].copy())
         command = self.step(measurement, reference, dt)
@@ -248,6 +251,7 @@ class KernelController(Controller, metaclass=_Probed):
                  measurement.dtheta_motor, measurement.spring_torque, reference.theta,
                  reference.dtheta, reference.ddtheta,
                  self._no_feedback if applied is None else np.asarray(applied, dtype=float))
+        io[SAMPLE_TIME] = measurement.taken
         self.kernel(*self.kernel_args, io, measurement.t, dt)
         if not self.diagnostics:
             return Command(io[MOTOR_TORQUE].copy(), io[ASSIST_TORQUE].copy())

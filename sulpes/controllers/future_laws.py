@@ -287,16 +287,20 @@ def warp_step(p, s, theta, dtheta, ddtheta, rate_cap, ability, dt, out_theta, ou
 # 4. Hardware timing: predictor over a measurement delay of d control periods
 
 PREDICTOR_GAINS = Layout("predictor gains", "alpha", "delay_steps", "link_gain",
-                         "spring_stiffness", "spring_damping")
+                         "spring_stiffness", "spring_damping", "sample_steps")
 """Per joint: ``alpha`` α [1/(kg·m²)] of the motor's ultra-local model, ``link_gain`` β
 [1/(kg·m²)] of the link's (0: a constant link acceleration over the delay), the spring's
 ``spring_stiffness`` K_s [N·m/rad] and ``spring_damping`` B_s [N·m·s/rad]; ``delay_steps`` d ≥ 0
-(a float holding an int, broadcast)."""
+and ``sample_steps``, the periods between this sample and the one before it (1 in a steady
+loop, 0 when the same sample is delivered again, as a delay sets in; floats holding ints,
+broadcast)."""
 PREDICTOR_STATE = Layout("predictor state", "started", "prev_motor_velocity",
-                         "prev_link_velocity", "prev_prediction", "prev_spring_torque")
+                         "prev_link_velocity", "prev_prediction", "prev_spring_torque",
+                         "motor_model", "link_model")
 """``started``: the number of samples seen (broadcast); per joint, the previous delayed θ̇_m
-and θ̇_l [rad/s], the previous predicted θ̇_m [rad/s] and the previous delayed spring torque
-K_s(θ_m − θ_l) + B_s(θ̇_m − θ̇_l) [N·m].  The command history, an array of its own of shape
+and θ̇_l [rad/s], the previous predicted θ̇_m [rad/s], the previous delayed spring torque
+K_s(θ_m − θ_l) + B_s(θ̇_m − θ̇_l) [N·m], and the last estimates F, F_l [rad/s²] (held while
+the same sample comes again).  The command history, an array of its own of shape
 (d_max + 1, n), holds u_{k−1}, u_{k−2}, … (row 0 newest; :func:`push_command`)."""
 PREDICTED = Layout("predictor output", "theta_motor", "dtheta_motor", "theta_link",
                    "dtheta_link", "applied_torque")
@@ -331,6 +335,7 @@ def delay_predictor(p, s, commands, theta_m, dtheta_m, theta_l, dtheta_l, dt, ou
     _check_rows(p, s, _PREDICTOR_ROWS)
     seen = s[PS.started, 0]
     d = min(int(p[PG.delay_steps, 0]), int(seen))
+    between = p[PG.sample_steps, 0]
     for i in range(theta_m.shape[0]):
         alpha = p[PG.alpha, i]
         beta = p[PG.link_gain, i]
@@ -340,10 +345,16 @@ def delay_predictor(p, s, commands, theta_m, dtheta_m, theta_l, dtheta_l, dt, ou
         if seen == 0.0 or d == 0:
             f_l = 0.0
             f = 0.0
-        else:
-            f_l = (dtheta_l[i] - s[PS.prev_link_velocity, i]) / dt \
+        elif between == 0.0:  # the same sample again: nothing new to difference
+            f_l = s[PS.link_model, i]
+            f = s[PS.motor_model, i]
+        else:  # over the periods between the two samples (one in a steady loop)
+            span = between * dt
+            f_l = (dtheta_l[i] - s[PS.prev_link_velocity, i]) / span \
                 - beta * 0.5 * (spring + s[PS.prev_spring_torque, i])
-            f = tde_law(dtheta_m[i], s[PS.prev_motor_velocity, i], alpha, commands[d, i], dt)
+            f = tde_law(dtheta_m[i], s[PS.prev_motor_velocity, i], alpha, commands[d, i], span)
+        s[PS.motor_model, i] = f
+        s[PS.link_model, i] = f_l
         y = theta_m[i]
         v = dtheta_m[i]
         yl = theta_l[i]

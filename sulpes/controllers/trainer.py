@@ -155,6 +155,8 @@ class Trainer(Controller):
             self._predictor_state = PREDICTOR_STATE.zeros(n)
             self._commands = np.zeros((p.predictor.max_steps + 1, n))
             """The predictor's command history (row 0 newest)."""
+            self._taken: float | None = None
+            """When the last sample the predictor saw was taken [s]."""
         self._t_start: float | None = None
         self._start: tuple[float, np.ndarray] | None = None
         self._cue = (0.0, 0.0, p.speed.initial_rate if p.speed is not None else 1.0, 0.0)
@@ -227,11 +229,23 @@ class Trainer(Controller):
             raise ConfigError("predictor.delay", self.params.predictor.delay,
                               f"must be a whole number (<= {self.params.predictor.max_steps}) "
                               f"of control periods ({dt:g} s)")
-        g[PG.delay_steps] = steps
         lag = round(self.params.predictor.feedback_delay / dt)
         if abs(lag * dt - self.params.predictor.feedback_delay) > 1e-9:
             raise ConfigError("predictor.feedback_delay", self.params.predictor.feedback_delay,
                               f"must be a whole number of control periods ({dt:g} s)")
+        if m.sample_time is not None:
+            # The sample says how old it is: predict over its age (a delay that sets in or
+            # changes, a delay fault) and the actuation's part of the delay.
+            steps = min(max(round((m.t - m.sample_time) / dt), 0) + lag,
+                        self.params.predictor.max_steps)
+        between = 1 if self._taken is None else max(round((m.taken - self._taken) / dt), 0)
+        self._taken = m.taken
+        for _ in range(min(between - 1, self.params.predictor.max_steps)):
+            # Periods without a call (a skipped cycle, a missed one): the drive held the last
+            # command through them, so the history gets it once per period.
+            push_command(self._commands, self._commands[0].copy())
+        g[PG.delay_steps] = steps
+        g[PG.sample_steps] = between
         n = self.n
         if m.applied_torque is not None:
             # The drive's report of the torque that acted over the period before it was taken,

@@ -205,7 +205,11 @@ class PredictorParams:
     """Delay compensation: predict the states over a delay of ``delay`` seconds."""
 
     delay: float = 1e-3
-    """The measurement delay to compensate [s] (a whole number of control periods)."""
+    """The delay to compensate [s] (a whole number of control periods) where a sample does not
+    say when it was taken.  A sample that does (:attr:`sulpes.signals.Measurement.sample_time`,
+    the loop's ``sample_time`` I/O row) is predicted over its own age plus
+    :attr:`feedback_delay`, up to :attr:`max_steps`: a delay that sets in, grows or goes is
+    followed as it happens."""
     max_steps: int = 64
     """Largest d the command history holds."""
     link_gain: Any = 0.0
@@ -241,7 +245,8 @@ class PredictorParams:
     def gains(self, uppac: UppacParams, n: int) -> np.ndarray:
         """The rows of :data:`~sulpes.controllers.future_laws.PREDICTOR_GAINS` for ``n`` joints:
         α from the inner UPPAC's ``uppac``, β (:attr:`link_gain`), K_s and B_s from its outer
-        loop; ``delay_steps`` 0 (the trainer sets d at the first sample, for its period).
+        loop; ``delay_steps`` 0 and ``sample_steps`` 1 (the trainer sets both at every sample,
+        for its period and the sample's age).
 
         Raises:
             ConfigError: A gain is not one finite number per joint (α, K_s, B_s > 0).
@@ -250,6 +255,7 @@ class PredictorParams:
         return PREDICTOR_GAINS.pack({
             "alpha": per_joint("uppac.alpha", uppac.alpha, n, positive=True),
             "delay_steps": 0.0,
+            "sample_steps": 1.0,
             "link_gain": per_joint("predictor.link_gain", self.link_gain, n, nonnegative=True),
             "spring_stiffness": per_joint("uppac.outer.spring_stiffness",
                                           outer.spring_stiffness, n, positive=True),

@@ -244,8 +244,10 @@ def make_trainer(preset: str, scenario: Scenario, n: int, *,
     elif preset == "uppac_hw":
         inertia = None if robot is None else link_inertia(robot)
         _, hw = hardware_gains(scenario, delay, inertia=inertia)
-        predictor = None if delay <= 0 else PredictorParams(
-            delay=delay, link_gain=0.0 if inertia is None else tuple(1.0 / inertia),
+        # A predictor even at no nominal delay: it follows each sample's own age, so a delay
+        # that sets in (a slow bus, a delay fault) is predicted over as it happens.
+        predictor = PredictorParams(
+            delay=max(delay, 0.0), link_gain=0.0 if inertia is None else tuple(1.0 / inertia),
             feedback_delay=feedback_delay)
         # The angle filters remove case 2's encoder noise before it reaches the motor
         # reference as K_a·noise/B_s (std u 41 -> 0.6 N·m at 2 ms / 2 ms; without them the

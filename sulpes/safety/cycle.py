@@ -45,6 +45,7 @@ from sulpes.signals import (
     DTHETA_L,
     DTHETA_M,
     MOTOR_TORQUE,
+    SAMPLE_TIME,
     TAU_S,
     THETA_L,
     THETA_M,
@@ -69,11 +70,14 @@ def non_finite_command(drive: Any, t: float, sent: Any = None) -> NonFiniteComma
 
 
 def sample_of(t: float, io: np.ndarray) -> Measurement:
-    """The measurement held in the measurement rows of ``io`` (copies), at time ``t``."""
+    """The measurement held in the measurement rows of ``io`` (copies), at time ``t``, with
+    the time it was taken from the ``sample_time`` row where that is older."""
     applied = io[APPLIED]
+    taken = float(io[SAMPLE_TIME, 0]) if io.shape[1] else math.nan
     return Measurement(t=t, theta_motor=io[THETA_M].copy(), dtheta_motor=io[DTHETA_M].copy(),
                        theta_link=io[THETA_L].copy(), dtheta_link=io[DTHETA_L].copy(),
-                       spring_torque=io[TAU_S].copy(), applied_torque=applied.copy())
+                       spring_torque=io[TAU_S].copy(), applied_torque=applied.copy(),
+                       sample_time=taken if math.isfinite(taken) and taken != t else None)
 
 
 def _write_sample(io: np.ndarray, m: Measurement) -> None:
@@ -81,6 +85,7 @@ def _write_sample(io: np.ndarray, m: Measurement) -> None:
     io[THETA_M], io[DTHETA_M] = m.theta_motor, m.dtheta_motor
     io[TAU_S] = m.spring_torque
     io[APPLIED] = math.nan if m.applied_torque is None else m.applied_torque
+    io[SAMPLE_TIME] = m.taken
 
 
 class Cycle:

@@ -38,7 +38,8 @@ FAULT_KINDS = {
     "bias": "add `magnitude` to the channel",
     "drift": "add `magnitude`·(t − start) to the channel",
     "noise": "add normal noise of std `magnitude` to the channel",
-    "delay": "deliver every measurement `magnitude` seconds late",
+    "delay": "deliver the sensors' samples `magnitude` seconds late (each with the time it was "
+             "taken; the drive's applied-torque report stays current)",
     "missed_cycles": "the controller is not called",
     "actuator_loss": "the drive applies no torque on the joint",
     "partial_torque": "the drive applies `magnitude` × the torque on the joint",
@@ -182,7 +183,8 @@ class FaultInjector:
                 channel[j] += fault.magnitude * (t - fault.start)
             elif kind == "noise":
                 channel[j] += self.rng.normal(0.0, fault.magnitude)
-        out = Measurement(t=t, applied_torque=m.applied_torque, **values)
+        out = Measurement(t=t, applied_torque=m.applied_torque, sample_time=m.sample_time,
+                          **values)
         delay = 0.0
         for index, fault, low, high in self._delays:
             if not (t < low or (high is not None and not t < high)):
@@ -192,7 +194,13 @@ class FaultInjector:
         lag = round(delay / self.dt)
         while len(self._queue) > lag + 1:
             self._queue.popleft()
-        return self._queue[0] if lag else out
+        if not lag:
+            return out
+        # The sensors' samples come late, with the time they were taken; the drive's report of
+        # the torque it applied is its own setpoint and comes now (as with the loop's
+        # measurement_delay), so it stays this sample's.
+        late = self._queue[0]
+        return replace(late, t=t, sample_time=late.taken, applied_torque=m.applied_torque)
 
     def controller_runs(self, t: float) -> bool:
         """False while a ``missed_cycles`` fault is active."""

@@ -257,7 +257,7 @@ class Supervisor:
         return Measurement(t=m.t, theta_motor=out[C.theta_motor],
                            dtheta_motor=out[C.dtheta_motor], theta_link=out[C.theta_link],
                            dtheta_link=out[C.dtheta_link], spring_torque=out[C.spring_torque],
-                           applied_torque=m.applied_torque)
+                           applied_torque=m.applied_torque, sample_time=m.sample_time)
 
     # ----------------------------------------------------------------- command
     def command(self, t: float, dt: float, torque: np.ndarray | None,

@@ -315,7 +315,7 @@ def _tick_with_stages(i: int, j: int, b: int, k: int, t: float, period: float, w
                       supervisor_state: np.ndarray | None) -> None:
     """One sample with Python stages: the sensors (compiled), the observer, the cycle's
     pipeline (:class:`~sulpes.safety.cycle.Cycle`), then the drive (compiled)."""
-    sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel)
+    sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel, t, period)
     if observer is not None:
         observer(round(t / period), PlantState.from_vector(w[0:4].ravel()))
     refused: NonFiniteCommandError | None = None

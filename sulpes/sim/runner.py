@@ -79,7 +79,8 @@ def _run(i0, i1, first, substeps, period, log_every, noise, w, pat, ring, lag, i
         j = i * substeps
         k = i // log_every if i % log_every == 0 else -1
         t = (first + i) * period
-        sense(i, j, w, pat, noise, i % noise.shape[0], ring, lag, io, log, k, h, accel)
+        sense(i, j, w, pat, noise, i % noise.shape[0], ring, lag, io, log, k, h, accel, t,
+              period)
         _KERNEL(*kernel_args, io, t, period)  # type: ignore[name-defined]  # noqa: F821
         if not actuate(k, j, w, io, io[MOTOR_TORQUE], pat, log, h, accel):
             return i

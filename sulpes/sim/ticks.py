@@ -49,6 +49,7 @@ from sulpes.signals import (
     DTHETA_M,
     IO_ROWS,
     MOTOR_TORQUE,
+    SAMPLE_TIME,
     TAU_S,
     THETA_D,
     THETA_L,
@@ -77,14 +78,15 @@ MEASURED = TAU_S + 1
 """The I/O rows the sensors fill (θ_l, θ̇_l, θ_m, θ̇_m, τ_s), which the delay ring keeps."""
 
 @njit
-def sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel):  # type: ignore[no-untyped-def]
+def sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel, t, period):  # type: ignore[no-untyped-def]
     """Finish the last RK4 step (if ``i`` > 0), log the true state at log row ``k`` (if
     ``k`` ≥ 0) and read the sensors into ``io``.
 
     ``noise[b]`` holds the (4, m) draws of this sample (θ_l, θ_m, θ̇_l, θ̇_m); ``ring`` keeps
     the last ``ring.shape[0]`` measurements (rows: the first :data:`MEASURED` I/O rows), and
-    the one delivered is ``lag`` samples old (the first one while fewer exist).  The reference
-    is sample ``j`` of the plant grid.
+    the one delivered is ``lag`` samples old (the first one while fewer exist); its time, ``t``
+    [s] less its age in periods of ``period``, goes into the ``sample_time`` row.  The
+    reference is sample ``j`` of the plant grid.
     """
     if i > 0:
         rk4_stage(STAGE[4], h, w, accel, pat, j)
@@ -104,9 +106,11 @@ def sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel):  # type: ign
         ring[slot, THETA_M, col], ring[slot, DTHETA_M, col] = mqm, mvm
         ring[slot, TAU_S, col] = spring_torque(w[C_KS, col], w[C_BS, col], mqm, mql, mvm, mvl)
     seen = max(i - lag, 0) % ring.shape[0]
+    taken = t - min(i, lag) * period
     for col in range(m):
         for r in range(MEASURED):
             io[r, col] = ring[seen, r, col]
+        io[SAMPLE_TIME, col] = taken
         pc = col % c
         io[THETA_D, col] = pat[_P.theta_d, 2 * j, pc]
         io[DTHETA_D, col] = pat[_P.dtheta_d, 2 * j, pc]
@@ -168,7 +172,7 @@ def make_tick(kernel: Any, arity: int) -> Any:
                           "kernel(*kernel_args, io, t, dt).")
 
     def tick(i, j, b, k, w, pat, noise, ring, lag, io, log, h, accel, t, period, *kernel_args):  # type: ignore[no-untyped-def]
-        sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel)
+        sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel, t, period)
         kernel(*kernel_args, io, t, period)
         return actuate(k, j, w, io, io[MOTOR_TORQUE], pat, log, h, accel)
 

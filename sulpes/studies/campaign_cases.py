@@ -149,6 +149,8 @@ def fault_cases(start: float = 1.0, after: float = 2.0) -> list[FaultCase]:
     train = max(after - 0.5, 0.1)
     resist = min(2.0, max(after - 1.0, 0.2))
     freeze = min(1.0, max(after - 0.2, 0.2))
+    late = ("on the sensors' samples, each delivered with the time it was taken (the drive's "
+            "applied-torque report stays current)")
     drift = 0.01
     return [
         FaultCase("nominal", "(no fault: the reference band)", duration=run),
@@ -188,12 +190,12 @@ def fault_cases(start: float = 1.0, after: float = 2.0) -> list[FaultCase]:
                   criterion="weights_finite", z1_bound=drift * after + 2e-3),
         FaultCase("noise_10x", "noise: 10× the nominal measurement noise", duration=run,
                   noise=SensorNoise(angle_std=1e-3 / 3, clip=1e-3)),
-        FaultCase("delay_1ms", "delay: 1 ms on measurements (inside the 2 ms FAULTS.md asks)",
+        FaultCase("delay_1ms", f"delay: 1 ms {late} (inside the 2 ms FAULTS.md asks)",
                   (Fault("delay", s, 0.0, magnitude=1e-3),), run),
-        FaultCase("delay_2ms", "delay: 2 ms on measurements (FAULTS.md: stable)",
+        FaultCase("delay_2ms", f"delay: 2 ms {late} (FAULTS.md: stable)",
                   (Fault("delay", s, 0.0, magnitude=2e-3),), run),
-        FaultCase("delay_5ms", "delay: 5 ms on measurements (reported: beyond FAULTS.md's "
-                  "margin)", (Fault("delay", s, 0.0, magnitude=5e-3),), run, expected=False),
+        FaultCase("delay_5ms", f"delay: 5 ms {late} (reported: beyond FAULTS.md's margin)",
+                  (Fault("delay", s, 0.0, magnitude=5e-3),), run, expected=False),
         FaultCase("missed_cycles", "missed cycles: controller not called for 3 periods",
                   (Fault("missed_cycles", s, 3 * h),), run, criterion="no_step_on_resume"),
         FaultCase("saturation", f"saturation: the patient resists beyond the torque limit "
