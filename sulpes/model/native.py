@@ -51,19 +51,7 @@ from numba import types
 from numba.extending import intrinsic, overload
 
 from sulpes.jit import njit
-from sulpes.model.featherstone import (
-    C_ARMATURE,
-    C_AXIS,
-    C_GRAVITY,
-    C_INERTIA,
-    C_KIND,
-    C_P0,
-    C_PARENT,
-    C_R0,
-    CONST_COLUMNS,
-    PRISMATIC,
-    aba,
-)
+from sulpes.model import featherstone as fs
 
 __all__ = ["ENTRY", "NativeABA", "NativeUnavailableError", "build", "cache_dir", "call_native",
            "forward"]
@@ -155,7 +143,7 @@ if getattr(_numba_config, "DISABLE_JIT", False):  # plain Python (a debugger): t
         """``out`` ← θ̈: :func:`~sulpes.model.featherstone.aba` as plain Python where
         ``entry`` is 0, else the C function at ``entry`` through ctypes."""
         if entry == 0:
-            aba(const, work, q, v, tau, out)
+            fs.aba(const, work, q, v, tau, out)
         else:
             call_native(entry, const, work, q, v, tau, out)
 else:
@@ -242,12 +230,12 @@ def _symbolic(const: np.ndarray) -> Any:
 
     transforms, rotations, positions, subspace, inertia, armature = [], [], [], [], [], []
     for i in range(n):
-        axis = const[i, C_AXIS:C_AXIS + 3]
-        r0 = ca.DM(const[i, C_R0:C_R0 + 9].reshape(3, 3))
-        p0 = ca.DM(const[i, C_P0:C_P0 + 3])
+        axis = const[i, fs.C_AXIS:fs.C_AXIS + 3]
+        r0 = ca.DM(const[i, fs.C_R0:fs.C_R0 + 9].reshape(3, 3))
+        p0 = ca.DM(const[i, fs.C_P0:fs.C_P0 + 3])
         rotation: Any
         position: Any
-        if const[i, C_KIND] == PRISMATIC:
+        if const[i, fs.C_KIND] == fs.PRISMATIC:
             rotation, position = r0, p0 + ca.mtimes(r0, ca.DM(axis)) * q[i]
             s = ca.vertcat(ca.DM(axis), ca.DM.zeros(3))
         else:
@@ -273,7 +261,7 @@ def _symbolic(const: np.ndarray) -> Any:
                                   ca.horzcat(skew(first), rot)))
         armature.append(p[k + 10])
     gravity = p[_PARAMETERS * n:_PARAMETERS * n + 6]
-    parents = [int(const[i, C_PARENT]) for i in range(n)]
+    parents = [int(const[i, fs.C_PARENT]) for i in range(n)]
 
     vel: list[Any] = []
     bias: list[Any] = []
@@ -324,17 +312,17 @@ def _source(const: np.ndarray) -> str:
     body = generator.dump()
     gather = []
     for i in range(n):
-        row = f"k + {i * CONST_COLUMNS}"
+        row = f"k + {i * fs.CONST_COLUMNS}"
         cells = {  # the 6x6 spatial inertia, row-major, at C_INERTIA
             "m": 0, "mcx": 6 * 5 + 1, "mcy": 6 * 3 + 2, "mcz": 6 * 4 + 0,
             "xx": 6 * 3 + 3, "xy": 6 * 3 + 4, "xz": 6 * 3 + 5,
             "yy": 6 * 4 + 4, "yz": 6 * 4 + 5, "zz": 6 * 5 + 5}
         order = ("m", "mcx", "mcy", "mcz", "xx", "xy", "xz", "yy", "yz", "zz")
         for e, name in enumerate(order):
-            gather.append(f"  p[{_PARAMETERS * i + e}] = ({row})[{C_INERTIA + cells[name]}];")
-        gather.append(f"  p[{_PARAMETERS * i + 10}] = ({row})[{C_ARMATURE}];")
+            gather.append(f"  p[{_PARAMETERS * i + e}] = ({row})[{fs.C_INERTIA + cells[name]}];")
+        gather.append(f"  p[{_PARAMETERS * i + 10}] = ({row})[{fs.C_ARMATURE}];")
     for e in range(6):
-        gather.append(f"  p[{_PARAMETERS * n + e}] = k[{C_GRAVITY + e}];")
+        gather.append(f"  p[{_PARAMETERS * n + e}] = k[{fs.C_GRAVITY + e}];")
     sizes = function.sz_arg(), function.sz_res(), function.sz_iw(), function.sz_w()
     entry = f"""
 /* sulpes: the entry point (generator version {VERSION}, {n} joints). */
