@@ -74,7 +74,7 @@ def violations(folder: Path, package: str) -> list[str]:
 # ------------------------------------------------------------------ the layer rule
 FLOORS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("base", ("sulpes.errors", "sulpes.signals", "sulpes.jit", "sulpes.atomic",
-              "sulpes.outputs", "sulpes.progress")),
+              "sulpes.outputs", "sulpes.progress", "sulpes.pools")),
     ("model", ("sulpes.model", "sulpes.tasks")),
     ("controllers", ("sulpes.controllers",)),
     ("safety", ("sulpes.safety",)),

@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import os
-import signal
 from collections.abc import Callable, Generator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import TYPE_CHECKING, Any
@@ -21,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sulpes.model.robot import Robot
+from sulpes.pools import ignore_sigint, stop
 from sulpes.safety.faults import Fault, FaultInjector, perturbed_robot
 from sulpes.safety.invariants import check_invariants
 from sulpes.safety.supervisor import Rejoin, Supervisor, SupervisorParams
@@ -216,10 +216,6 @@ def _shared_call(call: tuple[Callable[[Robot, Any], Any], Any]) -> Any:
     return function(_SHARED["robot"], job)
 
 
-def _ignore_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-
-
 def _map(function: Callable[[Robot, Any], Any], jobs: list[Any], robot: Robot,
          workers: int | None) -> Generator[Any, None, None]:
     """``function(robot, job)`` of every job, in order: in forked workers where ``workers``
@@ -232,14 +228,13 @@ def _map(function: Callable[[Robot, Any], Any], jobs: list[Any], robot: Robot,
         return
     _SHARED["robot"] = robot
     pool = ProcessPoolExecutor(max_workers=count, mp_context=multiprocessing.get_context("fork"),
-                               initializer=_ignore_sigint)
+                               initializer=ignore_sigint)
     try:
         yield from pool.map(_shared_call, [(function, job) for job in jobs])
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        for process in list((getattr(pool, "_processes", None) or {}).values()):
-            process.terminate()
+        stop(pool)
         raise
-    finally:
+    else:
         pool.shutdown()
+    finally:
         _SHARED.clear()

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from sulpes.errors import ConfigError, ResultFileError
+from sulpes.pools import ignore_sigint, stop
 from sulpes.sweep.points import SUMMARY_COLUMNS, run_one, run_points
 from sulpes.sweep.spec import SweepSpec, expand, load_sweep
 from sulpes.sweep.table import _csv_cells, _csv_line, _read_rows, _typed_row
@@ -49,12 +50,6 @@ __all__ = ["SweepSpec", "load_sweep", "expand", "run_one", "run_points", "run_sw
 SOURCE_FILE = "sweep.source.json"
 """Records which sweep file a folder's ``sweep.csv`` was started from (its SHA-256)."""
 
-
-def _ignore_sigint() -> None:
-    """Pool workers leave Ctrl-C to the parent, which stops the sweep cleanly."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _source_record(spec: SweepSpec, count: int) -> dict[str, Any]:
@@ -143,7 +138,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, backend: str = "pool",
 
         if backend == "pool":
             count = workers or os.cpu_count() or 1
-            pool = ProcessPoolExecutor(max_workers=count, initializer=_ignore_sigint)
+            pool = ProcessPoolExecutor(max_workers=count, initializer=ignore_sigint)
             try:
                 # Each worker takes a share of the points and advances those it can as
                 # lockstep batches (sulpes.sim.batch); the rest run one by one.
@@ -156,9 +151,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, backend: str = "pool",
                         record(index, summary)
             except BaseException:
                 # A Ctrl-C: stop at once, the finished rows are kept for --resume.
-                pool.shutdown(wait=False, cancel_futures=True)
-                for process in list(getattr(pool, "_processes", {}).values()):
-                    process.terminate()
+                stop(pool)
                 raise
             pool.shutdown()
         else:
