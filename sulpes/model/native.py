@@ -1,7 +1,7 @@
 """The plant's forward dynamics as generated C: Featherstone's ABA for one arm's structure.
 
 The numba ABA of :mod:`sulpes.model.featherstone` reads every joint's placement, axis and
-inertia from arrays at run time, so it does the arithmetic of any arm (about 0.5 µs per call on
+inertia from arrays at run time, so it does the arithmetic of any arm (0.4–0.7 µs per call on
 the 2-joint arm).  An arm's *structure* (its tree, its joints' axes and placements) is fixed
 when it is loaded, and most of those numbers are zeros and ones.  This module writes the
 algorithm out once per structure as straight-line symbolic arithmetic (CasADi's ``SX``: zeros
@@ -20,13 +20,14 @@ version, and kept in ``$SULPES_CACHE_DIR/aba`` (default ``$XDG_CACHE_HOME/sulpes
 ``~/.cache/sulpes/aba``); delete the folder at any time.  A file is written to a temporary name
 and renamed into place, so a process never loads half a library.
 
-Compiled code calls the library through :func:`call_native` (an address passed as an integer
-argument, so the functions that call it stay in numba's disk cache).  The entry point is
-re-entrant (its workspace is on the caller's stack): any thread may call it, with the GIL
-released.
+Compiled code calls forward dynamics through :func:`forward`, one indirect call to the address
+it is given (an integer argument, so the functions that call it stay in numba's disk cache):
+this library's entry point, or the numba ABA's (:func:`~sulpes.model.featherstone.aba_entry`,
+the same C signature), so a run compiles only the ABA it uses.  The entry point is re-entrant
+(its workspace is on the caller's stack): any thread may call it, with the GIL released.
 
-:func:`build` raises :class:`NativeUnavailableError` (with the reason) where the library cannot be
-made: CasADi is not installed, no C compiler answers, the compiler fails.
+:func:`build` raises :class:`NativeUnavailableError` (with the reason) where the library cannot
+be made: CasADi is not installed, no C compiler answers, the compiler fails.
 :func:`sulpes.model.dynamics.compiled_dynamics` then uses the numba ABA, and checks whichever it
 uses against ``pin.aba`` first.
 """
