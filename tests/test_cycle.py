@@ -10,6 +10,7 @@ loop's own code: the loop then reproduces ``simulate`` with a supervisor and pla
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import numpy as np
@@ -264,3 +265,69 @@ def test_a_controller_without_a_tau_r_logs_none_compiled_or_plain(
     assert np.isnan(compiled.assist_torque_ref).all()
     assert np.isnan(plain.assist_torque_ref).all()
     np.testing.assert_allclose(compiled.motor_torque_cmd, plain.motor_torque_cmd, rtol=1e-12)
+
+
+class Recording(Controller):
+    """A controller that records the ``dt`` it is given and asks for nothing."""
+
+    name = "recording"
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[float, float]] = []
+
+    def reset(self) -> None:
+        self.calls.append((math.nan, math.nan))
+
+    def step(self, measurement: Measurement, reference: Reference, dt: float) -> Command:
+        self.calls.append((measurement.t, dt))
+        return Command(np.zeros_like(measurement.theta_motor))
+
+
+def test_a_controller_after_skipped_cycles_is_given_the_time_since_it_last_ran() -> None:
+    """Its last command was held over every period it missed: its differences and integrals
+    (UPPAC's TDE, the admittance, the adaptive laws) span that time, not one period."""
+    period = 1e-3
+    controller = Recording()
+    faults = FaultInjector([Fault("missed_cycles", start=0.0035, duration=0.003)], 2, period)
+    supervisor = Supervisor(SupervisorParams.for_robot(load_robot(shipped_urdf(
+        "sulpes_arm.urdf"))), 2)
+    cycle = Cycle(controller, supervisor=supervisor, faults=faults, resets=(0.0095,))
+    io = np.zeros((IO_ROWS, 2))
+    for k in range(14):
+        t = k * period
+        true = Measurement(t=t, theta_motor=np.zeros(2), dtheta_motor=np.zeros(2),
+                           theta_link=np.zeros(2), dtheta_link=np.zeros(2),
+                           spring_torque=np.zeros(2))
+        cycle(t, period, io, true, np.zeros(2))
+    ran = [(round(t / period), round(dt / period)) for t, dt in controller.calls
+           if not math.isnan(t)]
+    assert [k for k, _ in ran] == [0, 1, 2, 3, 7, 8, 9, 10, 11, 12, 13]
+    # 4, 5 and 6 were skipped: the call at 7 spans 4 periods; the operator's restart at 10
+    # starts the controller afresh (one period, no history).
+    assert dict(ran) == {0: 1, 1: 1, 2: 1, 3: 1, 7: 4, 8: 1, 9: 1, 10: 1, 11: 1, 12: 1, 13: 1}
+
+
+def test_uppac_s_time_delay_estimate_spans_the_skipped_cycles() -> None:
+    """UPPAC's TDE (10) through the cycle: the motor accelerating at a constant rate, a call
+    after two skipped periods estimates F̂ = θ̈_m − α u_{k−1} as the calls before it do (with
+    one period's dt it read twice the acceleration)."""
+    period, accel = 1e-3, 5.0
+    controller = make_controller(case1(0.1), "uppac", 2)
+    faults = FaultInjector([Fault("missed_cycles", start=0.0045, duration=0.002)], 2, period)
+    cycle = Cycle(controller, faults=faults)
+    io = np.zeros((IO_ROWS + len(controller.diagnostic_names), 2))
+    f_hat_row = IO_ROWS + list(controller.diagnostic_names).index("F_hat")
+    estimates, last_command = {}, np.zeros(2)
+    for k in range(10):
+        t = k * period
+        true = Measurement(t=t, theta_motor=np.full(2, 0.5 * accel * t * t),
+                           dtheta_motor=np.full(2, accel * t), theta_link=np.zeros(2),
+                           dtheta_link=np.zeros(2), spring_torque=np.zeros(2))
+        sent, _, diagnostics, ran = cycle(t, period, io, true, last_command)
+        if ran:
+            f_hat = io[f_hat_row] if diagnostics is None else diagnostics["F_hat"]
+            estimates[k] = np.asarray(f_hat, dtype=float) + controller.params.alpha * last_command
+            last_command = sent
+    assert 5 not in estimates and 6 not in estimates
+    for k in (3, 4, 7, 8):
+        np.testing.assert_allclose(estimates[k], accel, rtol=1e-9)

@@ -108,3 +108,28 @@ def test_periods_without_a_call_hold_the_last_command_in_the_predictors_history(
     np.testing.assert_array_equal(after[2], before[0])
     np.testing.assert_array_equal(after[3], before[0])
     np.testing.assert_array_equal(after[4], before[1])
+
+
+def test_a_trainer_built_for_a_delay_runs_through_skipped_cycles():
+    """A call after skipped cycles spans several periods (``Cycle.since``): the predictor
+    still counts its delay and history in the control period it was built for (the first
+    sample's), and the run goes on.  Judged against the same run without the skip: up to the
+    skip the commands are the same; the call after it steps by 3 N·m (measured), and 30 ms
+    later the two agree to 0.5 N·m."""
+    robot = load_robot("sulpes_arm")
+    period = 1e-3
+    scenario = dataclasses.replace(case1(0.1), control_period=period,
+                                   measurement_delay=period)
+    runs = {}
+    for name, faults in (("plain", ()), ("skipped", (Fault("missed_cycles", 0.0505, 0.002),))):
+        trainer = make_controller(scenario, "uppac_hw", robot.nq, robot=robot)
+        injector = FaultInjector(list(faults), robot.nq, scenario.dt)
+        runs[name] = run_scenario(robot, scenario, trainer, faults=injector)
+    plain, skipped = runs["plain"], runs["skipped"]
+    before = plain.t < 0.0505
+    np.testing.assert_array_equal(skipped.motor_torque_cmd[before], plain.motor_torque_cmd[before])
+    ran = np.isfinite(skipped.motor_torque_cmd).all(axis=1)
+    assert np.round(skipped.t[~ran] / period).astype(int).tolist() == [51, 52]  # skipped
+    gap = np.abs(skipped.motor_torque_cmd - plain.motor_torque_cmd)
+    assert np.max(gap[ran]) < 5.0
+    assert np.max(gap[skipped.t > 0.083]) < 0.5

@@ -125,6 +125,11 @@ class Trainer(Controller):
         self._has_run = False
         """Whether the trainer has stepped since it was built (a reset after that is a
         restart, which :class:`~sulpes.safety.Rejoin` handles)."""
+        self._period: float | None = None
+        """The control period: the ``dt`` of the first sample.  A later ``dt`` may span
+        several periods (cycles skipped since the last call, :meth:`sulpes.safety.Cycle.since`):
+        the predictor counts its history in periods, the other stages span the time that
+        passed."""
         if params.predictor is not None:
             self._predictor_gains = params.predictor.gains(params.uppac, n)
         self.reset()
@@ -326,8 +331,10 @@ class Trainer(Controller):
         if self._t_start is None:
             self._t_start = measurement.t
         m = measurement
+        if self._period is None:
+            self._period = dt
         if p.predictor is not None:
-            m = self._predict(m, dt)
+            m = self._predict(m, self._period)
         if p.angle_filter is not None:
             m = self._filter(m, dt)
         diag: dict[str, np.ndarray] = {}

@@ -10,7 +10,11 @@ The stages, in order (SPEC §1's loop, with the safety layer of ``docs/FAULTS.md
    (:meth:`~sulpes.safety.supervisor.Supervisor.check`); an operator's restart, due at this
    cycle, resets the supervisor and the controller first;
 3. **controller** — :meth:`~sulpes.controllers.Controller.compute` on the I/O array (rows
-   :data:`~sulpes.signals.IO_SIGNALS`), its one entry; a timing fault may skip it;
+   :data:`~sulpes.signals.IO_SIGNALS`), its one entry; a timing fault may skip it (and so
+   may the real-time loop, for a period that was gone when it woke).  Its ``dt`` is the
+   time since it last ran, in whole periods: the time over which its last command was held,
+   which its differences and integrals (UPPAC's TDE (10), the admittance (7), the adaptive
+   laws) span;
 4. **supervisor command** — limits, monitors on the controller, protective stop and hold
    (:meth:`~sulpes.safety.supervisor.Supervisor.command`);
 5. **fault injection, drive** — what the faulty drive makes of the command
@@ -107,6 +111,7 @@ class Cycle:
         self.supervisor = supervisor
         self.faults = faults
         self.resets = sorted(float(r) for r in resets)
+        self._ran_at: float | None = None
         if self.resets and supervisor is None:
             raise ConfigError("supervisor_resets", self.resets, "a restart resets the "
                               "supervisor, and there is none", "Give a supervisor, or no "
@@ -136,7 +141,8 @@ class Cycle:
         if supervisor is None and faults is None:
             if true is not None:
                 _write_sample(io, true)
-            diagnostics = controller.compute(io, t, period)
+            diagnostics = controller.compute(io, t, self.since(t, period))
+            self._ran_at = t
             sent = io[MOTOR_TORQUE].copy()
             if not np.isfinite(sent).all():
                 raise non_finite_command(sent, t)
@@ -149,6 +155,7 @@ class Cycle:
             while resets and resets[0] <= t + 1e-12:
                 supervisor.reset(resets.pop(0))  # an operator's restart: both start afresh
                 controller.reset()
+                self._ran_at = None
             seen = supervisor.check(seen, period)
         _write_sample(io, seen)
         runs = faults is None or faults.controller_runs(t)
@@ -156,7 +163,8 @@ class Cycle:
         assist: np.ndarray | None = None
         wanted: np.ndarray | None = None
         if runs:
-            diagnostics = controller.compute(io, t, period)
+            diagnostics = controller.compute(io, t, self.since(t, period))
+            self._ran_at = t
             wanted = io[MOTOR_TORQUE].copy()
             if not np.all(np.isnan(io[ASSIST_TORQUE])):
                 assist = io[ASSIST_TORQUE].copy()
@@ -173,3 +181,11 @@ class Cycle:
         if not np.isfinite(drive).all():
             raise non_finite_command(drive, t, sent)
         return sent, drive, diagnostics, runs
+
+    def since(self, t: float, period: float) -> float:
+        """The controller's ``dt`` at ``t`` [s]: ``period``, or the whole periods since it last
+        ran where cycles were skipped (a timing fault, a period the real-time loop lost)."""
+        if self._ran_at is None:
+            return period
+        steps = round((t - self._ran_at) / period)
+        return period if steps <= 1 else steps * period
