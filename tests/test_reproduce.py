@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -196,3 +197,28 @@ def test_reproduce_without_figures_writes_none_and_links_none(arm, tmp_path, cas
                    results=case1_short.results)
     assert sorted(p.name for p in earlier.iterdir()) == ["metrics.json", "notes.txt",
                                                         "report.md"]
+
+
+@pytest.mark.parametrize("workers", [1, 2], ids=["serial", "forked"])
+def test_without_figures_no_log_is_kept_and_the_report_is_the_same(arm, tmp_path, workers):
+    """Without figures or saved runs a run's log is dropped once its metrics (and, for UPPAC
+    on case 2, the case's time-domain claims) are taken: the report is the same as with the
+    logs kept, and nothing holds them (each is 110–150 MB for a whole case)."""
+    kept = reproduce_case(2, tmp_path / "kept", duration=0.6, robot=arm, figures=False,
+                          save_runs=True, workers=workers)
+    light = reproduce_case(2, tmp_path / "light", duration=0.6, robot=arm, figures=False,
+                           workers=workers)
+    assert sorted(kept.results) == ["blftc", "nnsmc", "uppac"]
+    assert light.results == {}
+
+    def claims(folder: Path) -> list[str]:   # the report without its timing lines
+        return [line for line in (folder / "report.md").read_text().splitlines()
+                if "ompil" not in line and "imulat" not in line]
+
+    assert claims(light.folder) == claims(kept.folder)
+    assert any("UPPAC z₁ shakes within" in line for line in claims(light.folder))
+    drop = ("wall_time_s",)
+    for name, metrics in light.metrics["controllers"].items():
+        other = kept.metrics["controllers"][name]
+        assert {k: v for k, v in metrics.items() if k not in drop} == \
+            {k: v for k, v in other.items() if k not in drop}

@@ -54,6 +54,9 @@ class CaseOutput:
     folder: Path
     metrics: dict[str, Any]
     results: dict[str, SimulationResult]
+    """The full logs, by controller, where the figures or ``save_runs`` needed them; else
+    empty (each run's metrics are taken from its log, and the log is not kept: 110–150 MB
+    each)."""
     figures: list[str]
 
 
@@ -110,9 +113,10 @@ def reproduce_case(
     figures: bool = True,
     progress: Callable[[str, float], None] | None = None,
     workers: int | None = None,
-    results: dict[str, SimulationResult] | None = None,
+    results: dict[str, SimulationResult | None] | None = None,
     compile_time: float | None = None,
     metrics: dict[str, dict[str, Any]] | None = None,
+    claims2: list[Any] | None = None,
 ) -> CaseOutput:
     """Run the paper's case ``case`` for each controller and write its outputs to ``out``.
 
@@ -132,10 +136,13 @@ def reproduce_case(
             (Linux fork); default one per core, at most one per controller for the runs;
             results do not depend on it.
         results: The runs, if already simulated (:func:`reproduce_cases` runs every case's
-            controllers in one pool); then nothing is simulated here.
+            controllers in one pool); then nothing is simulated here.  A None entry is a run
+            whose log was not kept (its ``metrics`` are given).
         compile_time: With ``results``: the seconds their warm-up took (``compile_time_s``).
             Without, this function times its own :func:`warm_up`.
         metrics: With ``results``: their :func:`compute_metrics`, if already computed.
+        claims2: Case 2's time-domain claims, if already computed from UPPAC's run (then
+            ``results`` need not hold it).
 
     Raises:
         ResultFileError: An output exists and ``force`` is False.
@@ -147,6 +154,11 @@ def reproduce_case(
     per_controller: dict[str, dict[str, Any]] = {}
     known = dict(metrics or {})
     names = list(controllers)
+    # The logs are kept only where something reads them after their metrics: the figures,
+    # the saved runs.  Otherwise each is dropped once its metrics (and, for UPPAC on case 2,
+    # the case's time-domain claims) are taken.
+    keep = figures or save_runs
+    wants2 = case == 2 and "uppac" in names and claims2 is None
     if results is not None:
         results = dict(results)
         trajectory = None
@@ -158,14 +170,16 @@ def reproduce_case(
         count = min(workers or os.cpu_count() or 1, len(names))
     if count > 1 and "fork" in multiprocessing.get_all_start_methods():
         # Forked workers inherit the robot and the reference; only names and results travel.
-        _SHARED.update(robot=robot, scenario=run_def, trajectory=trajectory)
+        _SHARED.update(robot=robot, scenario=run_def, trajectory=trajectory, keep=keep)
         context = multiprocessing.get_context("fork")
         try:
             with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
-                for name, (result, measured) in zip(names, pool.map(_run_shared, names),
-                                                    strict=True):
+                for name, (result, measured, claims) in zip(
+                        names, pool.map(_run_shared, names), strict=True):
                     results[name] = result
                     known[name] = measured
+                    if claims is not None:
+                        claims2 = claims
         finally:
             _SHARED.clear()
     for name in controllers:
@@ -177,29 +191,35 @@ def reproduce_case(
                                   progress=callback)
         if callback is not None:
             callback(1.0)
-        results[name] = result
-        per_controller[name] = (known[name] if name in known
-                                else compute_metrics(result, run_def))
-    results = {name: results[name] for name in controllers}
+        if result is not None:
+            per_controller[name] = (known[name] if name in known
+                                    else compute_metrics(result, run_def))
+            if wants2 and name == "uppac" and claims2 is None:
+                claims2 = case2_claims(result, run_def)
+        else:
+            per_controller[name] = known[name]
+        results[name] = result if keep else None
+        del result
+    kept = {name: r for name in controllers if (r := results[name]) is not None}
     document = metrics_document(run_def, per_controller, compile_time_s=compile_time)
     claims = case_claims(case, document)
-    if case == 2 and "uppac" in results:
-        claims += case2_claims(results["uppac"], run_def)
+    if case == 2 and claims2 is not None:
+        claims += claims2
     # Every output goes into a temporary folder next to ``folder`` and is then renamed into
     # place (metrics.json and report.md last): an interrupted reproduce leaves no partial case.
     with staging_folder(folder, order=("metrics.json", "report.md")) as stage:
         if save_runs:
-            for name, result in results.items():
-                result.save(stage / f"{name}.npz", overwrite=True)
+            for name, run in kept.items():
+                run.save(stage / f"{name}.npz", overwrite=True)
         write_metrics(stage / "metrics.json", document)
-        names = (write_figures(stage, case, results, run_def,
+        names = (write_figures(stage, case, kept, run_def,
                                workers=workers or os.cpu_count() or 1)
                  if figures else [])
         (stage / "report.md").write_text(render_report(case, run_def, document, claims, names))
     if force and not figures:  # the figures of an earlier run would not be this run's
         for name in figure_names(case):
             (folder / name).unlink(missing_ok=True)
-    return CaseOutput(case, folder, document, results, names)
+    return CaseOutput(case, folder, document, kept, names)
 
 
 def reproduce_cases(folders: dict[int, Path], *, duration: float | None = None,
@@ -227,7 +247,7 @@ def reproduce_cases(folders: dict[int, Path], *, duration: float | None = None,
                                save_runs=save_runs, robot=robot, workers=1, figures=figures)
                 for case, folder in folders.items()]
     context = multiprocessing.get_context("fork")
-    _SHARED.update(robot=robot, definitions=definitions)
+    _SHARED.update(robot=robot, definitions=definitions, keep=figures or save_runs)
     try:
         with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
             references = dict(zip(folders, pool.map(_solve_shared, list(folders)),
@@ -244,7 +264,8 @@ def reproduce_cases(folders: dict[int, Path], *, duration: float | None = None,
                            robot=robot, compile_time=compiled[case], figures=figures,
                            workers=count,
                            results={name: runs[(case, name)][0] for name in PAPER_CONTROLLERS},
-                           metrics={name: runs[(case, name)][1] for name in PAPER_CONTROLLERS})
+                           metrics={name: runs[(case, name)][1] for name in PAPER_CONTROLLERS},
+                           claims2=runs.get((case, "uppac"), (None, None, None))[2])
             for case, folder in folders.items()]
 
 
@@ -257,19 +278,32 @@ def _solve_shared(case: int) -> Any:
     return solve_joint_trajectory(_SHARED["robot"], definition.task, plant_times(definition))
 
 
-def _run_job(job: tuple[int, str]) -> tuple[SimulationResult, dict[str, Any]]:
-    """One (case, controller) run and its metrics, both computed in the worker."""
+Outcome = tuple[SimulationResult | None, dict[str, Any], list[Any] | None]
+"""A worker's run: its log (None where nothing reads it later, ``_SHARED["keep"]`` False: a
+log is 110–150 MB to send back and hold), its metrics and, for UPPAC on case 2, the case's
+time-domain claims."""
+
+
+def _outcome(name: str, definition: Scenario, result: SimulationResult) -> Outcome:
+    claims = case2_claims(result, definition) if definition.case == 2 and name == "uppac" \
+        else None
+    return (result if _SHARED.get("keep", True) else None,
+            compute_metrics(result, definition), claims)
+
+
+def _run_job(job: tuple[int, str]) -> Outcome:
+    """One (case, controller) run, its metrics and claims, computed in the worker."""
     case, name = job
     definition = _SHARED["definitions"][case]
     result = run_scenario(_SHARED["robot"], definition, name,
                           trajectory=_SHARED["trajectories"][case])
-    return result, compute_metrics(result, definition)
+    return _outcome(name, definition, result)
 
 
-def _run_shared(name: str) -> tuple[SimulationResult, dict[str, Any]]:
+def _run_shared(name: str) -> Outcome:
     result = run_scenario(_SHARED["robot"], _SHARED["scenario"], name,
                           trajectory=_SHARED["trajectory"])
-    return result, compute_metrics(result, _SHARED["scenario"])
+    return _outcome(name, _SHARED["scenario"], result)
 
 
 def total_wall_time(outputs: Sequence[CaseOutput]) -> float:
