@@ -307,6 +307,25 @@ def test_a_controller_after_skipped_cycles_is_given_the_time_since_it_last_ran()
     assert dict(ran) == {0: 1, 1: 1, 2: 1, 3: 1, 7: 4, 8: 1, 9: 1, 10: 1, 11: 1, 12: 1, 13: 1}
 
 
+def test_the_controller_s_dt_counts_periods_not_the_jittery_sample_times() -> None:
+    """A real-time loop's samples come late by varying amounts: a sample 0.6 of a period late
+    after one on time is no skipped cycle.  The periods the loop itself skipped (woke a whole
+    period late, a read timed out) come in as ``skipped``."""
+    period = 1e-3
+    controller = Recording()
+    cycle = Cycle(controller)
+    io = np.zeros((IO_ROWS, 2))
+    late = {3: 0.6, 4: 0.05, 8: 0.9}
+    for k in (0, 1, 2, 3, 4, 5, 8, 9):
+        t = (k + late.get(k, 0.0)) * period
+        true = Measurement(t=t, theta_motor=np.zeros(2), dtheta_motor=np.zeros(2),
+                           theta_link=np.zeros(2), dtheta_link=np.zeros(2),
+                           spring_torque=np.zeros(2))
+        cycle(t, period, io, true, np.zeros(2), skipped=2 if k == 8 else 0)
+    dts = [round(dt / period, 9) for t, dt in controller.calls if not math.isnan(t)]
+    assert dts == [1, 1, 1, 1, 1, 1, 3, 1]
+
+
 def test_uppac_s_time_delay_estimate_spans_the_skipped_cycles() -> None:
     """UPPAC's TDE (10) through the cycle: the motor accelerating at a constant rate, a call
     after two skipped periods estimates F̂ = θ̈_m − α u_{k−1} as the calls before it do (with

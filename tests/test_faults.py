@@ -92,7 +92,7 @@ def test_fault_row(arm, band, name):
 # over its 3-sample window (sample to sample, the noise alone read 858 N·m/s and tipped the
 # 3 s row into a stop at 1.767 s; over the window it reads at most 304 N·m/s).
 # missed_cycles passes since the controller after skipped cycles is given the time since it
-# last ran (``Cycle.since``): with one period's dt, UPPAC's TDE read twice the motor's
+# last ran (the cycle counts the periods): with one period's dt, UPPAC's TDE read twice the motor's
 # acceleration on resume and the drive stepped beyond the row's bound.
 HW_FIXED = ("bias", "noise_10x", "stiffness_minus_30", "stiffness_plus_30", "delay_1ms",
             "delay_2ms", "missed_cycles")

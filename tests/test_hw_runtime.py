@@ -102,10 +102,14 @@ def _replay(setup: dict[str, Any], controller: Controller, reads: list[int],
     drive.enable(0.0)
     controller.reset()
     out: dict[str, list[np.ndarray]] = {"theta_link": [], "theta_motor": [], "command": []}
+    previous = None
     for k, r, w in zip(cycles, reads, writes, strict=True):
         now[0] = (r + 0.5) * H
         m = drive.read()
-        command = controller.step(m, setup["trajectory"].reference(k * substeps), period)
+        # as the loop's cycle does: after skipped cycles, the time since the controller ran
+        dt = period if previous is None else max(k - previous, 1) * period
+        previous = k
+        command = controller.step(m, setup["trajectory"].reference(k * substeps), dt)
         now[0] = (w + 0.5) * H
         drive.write(command.motor_torque)
         drive.idle((k + 1) * period)

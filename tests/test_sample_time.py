@@ -111,7 +111,7 @@ def test_periods_without_a_call_hold_the_last_command_in_the_predictors_history(
 
 
 def test_a_trainer_built_for_a_delay_runs_through_skipped_cycles():
-    """A call after skipped cycles spans several periods (``Cycle.since``): the predictor
+    """A call after skipped cycles spans several periods (the cycle counts them): the predictor
     still counts its delay and history in the control period it was built for (the first
     sample's), and the run goes on.  Judged against the same run without the skip: up to the
     skip the commands are the same; the call after it steps by 3 N·m (measured), and 30 ms

@@ -127,7 +127,7 @@ class Trainer(Controller):
         restart, which :class:`~sulpes.safety.Rejoin` handles)."""
         self._period: float | None = None
         """The control period: the ``dt`` of the first sample.  A later ``dt`` may span
-        several periods (cycles skipped since the last call, :meth:`sulpes.safety.Cycle.since`):
+        several periods (cycles skipped since the last call, :class:`sulpes.safety.cycle.Cycle`):
         the predictor counts its history in periods, the other stages span the time that
         passed."""
         if params.predictor is not None:

@@ -213,6 +213,7 @@ class RealTimeLoop:
         threads: list[str] = []
         next_index, next_reference = 0, traj.reference(ref_index[0])
         consecutive = 0
+        skipped = 0   # periods since the last cycle that ran the pipeline (the controller's dt)
         last_cmd: np.ndarray | None = None
         held = np.zeros(n)
         clock = self.clock
@@ -283,6 +284,7 @@ class RealTimeLoop:
                     # The whole period is gone: skip it, the drive holds its last command.
                     missed[k] = True
                     consecutive += 1
+                    skipped += 1
                     self._heartbeat = clock()
                     if consecutive >= p.miss_limit:
                         status, reason = "protective_stop", (
@@ -297,6 +299,7 @@ class RealTimeLoop:
                 except DriveTimeoutError as err:
                     missed[k] = True
                     consecutive += 1
+                    skipped += 1
                     jitter[k] = wake - deadline
                     if last_cmd is not None:
                         self.drive.write(last_cmd)
@@ -321,7 +324,9 @@ class RealTimeLoop:
                 io[THETA_D], io[DTHETA_D], io[DDTHETA_D] = \
                     reference.theta, reference.dtheta, reference.ddtheta
                 try:
-                    out, drive_out, cdiag, ctrl_ran = cycle(m.t, period, io, m, held)
+                    out, drive_out, cdiag, ctrl_ran = cycle(m.t, period, io, m, held,
+                                                            skipped)
+                    skipped = 0
                 except NonFiniteCommandError:
                     # The guard: nothing is written; the drive is quick-stopped below.
                     record_sample(k, m.t, io, meas, meas_t)

@@ -12,9 +12,9 @@ The stages, in order (SPEC §1's loop, with the safety layer of ``docs/FAULTS.md
 3. **controller** — :meth:`~sulpes.controllers.Controller.compute` on the I/O array (rows
    :data:`~sulpes.signals.IO_SIGNALS`), its one entry; a timing fault may skip it (and so
    may the real-time loop, for a period that was gone when it woke).  Its ``dt`` is the
-   time since it last ran, in whole periods: the time over which its last command was held,
-   which its differences and integrals (UPPAC's TDE (10), the admittance (7), the adaptive
-   laws) span;
+   time since it last ran, in whole periods (the periods the cycle did not run it, and those
+   the loop says it ``skipped``): the time over which its last command was held, which its
+   differences and integrals (UPPAC's TDE (10), the admittance (7), the adaptive laws) span;
 4. **supervisor command** — limits, monitors on the controller, protective stop and hold
    (:meth:`~sulpes.safety.supervisor.Supervisor.command`);
 5. **fault injection, drive** — what the faulty drive makes of the command
@@ -111,14 +111,15 @@ class Cycle:
         self.supervisor = supervisor
         self.faults = faults
         self.resets = sorted(float(r) for r in resets)
-        self._ran_at: float | None = None
+        self._idle = 0
+        """Periods since the controller last ran, less one (those it was not run in)."""
         if self.resets and supervisor is None:
             raise ConfigError("supervisor_resets", self.resets, "a restart resets the "
                               "supervisor, and there is none", "Give a supervisor, or no "
                               "resets.")
 
     def __call__(self, t: float, period: float, io: np.ndarray, true: Measurement | None,
-                 held: np.ndarray
+                 held: np.ndarray, skipped: int = 0
                  ) -> tuple[np.ndarray, np.ndarray, dict[str, Any] | None, bool]:
         """Run one cycle at time ``t`` [s] for a period ``period`` [s].
 
@@ -128,6 +129,9 @@ class Cycle:
             true: The true sample, or None to take it from ``io``'s measurement rows.
             held: What the drive applies now (a skipped controller with no supervisor leaves
                 it).
+            skipped: Periods since the last call in which the loop ran no cycle at all (the
+                real-time loop's skipped and timed-out cycles); with the periods in which this
+                cycle did not run the controller they make its ``dt``: ``period`` × (1 + both).
 
         Returns:
             ``(sent, drive, diagnostics, ran)``: what the supervisor (or the controller) sent,
@@ -141,8 +145,8 @@ class Cycle:
         if supervisor is None and faults is None:
             if true is not None:
                 _write_sample(io, true)
-            diagnostics = controller.compute(io, t, self.since(t, period))
-            self._ran_at = t
+            diagnostics = controller.compute(io, t, period * (1 + self._idle + skipped))
+            self._idle = 0
             sent = io[MOTOR_TORQUE].copy()
             if not np.isfinite(sent).all():
                 raise non_finite_command(sent, t)
@@ -155,7 +159,7 @@ class Cycle:
             while resets and resets[0] <= t + 1e-12:
                 supervisor.reset(resets.pop(0))  # an operator's restart: both start afresh
                 controller.reset()
-                self._ran_at = None
+                self._idle = skipped = 0
             seen = supervisor.check(seen, period)
         _write_sample(io, seen)
         runs = faults is None or faults.controller_runs(t)
@@ -163,12 +167,13 @@ class Cycle:
         assist: np.ndarray | None = None
         wanted: np.ndarray | None = None
         if runs:
-            diagnostics = controller.compute(io, t, self.since(t, period))
-            self._ran_at = t
+            diagnostics = controller.compute(io, t, period * (1 + self._idle + skipped))
+            self._idle = 0
             wanted = io[MOTOR_TORQUE].copy()
             if not np.all(np.isnan(io[ASSIST_TORQUE])):
                 assist = io[ASSIST_TORQUE].copy()
         else:
+            self._idle += 1 + skipped
             io[MOTOR_TORQUE] = math.nan
             io[ASSIST_TORQUE] = math.nan
         if supervisor is not None:
@@ -181,11 +186,3 @@ class Cycle:
         if not np.isfinite(drive).all():
             raise non_finite_command(drive, t, sent)
         return sent, drive, diagnostics, runs
-
-    def since(self, t: float, period: float) -> float:
-        """The controller's ``dt`` at ``t`` [s]: ``period``, or the whole periods since it last
-        ran where cycles were skipped (a timing fault, a period the real-time loop lost)."""
-        if self._ran_at is None:
-            return period
-        steps = round((t - self._ran_at) / period)
-        return period if steps <= 1 else steps * period
