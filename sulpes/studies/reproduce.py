@@ -158,7 +158,6 @@ def reproduce_case(
     # the saved runs.  Otherwise each is dropped once its metrics (and, for UPPAC on case 2,
     # the case's time-domain claims) are taken.
     keep = figures or save_runs
-    wants2 = case == 2 and "uppac" in names and claims2 is None
     if results is not None:
         results = dict(results)
         trajectory = None
@@ -194,7 +193,7 @@ def reproduce_case(
         if result is not None:
             per_controller[name] = (known[name] if name in known
                                     else compute_metrics(result, run_def))
-            if wants2 and name == "uppac" and claims2 is None:
+            if case == 2 and name == "uppac" and claims2 is None:
                 claims2 = case2_claims(result, run_def)
         else:
             per_controller[name] = known[name]
