@@ -6,6 +6,7 @@ actuated joint, in the robot's joint order.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,6 +55,19 @@ class Measurement:
     def taken(self) -> float:
         """When the sample was taken [s]: :attr:`sample_time`, else :attr:`t`."""
         return self.t if self.sample_time is None else self.sample_time
+
+    @classmethod
+    def of_io(cls, io: np.ndarray, t: float) -> Measurement:
+        """The measurement held in the measurement rows of a controller's I/O array ``io``
+        (copies), at time ``t`` [s]: no applied torque where its row is all NaN, and the time
+        it was taken from the ``sample_time`` row where that is older than ``t``."""
+        applied = io[APPLIED]
+        taken = float(io[SAMPLE_TIME, 0]) if io.shape[1] else math.nan
+        return cls(t=t, theta_motor=io[THETA_M].copy(), dtheta_motor=io[DTHETA_M].copy(),
+                   theta_link=io[THETA_L].copy(), dtheta_link=io[DTHETA_L].copy(),
+                   spring_torque=io[TAU_S].copy(),
+                   applied_torque=None if np.isnan(applied).all() else applied.copy(),
+                   sample_time=taken if math.isfinite(taken) and taken != t else None)
 
 
 @dataclass(frozen=True)

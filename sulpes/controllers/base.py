@@ -62,14 +62,7 @@ class Controller(ABC):
         needs nothing more) and returns the command's diagnostics; a
         :class:`KernelController` writes its diagnostics as rows and returns ``None``.
         """
-        applied = io[APPLIED]
-        taken = float(io[SAMPLE_TIME, 0]) if io.shape[1] else math.nan
-        measurement = Measurement(
-            t=t, theta_motor=io[THETA_M].copy(), dtheta_motor=io[DTHETA_M].copy(),
-            theta_link=io[THETA_L].copy(), dtheta_link=io[DTHETA_L].copy(),
-            spring_torque=io[TAU_S].copy(),
-            applied_torque=None if np.isnan(applied).all() else applied.copy(),
-            sample_time=taken if math.isfinite(taken) and taken != t else None)
+        measurement = Measurement.of_io(io, t)
         reference = Reference(t=t, theta=io[THETA_D].copy(), dtheta=io[DTHETA_D].copy(),
                               ddtheta=io[DDTHETA_D].copy())
         command = self.step(measurement, reference, dt)

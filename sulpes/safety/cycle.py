@@ -56,7 +56,7 @@ from sulpes.signals import (
     Measurement,
 )
 
-__all__ = ["Cycle", "non_finite_command", "sample_of"]
+__all__ = ["Cycle", "non_finite_command"]
 
 
 def non_finite_command(drive: Any, t: float, sent: Any = None) -> NonFiniteCommandError:
@@ -71,17 +71,6 @@ def non_finite_command(drive: Any, t: float, sent: Any = None) -> NonFiniteComma
     error.drive = drive
     error.sent = drive if sent is None else np.array(sent, dtype=float)
     return error
-
-
-def sample_of(t: float, io: np.ndarray) -> Measurement:
-    """The measurement held in the measurement rows of ``io`` (copies), at time ``t``, with
-    the time it was taken from the ``sample_time`` row where that is older."""
-    applied = io[APPLIED]
-    taken = float(io[SAMPLE_TIME, 0]) if io.shape[1] else math.nan
-    return Measurement(t=t, theta_motor=io[THETA_M].copy(), dtheta_motor=io[DTHETA_M].copy(),
-                       theta_link=io[THETA_L].copy(), dtheta_link=io[DTHETA_L].copy(),
-                       spring_torque=io[TAU_S].copy(), applied_torque=applied.copy(),
-                       sample_time=taken if math.isfinite(taken) and taken != t else None)
 
 
 def _write_sample(io: np.ndarray, m: Measurement) -> None:
@@ -152,7 +141,7 @@ class Cycle:
                 raise non_finite_command(sent, t)
             return sent, sent, diagnostics, True
         if true is None:
-            true = sample_of(t, io)
+            true = Measurement.of_io(io, t)
         seen = true if faults is None else faults.corrupt(true)
         if supervisor is not None:
             resets = self.resets
