@@ -87,11 +87,9 @@ def test_the_start_is_no_restart_and_a_restart_rejoins_the_task():
 
 def test_the_rejoin_is_smooth_and_never_runs_far_from_the_arm_and_the_task():
     law = Rejoin(Recorder(), rejoin_time=2.0, match_time=0.5)
-    law._start, law._offset = 0.0, np.array([0.3, -0.5])
-    law._rate, law._accel = np.array([-0.7, 0.6]), np.array([1.5, -2.0])
+    law.begin(0.0, np.array([0.3, -0.5]), np.array([-0.7, 0.6]), np.array([1.5, -2.0]))
     times = np.linspace(0.0, 1.999, 4000)
     shift = np.array([law.offset(t) for t in times])       # (time, δ/δ̇/δ̈, joint)
-    law._start = 0.0
     # value, velocity and acceleration at t₀ are the arm's, and they are continuous
     np.testing.assert_allclose(shift[0], [[0.3, -0.5], [-0.7, 0.6], [1.5, -2.0]])
     dt = times[1] - times[0]

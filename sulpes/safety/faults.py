@@ -13,7 +13,6 @@ nominal numbers), and a scenario's ``initial_offset`` gives the start-up error.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 from typing import Any
@@ -21,11 +20,24 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from sulpes.controllers.layout import Layout
 from sulpes.errors import ConfigError
+from sulpes.jit import njit
 from sulpes.model.robot import Robot
-from sulpes.signals import Measurement
+from sulpes.signals import (
+    DTHETA_L,
+    DTHETA_M,
+    IO_ROWS,
+    SAMPLE_TIME,
+    TAU_S,
+    THETA_L,
+    THETA_M,
+    Measurement,
+)
 
-__all__ = ["FAULT_KINDS", "SENSOR_CHANNELS", "Fault", "FaultInjector", "perturbed_robot"]
+__all__ = ["FAULT_KINDS", "KIND_CODES", "SENSOR_CHANNELS", "Fault", "FaultInjector",
+           "fault_actuate", "fault_controller_runs", "fault_corrupt", "fault_link_torque",
+           "perturbed_robot"]
 
 SENSOR_CHANNELS = ("theta_motor", "dtheta_motor", "theta_link", "dtheta_link", "spring_torque")
 FAULT_KINDS = {
@@ -107,8 +119,12 @@ class Fault:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-_SENSOR_KINDS = frozenset(("spike", "spike_train", "freeze", "stuck_zero", "dropout", "nonfinite",
-                           "bias", "drift", "noise"))
+_SENSOR_KINDS = ("spike", "spike_train", "freeze", "stuck_zero", "dropout", "nonfinite", "bias",
+                 "drift", "noise")
+_GROUPS = (_SENSOR_KINDS, ("delay",), ("missed_cycles",), ("actuator_loss", "partial_torque"),
+           ("link_torque", "resist"))
+"""The faults each hook acts on: sensors (:meth:`FaultInjector.corrupt`), the delay (the same
+hook), the controller's schedule, the drive, the link."""
 
 
 def _window(fault: Fault, dt: float) -> tuple[float, float | None]:
@@ -120,8 +136,172 @@ def _window(fault: Fault, dt: float) -> tuple[float, float | None]:
     return low, fault.start + fault.duration - 1e-12
 
 
+KIND_CODES = {kind: code for code, kind in enumerate(FAULT_KINDS)}
+"""Each fault kind's number in the compiled table (:data:`TABLE`)."""
+_K = KIND_CODES
+(_SPIKE, _TRAIN, _FREEZE, _ZERO, _DROPOUT, _NONFINITE, _BIAS, _DRIFT, _NOISE, _DELAY, _MISSED,
+ _LOSS, _PARTIAL, _LINK, _RESIST) = (_K[k] for k in FAULT_KINDS)
+TABLE = Layout("fault table", "kind", "low", "high", "channel", "joint", "magnitude",
+               "probability", "value", "start", "lag")
+"""The columns of the injector's compiled fault table, one row per fault: its kind
+(:data:`KIND_CODES`), :meth:`Fault.active`'s bounds at the period (active iff ``not t < low``
+and ``t < high``; ``high`` is inf for a fault that lasts), its channel (the index in
+:data:`SENSOR_CHANNELS`), joint, magnitude, probability, value, start [s] and, for a delay, its
+lag in whole periods."""
+MEMORY = Layout("fault memory", "frozen", "frozen_value", "locked", "locked_value", "first",
+                "last", "calls")
+"""The columns of the injector's per-fault memory: a frozen channel's held value, a resisting
+joint's anchor [rad] (each with a flag), and its record of when it acted (first and last time
+[s], calls)."""
+STATE = Layout("injector state", "ring_head", "ring_size", "uniform", "normal", "uniform_need",
+               "normal_need")
+"""The injector's scalars: the delay ring's head and length, the cursors into the blocks of
+uniform and normal draws, and the most a sample may take of each."""
+DRAWS = 4096
+"""Random numbers drawn at a time from the injector's generator, per kind (uniform, normal)."""
+_T, _F, _S = TABLE.index, MEMORY.index, STATE.index
+_CHANNEL_ROW = (THETA_M, DTHETA_M, THETA_L, DTHETA_L, TAU_S)
+"""The I/O row of each of :data:`SENSOR_CHANNELS`."""
+_DELAYED = (THETA_L, DTHETA_L, THETA_M, DTHETA_M, TAU_S, SAMPLE_TIME)
+"""The I/O rows a delay holds back: the sensors and the time they were taken."""
+
+
+@njit
+def _acted(mem, f, t):  # type: ignore[no-untyped-def]
+    if mem[f, _F.calls] == 0.0:
+        mem[f, _F.first] = t
+    mem[f, _F.last] = t
+    mem[f, _F.calls] += 1.0
+
+
+@njit
+def _active(tab, f, t):  # type: ignore[no-untyped-def]
+    return not t < tab[f, _T.low] and t < tab[f, _T.high]
+
+
+@njit
+def fault_corrupt(tab, mem, order, bounds, state, draws, ring, t, io):  # type: ignore[no-untyped-def]
+    """The sensor faults and the delay at time ``t`` [s] on the measurement rows of the I/O
+    array ``io`` (in place): the sample as the faulty sensors deliver it, the time it was taken
+    in the ``sample_time`` row.  ``tab``/``mem``/``state``: :data:`TABLE`, :data:`MEMORY`,
+    :data:`STATE`; ``order[bounds[g]:bounds[g + 1]]``: the faults of hook group ``g``;
+    ``draws``: the blocks of uniform and normal draws (rows 0 and 1; the caller refills a block
+    that has less left than a sample may take); ``ring``: the delay's samples, shape
+    (capacity, 6, n).  The drive's applied-torque report stays current."""
+    for p in range(bounds[0], bounds[1]):
+        f = order[p]
+        if not _active(tab, f, t):
+            mem[f, _F.frozen] = 0.0
+            continue
+        _acted(mem, f, t)
+        kind = tab[f, _T.kind]
+        row = _CHANNEL_ROW[int(tab[f, _T.channel])]
+        j = int(tab[f, _T.joint])
+        magnitude = tab[f, _T.magnitude]
+        if kind == _SPIKE or kind == _BIAS:  # noqa: SIM109 (compiled: two comparisons)
+            io[row, j] += magnitude
+        elif kind == _TRAIN:
+            cursor = int(state[_S.uniform])
+            state[_S.uniform] += 1.0
+            if draws[0, cursor] < tab[f, _T.probability]:
+                state[_S.uniform] += 1.0
+                io[row, j] += magnitude * (1.0 if draws[0, cursor + 1] < 0.5 else -1.0)
+        elif kind == _FREEZE:
+            if mem[f, _F.frozen] == 0.0:
+                mem[f, _F.frozen] = 1.0
+                mem[f, _F.frozen_value] = io[row, j]
+            io[row, j] = mem[f, _F.frozen_value]
+        elif kind == _ZERO:
+            io[row, j] = 0.0
+        elif kind == _DROPOUT:
+            io[row, j] = math.nan
+        elif kind == _NONFINITE:
+            io[row, j] = tab[f, _T.value]
+        elif kind == _DRIFT:
+            io[row, j] += magnitude * (t - tab[f, _T.start])
+        elif kind == _NOISE:
+            cursor = int(state[_S.normal])
+            state[_S.normal] += 1.0
+            io[row, j] += magnitude * draws[1, cursor]
+    lag = 0
+    for p in range(bounds[1], bounds[2]):
+        f = order[p]
+        if _active(tab, f, t):
+            _acted(mem, f, t)
+            lag = max(lag, int(tab[f, _T.lag]))
+    capacity = ring.shape[0]
+    head, size = int(state[_S.ring_head]), int(state[_S.ring_size])
+    slot = (head + size) % capacity
+    for r in range(len(_DELAYED)):
+        for j in range(io.shape[1]):
+            ring[slot, r, j] = io[_DELAYED[r], j]
+    size += 1
+    while size > lag + 1:
+        head = (head + 1) % capacity
+        size -= 1
+    state[_S.ring_head], state[_S.ring_size] = head, size
+    if lag:
+        for r in range(len(_DELAYED)):
+            for j in range(io.shape[1]):
+                io[_DELAYED[r], j] = ring[head, r, j]
+
+
+@njit
+def fault_controller_runs(tab, mem, order, bounds, t):  # type: ignore[no-untyped-def]
+    """False while a ``missed_cycles`` fault is active at ``t`` [s]."""
+    runs = True
+    for p in range(bounds[2], bounds[3]):
+        f = order[p]
+        if _active(tab, f, t):
+            _acted(mem, f, t)
+            runs = False
+    return runs
+
+
+@njit
+def fault_actuate(tab, mem, order, bounds, t, torque):  # type: ignore[no-untyped-def]
+    """What the faulty drive makes of ``torque`` [N·m] at ``t`` [s] (in place)."""
+    for p in range(bounds[3], bounds[4]):
+        f = order[p]
+        if _active(tab, f, t):
+            _acted(mem, f, t)
+            j = int(tab[f, _T.joint])
+            if tab[f, _T.kind] == _LOSS:
+                torque[j] = 0.0
+            else:
+                torque[j] *= tab[f, _T.magnitude]
+
+
+@njit
+def fault_link_torque(tab, mem, order, bounds, t, theta, out):  # type: ignore[no-untyped-def]
+    """Add the link torque [N·m] of the active ``link_torque`` and ``resist`` faults at ``t``
+    [s], the links at ``theta`` [rad], to ``out`` (one arm's joints)."""
+    for p in range(bounds[4], bounds[5]):
+        f = order[p]
+        if not _active(tab, f, t):
+            mem[f, _F.locked] = 0.0
+            continue
+        _acted(mem, f, t)
+        j = int(tab[f, _T.joint])
+        if tab[f, _T.kind] == _LINK:
+            out[j] += tab[f, _T.magnitude]
+        else:
+            if mem[f, _F.locked] == 0.0:
+                mem[f, _F.locked] = 1.0
+                mem[f, _F.locked_value] = theta[j]
+            out[j] += tab[f, _T.magnitude] * (mem[f, _F.locked_value] - theta[j])
+
+
 class FaultInjector:
-    """Applies a schedule of faults; the simulator calls its hooks each control period."""
+    """Applies a schedule of faults; the simulator calls its hooks each control period.
+
+    Each hook is a compiled kernel over the injector's arrays (:data:`TABLE`, :data:`MEMORY`,
+    :data:`STATE`): the methods below call them from Python (the real-time loop, the loop's
+    Python stages), and the compiled run calls the same kernels for each sample
+    (:mod:`sulpes.sim.staged`).  Random draws come from the injector's own seeded generator in
+    blocks of :data:`DRAWS` (uniform and normal apart), so that the same schedule and seed give
+    the same log on either path.
+    """
 
     def __init__(self, faults: Sequence[Fault], n: int, dt: float, seed: int = 0) -> None:
         self.faults = tuple(faults)
@@ -131,117 +311,97 @@ class FaultInjector:
         self.n = n
         self.dt = dt
         self.rng = np.random.default_rng(seed)
-        self._frozen: dict[int, float] = {}
-        self._locked: dict[int, float] = {}
-        self._queue: deque[Measurement] = deque()
-        self.acted: dict[int, list[float]] = {}
+        count = len(self.faults)
+        self.table = np.zeros((count, TABLE.size))
+        for index, fault in enumerate(self.faults):
+            low, high = _window(fault, dt)
+            row = self.table[index]
+            row[_T.kind], row[_T.low] = KIND_CODES[fault.kind], low
+            row[_T.high] = math.inf if high is None else high
+            row[_T.channel] = SENSOR_CHANNELS.index(fault.channel)
+            row[_T.joint], row[_T.magnitude] = fault.joint, fault.magnitude
+            row[_T.probability], row[_T.value] = fault.probability, fault.value
+            row[_T.start] = fault.start
+            row[_T.lag] = round(fault.magnitude / dt) if fault.kind == "delay" else 0
+        groups = [[index for index, fault in enumerate(self.faults) if fault.kind in kinds]
+                  for kinds in _GROUPS]
+        self.order = np.array([index for group in groups for index in group], dtype=np.int64)
+        self.bounds = np.cumsum([0] + [len(group) for group in groups]).astype(np.int64)
+        self.memory = np.zeros((count, MEMORY.size))
+        self.state = np.zeros(STATE.size)
+        self.state[_S.uniform_need] = 2 * sum(f.kind == "spike_train" for f in self.faults)
+        self.state[_S.normal_need] = sum(f.kind == "noise" for f in self.faults)
+        self.draws = np.zeros((2, DRAWS))
+        self.state[_S.uniform] = self.state[_S.normal] = DRAWS  # drawn when first needed
+        lags = [round(f.magnitude / dt) for f in self.faults if f.kind == "delay"]
+        self.ring = np.zeros((max(lags, default=0) + 2, len(_DELAYED), n))
+        self._io = np.zeros((IO_ROWS, n))
+        self._torque = np.zeros(n)
+
+    @property
+    def acted(self) -> dict[int, list[float]]:
         """The injector's own record of what it did: for each fault (by its index in
         ``faults``) that acted, [first time, last time, calls] of the hooks it acted in."""
-        # Each hook walks only the faults of its kinds, with their active windows computed
-        # once (Fault.active's bounds for this dt): the per-sample path of the loop.
-        windows = [(index, fault, *_window(fault, dt)) for index, fault in enumerate(self.faults)]
-        self._sensor = tuple(w for w in windows if w[1].kind in _SENSOR_KINDS)
-        self._delays = tuple(w for w in windows if w[1].kind == "delay")
-        self._missed = tuple(w for w in windows if w[1].kind == "missed_cycles")
-        self._drive = tuple(w for w in windows if w[1].kind in ("actuator_loss", "partial_torque"))
-        self._link = tuple(w for w in windows if w[1].kind in ("link_torque", "resist"))
+        return {index: [float(row[_F.first]), float(row[_F.last]), float(row[_F.calls])]
+                for index, row in enumerate(self.memory) if row[_F.calls] > 0}
 
-    def _acted(self, index: int, t: float) -> None:
-        record = self.acted.get(index)
-        if record is None:
-            self.acted[index] = [t, t, 1.0]
-        else:
-            record[1] = t
-            record[2] += 1.0
+    def refill(self) -> None:
+        """Draw a new block of uniform (normal) numbers where fewer are left than one sample
+        may take (the hooks' callers call it before each sample)."""
+        state = self.state
+        for row, cursor, need in ((0, _S.uniform, _S.uniform_need),
+                                  (1, _S.normal, _S.normal_need)):
+            if state[need] and DRAWS - state[cursor] < state[need]:
+                self.draws[row] = (self.rng.random(DRAWS) if row == 0
+                                   else self.rng.standard_normal(DRAWS))
+                state[cursor] = 0.0
+
+    @property
+    def needs_draws(self) -> bool:
+        """Whether :meth:`refill` would draw before the next sample."""
+        state = self.state
+        return bool((state[_S.uniform_need] and DRAWS - state[_S.uniform]
+                     < state[_S.uniform_need])
+                    or (state[_S.normal_need] and DRAWS - state[_S.normal]
+                        < state[_S.normal_need]))
 
     def corrupt(self, m: Measurement) -> Measurement:
-        """The measurement as the faulty sensors deliver it."""
-        t = m.t
-        values = {name: np.array(getattr(m, name), dtype=float) for name in SENSOR_CHANNELS}
-        for index, fault, low, high in self._sensor:
-            if t < low or (high is not None and not t < high):
-                self._frozen.pop(index, None)
-                continue
-            self._acted(index, t)
-            channel = values[fault.channel]
-            j = fault.joint
-            kind = fault.kind
-            if kind in ("spike", "bias"):
-                channel[j] += fault.magnitude
-            elif kind == "spike_train":
-                if self.rng.random() < fault.probability:
-                    channel[j] += fault.magnitude * (1 if self.rng.random() < 0.5 else -1)
-            elif kind == "freeze":
-                channel[j] = self._frozen.setdefault(index, float(channel[j]))
-            elif kind == "stuck_zero":
-                channel[j] = 0.0
-            elif kind == "dropout":
-                channel[j] = math.nan
-            elif kind == "nonfinite":
-                channel[j] = fault.value
-            elif kind == "drift":
-                channel[j] += fault.magnitude * (t - fault.start)
-            elif kind == "noise":
-                channel[j] += self.rng.normal(0.0, fault.magnitude)
-        out = Measurement(t=t, applied_torque=m.applied_torque, sample_time=m.sample_time,
-                          **values)
-        delay = 0.0
-        for index, fault, low, high in self._delays:
-            if not (t < low or (high is not None and not t < high)):
-                self._acted(index, t)
-                delay = max(delay, fault.magnitude)
-        self._queue.append(out)
-        lag = round(delay / self.dt)
-        while len(self._queue) > lag + 1:
-            self._queue.popleft()
-        if not lag:
-            return out
-        # The sensors' samples come late, with the time they were taken; the drive's report of
-        # the torque it applied is its own setpoint and comes now (as with the loop's
-        # measurement_delay), so it stays this sample's.
-        late = self._queue[0]
-        return replace(late, t=t, sample_time=late.taken, applied_torque=m.applied_torque)
+        """The measurement as the faulty sensors deliver it (:func:`fault_corrupt`)."""
+        self.refill()
+        io = self._io
+        io[THETA_L], io[DTHETA_L] = m.theta_link, m.dtheta_link
+        io[THETA_M], io[DTHETA_M] = m.theta_motor, m.dtheta_motor
+        io[TAU_S], io[SAMPLE_TIME] = m.spring_torque, m.taken
+        fault_corrupt(self.table, self.memory, self.order, self.bounds, self.state, self.draws,
+                      self.ring, float(m.t), io)
+        taken = float(io[SAMPLE_TIME, 0]) if self.n else m.t
+        return Measurement(t=m.t, theta_motor=io[THETA_M].copy(),
+                           dtheta_motor=io[DTHETA_M].copy(), theta_link=io[THETA_L].copy(),
+                           dtheta_link=io[DTHETA_L].copy(), spring_torque=io[TAU_S].copy(),
+                           applied_torque=m.applied_torque,
+                           sample_time=m.sample_time if taken == m.taken else taken)
 
     def controller_runs(self, t: float) -> bool:
         """False while a ``missed_cycles`` fault is active."""
-        runs = True
-        for index, _, low, high in self._missed:
-            if not (t < low or (high is not None and not t < high)):
-                self._acted(index, t)
-                runs = False
-        return runs
+        return bool(fault_controller_runs(self.table, self.memory, self.order, self.bounds,
+                                          float(t)))
 
     def actuate(self, t: float, torque: np.ndarray) -> np.ndarray:
         """The torque the faulty drive produces from ``torque``."""
         out = np.array(torque, dtype=float)
-        for index, fault, low, high in self._drive:
-            if not (t < low or (high is not None and not t < high)):
-                self._acted(index, t)
-                if fault.kind == "actuator_loss":
-                    out[fault.joint] = 0.0
-                else:  # partial_torque
-                    out[fault.joint] *= fault.magnitude
+        fault_actuate(self.table, self.memory, self.order, self.bounds, float(t), out)
         return out
 
     def link_torque(self, t: float, theta: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
         """External link torque of the active ``link_torque`` and ``resist`` faults [N·m]."""
         out = np.zeros(self.n)
-        for index, fault, low, high in self._link:
-            if t < low or (high is not None and not t < high):
-                self._locked.pop(index, None)
-                continue
-            self._acted(index, t)
-            j = fault.joint
-            if fault.kind == "link_torque":
-                out[j] += fault.magnitude
-            else:  # resist
-                anchor = self._locked.setdefault(index, float(theta[j]))
-                out[j] += fault.magnitude * (anchor - theta[j])
+        fault_link_torque(self.table, self.memory, self.order, self.bounds, float(t),
+                          np.asarray(theta, dtype=float), out)
         return out
 
     @property
     def has_link_torque(self) -> bool:
-        return bool(self._link)
+        return bool(self.bounds[5] > self.bounds[4])
 
 
 def perturbed_robot(robot: Robot, *, mass_scale: float = 1.0, stiffness_scale: float = 1.0,

@@ -16,12 +16,15 @@ from typing import Any
 import numpy as np
 
 from sulpes.controllers.base import Controller, per_joint
+from sulpes.controllers.layout import Layout
 from sulpes.controllers.outer import AdmittanceParams
 from sulpes.errors import ConfigError
+from sulpes.jit import njit
 from sulpes.signals import (
     DDTHETA_D,
     DTHETA_D,
     DTHETA_L,
+    IO_ROWS,
     TAU_S,
     THETA_D,
     THETA_L,
@@ -30,7 +33,8 @@ from sulpes.signals import (
     Reference,
 )
 
-__all__ = ["Rejoin", "REJOIN_TIME", "MATCH_TIME", "REJOIN_SPEED", "impedance_gains"]
+__all__ = ["Rejoin", "REJOIN_TIME", "MATCH_TIME", "REJOIN_SPEED", "impedance_gains",
+           "rejoin_enter", "rejoin_leave", "rejoin_offset"]
 
 REJOIN_TIME = 2.0
 """Time in which the reference of a restarted controller rejoins the task's [s] [ASSUMED]
@@ -60,6 +64,109 @@ def impedance_gains(controller: Controller, n: int) -> tuple[np.ndarray, np.ndar
         if params is not None and hasattr(params, "__dataclass_fields__"):
             pending += [getattr(params, name) for name in params.__dataclass_fields__]
     return np.zeros(n), np.zeros(n)
+
+
+STATE = Layout("rejoin state", "armed", "ran", "active", "start", "length", "rejoin_time",
+               "match_time", "rejoin_speed")
+"""The rejoin's scalars: whether the next sample starts a rejoin, whether the controller has
+run, whether a rejoin is under way, its start t₀ and length T [s], and the times and speed it
+was built with."""
+JOINTS = Layout("rejoin joints", "offset", "rate", "accel", "stiffness", "theta_d", "dtheta_d",
+                "ddtheta_d")
+"""The rejoin's rows per joint: δ₀, δ̇₀, δ̈₀, the controller's K_a, and the task's reference of
+the current sample (put back after the controller ran)."""
+_S, _J = STATE.index, JOINTS.index
+
+
+@njit
+def rejoin_offset(st, jt, t, out):  # type: ignore[no-untyped-def]
+    """δ, δ̇, δ̈ at ``t`` [s] into the rows of ``out`` (shape (3, n)); False (and the rejoin
+    over) outside a rejoin.  ``st``/``jt``: :data:`STATE`, :data:`JOINTS`."""
+    if st[_S.active] == 0.0:
+        return False
+    tau = t - st[_S.start]
+    big_t = st[_S.length]
+    if tau >= big_t:
+        st[_S.active] = 0.0
+        return False
+    tau = max(tau, 0.0)
+    tv = st[_S.match_time]
+    s = tau / big_t
+    w = 1.0 - s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s)
+    dw = -30.0 * s * s * (1.0 - s) ** 2 / big_t
+    ddw = -60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (big_t * big_t)
+    v = tau / tv
+    for j in range(out.shape[1]):
+        rate0, accel0 = jt[_J.rate, j], jt[_J.accel, j]
+        final = 0.5 * tv * rate0                       # m(∞)
+        gap = jt[_J.offset, j] + final
+        shift = w * gap - final
+        rate = dw * gap
+        accel = ddw * gap
+        if tau < tv:
+            shift = shift + tv * rate0 * (v - v ** 3 + 0.5 * v ** 4) \
+                + tv * tv * 0.5 * v * v * (1.0 - v) ** 3 * accel0
+            rate = rate + rate0 * (1.0 - 3.0 * v * v + 2.0 * v ** 3) \
+                + tv * 0.5 * (2.0 * v - 9.0 * v ** 2 + 12.0 * v ** 3 - 5.0 * v ** 4) * accel0
+            accel = accel - rate0 * (6.0 * v - 6.0 * v * v) / tv \
+                + 0.5 * (2.0 - 18.0 * v + 36.0 * v ** 2 - 20.0 * v ** 3) * accel0
+        else:
+            shift = shift + final
+        out[0, j], out[1, j], out[2, j] = shift, rate, accel
+    return True
+
+
+@njit
+def rejoin_enter(st, jt, io, t):  # type: ignore[no-untyped-def]
+    """Before the controller's sample at ``t`` [s]: start the rejoin if a restart armed it
+    (from the checked measurement and the task's reference in ``io``), and while it runs put
+    the offset reference into ``io``'s reference rows, keeping the task's in ``jt``.  Returns
+    whether it did (then :func:`rejoin_leave` after the controller)."""
+    n = io.shape[1]
+    if st[_S.armed] != 0.0:
+        st[_S.armed] = 0.0
+        for j in range(n):
+            k_a = jt[_J.stiffness, j]
+            relief = io[TAU_S, j] / k_a if k_a > 0 else 0.0
+            jt[_J.offset, j] = io[THETA_L, j] + relief - io[THETA_D, j]
+            jt[_J.rate, j] = io[DTHETA_L, j] - io[DTHETA_D, j]
+            jt[_J.accel, j] = -io[DDTHETA_D, j]
+        gap = 0.0
+        for j in range(n):
+            ok = (math.isfinite(jt[_J.offset, j]) and math.isfinite(jt[_J.rate, j])
+                  and math.isfinite(jt[_J.accel, j]))
+            if not ok:
+                jt[_J.offset, j] = jt[_J.rate, j] = jt[_J.accel, j] = 0.0
+            gap = max(gap, abs(jt[_J.offset, j] + 0.5 * st[_S.match_time] * jt[_J.rate, j]))
+        st[_S.length] = max(st[_S.rejoin_time], 1.875 * gap / st[_S.rejoin_speed])
+        st[_S.start], st[_S.active] = t, 1.0
+    st[_S.ran] = 1.0
+    if st[_S.active] == 0.0:
+        return False
+    tau = t - st[_S.start]
+    if tau >= st[_S.length]:
+        st[_S.active] = 0.0
+        return False
+    shift = np.empty((3, n))
+    rejoin_offset(st, jt, t, shift)
+    for j in range(n):
+        jt[_J.theta_d, j] = io[THETA_D, j]
+        jt[_J.dtheta_d, j] = io[DTHETA_D, j]
+        jt[_J.ddtheta_d, j] = io[DDTHETA_D, j]
+        io[THETA_D, j] += shift[0, j]
+        io[DTHETA_D, j] += shift[1, j]
+        io[DDTHETA_D, j] += shift[2, j]
+    return True
+
+
+@njit
+def rejoin_leave(jt, io):  # type: ignore[no-untyped-def]
+    """After the controller's sample: the task's reference back into ``io`` (the log keeps
+    it)."""
+    for j in range(io.shape[1]):
+        io[THETA_D, j] = jt[_J.theta_d, j]
+        io[DTHETA_D, j] = jt[_J.dtheta_d, j]
+        io[DDTHETA_D, j] = jt[_J.ddtheta_d, j]
 
 
 class Rejoin(Controller):
@@ -109,19 +216,27 @@ class Rejoin(Controller):
                               f"must not exceed rejoin_time ({rejoin_time:g} s)")
         self.match_time = float(match_time)
         self.rejoin_speed = float(rejoin_speed)
-        self._length = float(rejoin_time)
         self.inner = controller
         self.rejoin_time = float(rejoin_time)
         self.name = controller.name
         self.diagnostic_names = controller.diagnostic_names
         self.at_start = bool(at_start)
-        self._ran = False
-        self._armed = False
-        self._start: float | None = None
-        self._offset: np.ndarray | None = None
-        self._rate: np.ndarray | None = None
-        self._accel = np.zeros(0)
-        self._gains: tuple[np.ndarray, np.ndarray] | None = None
+        self.state = np.zeros(STATE.size)
+        """The rejoin's scalars (:data:`STATE`), read and written by :func:`rejoin_enter`."""
+        st = self.state
+        st[_S.length], st[_S.rejoin_time] = self.rejoin_time, self.rejoin_time
+        st[_S.match_time], st[_S.rejoin_speed] = self.match_time, self.rejoin_speed
+        self.joints = np.zeros((JOINTS.size, 0))
+        """Its rows per joint (:data:`JOINTS`); sized by :meth:`prepare`."""
+
+    def prepare(self, n: int) -> None:
+        """Size the per-joint rows for ``n`` joints and read the controller's impedance
+        stiffness K_a (:func:`impedance_gains`); the first sample does it where a loop did
+        not."""
+        if self.joints.shape[1] != n:
+            joints = np.zeros((JOINTS.size, n))
+            joints[_J.stiffness] = impedance_gains(self.inner, n)[0]
+            self.joints = joints
 
     @property
     def params(self) -> Any:
@@ -134,99 +249,53 @@ class Rejoin(Controller):
     @property
     def length(self) -> float:
         """T of the current (or last) rejoin [s]: ``rejoin_time``, longer for a larger gap."""
-        return self._length
+        return float(self.state[_S.length])
 
     def reset(self) -> None:
         """Reset the controller; after its first sample a reset is a restart, and the next
         sample starts the rejoin."""
         self.inner.reset()
-        self._armed = self._ran or self.at_start
-        self._start = None
+        st = self.state
+        st[_S.armed] = 1.0 if (st[_S.ran] or self.at_start) else 0.0
+        st[_S.active] = 0.0
+
+    def begin(self, t: float, offset: np.ndarray, rate: np.ndarray, accel: np.ndarray,
+              length: float | None = None) -> None:
+        """Start a rejoin at ``t`` [s] from the gaps δ₀, δ̇₀, δ̈₀ [rad, rad/s, rad/s²] (what a
+        restart takes from the arm), over ``length`` [s] (default ``rejoin_time``)."""
+        self.prepare(len(offset))
+        joints, st = self.joints, self.state
+        joints[_J.offset], joints[_J.rate], joints[_J.accel] = offset, rate, accel
+        st[_S.start], st[_S.active] = float(t), 1.0
+        st[_S.length] = self.rejoin_time if length is None else float(length)
 
     def offset(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """δ, δ̇, δ̈ at time ``t`` [rad, rad/s, rad/s²], or None outside a rejoin."""
-        if self._start is None or self._offset is None or self._rate is None:
+        """δ, δ̇, δ̈ at time ``t`` [s] [rad, rad/s, rad/s²], or None outside a rejoin."""
+        out = np.zeros((3, self.joints.shape[1]))
+        if not rejoin_offset(self.state, self.joints, float(t), out):
             return None
-        tau = t - self._start
-        if tau >= self._length:
-            self._start = None
-            return None
-        tau = max(tau, 0.0)
-        T, Tv = self._length, self.match_time
-        s = tau / T
-        w = 1.0 - s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s)
-        dw = -30.0 * s * s * (1.0 - s) ** 2 / T
-        ddw = -60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (T * T)
-        final = 0.5 * Tv * self._rate                       # m(∞)
-        gap = self._offset + final
-        shift = w * gap - final
-        rate = dw * gap
-        accel = ddw * gap
-        if tau < Tv:
-            v = tau / Tv
-            shift = shift + Tv * self._rate * (v - v ** 3 + 0.5 * v ** 4) \
-                + Tv * Tv * 0.5 * v * v * (1.0 - v) ** 3 * self._accel
-            rate = rate + self._rate * (1.0 - 3.0 * v * v + 2.0 * v ** 3) \
-                + Tv * 0.5 * (2.0 * v - 9.0 * v ** 2 + 12.0 * v ** 3 - 5.0 * v ** 4) * self._accel
-            accel = accel - self._rate * (6.0 * v - 6.0 * v * v) / Tv \
-                + 0.5 * (2.0 - 18.0 * v + 36.0 * v ** 2 - 20.0 * v ** 3) * self._accel
-        else:
-            shift = shift + final
-        return shift, rate, accel
-
-    def _arm(self, t: float, theta_l: np.ndarray, dtheta_l: np.ndarray, tau_s: np.ndarray,
-             theta_d: np.ndarray, dtheta_d: np.ndarray, ddtheta_d: np.ndarray) -> None:
-        """Start the rejoin at ``t`` from the checked measurement and the task's reference."""
-        self._armed = False
-        n = len(theta_l)
-        if self._gains is None:
-            self._gains = impedance_gains(self.inner, n)
-        k_a = self._gains[0]
-        relief = np.divide(tau_s, k_a, out=np.zeros(n), where=k_a > 0)
-        offset = theta_l + relief - theta_d
-        rate = dtheta_l - dtheta_d
-        accel = -ddtheta_d
-        ok = np.isfinite(offset) & np.isfinite(rate) & np.isfinite(accel)
-        self._offset = np.where(ok, offset, 0.0)
-        self._rate = np.where(ok, rate, 0.0)
-        self._accel = np.where(ok, accel, 0.0)
-        gap = float(np.max(np.abs(self._offset + 0.5 * self.match_time * self._rate),
-                           initial=0.0))
-        self._length = max(self.rejoin_time, 1.875 * gap / self.rejoin_speed)
-        self._start = t
+        return out[0], out[1], out[2]
 
     def compute(self, io: np.ndarray, t: float, dt: float) -> dict[str, Any] | None:
-        if self._armed:
-            self._arm(t, io[THETA_L], io[DTHETA_L], io[TAU_S], io[THETA_D], io[DTHETA_D],
-                      io[DDTHETA_D])
-        self._ran = True
-        shift = self.offset(t)
-        if shift is None:
+        self.prepare(io.shape[1])
+        if not rejoin_enter(self.state, self.joints, io, float(t)):
             return self.inner.compute(io, t, dt)
-        task = io[THETA_D:DDTHETA_D + 1].copy()
-        io[THETA_D] += shift[0]
-        io[DTHETA_D] += shift[1]
-        io[DDTHETA_D] += shift[2]
         try:
             return self.inner.compute(io, t, dt)
         finally:
-            io[THETA_D:DDTHETA_D + 1] = task  # the log keeps the task's reference
+            rejoin_leave(self.joints, io)  # the log keeps the task's reference
 
     def step(self, measurement: Measurement, reference: Reference, dt: float) -> Command:
         """One sample through the wrapped controller's :meth:`step`, with the rejoin's
         reference (for a loop that does not call :meth:`compute`)."""
-        t = measurement.t
-        if self._armed:
-            self._arm(t, np.asarray(measurement.theta_link, dtype=float),
-                      np.asarray(measurement.dtheta_link, dtype=float),
-                      np.asarray(measurement.spring_torque, dtype=float),
-                      np.asarray(reference.theta, dtype=float),
-                      np.asarray(reference.dtheta, dtype=float),
-                      np.asarray(reference.ddtheta, dtype=float))
-        self._ran = True
-        shift = self.offset(t)
-        if shift is not None:
-            reference = Reference(t=reference.t, theta=reference.theta + shift[0],
-                                  dtheta=reference.dtheta + shift[1],
-                                  ddtheta=reference.ddtheta + shift[2])
+        n = len(np.atleast_1d(measurement.theta_link))
+        self.prepare(n)
+        io = np.zeros((IO_ROWS, n))
+        io[THETA_L], io[DTHETA_L] = measurement.theta_link, measurement.dtheta_link
+        io[TAU_S] = measurement.spring_torque
+        io[THETA_D], io[DTHETA_D] = reference.theta, reference.dtheta
+        io[DDTHETA_D] = reference.ddtheta
+        if rejoin_enter(self.state, self.joints, io, float(measurement.t)):
+            reference = Reference(t=reference.t, theta=io[THETA_D].copy(),
+                                  dtheta=io[DTHETA_D].copy(), ddtheta=io[DDTHETA_D].copy())
         return self.inner.step(measurement, reference, dt)

@@ -35,6 +35,7 @@ from sulpes.model.plant import (
 )
 from sulpes.model.robot import Robot
 from sulpes.safety.cycle import Cycle, non_finite_command
+from sulpes.safety.faults import FaultInjector
 from sulpes.signals import (
     ASSIST_TORQUE,
     IO_ROWS,
@@ -49,6 +50,14 @@ from sulpes.sim.loop_setup import (
     stack_kernel_args,
 )
 from sulpes.sim.runner import integrate, run_for
+from sulpes.sim.staged import (
+    DRAWS,
+    EVENTS,
+    REFUSED,
+    StagedCycle,
+    cycle_choice,
+    integrate_with_link,
+)
 from sulpes.sim.ticks import actuate, sense, tick_for
 
 __all__ = ["NOISE_BLOCK", "Logs", "advance"]
@@ -77,6 +86,10 @@ class Logs:
     """The forward dynamics the plant ran on, each checked against ``pin.aba``
     (:mod:`sulpes.model.dynamics`): ``"native"`` (the generated C ABA), ``"numba"`` (the numba
     ABA) or ``"pinocchio"`` (``pin.aba`` itself)."""
+    cycle: str = "kernel"
+    """How the cycle's stages ran: ``"kernel"`` (none: the controller's kernel alone, compiled),
+    ``"compiled"`` (the supervisor's and injector's stages in the compiled run,
+    :mod:`sulpes.sim.staged`) or ``"python"`` (the Python cycle every sample)."""
 
 
 def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
@@ -131,13 +144,19 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
 
     model, data = robot.model, robot.model.createData()
     link_fault = faults is not None and faults.has_link_torque
-    # The compiled ABA where the robot's dynamics passed their check against pin.aba (and no
-    # link fault needs Python at every RK4 stage); otherwise Pinocchio's ABA.
-    dynamics = None if link_fault else compiled_dynamics(model, label=robot.name)
+    cycle = Cycle(first, supervisor=supervisor, faults=faults, resets=supervisor_resets)
+    # The cycle's stages compiled (sulpes.sim.staged) where its parts are compiled kernels;
+    # else the Python cycle for every sample.
+    staged = (observer is None and (supervisor is not None or faults is not None)
+              and cycle_choice() == "compiled" and StagedCycle.eligible(cycle))
+    # The compiled ABA where the robot's dynamics passed their check against pin.aba (and a
+    # link fault, if any, is the package injector's compiled hook, not Python at every RK4
+    # stage); otherwise Pinocchio's ABA.
+    dynamics = None if link_fault and type(faults) is not FaultInjector \
+        else compiled_dynamics(model, label=robot.name)
     aba, world = pin.aba, ABA_CONVENTION
     q_stage, v_stage, tau_link = w[XS_ROW], w[XS_ROW + 1], w[TAU_LINK]
     plain = count == 1 and not link_fault
-    cycle = Cycle(first, supervisor=supervisor, faults=faults, resets=supervisor_resets)
     kernel = getattr(first, "kernel", None)
     tick = None
     kernel_args: tuple[np.ndarray, ...] = ()
@@ -150,9 +169,15 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
     accel = np.zeros(m)
     report_every = max(samples // 100, 1)
     used = "pinocchio" if dynamics is None else dynamics.kind
+    how = ("compiled" if staged and dynamics is not None else "python") if tick is None \
+        else "kernel"
     wall_start = time.perf_counter()
     try:
-        if dynamics is not None:
+        if dynamics is not None and staged:
+            accel = _staged_loop(timing, noise_block, sources, run_block, n, w, pat, ring, io,
+                                 log, accel, cycle, extra_diag, supervisor_state,
+                                 dynamics.copy(), progress, report_every)
+        elif dynamics is not None:
             accel = _compiled_loop(timing, noise_block, sources, run_block, n, tick, w, pat,
                                    ring, io, log, accel, kernel_args, cycle, observer,
                                    extra_diag, supervisor_state,
@@ -169,12 +194,12 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
         error.logs = Logs(log[:, :rows].copy(), diag_names,
                           {key: value[:rows].copy() for key, value in extra_diag.items()},
                           None if supervisor_state is None else supervisor_state[:rows].copy(),
-                          time.perf_counter() - wall_start, w[0:4].copy(), None, used)
+                          time.perf_counter() - wall_start, w[0:4].copy(), None, used, how)
         raise
     check_guard_rows(io_buffer, io_rows, first)
     rk4_stage(4, h, w, accel, pat, 0)
     return Logs(log, diag_names, extra_diag, supervisor_state, time.perf_counter() - wall_start,
-                w[0:4].copy(), w[TAU_M].copy(), used)
+                w[0:4].copy(), w[TAU_M].copy(), used, how)
 
 
 def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSource],
@@ -217,11 +242,103 @@ def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseS
             _tick_with_stages(i, j, i % block, k, (first + i) * period, period, w, pat,
                               noise_block, ring, lag, io, log, h, accel, cycle, observer,
                               extra_diag, timing.logged, supervisor_state)
-            integrate(substeps, j, h, w, pat, accel, const, work, entry, n, buf)
+            _integrate(substeps, j, h, w, pat, accel, const, work, entry, n, buf, first,
+                       cycle.faults)
             i += 1
         if progress is not None and (i % report_every == 0 or i == samples):
             progress(i / samples)
     return accel
+
+
+def _staged_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSource],
+                 run_block: np.ndarray, n: int, w: np.ndarray, pat: np.ndarray, ring: np.ndarray,
+                 io: np.ndarray, log: np.ndarray, accel: np.ndarray, cycle: Cycle,
+                 extra_diag: dict[str, np.ndarray], supervisor_state: np.ndarray | None,
+                 dynamics: CompiledDynamics, progress: Callable[[float], None] | None,
+                 report_every: int) -> np.ndarray:
+    """The samples of :func:`advance` through the compiled cycle (:mod:`sulpes.sim.staged`):
+    blocks of samples in one call each, back in Python for what only Python does (the
+    supervisor's event records, the guard's error, the injector's draws, an operator's restart:
+    that sample runs the Python cycle)."""
+    h, period, substeps, lag = timing.plant_dt, timing.period, timing.substeps, timing.lag
+    samples, log_every, first = timing.samples, timing.log_every, timing.first
+    const, work, entry = dynamics.const, dynamics.work, dynamics.entry
+    buf = np.zeros((4, n))
+    block = noise_block.shape[0]
+    parts = StagedCycle(cycle, n, supervisor_state, extra_diag.get("controller_ran"))
+    status, run, faults = parts.status, parts.run, cycle.faults
+    status[4] = cycle._idle
+    drawn = -1  # the last noise block drawn
+    reported = 0
+    i = 0
+    while i < samples:
+        if i // block != drawn:
+            drawn = i // block
+            for r, source in enumerate(sources):
+                source.block(run_block)
+                noise_block[:, :, r * n:(r + 1) * n] = run_block
+        end = min(samples, (i // block + 1) * block, (i // report_every + 1) * report_every)
+        if cycle.resets:
+            restart = _first_sample_at(cycle.resets[0], first, period, i)
+            if restart == i:  # the Python cycle resets the supervisor and the controller
+                cycle._idle = int(status[4])
+                j = i * substeps
+                k = i // log_every if i % log_every == 0 else -1
+                _tick_with_stages(i, j, i % block, k, (first + i) * period, period, w, pat,
+                                  noise_block, ring, lag, io, log, h, accel, cycle, None,
+                                  extra_diag, timing.logged, supervisor_state)
+                _integrate(substeps, j, h, w, pat, accel, const, work, entry, n, buf, first,
+                           cycle.faults)
+                status[4] = cycle._idle
+                i += 1
+                if progress is not None and (i % report_every == 0 or i == samples):
+                    progress(i / samples)
+                    reported = i
+                continue
+            end = min(end, restart)
+        stopped = run(i, end, first, substeps, period, log_every, noise_block, w, pat, ring,
+                      lag, io, log, h, accel, const, work, entry, n, buf, parts.kernel_args,
+                      parts.flags, parts.sup, parts.inj, parts.rejoin_arrays, parts.scratch,
+                      parts.codes, status, parts.sup_log, parts.ran_log)
+        reason = int(status[0])
+        if reason == EVENTS:
+            parts.record((first + stopped - 1) * period)
+        elif reason == REFUSED:
+            t = (first + stopped) * period
+            parts.record(t)
+            drive, sent = parts.refused()
+            k = stopped // log_every if stopped % log_every == 0 else -1
+            _refuse(drive, t, k, io, log, sent)
+        elif reason == DRAWS:
+            faults.refill()
+        i = stopped
+        if progress is not None and i != reported and (i % report_every == 0 or i == samples):
+            progress(i / samples)
+            reported = i
+    cycle._idle = int(status[4])
+    return accel
+
+
+def _integrate(substeps: int, j: int, h: float, w: np.ndarray, pat: np.ndarray,
+               accel: np.ndarray, const: np.ndarray, work: np.ndarray, entry: int, n: int,
+               buf: np.ndarray, first: int, faults: FaultInjector | None) -> None:
+    """The plant over one control period on the compiled ABA, with the injector's link
+    torque at every RK4 stage where it has link faults."""
+    if faults is not None and faults.has_link_torque:
+        integrate_with_link(substeps, j, h, w, pat, accel, const, work, entry, n, buf,
+                            first * substeps, faults.table, faults.memory, faults.order,
+                            faults.bounds, np.zeros(n))
+    else:
+        integrate(substeps, j, h, w, pat, accel, const, work, entry, n, buf)
+
+
+def _first_sample_at(when: float, first: int, period: float, start: int) -> int:
+    """The first sample ``i`` ≥ ``start`` whose time (``first`` + i) · ``period`` is at or
+    after ``when`` [s] (the cycle's test of a restart's time, to 1e-12 s)."""
+    i = max(start, math.floor(when / period) - first - 2)
+    while when > (first + i) * period + 1e-12:
+        i += 1
+    return i
 
 
 def _loop(first: int, samples: int, substeps: int, period: float, log_every: int,

@@ -72,6 +72,7 @@ def assemble(robot: Robot, run: Run, timing: Timing, logs: Logs, index: int, *,
                         extra={"measurement_delay_s": timing.measurement_delay,
                                "t0_s": timing.t0,
                                "log_every": timing.log_every, "dynamics": logs.dynamics,
+                               "cycle": logs.cycle,
                                "final_state": jsonable(dataclasses.asdict(PlantState(
                                    *logs.final_state[:, columns].copy()))),
                                **(run.metadata or {})})
