@@ -117,14 +117,15 @@ def test_log_complete_fails_when_the_injector_skips_a_fault(arm, monkeypatch):
     _planted_dropout(monkeypatch)
     params = SoakParams(duration=0.4, seed=0, chunk=0.2, reset_after=0.1)
     assert run_soak(arm, params)["log_complete"] is True
-    original = FaultInjector.corrupt
+    from sulpes.safety.faults import TABLE
 
-    def lazy(self, m):  # the injector forgets its first sample of the fault
-        if abs(m.t - 0.1) < 1e-9:
-            return original(FaultInjector((), self.n, self.dt), m)
-        return original(self, m)
+    original = FaultInjector.__init__
 
-    monkeypatch.setattr(FaultInjector, "corrupt", lazy)
+    def late(self, faults, n, dt, seed=0):  # the injector forgets each fault's first sample
+        original(self, faults, n, dt, seed)
+        self.table[:, TABLE.index.low] += dt
+
+    monkeypatch.setattr(FaultInjector, "__init__", late)
     assert run_soak(arm, params)["log_complete"] is False
 
 
@@ -143,3 +144,28 @@ def test_log_complete_fails_when_the_supervisor_loses_an_event(arm, monkeypatch)
     monkeypatch.setattr(Supervisor, "_record", forgetful)
     d = run_soak(arm, params)
     assert d["stops"] == 0 and d["log_complete"] is False
+
+
+def test_a_chunk_a_whole_number_of_cycles_on_reuses_the_first_reference(arm):
+    import numpy as np
+
+    from sulpes.sim.setup import plant_grid, run_reference
+    from sulpes.studies.scenarios import case1
+    from sulpes.tasks import solve_joint_trajectory
+
+    scenario = case1(duration=0.3)
+    cycle = scenario.task.cycle
+    first = run_reference(arm, scenario, repeat=True)
+    for k in (2, 7):  # cycles on
+        t0 = k * cycle + 0.1
+        later = run_reference(arm, scenario, t0=t0, repeat=True)
+        assert np.array_equal(later.t, plant_grid(0.3, scenario.dt, t0))
+        assert later.theta is run_reference(arm, scenario, t0=0.1, repeat=True).theta
+        fresh = solve_joint_trajectory(arm, scenario.task, later.t, cache=False)
+        # the task's phase rounds differently; the IK's acceleration resolves ~1e-9 rad/s²
+        for key, tolerance in (("theta", 1e-12), ("dtheta", 1e-10), ("ddtheta", 1e-7)):
+            np.testing.assert_allclose(getattr(later, key), getattr(fresh, key), rtol=0,
+                                       atol=tolerance)
+    assert first.theta is run_reference(arm, scenario, t0=3 * cycle, repeat=True).theta
+    # off the cycle, or without repeat, the reference is solved at its own times
+    assert run_reference(arm, scenario, t0=0.05).theta is not first.theta

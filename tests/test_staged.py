@@ -12,7 +12,7 @@ import pytest
 
 from sulpes.errors import ConfigError
 from sulpes.model.plant import NonFiniteCommandError
-from sulpes.safety import Fault, FaultInjector, Rejoin, Supervisor, SupervisorParams
+from sulpes.safety import Fault, FaultInjector, Operator, Rejoin, Supervisor, SupervisorParams
 from sulpes.safety.faults import FAULT_KINDS
 from sulpes.sim.result import SimulationResult
 from sulpes.studies.scenarios import case1, make_controller, plant_times, run_scenario
@@ -37,12 +37,14 @@ def _fault(kind: str) -> Fault:
 
 
 def _run(monkeypatch, cycle: str, arm, reference, faults, *, supervisor: bool = True,
-         resets=(), controller: str = "uppac", seed: int = 3):
+         resets=(), controller: str = "uppac", seed: int = 3, operator: float | None = None):
     monkeypatch.setenv("SULPES_CYCLE", cycle)
     scenario, trajectory = reference
     sup = Supervisor(SupervisorParams.for_robot(arm), arm.nq) if supervisor else None
     injector = FaultInjector(faults, arm.nq, scenario.dt, seed=seed) if faults else None
     law = Rejoin(make_controller(scenario, controller, arm.nq, robot=arm))
+    if operator is not None:
+        sup = Operator(sup, law, operator)
     result = run_scenario(arm, scenario, law, trajectory=trajectory, supervisor=sup,
                           faults=injector, supervisor_resets=resets)
     return result, sup, injector
@@ -68,6 +70,7 @@ def _same(a, b) -> None:
     for key in xa:
         assert np.array_equal(xa[key], xb[key], equal_nan=True), key
     if sa is not None:
+        sa, sb = getattr(sa, "supervisor", sa), getattr(sb, "supervisor", sb)
         ea = [(e.t, e.kind, e.joint, e.reason) for e in sa.events]
         eb = [(e.t, e.kind, e.joint, e.reason) for e in sb.events]
         assert ea == eb
@@ -98,6 +101,18 @@ def test_a_restart_with_the_rejoin_and_many_draws_run_the_same(monkeypatch, arm,
     kinds = [e.kind for e in compiled[1].events]
     assert "stop" in kinds and "reset" in kinds
     assert compiled[2].acted[1][2] == round(DURATION / 1e-4)   # every sample, > 4096 draws
+
+
+def test_an_operator_restarts_at_the_same_sample(monkeypatch, arm, reference):
+    # a dropout stops the run; the operator resets 50 ms after the stop has come to rest
+    faults = (Fault("dropout", 0.1, 2e-3, "theta_motor", 0),)
+    compiled = _run(monkeypatch, "compiled", arm, reference, faults, operator=0.05)
+    python = _run(monkeypatch, "python", arm, reference, faults, operator=0.05)
+    _same(compiled, python)
+    rest = next(e.t for e in compiled[1].events if e.kind == "stopped")
+    assert compiled[1].resets == python[1].resets
+    assert compiled[1].resets[0] == pytest.approx(rest + 0.05, abs=1e-4)
+    assert [e.t for e in compiled[1].events if e.kind == "reset"] == compiled[1].resets
 
 
 @pytest.mark.parametrize("controller", ["nnsmc", "blftc"])

@@ -2,6 +2,7 @@
 
 from sulpes.safety.faults import FAULT_KINDS, SENSOR_CHANNELS, Fault, FaultInjector, perturbed_robot
 from sulpes.safety.invariants import InvariantReport, check_invariants
+from sulpes.safety.operator import Operator
 from sulpes.safety.supervisor import (
     NORMAL,
     STOPPED,
@@ -20,6 +21,7 @@ __all__ = [
     "perturbed_robot",
     "InvariantReport",
     "check_invariants",
+    "Operator",
     "NORMAL",
     "STOPPING",
     "STOPPED",

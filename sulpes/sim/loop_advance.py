@@ -278,8 +278,9 @@ def _staged_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSou
                 source.block(run_block)
                 noise_block[:, :, r * n:(r + 1) * n] = run_block
         end = min(samples, (i // block + 1) * block, (i // report_every + 1) * report_every)
-        if cycle.resets:
-            restart = _first_sample_at(cycle.resets[0], first, period, i)
+        due = parts.next_restart()
+        if due is not None:
+            restart = _first_sample_at(due, first, period, i)
             if restart == i:  # the Python cycle resets the supervisor and the controller
                 cycle._idle = int(status[4])
                 j = i * substeps

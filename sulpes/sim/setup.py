@@ -87,13 +87,34 @@ def plant_grid(duration: float, plant_dt: float, t0: float = 0.0) -> np.ndarray:
 
 
 def run_reference(robot: Robot, definition: StartDefinition, *, duration: float | None = None,
-                  t0: float = 0.0, plant_dt: float | None = None) -> JointTrajectory:
+                  t0: float = 0.0, plant_dt: float | None = None,
+                  repeat: bool = False) -> JointTrajectory:
     """The joint reference of a run: the task's IK on the plant grid (:func:`plant_grid`) from
     ``t0`` over ``duration``, of step ``plant_dt`` (defaults: the definition's duration and
-    step)."""
+    step).
+
+    With ``repeat``, a task that repeats (:attr:`~sulpes.tasks.Task.repeats`) with a cycle of
+    whole plant steps gives from ``t0`` the reference it gives from ``t0`` modulo its cycle,
+    on this run's times: the IK of the same content, which its cache serves (a soak's chunks
+    solve one reference between them instead of one each).  The IK solves each reference's
+    first point afresh, from the same starts, so the two are the same IK at the same task
+    points; they differ by the rounding of the task's phase at a large ``t0`` (1e-13 rad after
+    an hour)."""
     length = definition.duration if duration is None else duration
     step = definition.dt if plant_dt is None else plant_dt
-    return solve_joint_trajectory(robot, definition.task, plant_grid(length, step, t0))
+    times = plant_grid(length, step, t0)
+    task = definition.task
+    if repeat and task.repeats:
+        cycle = task.cycle / step
+        steps = round(cycle)
+        if steps > 0 and abs(cycle - steps) < 1e-9 * max(cycle, 1.0):
+            start = round(t0 / step) % steps
+            if start != round(t0 / step):
+                same = solve_joint_trajectory(robot, task, plant_grid(length, step,
+                                                                      start * step))
+                return JointTrajectory(t=times, theta=same.theta, dtheta=same.dtheta,
+                                       ddtheta=same.ddtheta)
+    return solve_joint_trajectory(robot, task, times)
 
 
 def droop_start(robot: Robot, definition: StartDefinition, trajectory: JointTrajectory, *,

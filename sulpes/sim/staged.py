@@ -19,7 +19,8 @@ or done differently:
   records with their reasons, at that sample's time);
 * a command that is not finite (the guard: the loop raises with the log up to that sample);
 * a sample before which the injector must draw random numbers (its own generator, in blocks);
-* an operator's restart (the loop runs that sample through the Python cycle, which resets).
+* an operator's restart, scheduled or by an :class:`~sulpes.safety.operator.Operator` (the loop
+  runs that sample through the Python cycle, which resets).
 
 Where the controller is not a compiled one (a plain Python law, a trainer), or an observer is
 given, the loop runs the Python cycle for every sample instead (:mod:`sulpes.sim.loop_advance`).
@@ -52,6 +53,7 @@ from sulpes.safety.faults import (
 )
 from sulpes.safety.layout import CHANNEL_ROWS as _CHANNELS
 from sulpes.safety.layout import EVENT, SCALARS
+from sulpes.safety.operator import Operator
 from sulpes.safety.rejoin import Rejoin, rejoin_enter, rejoin_leave
 from sulpes.safety.sensors import supervisor_check
 from sulpes.safety.stop import supervisor_command
@@ -260,6 +262,9 @@ class StagedCycle:
                  controller_ran: np.ndarray | None) -> None:
         controller, supervisor, faults = cycle.controller, cycle.supervisor, cycle.faults
         self.cycle = cycle
+        self.operator = supervisor if type(supervisor) is Operator else None
+        if self.operator is not None:
+            supervisor = self.operator.supervisor
         self.rejoin = controller if type(controller) is Rejoin else None
         inner = controller if self.rejoin is None else controller.inner
         self.inner = inner
@@ -301,16 +306,20 @@ class StagedCycle:
         """Whether a staged run can run ``cycle``: its controller (or the one a
         :class:`~sulpes.safety.rejoin.Rejoin` wraps) is a compiled one whose ``compute`` is its
         kernel, and its supervisor and injector are the package's own (a subclass may do
-        anything in Python)."""
+        anything in Python); an :class:`~sulpes.safety.operator.Operator` of the package's
+        supervisor is its supervisor's arrays and a rule the loop applies between blocks."""
         controller = cycle.controller
         inner = controller.inner if type(controller) is Rejoin else controller
         return (isinstance(inner, KernelController)
                 and type(inner).compute is KernelController.compute
-                and (cycle.supervisor is None or type(cycle.supervisor) is Supervisor)
+                and (cycle.supervisor is None or type(cycle.supervisor) is Supervisor
+                     or (type(cycle.supervisor) is Operator
+                         and type(cycle.supervisor.supervisor) is Supervisor))
                 and (cycle.faults is None or type(cycle.faults) is FaultInjector))
 
     def record(self, t: float) -> None:
-        """Turn the events the last sample's supervisor wrote into its records at ``t``."""
+        """Turn the events the last sample's supervisor wrote into its records at ``t`` (and
+        let the operator, if any, notice what they did)."""
         supervisor, status = self.supervisor, self.status
         if supervisor is None:
             return
@@ -319,6 +328,15 @@ class StagedCycle:
             if count:
                 supervisor._codes[:count] = self.codes[table, :count]
                 supervisor._record(t, count, torque)
+        if self.operator is not None:
+            self.operator.noticed(t)
+
+    def next_restart(self) -> float | None:
+        """When the next restart is due [s]: the cycle's scheduled one or the operator's."""
+        due = [r for r in (self.cycle.resets[0] if self.cycle.resets else None,
+                           None if self.operator is None else self.operator.due)
+               if r is not None]
+        return min(due) if due else None
 
     def refused(self) -> tuple[np.ndarray, np.ndarray]:
         """The refused sample's (drive, sent) torques."""

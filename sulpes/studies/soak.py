@@ -45,7 +45,8 @@ from sulpes.errors import ConfigError, ResultFileError
 from sulpes.model.robot import Robot
 from sulpes.safety.faults import Fault, FaultInjector
 from sulpes.safety.invariants import INVARIANTS, LAYERS, check_invariants
-from sulpes.safety.supervisor import NORMAL, STOPPED, Rejoin, Supervisor, SupervisorParams
+from sulpes.safety.operator import Operator
+from sulpes.safety.supervisor import NORMAL, Rejoin, Supervisor, SupervisorParams
 from sulpes.sim.resume import Resume
 from sulpes.sim.setup import run_reference
 from sulpes.studies.soak_checks import (
@@ -136,48 +137,6 @@ def draw_faults(rng: np.random.Generator, start: float, end: float, rate: float,
     return faults
 
 
-class _Operator:
-    """The supervisor with the scripted operator: it resets the supervisor and the controller
-    ``reset_after`` seconds after a stop has come to rest (the motor held at standstill)."""
-
-    def __init__(self, supervisor: Supervisor, controller: Any, reset_after: float) -> None:
-        self.supervisor = supervisor
-        self.controller = controller
-        self.reset_after = reset_after
-        self.due: float | None = None
-        self.resets: list[float] = []
-
-    @property
-    def state(self) -> int:
-        return self.supervisor.state
-
-    @property
-    def events(self) -> list[Any]:
-        return self.supervisor.events
-
-    @property
-    def params(self) -> SupervisorParams:
-        return self.supervisor.params
-
-    def reset(self, t: float) -> None:
-        self.supervisor.reset(t)
-
-    def check(self, m: Any, dt: float) -> Any:
-        if self.due is not None and m.t >= self.due - 1e-12:
-            self.due = None
-            self.resets.append(m.t)
-            self.supervisor.reset(m.t)
-            self.controller.reset()
-        return self.supervisor.check(m, dt)
-
-    def command(self, t: float, dt: float, torque: np.ndarray | None, m: Any,
-                assist: np.ndarray | None = None) -> np.ndarray:
-        out = self.supervisor.command(t, dt, torque, m, assist)
-        if self.supervisor.state == STOPPED and self.due is None:
-            self.due = t + self.reset_after
-        return out
-
-
 def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
              progress: Callable[[float, dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Run the soak and return the ``soak.json`` document.
@@ -199,8 +158,8 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
     # task's from where the arm is held (Rejoin).
     controller = Rejoin(make_controller(base, params.controller, robot.nq, robot=robot))
     supervisor_params = SupervisorParams.for_robot(robot)
-    operator = _Operator(Supervisor(supervisor_params, robot.nq), controller,
-                         params.reset_after)
+    operator = Operator(Supervisor(supervisor_params, robot.nq), controller,
+                        params.reset_after)
     scheduled: list[Fault] = []
     keys = (*INVARIANTS, *LAYERS)
     worst = {k: -math.inf for k in keys}
@@ -218,7 +177,7 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
     scenario = dataclasses.replace(base, duration=chunk, seed=params.seed * 100003)
     for c in range(chunks):
         steps = round(chunk / dt)
-        trajectory = run_reference(robot, scenario, t0=t0)
+        trajectory = run_reference(robot, scenario, t0=t0, repeat=True)
         # Faults start and end inside this chunk (its injector is its own).
         faults = draw_faults(rng, t0, t0 + chunk - dt, params.fault_rate, robot.nq, dt)
         scheduled += faults

@@ -121,6 +121,13 @@ class Task(abc.ABC):
         """Duration of one repetition of the motion [s] (the whole path for a sampled one)."""
 
     @property
+    def repeats(self) -> bool:
+        """Whether the motion repeats with its :attr:`cycle` from t = 0 on: P_d(t + cycle) =
+        P_d(t) for every t ≥ 0 (so a reference is the same one cycle later).  False unless a
+        task says so."""
+        return False
+
+    @property
     def normal(self) -> np.ndarray:
         """Unit normal u × v of the task's plane, shape (3,)."""
         u, v = self.plane
@@ -175,3 +182,7 @@ class _PlanarCurve(Task):
     @property
     def cycle(self) -> float:
         return float(self.period)
+
+    @property
+    def repeats(self) -> bool:
+        return True

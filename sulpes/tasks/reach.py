@@ -57,6 +57,10 @@ class ReachTask(Task):
     def cycle(self) -> float:
         return self.dwell_start + 2 * self.move_time + self.dwell_goal
 
+    @property
+    def repeats(self) -> bool:
+        return True
+
     def _profile(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """σ, dσ/dt, d²σ/dt² at times t (before t = 0 the hand rests at ``start``)."""
         t = np.asarray(t, dtype=float)
