@@ -3,6 +3,7 @@
     python benchmarks/bench.py                     # (a) step latency, (b) closed loop, (c) sweep
     python benchmarks/bench.py --reproduce         # also (d): reproduce --case all
     python benchmarks/bench.py --faults            # also (e): the whole fault campaign
+    python benchmarks/bench.py --soak 3600         # also (g): the one-hour soak
     python benchmarks/bench.py --duration 2 --steps 20000 --sweep-runs 8   # a quicker look
 
 (a) Controller step latency through the ``Controller`` interface (``step()`` with a
@@ -27,12 +28,17 @@
     tiny duration and subtracted.
 (d) Wall time of ``sulpes reproduce --case all`` (a fresh process, as a user runs it).
 (e) Wall time of ``sulpes faults`` (the whole campaign, a fresh process).
+(e') Campaign rows through the compiled cycle (sulpes.sim.staged) beside the same rows through
+    the Python cycle (``SULPES_CYCLE=python``), in this process.
 (f) Cold start: ``sulpes run`` in a fresh process with an empty numba cache (the first run
     after an install), then again (every later run).
+(g) ``sulpes soak`` (``--soak 3600``: the hour) in a fresh process, with its memory after each
+    chunk, beside a 30 s soak on the compiled and on the Python cycle.
 
 Figures are printed, never asserted: this machine is shared and noisy.  Targets: (b) ≥ 50×
 real time for the whole call, (b') ≥ 20×; (a) p50 ≤ 3 µs, p99 ≤ 10 µs; (c) ≥ 1.7× the
-single-run rate on 2 cores, fixed cost ≤ 50 ms per run; (d) ≤ 10 s; (e) ≤ 30 s; (f) ≤ 10 s.
+single-run rate on 2 cores, fixed cost ≤ 50 ms per run; (d) ≤ 10 s and < 500 MB; (e) ≤ 30 s;
+(f) ≤ 10 s; (g) an hour in ≤ 5 min, with flat memory.
 A sweep row whose runs failed is reported as FAILED, and the benchmark then exits 1.
 """
 
@@ -45,6 +51,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -316,17 +323,106 @@ def sweep_speedup(runs: int, duration: float) -> bool:
     return not failures
 
 
-def command_wall_time(label: str, args: list[str], target: str) -> None:
-    """The command's wall time in a fresh process; its exit status is printed (1: a verdict of
-    the command failed, which says nothing of its speed); any other status stops the benchmark."""
+def command_wall_time(label: str, args: list[str], target: str,
+                      env: dict[str, str] | None = None) -> float:
+    """The command's wall time in a fresh process, and its peak resident memory (the
+    largest of the process and its workers); its exit status is printed (1: a verdict of the
+    command failed, which says nothing of its speed); any other status stops the benchmark.
+    Returns the wall time [s]."""
     with tempfile.TemporaryDirectory() as folder:
         started = time.perf_counter()
-        done = subprocess.run([sys.executable, "-m", "sulpes.commands.cli", *args, "--out",
-                               str(Path(folder) / "out"), "--quiet"], stdout=subprocess.DEVNULL)
+        done = subprocess.run([sys.executable, "-c", _PEAK, *args, "--out",
+                               str(Path(folder) / "out"), "--quiet"], stdout=subprocess.PIPE,
+                              text=True, env=None if env is None else {**os.environ, **env})
         elapsed = time.perf_counter() - started
         if done.returncode not in (0, 1):
             raise SystemExit(f"{label}: exited {done.returncode}")
-        print(f"{label}: {elapsed:.1f} s ({target}; exit status {done.returncode})")
+        peak = done.stdout.strip().splitlines()[-1] if done.stdout.strip() else "?"
+        print(f"{label}: {elapsed:.1f} s, peak memory {peak} MB ({target}; exit status "
+              f"{done.returncode})")
+    return elapsed
+
+
+_PEAK = """
+import resource, sys
+from sulpes.commands.cli import main
+try:
+    code = main(sys.argv[1:])
+except SystemExit as stop:
+    code = stop.code
+peak = max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF,
+                                                          resource.RUSAGE_CHILDREN))
+print(f"{peak / 1024:.0f}")
+sys.exit(code if isinstance(code, int) else 1)
+"""
+"""A command run in a fresh process that prints its peak resident memory [MB] (Linux reports
+ru_maxrss in KiB) as its last line."""
+
+
+def staged_cycle(rows: Sequence[str] = ("nominal", "encoder_spike", "dropout_ten",
+                                        "missed_cycles")) -> None:
+    """(e') Campaign rows (3 s, UPPAC, supervisor and faults) through the compiled cycle
+    (sulpes.sim.staged) and through the Python cycle (``SULPES_CYCLE=python``), in this
+    process, best of 3 each."""
+    from sulpes.studies.campaign_cases import fault_cases
+    from sulpes.studies.campaign_run import simulate_case
+
+    robot = load_robot(shipped_urdf())
+    cases = [case for case in fault_cases() if case.name in rows]
+    figures: dict[str, float] = {}
+    for choice in ("compiled", "python"):
+        os.environ["SULPES_CYCLE"] = choice
+        simulate_case(robot, cases[0], "uppac")  # compiled once, or loaded from the cache
+        best = math.inf
+        for _ in range(3):
+            started = time.perf_counter()
+            for case in cases:
+                simulate_case(robot, case, "uppac")
+            best = min(best, time.perf_counter() - started)
+        figures[choice] = best
+    os.environ.pop("SULPES_CYCLE", None)
+    simulated = sum(case.duration for case in cases)
+    print(f"(e') {len(cases)} campaign rows ({simulated:g} s simulated, UPPAC, supervisor and "
+          "faults), best of 3")
+    for choice, label in (("compiled", "compiled cycle"), ("python", "Python cycle (baseline)")):
+        print(f"    {label:24s} {figures[choice]:6.2f} s   real-time factor "
+              f"{simulated / figures[choice]:6.1f}×")
+    print(f"    compiled / Python = {figures['python'] / figures['compiled']:.1f}×")
+
+
+def soak_time(duration: float) -> None:
+    """(g) ``sulpes soak`` in a fresh process (target for an hour: <= 5 min, flat memory),
+    beside a 30 s soak on the Python cycle and on the compiled one in this process."""
+    import json
+
+    from sulpes.studies.soak import SoakParams, run_soak
+
+    robot = load_robot(shipped_urdf())
+    short = {}
+    for choice in ("compiled", "python"):
+        os.environ["SULPES_CYCLE"] = choice
+        short[choice] = run_soak(robot, SoakParams(duration=30.0, seed=1))["wall_time_s"]
+    os.environ.pop("SULPES_CYCLE", None)
+    print(f"(g) soak, UPPAC, seed 1: 30 s on the compiled cycle {short['compiled']:.1f} s, on the "
+          f"Python cycle (baseline) {short['python']:.1f} s: "
+          f"{short['python'] / short['compiled']:.1f}×")
+    with tempfile.TemporaryDirectory() as folder:
+        started = time.perf_counter()
+        done = subprocess.run([sys.executable, "-m", "sulpes.commands.cli", "soak", "--duration",
+                               f"{duration:g}", "--seed", "1", "--out", folder, "--quiet"],
+                              stdout=subprocess.DEVNULL)
+        elapsed = time.perf_counter() - started
+        if done.returncode not in (0, 1):
+            raise SystemExit(f"(g) sulpes soak: exited {done.returncode}")
+        document = json.loads((Path(folder) / "soak.json").read_text())
+    memory = document["memory"]
+    resident = memory["resident_mb_after_chunk"]
+    target = 300.0 * duration / 3600.0
+    print(f"    sulpes soak --duration {duration:g}: {elapsed:.1f} s ({duration / elapsed:.1f}× "
+          f"real time; target <= {target:.0f} s: {'met' if elapsed <= target else 'not met'}); "
+          f"resident memory {min(resident):.0f}–{max(resident):.0f} MB over "
+          f"{len(resident)} chunks, growth without the reference cache "
+          f"{memory['growth_without_ik_cache_mb']:.1f} MB; {document['stops']} stops")
 
 
 def main() -> int:
@@ -335,7 +431,10 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=20.0, help="simulated time for (b)")
     parser.add_argument("--sweep-runs", type=int, default=32, help="runs in (c); 0 skips it")
     parser.add_argument("--reproduce", action="store_true", help="also run (d)")
-    parser.add_argument("--faults", action="store_true", help="also run (e)")
+    parser.add_argument("--faults", action="store_true", help="also run (e) and (e')")
+    parser.add_argument("--soak", type=float, default=0.0, metavar="SECONDS",
+                        help="also run (g): a soak of this simulated time (3600 for the "
+                             "target)")
     parser.add_argument("--quick", action="store_true",
                         help="skip (b') the Panda and (f) the cold start")
     args = parser.parse_args()
@@ -352,10 +451,16 @@ def main() -> int:
     if args.sweep_runs:
         ok = sweep_speedup(args.sweep_runs, 2.0)
     if args.reproduce:
-        command_wall_time("(d) sulpes reproduce --case all", ["reproduce", "--case", "all"],
-                          "target <= 10 s")
+        command_wall_time("(d) sulpes reproduce --case all --no-figures",
+                          ["reproduce", "--case", "all", "--no-figures"],
+                          "target <= 10 s, < 500 MB")
+        command_wall_time("(d) sulpes reproduce --case all (with its figures)",
+                          ["reproduce", "--case", "all"], "target <= 10 s, < 500 MB")
     if args.faults:
+        staged_cycle()
         command_wall_time("(e) sulpes faults", ["faults"], "target <= 30 s")
+    if args.soak:
+        soak_time(args.soak)
     return 0 if ok else 1
 
 

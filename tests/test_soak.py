@@ -169,3 +169,23 @@ def test_a_chunk_a_whole_number_of_cycles_on_reuses_the_first_reference(arm):
     assert first.theta is run_reference(arm, scenario, t0=3 * cycle, repeat=True).theta
     # off the cycle, or without repeat, the reference is solved at its own times
     assert run_reference(arm, scenario, t0=0.05).theta is not first.theta
+
+
+def test_i3_is_attributed_to_the_patient_only_inside_a_patient_fault(arm, monkeypatch):
+    # a spasm at 0.1 s: every sample where the spring's rate breaks its bound lies in it (or
+    # in the settle time after it)
+    def spasm(rng, start, end, rate, n, dt):
+        return [Fault("link_torque", 0.1, 0.05, joint=1, magnitude=40.0)] if start < 0.1 else []
+
+    monkeypatch.setattr(soak, "draw_faults", spasm)
+    document = run_soak(arm, SoakParams(duration=0.4, seed=0, chunk=0.2, reset_after=0.1))
+    split = document["i3_attribution"]
+    assert not document["invariants"]["I3"]["held"]
+    assert split["violating_samples"] > 0 and split["outside"] == 0
+    assert split["worst_outside"] is None and split["first_outside_s"] is None
+    # the same spasm with no settle time: what breaks after the spasm's end is counted outside
+    short = run_soak(arm, SoakParams(duration=0.4, seed=0, chunk=0.2, reset_after=0.1,
+                                     patient_settle=1e-9))["i3_attribution"]
+    assert short["violating_samples"] == split["violating_samples"]
+    assert short["outside"] > 0 and short["first_outside_s"] >= 0.15 - 1e-9
+    assert short["worst_outside"] > 0

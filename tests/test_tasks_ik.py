@@ -235,3 +235,35 @@ def test_the_posture_rows_are_the_exact_gradient(joints, panda4, tmp_path):
         errors = [np.max(np.abs(a[m:] - solver._posture_gradient_fd(q, h))) / scale
                   for h in (1e-3, 1e-4)]
         assert errors[1] < 1e-6 and errors[1] < 0.02 * errors[0]  # h²: 100× smaller
+
+
+def test_a_repeating_task_is_solved_for_one_cycle_and_repeated(arm, monkeypatch):
+    import sulpes.tasks.ik as ik
+
+    task = CircleTask(period=0.5)
+    times = 1e-3 * np.arange(1301)             # 1.3 s: two cycles and part of a third
+    tiled = solve_joint_trajectory(arm, task, times, cache=False)
+    per = 500
+    assert np.array_equal(tiled.theta[per:2 * per], tiled.theta[:per])   # repeated exactly
+    assert np.array_equal(tiled.ddtheta[2 * per:], tiled.ddtheta[:len(times) - 2 * per])
+    monkeypatch.setattr(ik, "_samples_per_cycle", lambda *args: 0)
+    solved = solve_joint_trajectory(arm, task, times, cache=False)
+    assert not np.array_equal(solved.theta[per:2 * per], solved.theta[:per])
+    # the same IK at the same task points: a continued solve agrees to the IK's resolution
+    for key, tolerance in (("theta", 1e-12), ("dtheta", 1e-10), ("ddtheta", 1e-7)):
+        np.testing.assert_allclose(getattr(tiled, key), getattr(solved, key), rtol=0,
+                                   atol=tolerance)
+
+
+def test_only_a_repeating_task_on_a_grid_of_its_cycle_is_repeated(arm):
+    from sulpes.tasks.ik import _samples_per_cycle
+
+    times = 1e-3 * np.arange(1301)
+    assert _samples_per_cycle(CircleTask(period=0.5), times, True) == 500
+    assert _samples_per_cycle(CircleTask(period=0.5004), times, True) == 0  # not whole steps
+    assert _samples_per_cycle(CircleTask(period=2.0), times, True) == 0     # under a cycle
+    assert _samples_per_cycle(CircleTask(period=0.5), times - 0.1, True) == 0  # from t < 0
+    assert _samples_per_cycle(CircleTask(period=0.5), times, False) == 0    # not uniform
+    path = SampledPathTask.from_arrays(np.linspace(0.0, 0.5, 6),
+                                       np.tile([0.35, 0.0, 0.0], (6, 1)))
+    assert _samples_per_cycle(path, times, True) == 0                        # does not repeat

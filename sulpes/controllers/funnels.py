@@ -47,8 +47,9 @@ def funnel_at(g, i, t):  # type: ignore[no-untyped-def]
     Returns (μ_zl, μ̇_zl, μ̈_zl, μ_zu, μ̇_zu, μ̈_zu) [rad, rad/s, rad/s²].
     """
     kl, ku = g[F.kl, i], g[F.ku, i]
-    dl = (g[F.l0, i] - g[F.lf, i]) * math.exp(-kl * t)
-    du = (g[F.u0, i] - g[F.uf, i]) * math.exp(-ku * t)
+    fall = math.exp(-kl * t)
+    dl = (g[F.l0, i] - g[F.lf, i]) * fall
+    du = (g[F.u0, i] - g[F.uf, i]) * (fall if ku == kl else math.exp(-ku * t))
     return (dl + g[F.lf, i], -kl * dl, kl * kl * dl,
             du + g[F.uf, i], -ku * du, ku * ku * du)
 

@@ -22,17 +22,19 @@ def rbf_features(r, x, q):  # type: ignore[no-untyped-def]
     """Q(X) for one input ``x`` (shape (d,)), written into ``q`` (shape (nodes,)).
 
     ``r`` packs the layout (:attr:`GaussianRbf.packed`): [d, nodes, b², scales (d),
-    centre offsets (nodes)]; node j sits at c_j·1_d in normalised coordinates, so
+    centre offsets (nodes), shrink]; node j sits at c_j·1_d in normalised coordinates, so
     ‖X̄ − c_j·1_d‖² = Σ X̄_k² − 2 c_j Σ X̄_k + d c_j², which costs O(d + nodes) rather than
     O(d · nodes).
 
     The centres are evenly spaced (c_j = c_0 + jΔ), so the exponent e_j = −‖X̄ − c_j·1_d‖²/b²
     is a quadratic in j whose step e_{j+1} − e_j = (2Δ Σ X̄_k − dΔ(2c_j + Δ))/b² falls by
     2dΔ²/b² per node: q_j = exp(e_j) is computed at the node nearest the peak and carried to
-    its neighbours by that ratio, four exponentials instead of one per node (the law's
-    costliest part; the same numbers to within 1e-12 relative, tested).  Outward from the peak
-    every factor is below one, so nothing overflows; a non-finite input (or nodes that all sit
-    at one centre) takes the direct sum.
+    its neighbours by that ratio (the law's costliest part; the same numbers to within 1e-12
+    relative, tested).  The factor's fall per node, shrink = exp(−2dΔ²/b²), is the layout's
+    (packed once), and the first factors up and down multiply to it, so a call takes two
+    exponentials instead of one per node.  Outward from the peak every factor is below one, so
+    nothing overflows; a non-finite input (or nodes that all sit at one centre) takes the
+    direct sum.
     """
     d = int(r[0])
     nodes = int(r[1])
@@ -56,12 +58,14 @@ def rbf_features(r, x, q):  # type: ignore[no-untyped-def]
     centre = r[3 + d + j0]
     q[j0] = math.exp(-max(total_sq - 2.0 * centre * total + d * centre * centre, 0.0)
                      / width_squared)
-    shrink = math.exp(-2.0 * d * step * step / width_squared)
+    shrink = r[3 + d + nodes]
     up = math.exp((2.0 * step * total - d * step * (2.0 * centre + step)) / width_squared)
+    # exp(−(2Δ ΣX̄ − dΔ(2c − Δ))/b²), as up · down = shrink; up underflows only where the
+    # peak lies far below the first node (j0 = 0: no node below it)
+    down = shrink / up if up > 0.0 else math.inf
     for j in range(j0 + 1, nodes):
         q[j] = q[j - 1] * up
         up *= shrink
-    down = math.exp(-(2.0 * step * total - d * step * (2.0 * centre - step)) / width_squared)
     for j in range(j0 - 1, -1, -1):
         q[j] = q[j + 1] * down
         down *= shrink
@@ -100,7 +104,10 @@ class GaussianRbf:
         self.width_squared = float(2 * d if width_squared is None else width_squared)
         if not self.width_squared > 0:
             raise ConfigError("rbf.width_squared", width_squared, "must be > 0")
-        self.packed = np.concatenate([[d, nodes, self.width_squared], self.scales, offsets])
+        step = float(offsets[1] - offsets[0])
+        shrink = math.exp(-2.0 * d * step * step / self.width_squared)
+        self.packed = np.concatenate([[d, nodes, self.width_squared], self.scales, offsets,
+                                      [shrink]])
         """The layout as :func:`rbf_features` reads it."""
 
     def __call__(self, x: np.ndarray) -> np.ndarray:

@@ -28,7 +28,7 @@ objects are freed; the soak (:mod:`sulpes.studies.soak`) runs in chunks of fixed
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -61,6 +61,9 @@ class InvariantReport:
     worst: dict[str, float]
     first_violation: dict[str, float | None]
     """Time of the first violation of each invariant [s], or None."""
+    violations: dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
+    """The samples that violate each invariant, shape (N,) (any joint); not in
+    :meth:`as_dict`."""
 
     @property
     def all_held(self) -> bool:
@@ -173,4 +176,6 @@ def check_invariants(result: SimulationResult, *, torque_limit: Any,
         "I2.command": c2_worst, "I2.drive": d2_worst,
     }
     return InvariantReport(held={k: not bool(v.any()) for k, v in flags.items()}, worst=worst,
-                           first_violation={k: _first(t, v) for k, v in flags.items()})
+                           first_violation={k: _first(t, v) for k, v in flags.items()},
+                           violations={k: v.any(axis=1) if v.ndim > 1 else v
+                                       for k, v in flags.items()})

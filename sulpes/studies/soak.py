@@ -19,7 +19,10 @@ by the operator.  The chunk's fault injector is its own, drawn for that chunk's 
 ``soak.json`` holds ``simulated_s``, ``faults_injected`` by kind, ``supervisor_events`` by kind,
 ``stops``, ``resets``, ``invariants`` (I1–I5: held, worst value, first violation time; and
 ``invariant_layers``: I1 and I2 on the controller's command and on the drive command),
-``log_complete`` (every chunk logged every sample; every scheduled fault acted from its start,
+``i3_attribution`` (the samples where I3 broke, counted apart where a fault of the patient's own
+was acting or had ended less than ``patient_settle`` before: a spasm or a resisting joint moves
+the spring the patient feels, whatever the controller does; the worst rate and the first time
+of the others), ``log_complete`` (every chunk logged every sample; every scheduled fault acted from its start,
 by the injector's own record of what it did; the supervisor's events agree with its state as
 the log recorded it at every sample: each stop and reset is a change of the logged state at
 its time, and each change of state has its event), ``held_after_stops`` (the largest excursion
@@ -58,7 +61,12 @@ from sulpes.studies.soak_checks import (
     strict,
 )
 
-__all__ = ["SOAK_FAULTS", "SoakParams", "run_soak", "write_soak", "draw_faults"]
+__all__ = ["PATIENT_FAULTS", "SOAK_FAULTS", "SoakParams", "run_soak", "write_soak", "draw_faults"]
+
+PATIENT_FAULTS = ("link_torque", "resist")
+"""The faults that are the patient's own doing: a torque on the link (a spasm) and a joint
+locked against the arm.  The spring torque the patient feels follows the link, so its rate
+during and after them is the patient's (``i3_attribution`` in ``soak.json``)."""
 
 SOAK_FAULTS: dict[str, Callable[[np.random.Generator, int], dict[str, Any]]] = {
     "spike": lambda g, n: {"channel": "theta_motor", "magnitude": float(g.choice([-1, 1]) * 0.5)},
@@ -102,9 +110,14 @@ class SoakParams:
     """Mean number of faults per simulated second [1/s]."""
     reset_after: float = 1.0
     """The operator resets this long after a stop has come to rest, the arm held [s]."""
+    patient_settle: float = 1.0
+    """How long after a fault of the patient's own (:data:`PATIENT_FAULTS`: a spasm, a
+    resisting joint) the spring's rate is still counted as the patient's doing in
+    ``i3_attribution`` [s] (the arm swings, is stopped and held, or released, in that time);
+    I3 itself is judged on every sample regardless."""
 
     def __post_init__(self) -> None:
-        for key in ("duration", "chunk", "reset_after"):
+        for key in ("duration", "chunk", "reset_after", "patient_settle"):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(f"soak.{key}", value, "must be a finite number > 0")
@@ -174,6 +187,7 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
     memory: list[float] = []
     cached: list[float] = []
     held_excursion = -math.inf
+    attribution = _I3Attribution(params.patient_settle)
     scenario = dataclasses.replace(base, duration=chunk, seed=params.seed * 100003)
     for c in range(chunks):
         steps = round(chunk / dt)
@@ -198,6 +212,7 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
                 held[key] = False
                 if first[key] is None:
                     first[key] = report.first_violation[key]  # global: the log's time
+        attribution.add(result, report, faults, dt)
         samples_expected += steps
         samples_logged += len(result.t)
         complete &= len(result.t) == steps and bool(np.all(np.isfinite(result.t)))
@@ -237,6 +252,7 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
                            "first_violation_s": first[k]} for k in INVARIANTS},
         "invariant_layers": {k: {"held": held[k], "worst": _finite(worst[k]),
                                  "first_violation_s": first[k]} for k in LAYERS},
+        "i3_attribution": attribution.summary(),
         "log_complete": bool(complete),
         "held_after_stops": {"worst_excursion_rad": _finite(held_excursion),
                              "within_margin": bool(held_excursion
@@ -248,6 +264,51 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
         "faults": [strict(f.as_dict()) for f in scheduled],
         "events": [strict(e) for e in events],
     }
+
+
+class _I3Attribution:
+    """Where I3 broke: the samples whose spring rate was beyond its bound, split into those
+    during a fault of the patient's own (:data:`PATIENT_FAULTS`) or within ``settle`` [s] of
+    its end, and the others, with the worst rate and the first time of the others."""
+
+    def __init__(self, settle: float) -> None:
+        self.settle = settle
+        self.windows: list[tuple[float, float]] = []
+        self.violating = 0
+        self.inside = 0
+        self.worst_outside = -math.inf
+        self.first_outside: float | None = None
+
+    def add(self, result: Any, report: Any, faults: list[Fault], dt: float) -> None:
+        for fault in faults:
+            if fault.kind in PATIENT_FAULTS:
+                self.windows.append((fault.start - 1e-12,
+                                     fault.start + max(fault.duration, dt) + self.settle))
+        bad = np.asarray(report.violations["I3"], dtype=bool)
+        t = result.t
+        patient = np.zeros(len(t), dtype=bool)
+        for low, high in self.windows:
+            if high >= t[0] and low <= t[-1]:
+                patient |= (t >= low) & (t < high)
+        self.windows = [w for w in self.windows if w[1] >= t[-1]]  # may reach the next chunk
+        if not bad.any():
+            return
+        outside = bad & ~patient
+        self.violating += int(np.count_nonzero(bad))
+        self.inside += int(np.count_nonzero(bad & patient))
+        if outside.any():
+            spring = np.asarray(result.spring_torque, dtype=float)
+            rate = np.concatenate([[0.0], np.max(np.abs(np.diff(spring, axis=0)), axis=1) / dt])
+            self.worst_outside = max(self.worst_outside, float(np.max(rate[outside])))
+            if self.first_outside is None:
+                self.first_outside = float(t[np.flatnonzero(outside)[0]])
+
+    def summary(self) -> dict[str, Any]:
+        return {"patient_faults": list(PATIENT_FAULTS), "settle_s": self.settle,
+                "violating_samples": self.violating, "in_patient_windows": self.inside,
+                "outside": self.violating - self.inside,
+                "worst_outside": _finite(self.worst_outside),
+                "first_outside_s": self.first_outside}
 
 
 def _count(events: list[Any], kind: str) -> int:

@@ -278,6 +278,20 @@ def _solve(
                                "posture_weights": posture_weights, "space": space}
     steps = np.diff(times)
     uniform = len(times) > 3 and np.allclose(steps, steps[0], rtol=1e-9, atol=0.0)
+    per_cycle = _samples_per_cycle(task, times, uniform)
+    if per_cycle:
+        # a repeating task: one cycle solved, the others are the same (the IK at the same
+        # task points from the same first point; a continued solve agrees to its tolerance)
+        one = _solve(robot, task, times[:per_cycle + 1], seed=seed,
+                     singular_tolerance=singular_tolerance,
+                     position_tolerance=position_tolerance, max_iterations=max_iterations,
+                     knot_spacing=knot_spacing, check_tolerance=check_tolerance,
+                     posture=posture, posture_weights=posture_weights)
+        index = np.arange(len(times)) % per_cycle
+        tiled = JointTrajectory(t=times, theta=one.theta[index], dtheta=one.dtheta[index],
+                                ddtheta=one.ddtheta[index])
+        if _fk_error(robot, task, tiled) <= check_tolerance:
+            return tiled
     stride = int(knot_spacing // steps[0]) if uniform and knot_spacing > 0 else 1
     if stride < 2:
         return _solve_every_sample(robot, task, times, seed=seed, **options)
@@ -298,11 +312,31 @@ def _solve(
         _solve_every_sample(robot, task, times[:last + 1], seed=seed, **options)
         raise
     trajectory = _hermite(knots, times)
-    check = np.unique(np.linspace(0, len(times) - 1, 400).astype(int))
-    hand = np.array([robot.end_effector_position(q) for q in trajectory.theta[check]])
-    if np.max(np.linalg.norm(hand - task.position(times[check]), axis=1)) > check_tolerance:
+    if _fk_error(robot, task, trajectory) > check_tolerance:
         return _solve_every_sample(robot, task, times, seed=seed, **options)
     return trajectory
+
+
+def _fk_error(robot: Robot, task: Task, trajectory: JointTrajectory) -> float:
+    """The largest distance [m] of the hand (forward kinematics of θ_d) from the task, over
+    400 samples spread across the trajectory."""
+    times = trajectory.t
+    check = np.unique(np.linspace(0, len(times) - 1, 400).astype(int))
+    hand = np.array([robot.end_effector_position(q) for q in trajectory.theta[check]])
+    return float(np.max(np.linalg.norm(hand - task.position(times[check]), axis=1)))
+
+
+def _samples_per_cycle(task: Task, times: np.ndarray, uniform: bool) -> int:
+    """The samples of one cycle of a repeating task (:attr:`~sulpes.tasks.Task.repeats`) on a
+    uniform grid from t ≥ 0 that covers more than a cycle and whose cycle is a whole number of
+    steps; else 0 (the grid is solved as it is)."""
+    if not (uniform and task.repeats and times[0] >= 0.0):
+        return 0
+    cycle = task.cycle / float(times[1] - times[0])
+    count = round(cycle)
+    if count < 2 or abs(cycle - count) > 1e-12 * cycle or len(times) <= count + 1:
+        return 0
+    return count
 
 
 def _hermite(knots: JointTrajectory, times: np.ndarray) -> JointTrajectory:
