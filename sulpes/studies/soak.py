@@ -22,12 +22,13 @@ by the operator.  The chunk's fault injector is its own, drawn for that chunk's 
 ``i3_attribution`` (the samples where I3 broke, counted apart where a fault of the patient's own
 was acting or had ended less than ``patient_settle`` before: a spasm or a resisting joint moves
 the spring the patient feels, whatever the controller does; the worst rate and the first time
-of the others), ``log_complete`` (every chunk logged every sample; every scheduled fault acted from its start,
-by the injector's own record of what it did; the supervisor's events agree with its state as
-the log recorded it at every sample: each stop and reset is a change of the logged state at
-its time, and each change of state has its event), ``held_after_stops`` (the largest excursion
-of a link beyond its range while stopped: the stop holds the arm), ``memory`` (the process's
-resident memory after each chunk: I6 measured, not assumed) and timing.
+of the others), ``log_complete`` (every chunk logged every sample; every scheduled fault acted
+from its start, by the injector's own record of what it did; the supervisor's events agree
+with its state as the log recorded it at every sample: each stop and reset is a change of the
+logged state at its time, and each change of state has its event), ``held_after_stops`` (the
+largest excursion of a link beyond its range while stopped: the stop holds the arm),
+``memory`` (the process's resident memory after each chunk: I6 measured, not assumed) and
+timing.
 """
 
 from __future__ import annotations
