@@ -24,7 +24,14 @@ from sulpes.hw.sim import SimDrive
 from sulpes.jit import njit
 from sulpes.model.plant import NonFiniteCommandError
 from sulpes.model.robot import load_robot, shipped_urdf
-from sulpes.safety import Fault, FaultInjector, Rejoin, Supervisor, SupervisorParams
+from sulpes.safety import (
+    Fault,
+    FaultInjector,
+    Operator,
+    Rejoin,
+    Supervisor,
+    SupervisorParams,
+)
 from sulpes.safety.cycle import Cycle
 from sulpes.signals import (
     IO_ROWS,
@@ -305,6 +312,36 @@ def test_a_controller_after_skipped_cycles_is_given_the_time_since_it_last_ran()
     # 4, 5 and 6 were skipped: the call at 7 spans 4 periods; the operator's restart at 10
     # starts the controller afresh (one period, no history).
     assert dict(ran) == {0: 1, 1: 1, 2: 1, 3: 1, 7: 4, 8: 1, 9: 1, 10: 1, 11: 1, 12: 1, 13: 1}
+
+
+def test_an_operator_s_restart_starts_the_controller_s_dt_afresh_as_a_reset_does() -> None:
+    period = 1e-3
+    controller = Recording()
+    faults = FaultInjector([Fault("missed_cycles", start=0.0015, duration=0.004)], 2, period)
+    supervisor = Supervisor(SupervisorParams.for_robot(load_robot(shipped_urdf(
+        "sulpes_arm.urdf"))), 2)
+    operator = Operator(supervisor, controller, 1.0)
+    operator.due = 0.0045  # a stop has come to rest: the operator resets at 4.5 ms
+    cycle = Cycle(controller, supervisor=operator, faults=faults)
+    io = np.zeros((IO_ROWS, 2))
+    for k in range(8):
+        true = Measurement(t=k * period, theta_motor=np.zeros(2), dtheta_motor=np.zeros(2),
+                           theta_link=np.zeros(2), dtheta_link=np.zeros(2),
+                           spring_torque=np.zeros(2))
+        cycle(k * period, period, io, true, np.zeros(2))
+    ran = {round(t / period): round(dt / period) for t, dt in controller.calls
+           if not math.isnan(t)}
+    assert operator.resets == [0.005]
+    # 2–5 skipped, the restart at 5: the call at 6 spans the one period since the restart
+    assert ran == {0: 1, 1: 1, 6: 2, 7: 1}
+
+
+def test_reset_times_must_be_finite() -> None:
+    supervisor = Supervisor(SupervisorParams.for_robot(load_robot(shipped_urdf(
+        "sulpes_arm.urdf"))), 2)
+    for bad in (math.nan, math.inf):
+        with pytest.raises(ConfigError, match="supervisor_resets"):
+            Cycle(Recording(), supervisor=supervisor, resets=(0.5, bad))
 
 
 def test_the_controller_s_dt_counts_periods_not_the_jittery_sample_times() -> None:

@@ -98,14 +98,18 @@ def test_lens_true_bound_is_the_guarded_bound_where_open_and_zero_where_closed(s
     np.testing.assert_array_equal(lens.true_bound(z[7]), true[7])  # one sample, shape (n,)
 
 
-@pytest.mark.parametrize("d,nodes,spread", [(6, 11, 0.4), (17, 11, 0.4), (3, 7, -0.25),
-                                            (2, 2, 1.0), (4, 5, 0.0)])
-def test_rbf_features_equal_the_gaussians_written_out(d, nodes, spread):
+@pytest.mark.parametrize("d,nodes,spread,width", [(6, 11, 0.4, None), (17, 11, 0.4, None),
+                                                  (3, 7, -0.25, None), (2, 2, 1.0, None),
+                                                  (4, 5, 0.0, None), (1, 2, 3.0, 1e-3),
+                                                  (2, 5, 1.0, 1e-3)])
+def test_rbf_features_equal_the_gaussians_written_out(d, nodes, spread, width):
     # the recurrence from the peak node gives q_j = exp(−‖X̄ − c_j·1_d‖² / b²) node by node,
     # near the peak, far from it, beyond the outermost centres (by 1e100 too), for a NaN and
     # for an input so large that its square overflows
     rng = np.random.default_rng(d * nodes)
-    rbf = GaussianRbf(rng.uniform(0.3, 4.0, d), nodes=nodes, spread=spread)
+    # (a width so narrow that the fall per node underflows takes the exponentials)
+    rbf = GaussianRbf(rng.uniform(0.3, 4.0, d), nodes=nodes, spread=spread,
+                      width_squared=width)
     inputs = [rng.normal(0.0, scale, d) + rng.normal(0.0, scale)
               for scale in (0.01, 0.5, 2.0, 10.0, 300.0) for _ in range(200)]
     inputs += [np.full(d, np.nan), np.full(d, 1e200), np.full(d, 1e100), np.full(d, -1e100)]
@@ -117,4 +121,6 @@ def test_rbf_features_equal_the_gaussians_written_out(d, nodes, spread):
     got = rbf(x)
     np.testing.assert_array_equal(np.isnan(got), np.isnan(expected))
     finite = ~np.isnan(expected)
-    np.testing.assert_allclose(got[finite], expected[finite], rtol=1e-12, atol=1e-300)
+    # (a narrow width scales the rounding of the squared distance by 1/b²)
+    np.testing.assert_allclose(got[finite], expected[finite],
+                               rtol=1e-12 if width is None else 1e-10, atol=1e-300)

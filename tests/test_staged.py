@@ -10,6 +10,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from sulpes.controllers.uppac import Uppac
 from sulpes.errors import ConfigError
 from sulpes.model.plant import NonFiniteCommandError
 from sulpes.safety import Fault, FaultInjector, Operator, Rejoin, Supervisor, SupervisorParams
@@ -167,3 +168,63 @@ def test_a_supervisor_of_its_own_runs_the_python_cycle(monkeypatch, arm, referen
 def test_an_unknown_cycle_choice_is_refused(monkeypatch, arm, reference):
     with pytest.raises(ConfigError, match="SULPES_CYCLE"):
         _run(monkeypatch, "fast", arm, reference, (_fault("bias"),))
+
+
+def test_an_injector_with_more_spike_trains_than_a_block_of_draws_runs(monkeypatch, arm):
+    # 2,049 spike trains may take 4,098 draws in one sample: the block holds that many
+    scenario = case1(duration=0.02)
+    trajectory = solve_joint_trajectory(arm, scenario.task, plant_times(scenario))
+    faults = [Fault("spike_train", 0.005, 0.01, "theta_motor", 0, 1e-6, probability=0.5)
+              for _ in range(2049)]
+    results = []
+    for cycle in ("compiled", "python"):
+        monkeypatch.setenv("SULPES_CYCLE", cycle)
+        injector = FaultInjector(faults, arm.nq, scenario.dt, seed=1)
+        results.append(run_scenario(arm, scenario, make_controller(scenario, "uppac", arm.nq),
+                                    trajectory=trajectory, faults=injector))
+    assert results[0].metadata["cycle"] == "compiled"
+    assert np.array_equal(results[0].meas_theta_motor, results[1].meas_theta_motor)
+
+
+class _Rebinding(Uppac):
+    """A controller whose reset gives it new arrays rather than clearing its own."""
+
+    def reset(self) -> None:
+        self.memory = np.zeros_like(self.memory)
+        self.weights = np.zeros_like(self.weights)
+        self.kernel_args = (self.gains, self.memory, self.weights, self.rbf1.packed,
+                            self.rbf2.packed)
+
+
+def test_a_restart_runs_on_the_arrays_the_controller_has_after_its_reset(monkeypatch, arm,
+                                                                         reference):
+    scenario, trajectory = reference
+    faults = (Fault("dropout", 0.1, 2e-3, "theta_motor", 0),)
+    runs = []
+    for cycle in ("compiled", "python"):
+        monkeypatch.setenv("SULPES_CYCLE", cycle)
+        law = Rejoin(_Rebinding(scenario.uppac, arm.nq))
+        operator = Operator(Supervisor(SupervisorParams.for_robot(arm), arm.nq), law, 0.02)
+        runs.append((run_scenario(arm, scenario, law, trajectory=trajectory,
+                                  supervisor=operator,
+                                  faults=FaultInjector(faults, arm.nq, scenario.dt)),
+                     operator, None))
+    _same(*runs)
+    assert runs[0][1].resets
+
+
+def test_the_guard_keeps_the_log_up_to_a_refused_sample_that_is_not_logged(monkeypatch, arm,
+                                                                           reference):
+    scenario, trajectory = reference
+    faults = (Fault("nonfinite", 0.2003, 0.01, "theta_motor", 0, value=float("nan")),)
+    for cycle in ("compiled", "python"):
+        monkeypatch.setenv("SULPES_CYCLE", cycle)
+        with pytest.raises(NonFiniteCommandError) as caught:
+            run_scenario(arm, scenario, make_controller(scenario, "uppac", arm.nq),
+                         trajectory=trajectory, log_every=7,
+                         faults=FaultInjector(faults, arm.nq, scenario.dt))
+        refused = round(float(str(caught.value).split("t = ")[1].split(" s")[0]) / 1e-4)
+        assert refused % 7 != 0   # not a logged sample
+        logs = caught.value.logs
+        assert logs.log.shape[1] == -(-refused // 7)   # every row logged before it
+        assert np.isfinite(logs.log[0]).all()

@@ -260,6 +260,8 @@ def test_only_a_repeating_task_on_a_grid_of_its_cycle_is_repeated(arm):
 
     times = 1e-3 * np.arange(1301)
     assert _samples_per_cycle(CircleTask(period=0.5), times, True) == 500
+    later = 1e-4 * np.arange(49_999, 70_001)  # a plant grid far from 0: its steps round apart
+    assert _samples_per_cycle(CircleTask(period=0.5), later, True) == 5000
     assert _samples_per_cycle(CircleTask(period=0.5004), times, True) == 0  # not whole steps
     assert _samples_per_cycle(CircleTask(period=2.0), times, True) == 0     # under a cycle
     assert _samples_per_cycle(CircleTask(period=0.5), times - 0.1, True) == 0  # from t < 0

@@ -17,6 +17,10 @@ from sulpes.jit import njit
 __all__ = ["GaussianRbf", "rbf_features"]
 
 
+_SMALLEST_NORMAL = 2.2250738585072014e-308
+"""The smallest normal float64 (``sys.float_info.min``)."""
+
+
 @njit
 def rbf_features(r, x, q):  # type: ignore[no-untyped-def]
     """Q(X) for one input ``x`` (shape (d,)), written into ``q`` (shape (nodes,)).
@@ -60,9 +64,14 @@ def rbf_features(r, x, q):  # type: ignore[no-untyped-def]
                      / width_squared)
     shrink = r[3 + d + nodes]
     up = math.exp((2.0 * step * total - d * step * (2.0 * centre + step)) / width_squared)
-    # exp(−(2Δ ΣX̄ − dΔ(2c − Δ))/b²), as up · down = shrink; up underflows only where the
-    # peak lies far below the first node (j0 = 0: no node below it)
-    down = shrink / up if up > 0.0 else math.inf
+    # exp(−(2Δ ΣX̄ − dΔ(2c − Δ))/b²), as up · down = shrink: up lies in [shrink, 1] unless
+    # the peak is past the first or last node, so the ratio is exact to rounding where shrink
+    # is a normal number; a layout so narrow that it is not takes the exponential
+    if shrink >= _SMALLEST_NORMAL and up > 0.0:
+        down = shrink / up
+    else:
+        down = math.exp(-(2.0 * step * total - d * step * (2.0 * centre - step))
+                        / width_squared)
     for j in range(j0 + 1, nodes):
         q[j] = q[j - 1] * up
         up *= shrink

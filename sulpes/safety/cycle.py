@@ -87,8 +87,10 @@ class Cycle:
 
     Args:
         controller: Any controller (its :meth:`~sulpes.controllers.Controller.compute` runs).
-        supervisor: A :class:`~sulpes.safety.Supervisor` (or a wrapper such as
-            :class:`~sulpes.safety.Rejoin`), or None.
+        supervisor: A :class:`~sulpes.safety.Supervisor`, an
+            :class:`~sulpes.safety.Operator` (a supervisor with a scripted restart: its
+            ``restart_due(t)``, asked before each check, restarts the controller's ``dt`` as a
+            reset does), or None.
         faults: A :class:`~sulpes.safety.FaultInjector`, or None.
         resets: Times [s] of an operator's restart (each resets the supervisor and the
             controller at the first cycle at or after it); they need a supervisor.
@@ -100,6 +102,8 @@ class Cycle:
         self.supervisor = supervisor
         self.faults = faults
         self.resets = sorted(float(r) for r in resets)
+        if not all(math.isfinite(r) for r in self.resets):
+            raise ConfigError("supervisor_resets", self.resets, "must be finite times [s]")
         self._idle = 0
         """Periods since the controller last ran, less one (those it was not run in)."""
         if self.resets and supervisor is None:
@@ -148,6 +152,9 @@ class Cycle:
             while resets and resets[0] <= t + 1e-12:
                 supervisor.reset(resets.pop(0))  # an operator's restart: both start afresh
                 controller.reset()
+                self._idle = skipped = 0
+            restart_due = getattr(supervisor, "restart_due", None)  # a scripted operator's
+            if restart_due is not None and restart_due(t):
                 self._idle = skipped = 0
             seen = supervisor.check(seen, period)
         _write_sample(io, seen)

@@ -158,7 +158,8 @@ STATE = Layout("injector state", "ring_head", "ring_size", "uniform", "normal", 
 """The injector's scalars: the delay ring's head and length, the cursors into the blocks of
 uniform and normal draws, and the most a sample may take of each."""
 DRAWS = 4096
-"""Random numbers drawn at a time from the injector's generator, per kind (uniform, normal)."""
+"""Random numbers drawn at a time from the injector's generator, per kind (uniform, normal);
+more where one sample may take more (an injector of over 2,048 spike trains)."""
 _T, _F, _S = TABLE.index, MEMORY.index, STATE.index
 _CHANNEL_ROW = (THETA_M, DTHETA_M, THETA_L, DTHETA_L, TAU_S)
 """The I/O row of each of :data:`SENSOR_CHANNELS`."""
@@ -329,10 +330,13 @@ class FaultInjector:
         self.bounds = np.cumsum([0] + [len(group) for group in groups]).astype(np.int64)
         self.memory = np.zeros((count, MEMORY.size))
         self.state = np.zeros(STATE.size)
-        self.state[_S.uniform_need] = 2 * sum(f.kind == "spike_train" for f in self.faults)
-        self.state[_S.normal_need] = sum(f.kind == "noise" for f in self.faults)
-        self.draws = np.zeros((2, DRAWS))
-        self.state[_S.uniform] = self.state[_S.normal] = DRAWS  # drawn when first needed
+        need_uniform = 2 * sum(f.kind == "spike_train" for f in self.faults)
+        need_normal = sum(f.kind == "noise" for f in self.faults)
+        self.state[_S.uniform_need], self.state[_S.normal_need] = need_uniform, need_normal
+        # a block holds at least what one sample may take (two per spike train, one per noise)
+        width = max(DRAWS, 2 * need_uniform, 2 * need_normal)
+        self.draws = np.zeros((2, width))
+        self.state[_S.uniform] = self.state[_S.normal] = width  # drawn when first needed
         lags = [round(f.magnitude / dt) for f in self.faults if f.kind == "delay"]
         self.ring = np.zeros((max(lags, default=0) + 2, len(_DELAYED), n))
         self._io = np.zeros((IO_ROWS, n))
@@ -348,21 +352,21 @@ class FaultInjector:
     def refill(self) -> None:
         """Draw a new block of uniform (normal) numbers where fewer are left than one sample
         may take (the hooks' callers call it before each sample)."""
-        state = self.state
+        state, width = self.state, self.draws.shape[1]
         for row, cursor, need in ((0, _S.uniform, _S.uniform_need),
                                   (1, _S.normal, _S.normal_need)):
-            if state[need] and DRAWS - state[cursor] < state[need]:
-                self.draws[row] = (self.rng.random(DRAWS) if row == 0
-                                   else self.rng.standard_normal(DRAWS))
+            if state[need] and width - state[cursor] < state[need]:
+                self.draws[row] = (self.rng.random(width) if row == 0
+                                   else self.rng.standard_normal(width))
                 state[cursor] = 0.0
 
     @property
     def needs_draws(self) -> bool:
         """Whether :meth:`refill` would draw before the next sample."""
-        state = self.state
-        return bool((state[_S.uniform_need] and DRAWS - state[_S.uniform]
+        state, width = self.state, self.draws.shape[1]
+        return bool((state[_S.uniform_need] and width - state[_S.uniform]
                      < state[_S.uniform_need])
-                    or (state[_S.normal_need] and DRAWS - state[_S.normal]
+                    or (state[_S.normal_need] and width - state[_S.normal]
                         < state[_S.normal_need]))
 
     def corrupt(self, m: Measurement) -> Measurement:

@@ -80,9 +80,16 @@ class Operator:
         if self.supervisor.state == STOPPED and self.due is None:
             self.due = t + self.reset_after
 
+    def restart_due(self, t: float) -> bool:
+        """Restart if a reset is due at ``t`` [s] (the cycle asks before its check, and then
+        starts the controller's ``dt`` afresh, as for a scheduled reset); whether it did."""
+        if self.due is not None and t >= self.due - 1e-12:
+            self.restart(t)
+            return True
+        return False
+
     def check(self, m: Any, dt: float) -> Any:
-        if self.due is not None and m.t >= self.due - 1e-12:
-            self.restart(m.t)
+        self.restart_due(m.t)  # a loop that calls check itself, without a Cycle
         return self.supervisor.check(m, dt)
 
     def command(self, t: float, dt: float, torque: np.ndarray | None, m: Any,

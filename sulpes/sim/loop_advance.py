@@ -233,15 +233,15 @@ def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseS
             stopped = run(i, end, first, substeps, period, log_every, noise_block, w, pat, ring,
                           lag, io, log, h, accel, const, work, entry, n, buf, kernel_args)
             if stopped < end:
-                k = stopped // log_every if stopped % log_every == 0 else -1
-                _refuse(io[MOTOR_TORQUE], (first + stopped) * period, k, io, log)
+                _refuse(io[MOTOR_TORQUE], (first + stopped) * period, stopped, log_every, io,
+                        log)
             i = end
         else:
             j = i * substeps
             k = i // log_every if i % log_every == 0 else -1
             _tick_with_stages(i, j, i % block, k, (first + i) * period, period, w, pat,
                               noise_block, ring, lag, io, log, h, accel, cycle, observer,
-                              extra_diag, timing.logged, supervisor_state)
+                              extra_diag, timing.logged, supervisor_state, log_every)
             _integrate(substeps, j, h, w, pat, accel, const, work, entry, n, buf, first,
                        cycle.faults)
             i += 1
@@ -287,7 +287,7 @@ def _staged_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSou
                 k = i // log_every if i % log_every == 0 else -1
                 _tick_with_stages(i, j, i % block, k, (first + i) * period, period, w, pat,
                                   noise_block, ring, lag, io, log, h, accel, cycle, None,
-                                  extra_diag, timing.logged, supervisor_state)
+                                  extra_diag, timing.logged, supervisor_state, log_every)
                 _integrate(substeps, j, h, w, pat, accel, const, work, entry, n, buf, first,
                            cycle.faults)
                 status[4] = cycle._idle
@@ -297,6 +297,7 @@ def _staged_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSou
                     reported = i
                 continue
             end = min(end, restart)
+        parts.refresh()  # a reset may have given the controller new arrays
         stopped = run(i, end, first, substeps, period, log_every, noise_block, w, pat, ring,
                       lag, io, log, h, accel, const, work, entry, n, buf, parts.kernel_args,
                       parts.flags, parts.sup, parts.inj, parts.rejoin_arrays, parts.scratch,
@@ -308,8 +309,7 @@ def _staged_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSou
             t = (first + stopped) * period
             parts.record(t)
             drive, sent = parts.refused()
-            k = stopped // log_every if stopped % log_every == 0 else -1
-            _refuse(drive, t, k, io, log, sent)
+            _refuse(drive, t, stopped, log_every, io, log, sent)
         elif reason == DRAWS:
             faults.refill()
         i = stopped
@@ -368,10 +368,11 @@ def _loop(first: int, samples: int, substeps: int, period: float, log_every: int
         if tick is not None:
             if not tick(i, j, b, k, w, pat, noise_block, ring, lag, io, log, h, accel, t, period,
                         *kernel_args):
-                _refuse(io[MOTOR_TORQUE], t, k, io, log)
+                _refuse(io[MOTOR_TORQUE], t, i, log_every, io, log)
         else:
             _tick_with_stages(i, j, b, k, t, period, w, pat, noise_block, ring, lag, io, log, h,
-                              accel, cycle, observer, extra_diag, logged, supervisor_state)
+                              accel, cycle, observer, extra_diag, logged, supervisor_state,
+                              log_every)
         for sub in range(substeps):
             jj = 2 * (j + sub)
             if sub > 0:
@@ -406,11 +407,13 @@ def _loop(first: int, samples: int, substeps: int, period: float, log_every: int
     return accel
 
 
-def _refuse(drive: np.ndarray, t: float, k: int, io: np.ndarray, log: np.ndarray,
-            sent: np.ndarray | None = None) -> None:
-    """Log the refused sample at row ``k`` (if logged; the applied torque is NaN: nothing was
-    applied) and raise the guard's error (:func:`~sulpes.safety.cycle.non_finite_command`);
-    :func:`advance` attaches the log up to that sample."""
+def _refuse(drive: np.ndarray, t: float, i: int, log_every: int, io: np.ndarray,
+            log: np.ndarray, sent: np.ndarray | None = None) -> None:
+    """Log the refused sample ``i`` (if it is a logged one; the applied torque is NaN: nothing
+    was applied) and raise the guard's error (:func:`~sulpes.safety.cycle.non_finite_command`);
+    :func:`advance` attaches the log up to that sample (every row logged before it, and its
+    own)."""
+    k = i // log_every if i % log_every == 0 else -1
     if k >= 0:
         log[4:9, k] = io[0:5]
         log[9:12, k] = io[5:8]
@@ -421,7 +424,7 @@ def _refuse(drive: np.ndarray, t: float, k: int, io: np.ndarray, log: np.ndarray
         log[16, k] = drive if sent is None else sent
         log[len(LOG_SIGNALS):, k] = io[IO_ROWS:]
     error = non_finite_command(drive, t, sent)
-    error.logged = k + 1 if k >= 0 else None
+    error.logged = k + 1 if k >= 0 else -(-i // log_every)
     raise error
 
 
@@ -430,7 +433,7 @@ def _tick_with_stages(i: int, j: int, b: int, k: int, t: float, period: float, w
                       io: np.ndarray, log: np.ndarray, h: float, accel: np.ndarray,
                       cycle: Cycle, observer: Callable[[int, PlantState], None] | None,
                       extra_diag: dict[str, np.ndarray], logged: int,
-                      supervisor_state: np.ndarray | None) -> None:
+                      supervisor_state: np.ndarray | None, log_every: int) -> None:
     """One sample with Python stages: the sensors (compiled), the observer, the cycle's
     pipeline (:class:`~sulpes.safety.cycle.Cycle`), then the drive (compiled)."""
     sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel, t, period)
@@ -444,13 +447,13 @@ def _tick_with_stages(i: int, j: int, b: int, k: int, t: float, period: float, w
     if supervisor_state is not None and k >= 0:
         supervisor_state[k] = cycle.supervisor.state
     if refused is not None:
-        _refuse(refused.drive, t, k, io, log, refused.sent)
+        _refuse(refused.drive, t, i, log_every, io, log, refused.sent)
     if diagnostics:
         _log_python_diagnostics(extra_diag, diagnostics, k, logged)
     if cycle.faults is not None and k >= 0:
         extra_diag["controller_ran"][k] = 1.0 if ran else 0.0
     if not actuate(k, j, w, io, drive, pat, log, h, accel):
-        _refuse(drive, t, k, io, log, sent)
+        _refuse(drive, t, i, log_every, io, log, sent)
     if k >= 0 and sent is not drive:
         log[LOG_SIGNALS.index("drive_command"), k] = sent  # before the injector's drive faults
 

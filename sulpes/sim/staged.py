@@ -317,6 +317,17 @@ class StagedCycle:
                          and type(cycle.supervisor.supervisor) is Supervisor))
                 and (cycle.faults is None or type(cycle.faults) is FaultInjector))
 
+    def refresh(self) -> None:
+        """Take the controller's, the rejoin's and the supervisor's arrays again (a reset may
+        replace them rather than clear them: a user's controller may)."""
+        self.kernel_args = tuple(self.inner.kernel_args)
+        if self.rejoin is not None:
+            self.rejoin_arrays = (self.rejoin.state, self.rejoin.joints)
+        supervisor = self.supervisor
+        if supervisor is not None:
+            self.sup = (supervisor._limits, supervisor._memory, supervisor._scalars,
+                        supervisor._reported)
+
     def record(self, t: float) -> None:
         """Turn the events the last sample's supervisor wrote into its records at ``t`` (and
         let the operator, if any, notice what they did)."""

@@ -332,7 +332,7 @@ def _samples_per_cycle(task: Task, times: np.ndarray, uniform: bool) -> int:
     steps; else 0 (the grid is solved as it is)."""
     if not (uniform and task.repeats and times[0] >= 0.0):
         return 0
-    cycle = task.cycle / float(times[1] - times[0])
+    cycle = task.cycle * (len(times) - 1) / float(times[-1] - times[0])  # the mean step's
     count = round(cycle)
     if count < 2 or abs(cycle - count) > 1e-12 * cycle or len(times) <= count + 1:
         return 0
