@@ -142,3 +142,43 @@ def test_through_the_loop_without_the_rejoin_the_restart_asks_for_the_whole_gap(
     r, k = _restart(arm, wrap=False)
     # the impedance law (6) sees the gap the task's reference opened during the stop
     assert np.max(np.abs(r.assist_torque_ref[k]) / arm.torque_limit) > 1.0
+
+
+def test_the_soft_limit_bends_a_reference_towards_an_end_without_a_step():
+    from sulpes.safety.rejoin import soft_limit
+
+    r = np.linspace(2.0, 4.0, 20001)
+    bent = np.array([soft_limit(x, 1.0, 0.0, 2.6, 2.7) for x in r])  # r moving at 1 rad/s
+    assert np.all(bent[:, 0] < 2.7) and np.array_equal(bent[r <= 2.6, 0], r[r <= 2.6])
+    step = np.diff(bent[:, 0])
+    assert np.all(step > 0) and np.max(np.abs(np.diff(step))) < 1e-7   # continuous slope
+    # the rate is the value's derivative along the path (r moves at 1 rad/s)
+    np.testing.assert_allclose(step / np.diff(r), 0.5 * (bent[1:, 1] + bent[:-1, 1]),
+                               atol=1e-6)
+    low = soft_limit(-1.95, -1.0, 0.0, -1.9, -2.0)  # the lower end: bent upwards
+    assert -2.0 < low[0] < -1.9 and 0 > low[1] > -1.0
+    assert soft_limit(2.65, 1.0, 0.0, 2.7, 2.7) == (2.65, 1.0, 0.0)  # no band: as it is
+
+
+def test_a_restart_near_an_end_of_the_range_keeps_the_reference_inside_it():
+    # the elbow held at 2.64 rad of its [0, 2.7]; the task's elbow at 1.9 rad, swinging up
+    # at 0.7 rad/s: the offset reference (the task's + 0.74 rad) would run past 2.7
+    for bounded in (False, True):
+        inner = Recorder()
+        law = Rejoin(inner, position_range=((-2.0, 0.0), (1.5, 2.7)) if bounded else None)
+        law.compute(_io((0.0, 1.9), (0.0, 0.0)), 0.0, 1e-4)   # the first sample: no restart
+        law.reset()
+        elbow = []
+        for k in range(int(1.5 / 1e-3)):
+            t = 1.0 + k * 1e-3
+            task = 1.9 + 0.7 * (t - 1.0)
+            law.compute(_io((0.0, task), (0.0, 0.7), theta_l=(0.0, 2.64), dtheta_l=(0.0, 0.0),
+                            tau_s=(0.0, 0.0)), t, 1e-3)
+            elbow.append(inner.seen[-1][:, 1])
+        elbow = np.array(elbow)
+        assert elbow[0, 0] == pytest.approx(2.64)   # it starts where the arm is
+        if bounded:
+            assert elbow[:, 0].max() < 2.7
+            assert np.max(np.abs(np.diff(elbow[:, 0]))) < 1.0e-3   # no step: ≤ 1 rad/s
+        else:
+            assert elbow[:, 0].max() > 2.8   # the unbounded rejoin asks past the end

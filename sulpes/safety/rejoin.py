@@ -33,8 +33,8 @@ from sulpes.signals import (
     Reference,
 )
 
-__all__ = ["Rejoin", "REJOIN_TIME", "MATCH_TIME", "REJOIN_SPEED", "impedance_gains",
-           "rejoin_enter", "rejoin_leave", "rejoin_offset"]
+__all__ = ["Rejoin", "REJOIN_TIME", "MATCH_TIME", "REJOIN_SPEED", "RANGE_MARGIN",
+           "impedance_gains", "rejoin_enter", "rejoin_leave", "rejoin_offset", "soft_limit"]
 
 REJOIN_TIME = 2.0
 """Time in which the reference of a restarted controller rejoins the task's [s] [ASSUMED]
@@ -67,14 +67,18 @@ def impedance_gains(controller: Controller, n: int) -> tuple[np.ndarray, np.ndar
 
 
 STATE = Layout("rejoin state", "armed", "ran", "active", "start", "length", "rejoin_time",
-               "match_time", "rejoin_speed")
+               "match_time", "rejoin_speed", "margin")
 """The rejoin's scalars: whether the next sample starts a rejoin, whether the controller has
-run, whether a rejoin is under way, its start t₀ and length T [s], and the times and speed it
-was built with."""
+run, whether a rejoin is under way, its start t₀ and length T [s], and the times, speed and
+range margin it was built with."""
 JOINTS = Layout("rejoin joints", "offset", "rate", "accel", "stiffness", "theta_d", "dtheta_d",
-                "ddtheta_d")
-"""The rejoin's rows per joint: δ₀, δ̇₀, δ̈₀, the controller's K_a, and the task's reference of
-the current sample (put back after the controller ran)."""
+                "ddtheta_d", "lower", "upper", "lower_zone", "upper_zone")
+"""The rejoin's rows per joint: δ₀, δ̇₀, δ̈₀, the controller's K_a, the task's reference of the
+current sample (put back after the controller ran), the range of motion [rad] (±inf: none), and
+where the current rejoin's soft limit begins below and above (:func:`soft_limit`)."""
+RANGE_MARGIN = 0.1
+"""Width of the band inside each end of the range of motion in which a rejoining reference is
+bent towards the end instead of crossing it [rad] [ASSUMED] (:class:`Rejoin`)."""
 _S, _J = STATE.index, JOINTS.index
 
 
@@ -117,6 +121,20 @@ def rejoin_offset(st, jt, t, out):  # type: ignore[no-untyped-def]
 
 
 @njit
+def soft_limit(r, dr, ddr, begin, end):  # type: ignore[no-untyped-def]
+    """A reference (value ``r``, rate ``dr``, acceleration ``ddr``) bent smoothly towards
+    ``end`` beyond ``begin`` instead of crossing it: r' = end − s·exp(−(r − begin)/s), s = end −
+    begin, for r beyond ``begin`` (either side: ``end`` < ``begin`` bends downwards), r itself
+    before it.  Value and rate are continuous at ``begin`` (slope one), the value never
+    reaches ``end``, and rate and acceleration follow by the chain rule."""
+    s = end - begin
+    if s == 0.0 or not math.isfinite(s) or (r - begin) * s <= 0.0:
+        return r, dr, ddr
+    e = math.exp(-(r - begin) / s)
+    return end - s * e, e * dr, e * (ddr - dr * dr / s)
+
+
+@njit
 def rejoin_enter(st, jt, io, t):  # type: ignore[no-untyped-def]
     """Before the controller's sample at ``t`` [s]: start the rejoin if a restart armed it
     (from the checked measurement and the task's reference in ``io``), and while it runs put
@@ -140,6 +158,16 @@ def rejoin_enter(st, jt, io, t):  # type: ignore[no-untyped-def]
             gap = max(gap, abs(jt[_J.offset, j] + 0.5 * st[_S.match_time] * jt[_J.rate, j]))
         st[_S.length] = max(st[_S.rejoin_time], 1.875 * gap / st[_S.rejoin_speed])
         st[_S.start], st[_S.active] = t, 1.0
+        # The soft limits begin a margin inside the range, or where the reference starts if
+        # that is closer to the end (so that it starts where the arm is, with no step); none
+        # for a joint that starts at or beyond an end.
+        for j in range(n):
+            start = io[THETA_D, j] + jt[_J.offset, j]
+            lower, upper = jt[_J.lower, j], jt[_J.upper, j]
+            jt[_J.upper_zone, j] = max(upper - st[_S.margin], start) if start < upper \
+                else math.inf
+            jt[_J.lower_zone, j] = min(lower + st[_S.margin], start) if start > lower \
+                else -math.inf
     st[_S.ran] = 1.0
     if st[_S.active] == 0.0:
         return False
@@ -153,9 +181,13 @@ def rejoin_enter(st, jt, io, t):  # type: ignore[no-untyped-def]
         jt[_J.theta_d, j] = io[THETA_D, j]
         jt[_J.dtheta_d, j] = io[DTHETA_D, j]
         jt[_J.ddtheta_d, j] = io[DDTHETA_D, j]
-        io[THETA_D, j] += shift[0, j]
-        io[DTHETA_D, j] += shift[1, j]
-        io[DDTHETA_D, j] += shift[2, j]
+        r = io[THETA_D, j] + shift[0, j]
+        dr = io[DTHETA_D, j] + shift[1, j]
+        ddr = io[DDTHETA_D, j] + shift[2, j]
+        # the task's reference lies inside the range; the offset one must too
+        r, dr, ddr = soft_limit(r, dr, ddr, jt[_J.upper_zone, j], jt[_J.upper, j])
+        r, dr, ddr = soft_limit(r, dr, ddr, jt[_J.lower_zone, j], jt[_J.lower, j])
+        io[THETA_D, j], io[DTHETA_D, j], io[DDTHETA_D, j] = r, dr, ddr
     return True
 
 
@@ -201,16 +233,28 @@ class Rejoin(Controller):
     restart: nothing changes there, so every run without a reset gives the same numbers;
     ``at_start`` rejoins at the start too (a device switched on with the arm away from where
     the task begins, the supervisor's ``ramp_in_at_start``).
+
+    The offset reference is the task's moved by the gap, and the task moves on: an arm held
+    near an end of its range, restarted, would be asked past that end, into the end stop,
+    once the task swings that way (measured in a one-hour soak: the elbow held at 2.64 rad of
+    its 2.7 rad, the task's elbow swinging 0.7 rad, a spring-rate stop 3 s after each reset,
+    35 restarts in a row).  With ``position_range`` (lower, upper) [rad] per joint (the
+    URDF's), the reference is bent smoothly towards an end within ``range_margin`` of it, or
+    from where it starts if that is nearer the end (:func:`soft_limit`; value and rate
+    continuous), so that it stays inside the range; a joint that starts at or beyond an end
+    is not bent (the supervisor lets it back in).
     """
 
     def __init__(self, controller: Controller, rejoin_time: float = REJOIN_TIME, *,
                  match_time: float = MATCH_TIME, rejoin_speed: float = REJOIN_SPEED,
-                 at_start: bool = False) -> None:
+                 at_start: bool = False, position_range: tuple[Any, Any] | None = None,
+                 range_margin: float = RANGE_MARGIN) -> None:
         for key, value in (("rejoin_time", rejoin_time), ("match_time", match_time),
-                           ("rejoin_speed", rejoin_speed)):
+                           ("rejoin_speed", rejoin_speed), ("range_margin", range_margin)):
             if isinstance(value, bool) or not (isinstance(value, (int, float))
                                                and math.isfinite(value) and value > 0):
-                raise ConfigError(key, value, "must be finite and > 0 [s]")
+                raise ConfigError(key, value, "must be finite and > 0 [s]"
+                                  if key != "range_margin" else "must be finite and > 0 [rad]")
         if match_time > rejoin_time:
             raise ConfigError("match_time", match_time,
                               f"must not exceed rejoin_time ({rejoin_time:g} s)")
@@ -226,6 +270,15 @@ class Rejoin(Controller):
         st = self.state
         st[_S.length], st[_S.rejoin_time] = self.rejoin_time, self.rejoin_time
         st[_S.match_time], st[_S.rejoin_speed] = self.match_time, self.rejoin_speed
+        st[_S.margin] = float(range_margin)
+        self.range_margin = float(range_margin)
+        self.position_range = None if position_range is None else (
+            np.asarray(position_range[0], dtype=float), np.asarray(position_range[1],
+                                                                  dtype=float))
+        if self.position_range is not None and not np.all(
+                self.position_range[0] < self.position_range[1]):
+            raise ConfigError("position_range", [r.tolist() for r in self.position_range],
+                              "needs lower < upper for every joint")
         self.joints = np.zeros((JOINTS.size, 0))
         """Its rows per joint (:data:`JOINTS`); sized by :meth:`prepare`."""
 
@@ -236,6 +289,10 @@ class Rejoin(Controller):
         if self.joints.shape[1] != n:
             joints = np.zeros((JOINTS.size, n))
             joints[_J.stiffness] = impedance_gains(self.inner, n)[0]
+            lower, upper = (-math.inf, math.inf) if self.position_range is None \
+                else self.position_range
+            joints[_J.lower], joints[_J.upper] = lower, upper
+            joints[_J.lower_zone], joints[_J.upper_zone] = -math.inf, math.inf
             self.joints = joints
 
     @property
@@ -244,7 +301,10 @@ class Rejoin(Controller):
 
     def parameters(self) -> dict[str, Any]:
         return {**self.inner.parameters(), "rejoin_time": self.rejoin_time,
-                "match_time": self.match_time, "rejoin_speed": self.rejoin_speed}
+                "match_time": self.match_time, "rejoin_speed": self.rejoin_speed,
+                "range_margin": self.range_margin,
+                "position_range": None if self.position_range is None
+                else [r.tolist() for r in self.position_range]}
 
     @property
     def length(self) -> float:

@@ -64,7 +64,8 @@ def simulate_case(robot: Robot, case: FaultCase, controller: str, *, seed: int =
     # The device starts holding the real (possibly mismatched) arm in its droop equilibrium;
     # an operator's reset restarts the controller bumplessly (Rejoin).
     law = Rejoin(make_controller(scenario, controller, robot.nq, robot=robot),
-                 at_start=case.ramp_in_at_start)
+                 at_start=case.ramp_in_at_start,
+                 position_range=(robot.position_lower, robot.position_upper))
     result = run_scenario(plant_robot, scenario, law, supervisor=supervisor,
                           faults=injector, supervisor_resets=case.resets)
     return result, supervisor, scenario

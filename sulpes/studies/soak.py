@@ -170,7 +170,8 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
     rng = np.random.default_rng(params.seed)
     # An operator's reset restarts the controller bumplessly: its reference rejoins the
     # task's from where the arm is held (Rejoin).
-    controller = Rejoin(make_controller(base, params.controller, robot.nq, robot=robot))
+    controller = Rejoin(make_controller(base, params.controller, robot.nq, robot=robot),
+                        position_range=(robot.position_lower, robot.position_upper))
     supervisor_params = SupervisorParams.for_robot(robot)
     operator = Operator(Supervisor(supervisor_params, robot.nq), controller,
                         params.reset_after)
