@@ -350,13 +350,17 @@ try:
     code = main(sys.argv[1:])
 except SystemExit as stop:
     code = stop.code
-peak = max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF,
-                                                          resource.RUSAGE_CHILDREN))
+try:  # this process's own peak since it started (ru_maxrss would count the parent's, forked)
+    with open("/proc/self/status") as status:
+        own = next(int(line.split()[1]) for line in status if line.startswith("VmHWM:"))
+except (OSError, StopIteration):
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+peak = max(own, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
 print(f"{peak / 1024:.0f}")
 sys.exit(code if isinstance(code, int) else 1)
 """
-"""A command run in a fresh process that prints its peak resident memory [MB] (Linux reports
-ru_maxrss in KiB) as its last line."""
+"""A command run in a fresh process that prints its peak resident memory [MB] (its own and
+its workers', in KiB from Linux) as its last line."""
 
 
 def staged_cycle(rows: Sequence[str] = ("nominal", "encoder_spike", "dropout_ten",

@@ -29,7 +29,7 @@ from sulpes.model.plant_kernel import STAGE, TAU_LINK, XS_ROW, rk4_stage
 from sulpes.signals import MOTOR_TORQUE
 from sulpes.sim.ticks import actuate, sense
 
-__all__ = ["aba_columns", "integrate", "run_for"]
+__all__ = ["aba_columns", "integrate", "kernel_copy", "run_for"]
 
 
 @njit
@@ -107,17 +107,29 @@ def run_for(kernel: Any) -> Any:
     controller) gets one compiled once per process.
     """
     if kernel not in _RUNS:
-        func = getattr(kernel, "py_func", kernel)
-        module = sys.modules.get(getattr(func, "__module__", None) or "", None)
-        cached = (module is not None and getattr(module, func.__name__, None) is kernel
-                  and func.__module__.split(".")[0] == __name__.split(".")[0]
-                  and "<locals>" not in func.__qualname__)
-        # The run carries the kernel's code: its cache entry is named by the stamp of the
-        # kernel's module (sulpes.jit.module_stamp), so a changed law is compiled afresh.
-        name = (f"_run_of_{func.__module__.replace('.', '_')}_{func.__name__}_"
-                f"{module_stamp(func.__code__.co_filename)[:12]}") if cached else "_run"
-        body = types.FunctionType(_run.__code__, {**globals(), "_KERNEL": kernel}, name)
-        body.__qualname__ = name
-        body.__doc__ = _run.__doc__
-        _RUNS[kernel] = _numba_njit(cache=cached)(body)
+        _RUNS[kernel] = kernel_copy(_run, kernel, "_run")
     return _RUNS[kernel]
+
+
+def kernel_copy(body: Any, kernel: Any, prefix: str) -> Any:
+    """A compiled copy of ``body`` (a function that calls the global ``_KERNEL``) whose
+    ``_KERNEL`` is ``kernel``: the compiled runs of :func:`run_for` and
+    :func:`sulpes.sim.staged.staged_run_for`.
+
+    A kernel defined at the top of a module of this package gets a copy cached on disk like
+    every kernel, named ``prefix`` and the stamp of the kernel's module
+    (:func:`sulpes.jit.module_stamp`; the copy carries the kernel's code), so that a changed
+    law is never loaded stale; any other (a user's compiled controller) gets one compiled once
+    per process.
+    """
+    func = getattr(kernel, "py_func", kernel)
+    module = sys.modules.get(getattr(func, "__module__", None) or "", None)
+    cached = (module is not None and getattr(module, func.__name__, None) is kernel
+              and func.__module__.split(".")[0] == __name__.split(".")[0]
+              and "<locals>" not in func.__qualname__)
+    name = (f"{prefix}_of_{func.__module__.replace('.', '_')}_{func.__name__}_"
+            f"{module_stamp(func.__code__.co_filename)[:12]}") if cached else prefix
+    copy = types.FunctionType(body.__code__, {**body.__globals__, "_KERNEL": kernel}, name)
+    copy.__qualname__ = name
+    copy.__doc__ = body.__doc__
+    return _numba_njit(cache=cached)(copy)

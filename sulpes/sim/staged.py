@@ -32,16 +32,13 @@ from __future__ import annotations
 
 import math
 import os
-import sys
-import types
 from typing import Any
 
 import numpy as np
-from numba import njit as _numba_njit
 
 from sulpes.controllers.base import KernelController
 from sulpes.errors import ConfigError
-from sulpes.jit import module_stamp, njit
+from sulpes.jit import njit
 from sulpes.model.plant_kernel import STAGE, TAU_LINK, TAU_M, XS_ROW, rk4_stage
 from sulpes.safety.faults import STATE as _INJECTOR
 from sulpes.safety.faults import (
@@ -67,7 +64,7 @@ from sulpes.signals import (
     THETA_L,
     THETA_M,
 )
-from sulpes.sim.runner import aba_columns, integrate
+from sulpes.sim.runner import aba_columns, integrate, kernel_copy
 from sulpes.sim.ticks import LOG, actuate, sense
 
 __all__ = ["DONE", "EVENTS", "REFUSED", "DRAWS", "STATUS", "StagedCycle", "cycle_choice",
@@ -239,17 +236,7 @@ def staged_run_for(kernel: Any) -> Any:
     :func:`~sulpes.sim.runner.run_for` is: for a kernel of this package, named by the stamp of
     its module."""
     if kernel not in _RUNS:
-        func = getattr(kernel, "py_func", kernel)
-        module = sys.modules.get(getattr(func, "__module__", None) or "", None)
-        cached = (module is not None and getattr(module, func.__name__, None) is kernel
-                  and func.__module__.split(".")[0] == __name__.split(".")[0]
-                  and "<locals>" not in func.__qualname__)
-        name = (f"_staged_of_{func.__module__.replace('.', '_')}_{func.__name__}_"
-                f"{module_stamp(func.__code__.co_filename)[:12]}") if cached else "_staged"
-        body = types.FunctionType(_staged.__code__, {**globals(), "_KERNEL": kernel}, name)
-        body.__qualname__ = name
-        body.__doc__ = _staged.__doc__
-        _RUNS[kernel] = _numba_njit(cache=cached)(body)
+        _RUNS[kernel] = kernel_copy(_staged, kernel, "_staged")
     return _RUNS[kernel]
 
 
