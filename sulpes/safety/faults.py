@@ -36,8 +36,8 @@ from sulpes.signals import (
 )
 
 __all__ = ["FAULT_KINDS", "KIND_CODES", "SENSOR_CHANNELS", "Fault", "FaultInjector",
-           "fault_actuate", "fault_controller_runs", "fault_corrupt", "fault_link_torque",
-           "perturbed_robot"]
+           "draws_short", "fault_actuate", "fault_controller_runs", "fault_corrupt",
+           "fault_link_torque", "perturbed_robot"]
 
 SENSOR_CHANNELS = ("theta_motor", "dtheta_motor", "theta_link", "dtheta_link", "spring_torque")
 FAULT_KINDS = {
@@ -178,6 +178,14 @@ def _acted(mem, f, t):  # type: ignore[no-untyped-def]
 @njit
 def _active(tab, f, t):  # type: ignore[no-untyped-def]
     return not t < tab[f, _T.low] and t < tab[f, _T.high]
+
+
+@njit
+def draws_short(state, width, row):  # type: ignore[no-untyped-def]
+    """Whether the block of draws ``row`` (0 uniform, 1 normal; ``width`` numbers) has fewer
+    left than one sample may take (:data:`STATE`): then it is drawn anew before the sample."""
+    cursor, need = (_S.uniform, _S.uniform_need) if row == 0 else (_S.normal, _S.normal_need)
+    return state[need] != 0.0 and width - state[cursor] < state[need]
 
 
 @njit
@@ -353,21 +361,11 @@ class FaultInjector:
         """Draw a new block of uniform (normal) numbers where fewer are left than one sample
         may take (the hooks' callers call it before each sample)."""
         state, width = self.state, self.draws.shape[1]
-        for row, cursor, need in ((0, _S.uniform, _S.uniform_need),
-                                  (1, _S.normal, _S.normal_need)):
-            if state[need] and width - state[cursor] < state[need]:
+        for row, cursor in ((0, _S.uniform), (1, _S.normal)):
+            if draws_short(state, width, row):
                 self.draws[row] = (self.rng.random(width) if row == 0
                                    else self.rng.standard_normal(width))
                 state[cursor] = 0.0
-
-    @property
-    def needs_draws(self) -> bool:
-        """Whether :meth:`refill` would draw before the next sample."""
-        state, width = self.state, self.draws.shape[1]
-        return bool((state[_S.uniform_need] and width - state[_S.uniform]
-                     < state[_S.uniform_need])
-                    or (state[_S.normal_need] and width - state[_S.normal]
-                        < state[_S.normal_need]))
 
     def corrupt(self, m: Measurement) -> Measurement:
         """The measurement as the faulty sensors deliver it (:func:`fault_corrupt`)."""

@@ -40,7 +40,8 @@ from sulpes.safety.supervisor import unbounded_per_joint
 if TYPE_CHECKING:
     from sulpes import SimulationResult
 
-__all__ = ["INVARIANTS", "LAYERS", "InvariantReport", "check_invariants", "controller_ran"]
+__all__ = ["INVARIANTS", "LAYERS", "InvariantReport", "check_invariants", "controller_ran",
+           "spring_torque_rate"]
 
 INVARIANTS = ("I1", "I2", "I3", "I4", "I5")
 LAYERS = ("I1.command", "I1.drive", "I2.command", "I2.drive")
@@ -117,6 +118,11 @@ def _layer(values: np.ndarray, rows: np.ndarray, limit: np.ndarray
     return nonfinite, over, float(np.count_nonzero(nonfinite.any(axis=1))), ratio
 
 
+def spring_torque_rate(spring: np.ndarray, dt: float) -> np.ndarray:
+    """|dτ_s/dt| between consecutive samples [N·m/s], shape (N − 1, n): what I3 bounds."""
+    return np.abs(np.diff(np.asarray(spring, dtype=float), axis=0)) / dt
+
+
 def check_invariants(result: SimulationResult, *, torque_limit: Any,
                      spring_torque_rate_limit: Any, position_lower: Any, position_upper: Any,
                      range_margin: float = 0.05) -> InvariantReport:
@@ -148,8 +154,7 @@ def check_invariants(result: SimulationResult, *, torque_limit: Any,
                                         limit)
     d1, d2, d1_worst, d2_worst = _layer(np.asarray(result.diagnostics["drive_command"],
                                                    dtype=float), every, limit)
-    spring = result.spring_torque
-    rate = np.abs(np.diff(spring, axis=0)) / dt
+    rate = spring_torque_rate(result.spring_torque, dt)
     i3 = np.vstack([np.zeros((1, n), dtype=bool), ~(rate <= rate_limit)])
     theta = result.theta_link
     i4 = ~((theta >= lower - range_margin) & (theta <= upper + range_margin))

@@ -171,12 +171,9 @@ def rejoin_enter(st, jt, io, t):  # type: ignore[no-untyped-def]
     st[_S.ran] = 1.0
     if st[_S.active] == 0.0:
         return False
-    tau = t - st[_S.start]
-    if tau >= st[_S.length]:
-        st[_S.active] = 0.0
-        return False
     shift = np.empty((3, n))
-    rejoin_offset(st, jt, t, shift)
+    if not rejoin_offset(st, jt, t, shift):  # the rejoin is over
+        return False
     for j in range(n):
         jt[_J.theta_d, j] = io[THETA_D, j]
         jt[_J.dtheta_d, j] = io[DTHETA_D, j]

@@ -54,6 +54,7 @@ from sulpes.sim.staged import (
     DRAWS,
     EVENTS,
     REFUSED,
+    STATUS,
     StagedCycle,
     cycle_choice,
     integrate_with_link,
@@ -61,6 +62,8 @@ from sulpes.sim.staged import (
 from sulpes.sim.ticks import actuate, sense, tick_for
 
 __all__ = ["NOISE_BLOCK", "Logs", "advance"]
+
+_ST = STATUS.index
 
 
 NOISE_BLOCK = 4096
@@ -237,13 +240,8 @@ def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseS
                         log)
             i = end
         else:
-            j = i * substeps
-            k = i // log_every if i % log_every == 0 else -1
-            _tick_with_stages(i, j, i % block, k, (first + i) * period, period, w, pat,
-                              noise_block, ring, lag, io, log, h, accel, cycle, observer,
-                              extra_diag, timing.logged, supervisor_state, log_every)
-            _integrate(substeps, j, h, w, pat, accel, const, work, entry, n, buf, first,
-                       cycle.faults)
+            _python_sample(i, timing, noise_block, w, pat, ring, io, log, accel, cycle,
+                           observer, extra_diag, supervisor_state, dynamics, buf)
             i += 1
         if progress is not None and (i % report_every == 0 or i == samples):
             progress(i / samples)
@@ -267,7 +265,7 @@ def _staged_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSou
     block = noise_block.shape[0]
     parts = StagedCycle(cycle, n, supervisor_state, extra_diag.get("controller_ran"))
     status, run, faults = parts.status, parts.run, cycle.faults
-    status[4] = cycle._idle
+    status[_ST.idle] = cycle._idle
     drawn = -1  # the last noise block drawn
     reported = 0
     i = 0
@@ -282,15 +280,10 @@ def _staged_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSou
         if due is not None:
             restart = _first_sample_at(due, first, period, i)
             if restart == i:  # the Python cycle resets the supervisor and the controller
-                cycle._idle = int(status[4])
-                j = i * substeps
-                k = i // log_every if i % log_every == 0 else -1
-                _tick_with_stages(i, j, i % block, k, (first + i) * period, period, w, pat,
-                                  noise_block, ring, lag, io, log, h, accel, cycle, None,
-                                  extra_diag, timing.logged, supervisor_state, log_every)
-                _integrate(substeps, j, h, w, pat, accel, const, work, entry, n, buf, first,
-                           cycle.faults)
-                status[4] = cycle._idle
+                cycle._idle = int(status[_ST.idle])
+                _python_sample(i, timing, noise_block, w, pat, ring, io, log, accel, cycle,
+                               None, extra_diag, supervisor_state, dynamics, buf)
+                status[_ST.idle] = cycle._idle
                 i += 1
                 if progress is not None and (i % report_every == 0 or i == samples):
                     progress(i / samples)
@@ -302,7 +295,7 @@ def _staged_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSou
                       lag, io, log, h, accel, const, work, entry, n, buf, parts.kernel_args,
                       parts.flags, parts.sup, parts.inj, parts.rejoin_arrays, parts.scratch,
                       parts.codes, status, parts.sup_log, parts.ran_log)
-        reason = int(status[0])
+        reason = int(status[_ST.reason])
         if reason == EVENTS:
             parts.record((first + stopped - 1) * period)
         elif reason == REFUSED:
@@ -316,8 +309,27 @@ def _staged_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSou
         if progress is not None and i != reported and (i % report_every == 0 or i == samples):
             progress(i / samples)
             reported = i
-    cycle._idle = int(status[4])
+    cycle._idle = int(status[_ST.idle])
     return accel
+
+
+def _python_sample(i: int, timing: Timing, noise_block: np.ndarray, w: np.ndarray,
+                   pat: np.ndarray, ring: np.ndarray, io: np.ndarray, log: np.ndarray,
+                   accel: np.ndarray, cycle: Cycle,
+                   observer: Callable[[int, PlantState], None] | None,
+                   extra_diag: dict[str, np.ndarray], supervisor_state: np.ndarray | None,
+                   dynamics: CompiledDynamics, buf: np.ndarray) -> None:
+    """Sample ``i`` through the Python cycle (:func:`_tick_with_stages`), then the plant over
+    its period on the compiled ABA (:func:`_integrate`)."""
+    substeps, period, log_every, first = (timing.substeps, timing.period, timing.log_every,
+                                          timing.first)
+    j = i * substeps
+    k = i // log_every if i % log_every == 0 else -1
+    _tick_with_stages(i, j, i % noise_block.shape[0], k, (first + i) * period, period, w, pat,
+                      noise_block, ring, timing.lag, io, log, timing.plant_dt, accel, cycle,
+                      observer, extra_diag, timing.logged, supervisor_state, log_every)
+    _integrate(substeps, j, timing.plant_dt, w, pat, accel, dynamics.const, dynamics.work,
+               dynamics.entry, buf.shape[1], buf, first, cycle.faults)
 
 
 def _integrate(substeps: int, j: int, h: float, w: np.ndarray, pat: np.ndarray,

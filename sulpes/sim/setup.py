@@ -25,6 +25,7 @@ from sulpes.model.patient import Patient
 from sulpes.model.plant import PlantState, SensorNoise, droop_equilibrium
 from sulpes.model.robot import Robot
 from sulpes.tasks import JointTrajectory, solve_joint_trajectory
+from sulpes.tasks.ik import cycle_steps
 
 __all__ = ["PlantSetup", "StartDefinition", "droop_start", "plant_grid", "plant_setup",
            "run_reference"]
@@ -104,16 +105,13 @@ def run_reference(robot: Robot, definition: StartDefinition, *, duration: float 
     step = definition.dt if plant_dt is None else plant_dt
     times = plant_grid(length, step, t0)
     task = definition.task
-    if repeat and task.repeats:
-        cycle = task.cycle / step
-        steps = round(cycle)
-        if steps > 0 and abs(cycle - steps) < 1e-9 * max(cycle, 1.0):
-            start = round(t0 / step) % steps
-            if start != round(t0 / step):
-                same = solve_joint_trajectory(robot, task, plant_grid(length, step,
-                                                                      start * step))
-                return JointTrajectory(t=times, theta=same.theta, dtheta=same.dtheta,
-                                       ddtheta=same.ddtheta)
+    steps = cycle_steps(task, step) if repeat else 0
+    if steps:
+        start = round(t0 / step) % steps
+        if start != round(t0 / step):
+            same = solve_joint_trajectory(robot, task, plant_grid(length, step, start * step))
+            return JointTrajectory(t=times, theta=same.theta, dtheta=same.dtheta,
+                                   ddtheta=same.ddtheta)
     return solve_joint_trajectory(robot, task, times)
 
 

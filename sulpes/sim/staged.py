@@ -37,12 +37,14 @@ from typing import Any
 import numpy as np
 
 from sulpes.controllers.base import KernelController
+from sulpes.controllers.layout import Layout
 from sulpes.errors import ConfigError
 from sulpes.jit import njit
 from sulpes.model.plant_kernel import STAGE, TAU_LINK, TAU_M, XS_ROW, rk4_stage
 from sulpes.safety.faults import STATE as _INJECTOR
 from sulpes.safety.faults import (
     FaultInjector,
+    draws_short,
     fault_actuate,
     fault_controller_runs,
     fault_corrupt,
@@ -73,14 +75,14 @@ __all__ = ["DONE", "EVENTS", "REFUSED", "DRAWS", "STATUS", "StagedCycle", "cycle
 DONE, EVENTS, REFUSED, DRAWS = range(4)
 """Why a block ended: its last sample ran; a sample ran whose supervisor wrote events; a
 sample's command was not finite (nothing applied); the injector must draw before a sample."""
-STATUS = ("reason", "check_events", "command_events", "ran", "idle")
-"""The entries of a block's status array: why it ended, the events the supervisor's check and
-command wrote in its last sample, whether the controller ran in it, and the periods since the
-controller last ran, less one (the cycle's count, for its ``dt``)."""
+STATUS = Layout("staged status", "reason", "check_events", "command_events", "ran", "idle")
+"""The entries of a block's status array: why it ended (:data:`DONE` …), the events the
+supervisor's check and command wrote in its last sample, whether the controller ran in it, and
+the periods since the controller last ran, less one (the cycle's count, for its ``dt``)."""
 SCRATCH_ROWS = _CHANNELS.size + 4
 """Rows of a staged run's scratch: the checked channels, then the torque the controller wanted,
 the one sent, the one driven, and the link faults' torque."""
-_SS, _C, _I = SCALARS.index, _CHANNELS.index, _INJECTOR.index
+_SS, _C, _ST = SCALARS.index, _CHANNELS.index, STATUS.index
 _WANTED, _SENT, _DRIVE, _EXTRA = range(_CHANNELS.size, _CHANNELS.size + 4)
 _DRIVE_COMMAND = LOG.index.drive_command
 
@@ -136,13 +138,11 @@ def _staged(i0, i1, first, substeps, period, log_every, noise, w, pat, ring, lag
     checked, wanted = scratch[0:_WANTED], scratch[_WANTED]
     sent, drive, extra = scratch[_SENT], scratch[_DRIVE], scratch[_EXTRA]
     for i in range(i0, i1):
-        status[1] = 0.0
-        status[2] = 0.0
-        if has_inj and ((fstate[_I.uniform_need] != 0.0
-                         and draws.shape[1] - fstate[_I.uniform] < fstate[_I.uniform_need])
-                        or (fstate[_I.normal_need] != 0.0
-                            and draws.shape[1] - fstate[_I.normal] < fstate[_I.normal_need])):
-            status[0] = 3.0
+        status[_ST.check_events] = 0.0
+        status[_ST.command_events] = 0.0
+        if has_inj and (draws_short(fstate, draws.shape[1], 0)
+                        or draws_short(fstate, draws.shape[1], 1)):
+            status[_ST.reason] = DRAWS
             return i
         j = i * substeps
         k = i // log_every if i % log_every == 0 else -1
@@ -154,9 +154,9 @@ def _staged(i0, i1, first, substeps, period, log_every, noise, w, pat, ring, lag
             fault_corrupt(tab, fmem, order, bounds, fstate, draws, fring, t, io)
         # 2. the supervisor's check: what the controller is given
         if has_sup:
-            status[1] = supervisor_check(g, mem, sc, rep, codes[0], io[THETA_M], io[THETA_L],
-                                         io[DTHETA_M], io[DTHETA_L], io[TAU_S], t, period,
-                                         checked)
+            status[_ST.check_events] = supervisor_check(
+                g, mem, sc, rep, codes[0], io[THETA_M], io[THETA_L], io[DTHETA_M], io[DTHETA_L],
+                io[TAU_S], t, period, checked)
             for c in range(n):
                 io[THETA_M, c] = checked[_C.theta_motor, c]
                 io[DTHETA_M, c] = checked[_C.dtheta_motor, c]
@@ -169,29 +169,28 @@ def _staged(i0, i1, first, substeps, period, log_every, noise, w, pat, ring, lag
             runs = fault_controller_runs(tab, fmem, order, bounds, t)
         has_assist = False
         if runs:
-            dt = period * (1.0 + status[4])
+            dt = period * (1.0 + status[_ST.idle])
             entered = has_rejoin and rejoin_enter(rst, rjt, io, t)
             _KERNEL(*kernel_args, io, t, dt)  # type: ignore[name-defined]  # noqa: F821
             if entered:
                 rejoin_leave(rjt, io)
-            status[4] = 0.0
+            status[_ST.idle] = 0.0
             for c in range(n):
                 wanted[c] = io[MOTOR_TORQUE, c]
                 if not math.isnan(io[ASSIST_TORQUE, c]):
                     has_assist = True
         else:
-            status[4] += 1.0
+            status[_ST.idle] += 1.0
             for c in range(n):
                 io[MOTOR_TORQUE, c] = math.nan
                 io[ASSIST_TORQUE, c] = math.nan
                 wanted[c] = 0.0
-        status[3] = 1.0 if runs else 0.0
+        status[_ST.ran] = 1.0 if runs else 0.0
         # 4. the supervisor's command
         if has_sup:
-            status[2] = supervisor_command(g, mem, sc, rep, codes[1], wanted, runs,
-                                           io[ASSIST_TORQUE], has_assist, io[TAU_S],
-                                           io[THETA_M], io[DTHETA_M], io[DTHETA_L], t, period,
-                                           sent)
+            status[_ST.command_events] = supervisor_command(
+                g, mem, sc, rep, codes[1], wanted, runs, io[ASSIST_TORQUE], has_assist,
+                io[TAU_S], io[THETA_M], io[DTHETA_M], io[DTHETA_L], t, period, sent)
         else:
             for c in range(n):
                 sent[c] = wanted[c] if runs else w[TAU_M, c]
@@ -204,11 +203,11 @@ def _staged(i0, i1, first, substeps, period, log_every, noise, w, pat, ring, lag
             sup_log[k] = sc[_SS.state]
         # 6. the guard, the drive and the plant
         if not actuate(k, j, w, io, drive, pat, log, h, accel):
-            status[0] = 2.0
+            status[_ST.reason] = REFUSED
             return i
         if k >= 0:
             if ran_log.shape[0]:
-                ran_log[k] = status[3]
+                ran_log[k] = status[_ST.ran]
             for c in range(n):
                 log[_DRIVE_COMMAND, k, c] = sent[c]
         if has_link:
@@ -216,10 +215,10 @@ def _staged(i0, i1, first, substeps, period, log_every, noise, w, pat, ring, lag
                                 first * substeps, tab, fmem, order, bounds, extra)
         else:
             integrate(substeps, j, h, w, pat, accel, const, work, entry, n, buf)
-        if status[1] != 0.0 or status[2] != 0.0:
-            status[0] = 1.0
+        if status[_ST.check_events] != 0.0 or status[_ST.command_events] != 0.0:
+            status[_ST.reason] = EVENTS
             return i + 1
-    status[0] = 0.0
+    status[_ST.reason] = DONE
     return i1
 
 
@@ -231,7 +230,7 @@ def staged_run_for(kernel: Any) -> Any:
     dt)``): ``run(i0, i1, first, substeps, period, log_every, noise, w, pat, ring, lag, io, log,
     h, accel, const, work, entry, n, buf, kernel_args, flags, sup, inj, rejoin, scratch, codes,
     status, sup_log, ran_log) -> int`` advances samples ``i0`` … ``i1`` − 1 through the cycle's
-    stages and returns the sample it stopped before (``status[0]`` says why: :data:`DONE`,
+    stages and returns the sample it stopped before (its ``reason`` says why: :data:`DONE`,
     :data:`EVENTS`, :data:`REFUSED`, :data:`DRAWS`).  Cached on disk as
     :func:`~sulpes.sim.runner.run_for` is: for a kernel of this package, named by the stamp of
     its module."""
@@ -256,17 +255,13 @@ class StagedCycle:
         inner = controller if self.rejoin is None else controller.inner
         self.inner = inner
         self.kernel = inner.kernel
-        self.kernel_args = tuple(inner.kernel_args)
         self.supervisor = supervisor
         self.faults = faults
-        if supervisor is not None:
-            self.sup = (supervisor._limits, supervisor._memory, supervisor._scalars,
-                        supervisor._reported)
-            self.codes = np.zeros((2, *supervisor._codes.shape))
-        else:
-            self.sup = (np.zeros((1, n)), np.zeros((1, n)), np.zeros(SCALARS.size),
-                        np.zeros((1, n + 1)))
-            self.codes = np.zeros((2, 1, EVENT.size))
+        # placeholders for an absent supervisor or rejoin; refresh() takes the present ones'
+        self.sup = (np.zeros((1, n)), np.zeros((1, n)), np.zeros(SCALARS.size),
+                    np.zeros((1, n + 1)))
+        self.codes = np.zeros((2, *supervisor._codes.shape)) if supervisor is not None \
+            else np.zeros((2, 1, EVENT.size))
         if faults is not None:
             self.inj = (faults.table, faults.memory, faults.order, faults.bounds, faults.state,
                         faults.draws, faults.ring)
@@ -274,16 +269,15 @@ class StagedCycle:
             self.inj = (np.zeros((0, 1)), np.zeros((0, 1)), np.zeros(0, dtype=np.int64),
                         np.zeros(6, dtype=np.int64), np.zeros(_INJECTOR.size), np.zeros((2, 1)),
                         np.zeros((1, 1, n)))
+        self.rejoin_arrays = (np.zeros(1), np.zeros((1, n)))
         if self.rejoin is not None:
             self.rejoin.prepare(n)
-            self.rejoin_arrays = (self.rejoin.state, self.rejoin.joints)
-        else:
-            self.rejoin_arrays = (np.zeros(1), np.zeros((1, n)))
+        self.refresh()
         self.flags = np.array([supervisor is not None, faults is not None,
                                self.rejoin is not None,
                                faults is not None and faults.has_link_torque], dtype=np.int64)
         self.scratch = np.zeros((SCRATCH_ROWS, n))
-        self.status = np.zeros(len(STATUS))
+        self.status = np.zeros(STATUS.size)
         self.sup_log = supervisor_state if supervisor_state is not None else np.zeros(0)
         self.ran_log = controller_ran if controller_ran is not None else np.zeros(0)
         self.run = staged_run_for(self.kernel)
@@ -321,8 +315,9 @@ class StagedCycle:
         supervisor, status = self.supervisor, self.status
         if supervisor is None:
             return
-        for table, count, torque in ((0, int(status[1]), None),
-                                     (1, int(status[2]), self.scratch[_WANTED].copy())):
+        for table, count, torque in ((0, int(status[_ST.check_events]), None),
+                                     (1, int(status[_ST.command_events]),
+                                      self.scratch[_WANTED].copy())):
             if count:
                 supervisor._codes[:count] = self.codes[table, :count]
                 supervisor._record(t, count, torque)

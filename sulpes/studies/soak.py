@@ -48,7 +48,7 @@ import numpy as np
 from sulpes.errors import ConfigError, ResultFileError
 from sulpes.model.robot import Robot
 from sulpes.safety.faults import Fault, FaultInjector
-from sulpes.safety.invariants import INVARIANTS, LAYERS, check_invariants
+from sulpes.safety.invariants import INVARIANTS, LAYERS, check_invariants, spring_torque_rate
 from sulpes.safety.operator import Operator
 from sulpes.safety.supervisor import NORMAL, Rejoin, Supervisor, SupervisorParams
 from sulpes.sim.resume import Resume
@@ -299,8 +299,8 @@ class _I3Attribution:
         self.violating += int(np.count_nonzero(bad))
         self.inside += int(np.count_nonzero(bad & patient))
         if outside.any():
-            spring = np.asarray(result.spring_torque, dtype=float)
-            rate = np.concatenate([[0.0], np.max(np.abs(np.diff(spring, axis=0)), axis=1) / dt])
+            rate = np.concatenate([[0.0], np.max(spring_torque_rate(result.spring_torque, dt),
+                                                 axis=1)])
             self.worst_outside = max(self.worst_outside, float(np.max(rate[outside])))
             if self.first_outside is None:
                 self.first_outside = float(t[np.flatnonzero(outside)[0]])

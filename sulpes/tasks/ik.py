@@ -326,17 +326,25 @@ def _fk_error(robot: Robot, task: Task, trajectory: JointTrajectory) -> float:
     return float(np.max(np.linalg.norm(hand - task.position(times[check]), axis=1)))
 
 
-def _samples_per_cycle(task: Task, times: np.ndarray, uniform: bool) -> int:
-    """The samples of one cycle of a repeating task (:attr:`~sulpes.tasks.Task.repeats`) on a
-    uniform grid from t ≥ 0 that covers more than a cycle and whose cycle is a whole number of
-    steps; else 0 (the grid is solved as it is)."""
-    if not (uniform and task.repeats and times[0] >= 0.0):
+def cycle_steps(task: Task, step: float) -> int:
+    """The steps of ``step`` [s] in one cycle of a repeating task
+    (:attr:`~sulpes.tasks.Task.repeats`) whose cycle is a whole number of them (to 1e-12,
+    at least 2), else 0."""
+    if not task.repeats or not step > 0.0:
         return 0
-    cycle = task.cycle * (len(times) - 1) / float(times[-1] - times[0])  # the mean step's
+    cycle = task.cycle / step
     count = round(cycle)
-    if count < 2 or abs(cycle - count) > 1e-12 * cycle or len(times) <= count + 1:
+    return count if count >= 2 and abs(cycle - count) <= 1e-12 * cycle else 0
+
+
+def _samples_per_cycle(task: Task, times: np.ndarray, uniform: bool) -> int:
+    """The samples of one cycle of a repeating task on a uniform grid from t ≥ 0 that covers
+    more than a cycle (:func:`cycle_steps` at the grid's mean step); else 0 (the grid is
+    solved as it is)."""
+    if not (uniform and times[0] >= 0.0):
         return 0
-    return count
+    count = cycle_steps(task, float(times[-1] - times[0]) / (len(times) - 1))
+    return count if len(times) > count + 1 else 0
 
 
 def _hermite(knots: JointTrajectory, times: np.ndarray) -> JointTrajectory:
