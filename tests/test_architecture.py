@@ -371,7 +371,7 @@ def test_the_future_work_registers_its_controllers_into_the_scenarios():
         import sulpes.future
         from sulpes.studies import scenarios
         assert scenarios.EXTENSIONS == ("uppac_kf", "uppac_aan", "uppac_speed", "uppac_hw")
-        assert type(make_controller(case1(0.1), "uppac_kf", 2)).__name__ == "Trainer"
+        assert type(make_controller(case1(0.1), "uppac_kf", 2)).__name__ == "CompiledTrainer"
         print("ok")
     """)
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,

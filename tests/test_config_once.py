@@ -15,13 +15,13 @@ import pytest
 import tomllib
 
 from sulpes.controllers import Blftc, MotorPD, NnSmc, Uppac
-from sulpes.controllers.trainer import Trainer
+from sulpes.controllers.trainer import CompiledTrainer, Trainer
 from sulpes.errors import ConfigError
 from sulpes.studies import gains
 from sulpes.studies.config import RunConfig, load_config, parse_config
 from sulpes.studies.runs import execute
 
-CLASSES = (Uppac, NnSmc, Blftc, MotorPD, Trainer)
+CLASSES = (Uppac, NnSmc, Blftc, MotorPD, Trainer, CompiledTrainer)
 
 
 @pytest.fixture()
@@ -56,7 +56,7 @@ def _short(config: RunConfig, duration: float = 0.2) -> RunConfig:
 @pytest.mark.parametrize(("controller", "expected"), [
     ("uppac", {"Uppac": 1}),
     ("pd", {"MotorPD": 1}),
-    ("uppac_kf", {"Trainer": 1, "Uppac": 1}),  # the trainer's inner UPPAC
+    ("uppac_kf", {"CompiledTrainer": 1, "Uppac": 1}),  # the trainer's inner UPPAC
 ])
 def test_one_run_builds_each_controller_once(tmp_path: Path, built: Counter[str],
                                              controller: str, expected: dict[str, int]) -> None:

@@ -97,19 +97,21 @@ def _replay(setup: dict[str, Any], controller: Controller, reads: list[int],
     drive = SimDrive(setup["robot"], setup["plant"], setup["trajectory"],
                      params=params, clock=lambda: now[0])
     period = 1.0 / rate
-    substeps = round(period / H)
     drive.open(period)
     drive.enable(0.0)
     controller.reset()
     out: dict[str, list[np.ndarray]] = {"theta_link": [], "theta_motor": [], "command": []}
-    previous = None
+    previous, last = None, 0
     for k, r, w in zip(cycles, reads, writes, strict=True):
         now[0] = (r + 0.5) * H
         m = drive.read()
         # as the loop's cycle does: after skipped cycles, the time since the controller ran
         dt = period if previous is None else max(k - previous, 1) * period
-        previous = k
-        command = controller.step(m, setup["trajectory"].reference(k * substeps), dt)
+        if previous is not None and abs(r * H - last * H - dt) > 0.01 * period:
+            dt = r * H - last * H  # a late (or early) sample: the time that really passed
+        previous, last = k, r
+        # the reference at the sample's instant (the read's plant step), as the loop takes it
+        command = controller.step(m, setup["trajectory"].reference(r), dt)
         now[0] = (w + 0.5) * H
         drive.write(command.motor_torque)
         drive.idle((k + 1) * period)
@@ -587,3 +589,69 @@ def test_the_rate_holds_against_the_floor_of_the_same_run(setup: dict[str, Any])
           f"{timing['latency_us']['p50']:.0f}/{timing['latency_us']['p99']:.0f} µs, floor "
           f"jitter p99 {timing['floor']['jitter_us']['p99']:.0f} µs")
     assert stalls_run <= bound, (stalls_run, stalls_floor, run.scheduler)
+
+
+class _StallingDrive(SimDrive):
+    """The sim backend with the machine stalling in the slack before chosen cycles: the
+    loop wakes ``stall`` seconds late there, so its read sees a later plant step."""
+
+    def __init__(self, *args: Any, stall_before: tuple[int, ...], stall: float,
+                 **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.stall_before, self.stall, self.idles = stall_before, stall, 0
+
+    def idle(self, until: float) -> None:
+        super().idle(until)
+        self.idles += 1
+        if self.idles in self.stall_before:
+            end = until + self.stall
+            while time.perf_counter() < end:
+                pass
+
+
+def test_a_late_sample_is_given_the_time_that_passed(setup: dict[str, Any]) -> None:
+    """A stall of the machine makes the loop wake 0.7 ms late at 1 kHz, so the read (and on a
+    bus the SYNC) sees the arm a plant step later.  The cycle is told the time that really
+    passed and the reference of that instant; told the nominal period, uppac_hw's time-delay
+    estimate and admittance derivative turned each such sample into a ~100 N·m kick (funnel
+    ratio 0.63 against 0.02 here)."""
+    import sulpes.future  # noqa: F401  (registers uppac_hw)
+
+    rate = 1000.0
+    robot = setup["robot"]
+    scenario = dataclasses.replace(setup["scenario"], control_period=1.0 / rate)
+    controller = make_controller(scenario, "uppac_hw", robot.nq, robot=robot)
+    drive = _StallingDrive(robot, setup["plant"], setup["trajectory"],
+                           params=DriveParams(torque_limit=tuple(robot.torque_limit),
+                                              watchdog_periods=20),
+                           stall_before=(400, 600, 800), stall=0.7e-3)
+    loop = RealTimeLoop(drive, controller, setup["trajectory"],
+                        LoopParams(rate_hz=rate, duration=1.0, miss_limit=50,
+                                   floor_duration=0.0))
+    run = loop.run()
+    ran = np.nonzero(run.ran)[0]
+    reads = np.array(drive.read_steps[:len(ran)])
+    late = reads - 2 * ran
+    assert np.count_nonzero(late > 0) >= 3, np.unique(late)  # the planted stalls happened
+    # the reference of the sample's instant
+    np.testing.assert_array_equal(run.reference["theta"][ran],
+                                  setup["trajectory"].theta[reads])
+    funnel = np.nanmax(np.abs(run.diagnostics["z1"]) / run.diagnostics["mu_zu"])
+    kick = np.nanmax(np.abs(np.diff(run.command[ran], axis=0)))
+    assert funnel < 0.1, funnel
+    assert kick < 30.0, kick
+
+
+@pytest.mark.parametrize(("elapsed", "skipped", "expected"), [
+    (1.0e-3, 0, 1.0e-3), (1.005e-3, 0, 1.0e-3), (1.5e-3, 0, 1.5e-3), (0.5e-3, 0, 0.5e-3),
+    (3.0e-3, 2, 1.0e-3), (3.6e-3, 2, 1.2e-3)])
+def test_the_period_a_sample_is_given(elapsed: float, skipped: int, expected: float) -> None:
+    from sulpes.hw.runtime import _sample_period
+
+    events: list[dict[str, Any]] = []
+    step, taken = _sample_period(2.0 + elapsed, 2.0, 1e-3, skipped, 0.01, events)
+    assert step == pytest.approx(expected, rel=1e-9) and taken == 2.0 + elapsed
+    assert not events
+    assert _sample_period(2.0, float("nan"), 1e-3, 0, 0.01, events) == (1e-3, 2.0)
+    assert _sample_period(2.0, 2.0, 1e-3, 0, 0.01, events)[0] == 1e-3
+    assert events and events[0]["kind"] == "stale_sample"

@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 import sulpes.future  # noqa: F401  (registers uppac_hw)
-from sulpes.controllers import Controller
+from sulpes.controllers import Controller, Trainer
 from sulpes.controllers.future_laws import PREDICTOR_GAINS
 from sulpes.model.robot import load_robot
 from sulpes.safety import Fault, FaultInjector
@@ -65,13 +65,16 @@ def test_a_delay_fault_delivers_old_samples_with_their_time_and_the_current_repo
 def test_the_predictor_predicts_over_each_samples_own_age():
     robot = load_robot("sulpes_arm")
     scenario = case1(0.01)
-    trainer = make_controller(scenario, "uppac_hw", robot.nq, robot=robot)
-    assert trainer.params.predictor is not None and trainer.params.predictor.delay == 0.0
+    built = make_controller(scenario, "uppac_hw", robot.nq, robot=robot)
+    assert built.params.predictor is not None and built.params.predictor.delay == 0.0
+    # the Python trainer runs the compiled trainer's stages (test_trainer_kernel.py: the same
+    # numbers), and its predictor can be watched sample by sample
+    trainer = Trainer(built.params, robot.nq)
     steps = []
     original = trainer._predict
 
-    def watched(m, dt):
-        out = original(m, dt)
+    def watched(m):
+        out = original(m)
         steps.append(int(trainer._predictor_gains[PREDICTOR_GAINS.index.delay_steps, 0]))
         return out
 

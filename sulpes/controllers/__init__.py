@@ -23,12 +23,14 @@ from sulpes.controllers.trainer import (
     TRAINER_PRESETS,
     AngleFilterParams,
     AssistParams,
+    CompiledTrainer,
     LimitParams,
     PhaseTable,
     PredictorParams,
     SpeedParams,
     Trainer,
     TrainerParams,
+    build_trainer,
 )
 from sulpes.controllers.ulm import TimeDelayEstimator
 from sulpes.controllers.uppac import GUARD_KINDS, Uppac, UppacParams
@@ -66,6 +68,8 @@ __all__ = [
     "MotorPD",
     "MotorPDParams",
     "Trainer",
+    "CompiledTrainer",
+    "build_trainer",
     "TrainerParams",
     "AngleFilterParams",
     "AssistParams",

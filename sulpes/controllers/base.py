@@ -198,6 +198,9 @@ class KernelController(Controller, metaclass=_Probed):
 
     kernel: Any
     kernel_args: tuple[np.ndarray, ...]
+    batchable: bool = True
+    """Whether runs of this class may share a batch (:func:`sulpes.sim.batch.batch_key`): its
+    kernel treats every column as a joint of its own."""
     joint_axes: tuple[int | None, ...]
     """For each of :attr:`kernel_args`, its joint axis, or ``None`` for an argument the joints
     share; :func:`sulpes.sim.loop.stack_kernel_args` joins the runs of a batch along these."""

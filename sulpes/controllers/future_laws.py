@@ -47,8 +47,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from sulpes.controllers.layout import Layout, StaleKernelError
 from sulpes.controllers.ulm import tde_input, tde_law
 from sulpes.jit import njit
@@ -385,7 +383,11 @@ def delay_predictor(p, s, commands, theta_m, dtheta_m, theta_l, dtheta_l, dt, ou
         s[PS.started, i] = seen + 1.0
 
 
-def push_command(commands: np.ndarray, u: np.ndarray) -> None:
+@njit
+def push_command(commands, u):  # type: ignore[no-untyped-def]
     """Shift the command history by one period and store u_k as the newest (row 0)."""
-    commands[1:] = commands[:-1]
-    commands[0] = u
+    for row in range(commands.shape[0] - 1, 0, -1):
+        for i in range(commands.shape[1]):
+            commands[row, i] = commands[row - 1, i]
+    for i in range(commands.shape[1]):
+        commands[0, i] = u[i]

@@ -22,6 +22,13 @@ Per sample::
     u  ← UPPAC(m, r')                          (SPEC §14, unchanged)
     σ, â ← assist_update(|θ_d − θ̂_l|, |τ_r|)  (for the next sample)
 
+The predictor, the angle filters and the start at the admittance's balance are compiled stages
+(:mod:`sulpes.controllers.trainer_stages`).  A preset without an assist or a speed stage
+(``uppac_kf``, ``uppac_hw``) needs no Python at all and is built as a
+:class:`CompiledTrainer`: the same stages and the same UPPAC as one kernel, which the
+simulator's compiled loop and the hardware loop call as they call UPPAC
+(:func:`build_trainer` chooses; both give the same numbers to the last bit).
+
 Scaling the reference's error by σ is exactly an impedance K_a σ, B_a σ in (6); the admittance
 (7)–(8) and the inner loop see an ordinary τ_r, so the invariant τ_s − τ_r = K_s z_1 + B_s ż_1 of
 SPEC §5 still holds.  Because σ is rate-limited, τ̇_r gains only σ̇·τ_r/σ ≤ ρ|τ_r|, which keeps
@@ -36,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.base import Controller, per_joint
+from sulpes.controllers.base import Controller, KernelController, per_joint
 from sulpes.controllers.future_laws import (
     ASSIST_GAINS,
     ASSIST_STATE,
@@ -48,8 +55,6 @@ from sulpes.controllers.future_laws import (
     PREDICTOR_STATE,
     WARP_STATE,
     assist_update,
-    delay_predictor,
-    position_filter,
     push_command,
     table_sample,
     warp_step,
@@ -64,6 +69,16 @@ from sulpes.controllers.trainer_params import (
     SpeedParams,
     TrainerParams,
 )
+from sulpes.controllers.trainer_stages import (
+    TRAINER_GAINS,
+    TRAINER_STATE,
+    balance_stage,
+    filter_stage,
+    predict_stage,
+    trainer_diagnostics,
+    trainer_step,
+)
+from sulpes.controllers.uppac import IO as UPPAC_IO
 from sulpes.controllers.uppac import Uppac
 from sulpes.errors import ConfigError
 from sulpes.signals import Command, Measurement, Reference
@@ -77,14 +92,52 @@ __all__ = [
     "LimitParams",
     "TrainerParams",
     "Trainer",
+    "CompiledTrainer",
     "TRAINER_PRESETS",
+    "build_trainer",
 ]
 """The settings (:class:`TrainerParams` and its stages, :class:`PhaseTable`,
 :data:`TRAINER_PRESETS`) live in :mod:`sulpes.controllers.trainer_params` and are re-exported
 here."""
 
 AG, AS = ASSIST_GAINS.index, ASSIST_STATE.index
-WS, PG, PO = WARP_STATE.index, PREDICTOR_GAINS.index, PREDICTED.index
+WS, PO = WARP_STATE.index, PREDICTED.index
+TS = TRAINER_STATE.index
+
+
+def _stage_gains(params: TrainerParams, inner: Uppac, n: int) -> np.ndarray:
+    """The rows of :data:`~sulpes.controllers.trainer_stages.TRAINER_GAINS` for ``params``."""
+    pr, af, lim = params.predictor, params.angle_filter, params.limits
+    limit = None if lim is None else np.broadcast_to(
+        np.asarray(lim.torque_limit, dtype=float), (n,)).copy()
+    return TRAINER_GAINS.pack({
+        "predictor": float(pr is not None),
+        "delay": 0.0 if pr is None else pr.delay,
+        "feedback_delay": 0.0 if pr is None else pr.feedback_delay,
+        "max_steps": 0.0 if pr is None else float(pr.max_steps),
+        "filter": float(af is not None),
+        "bandwidth": 1.0 if af is None else af.bandwidth,
+        "filter_motor": 0.0 if af is None else float(af.motor),
+        "start_time": 0.0 if lim is None else lim.start_time,
+        "limit": float(lim is not None),
+        "torque_limit": math.inf if limit is None else limit,
+        "stiffness": inner.outer.k_a, "damping": inner.outer.b_a,
+        "spring_stiffness": inner.outer.k_s}, n)
+
+
+def _reset_stages(state: np.ndarray) -> None:
+    """Forget the stages' timing since the last sample; the control period and whether the
+    trainer has ever stepped are kept (a reset after that is a restart)."""
+    for key in ("taken", "filter_time", "filter_dt"):
+        state[TRAINER_STATE.row(key)] = math.nan
+    state[TS.balancing] = 0.0
+
+
+def _stage_state(n: int) -> np.ndarray:
+    state = TRAINER_STATE.zeros(n)
+    state[TS.period] = math.nan
+    _reset_stages(state)
+    return state
 
 
 class Trainer(Controller):
@@ -122,24 +175,24 @@ class Trainer(Controller):
             """θ_d, θ_d′, θ_d″ and r_cap of the phase table, as :func:`warp_step` reads them."""
         self._torque_limit = None if params.limits is None else np.broadcast_to(
             np.asarray(params.limits.torque_limit, dtype=float), (n,)).copy()
-        self._has_run = False
-        """Whether the trainer has stepped since it was built (a reset after that is a
-        restart, which :class:`~sulpes.safety.Rejoin` handles)."""
-        self._period: float | None = None
-        """The control period: the ``dt`` of the first sample.  A later ``dt`` may span
-        several periods (cycles skipped since the last call, :class:`sulpes.safety.cycle.Cycle`):
-        the predictor counts its history in periods, the other stages span the time that
-        passed."""
+        self._stage_gains = _stage_gains(params, self.inner, n)
+        self._stages = _stage_state(n)
+        """The compiled stages' timing (:data:`~sulpes.controllers.trainer_stages.
+        TRAINER_STATE`): the control period (the ``dt`` of the first sample; a later ``dt``
+        may span several periods, cycles skipped since the last call: the predictor counts its
+        history in periods, the other stages span the time that passed), and whether the
+        trainer has stepped since it was built (a reset after that is a restart, which
+        :class:`~sulpes.safety.Rejoin` handles)."""
         if params.predictor is not None:
             self._predictor_gains = params.predictor.gains(params.uppac, n)
+        self._no_feedback = np.full(n, math.nan)
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         n, p = self.n, self.params
         self.inner.reset()
-        self._filter_dt = math.nan
-        self._filter_t: float | None = None
+        _reset_stages(self._stages)
         # The angle filters' channels: θ_l of every joint, then θ_m (gains set at the first
         # sample, for its control period).
         self._filter_gains = FILTER_GAINS.zeros(2 * n)
@@ -160,10 +213,7 @@ class Trainer(Controller):
             self._predictor_state = PREDICTOR_STATE.zeros(n)
             self._commands = np.zeros((p.predictor.max_steps + 1, n))
             """The predictor's command history (row 0 newest)."""
-            self._taken: float | None = None
-            """When the last sample the predictor saw was taken [s]."""
         self._t_start: float | None = None
-        self._start: tuple[float, np.ndarray] | None = None
         self._cue = (0.0, 0.0, p.speed.initial_rate if p.speed is not None else 1.0, 0.0)
         self._history: dict[str, np.ndarray] = {}
         self._history_count = 0
@@ -225,48 +275,20 @@ class Trainer(Controller):
             else None
 
     # ------------------------------------------------------------------ stages
-    def _predict(self, m: Measurement, dt: float) -> Measurement:
-        assert self.params.predictor is not None
-        g, st = self._predictor_gains, self._predictor_state
-        steps = round(self.params.predictor.delay / dt)
-        if steps > self.params.predictor.max_steps or abs(steps * dt - self.params.predictor.delay
-                                                          ) > 1e-9:
-            raise ConfigError("predictor.delay", self.params.predictor.delay,
-                              f"must be a whole number (<= {self.params.predictor.max_steps}) "
-                              f"of control periods ({dt:g} s)")
-        lag = round(self.params.predictor.feedback_delay / dt)
-        if abs(lag * dt - self.params.predictor.feedback_delay) > 1e-9:
-            raise ConfigError("predictor.feedback_delay", self.params.predictor.feedback_delay,
-                              f"must be a whole number of control periods ({dt:g} s)")
-        if m.sample_time is not None:
-            # The sample says how old it is: predict over its age (a delay that sets in or
-            # changes, a delay fault) and the actuation's part of the delay.
-            steps = min(max(round((m.t - m.sample_time) / dt), 0) + lag,
-                        self.params.predictor.max_steps)
-        between = 1 if self._taken is None else max(round((m.taken - self._taken) / dt), 0)
-        self._taken = m.taken
-        for _ in range(min(between - 1, self.params.predictor.max_steps)):
-            # Periods without a call (a skipped cycle, a missed one): the drive held the last
-            # command through them, so the history gets it once per period.
-            push_command(self._commands, self._commands[0].copy())
-        g[PG.delay_steps] = steps
-        g[PG.sample_steps] = between
+    def _predict(self, m: Measurement) -> Measurement:
+        """The delay predictor (:func:`~sulpes.controllers.trainer_stages.predict_stage`)."""
         n = self.n
-        if m.applied_torque is not None:
-            # The drive's report of the torque that acted over the period before it was taken,
-            # after the drive's clip: the history holds what acted, not what was asked.
-            # (Asked-for torques made the TDE's estimate grow without bound under saturation.)
-            # With the delay in the sensors that is u_{k-1} (row 0); with the delay in the
-            # actuation the report is sampled with the sensors, u_{k-1-lag} (row lag): in row 0
-            # it shifted the history by a period and the elbow diverged over CANopen at 500 Hz.
-            applied = np.asarray(m.applied_torque, dtype=float)
-            known = np.isfinite(applied)
-            self._commands[lag, known] = applied[known]
+        applied = self._no_feedback if m.applied_torque is None else \
+            np.ascontiguousarray(m.applied_torque, dtype=float)
         out = np.empty((PREDICTED.size, n))
-        delay_predictor(g, st, self._commands, np.asarray(m.theta_motor, dtype=float),
-                        np.asarray(m.dtheta_motor, dtype=float),
-                        np.asarray(m.theta_link, dtype=float),
-                        np.asarray(m.dtheta_link, dtype=float), dt, out)
+        steps = predict_stage(self._stage_gains, self._stages, self._predictor_gains,
+                              self._predictor_state, self._commands,
+                              np.ascontiguousarray(m.theta_motor, dtype=float),
+                              np.ascontiguousarray(m.dtheta_motor, dtype=float),
+                              np.ascontiguousarray(m.theta_link, dtype=float),
+                              np.ascontiguousarray(m.dtheta_link, dtype=float), applied,
+                              float(m.t), math.nan if m.sample_time is None
+                              else float(m.sample_time), out)
         # UPPAC's TDE differentiates the predicted velocity and subtracts the drive's report;
         # the predictor's u' makes that estimate the delay-aligned F (see delay_predictor).
         return dataclasses.replace(m, theta_motor=out[PO.theta_motor],
@@ -277,23 +299,20 @@ class Trainer(Controller):
                                    else m.applied_torque)
 
     def _filter(self, m: Measurement, dt: float) -> Measurement:
-        af = self.params.angle_filter
-        assert af is not None
+        """The angle filters (:func:`~sulpes.controllers.trainer_stages.filter_stage`)."""
         n = self.n
-        last, self._filter_t = self._filter_t, m.t
-        if last is not None and abs(m.t - last - dt) > 0.5 * dt and m.t > last:
-            dt = m.t - last  # missed cycles: predict over the time that really passed
-        if dt != self._filter_dt:
-            self._filter_gains = af.gains(n, dt)
-            self._filter_dt = dt
-        angles = np.concatenate([m.theta_link, m.theta_motor]).astype(float)
-        rates = np.concatenate([m.dtheta_link, m.dtheta_motor]).astype(float)
         out = np.empty(2 * n)
-        position_filter(self._filter_gains, self._filter_state, angles, rates, dt, out)
+        filter_stage(self._stage_gains, self._stages, self._filter_gains, self._filter_state,
+                     np.ascontiguousarray(m.theta_link, dtype=float),
+                     np.ascontiguousarray(m.dtheta_link, dtype=float),
+                     np.ascontiguousarray(m.theta_motor, dtype=float),
+                     np.ascontiguousarray(m.dtheta_motor, dtype=float), float(m.t), float(dt),
+                     out)
         return dataclasses.replace(m, theta_link=out[:n], theta_motor=out[n:])
 
     def _balance(self, m: Measurement, ref: Reference) -> Reference:
-        """The start at the admittance's balance (:attr:`LimitParams.start_time`).
+        """The start at the admittance's balance (:attr:`LimitParams.start_time`,
+        :func:`~sulpes.controllers.trainer_stages.balance_stage`).
 
         On the run's first sample the impedance (6) of the inner UPPAC is offset by
         δ_0 = (K_sΔθ(0) − τ_r(0))/K_a, so that it asks for the torque that the admittance's
@@ -303,27 +322,14 @@ class Trainer(Controller):
         beyond the lens's 1.5).  δ_0 fades out over T_0 as w(s) = 1 − 10s³ + 15s⁴ − 6s⁵.  A
         restart after a protective stop is left to :class:`~sulpes.safety.Rejoin`, which starts
         τ_r at the felt torque."""
-        limits = self.params.limits
-        assert limits is not None and limits.start_time > 0
-        outer = self.inner.outer
-        theta_l = np.asarray(m.theta_link, dtype=float)
-        dtheta_l = np.asarray(m.dtheta_link, dtype=float)
-        if not self._has_run:
-            tau_0 = outer.k_a * (ref.theta - theta_l) + outer.b_a * (ref.dtheta - dtheta_l)
-            deflection = np.asarray(m.theta_motor, dtype=float) - theta_l
-            offset = (outer.k_s * deflection - tau_0) / outer.k_a
-            self._start = (m.t, np.where(np.isfinite(offset), offset, 0.0))
-        if self._start is None:
-            return ref
-        t_0, offset = self._start
-        s = max(m.t - t_0, 0.0) / limits.start_time
-        if s >= 1.0:
-            self._start = None
-            return ref
-        w = 1.0 - s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s)
-        dw = -30.0 * s * s * (1.0 - s) ** 2 / limits.start_time
-        return Reference(t=ref.t, theta=ref.theta + w * offset, dtheta=ref.dtheta + dw * offset,
-                         ddtheta=ref.ddtheta)
+        theta = np.array(ref.theta, dtype=float)
+        dtheta = np.array(ref.dtheta, dtype=float)
+        balance_stage(self._stage_gains, self._stages,
+                      np.ascontiguousarray(m.theta_link, dtype=float),
+                      np.ascontiguousarray(m.dtheta_link, dtype=float),
+                      np.ascontiguousarray(m.theta_motor, dtype=float), float(m.t), theta,
+                      dtheta)
+        return Reference(t=ref.t, theta=theta, dtheta=dtheta, ddtheta=ref.ddtheta)
 
     # ------------------------------------------------------------------ step
     def step(self, measurement: Measurement, reference: Reference, dt: float) -> Command:
@@ -331,10 +337,10 @@ class Trainer(Controller):
         if self._t_start is None:
             self._t_start = measurement.t
         m = measurement
-        if self._period is None:
-            self._period = dt
+        if math.isnan(self._stages[TS.period, 0]):
+            self._stages[TS.period] = dt
         if p.predictor is not None:
-            m = self._predict(m, self._period)
+            m = self._predict(m)
         if p.angle_filter is not None:
             m = self._filter(m, dt)
         diag: dict[str, np.ndarray] = {}
@@ -366,7 +372,7 @@ class Trainer(Controller):
                                   ddtheta=ddtheta_d)
         if p.limits is not None and p.limits.start_time > 0:
             inner_ref = self._balance(m, inner_ref)
-        self._has_run = True
+        self._stages[TS.has_run] = 1.0
         command = self.inner.step(m, inner_ref, dt)
         motor_torque = np.asarray(command.motor_torque, dtype=float)
         if self._torque_limit is not None:
@@ -420,3 +426,104 @@ class Trainer(Controller):
         out = super().parameters()
         out["preset"] = self.name
         return out
+
+
+def _check_dt(params: TrainerParams) -> float:
+    """A control period [s] that the predictor's delay and its actuation part are whole
+    multiples of, within its history (for the build-time check of the kernel)."""
+    pr = params.predictor
+    if pr is None or pr.delay <= 0:
+        return 1e-3
+    for k in range(1, pr.max_steps + 1):
+        dt = pr.delay / k
+        if abs(round(pr.feedback_delay / dt) * dt - pr.feedback_delay) <= 1e-9:
+            return dt
+    return pr.delay
+
+
+class CompiledTrainer(KernelController):
+    """A trainer without Python in its law: the delay predictor, the angle filters, the start at
+    the admittance's balance and the torque limit around the paper's UPPAC, as one kernel
+    (:func:`~sulpes.controllers.trainer_stages.trainer_step`), so that the simulator's
+    compiled loop and the hardware loop run it as they run UPPAC.  It computes what
+    :class:`Trainer` computes for the same parameters, to the last bit
+    (``tests/test_trainer_kernel.py``); the presets without an ability-adaptive impedance or a
+    time warp (``uppac_kf``, ``uppac_hw``) are built as this (:func:`build_trainer`).
+
+    Its runs do not share a batch (:attr:`batchable`): the stages' timing is the run's.
+
+    Raises:
+        ConfigError: ``params`` has an assist or a speed stage, or asks for a history (those
+            are :class:`Trainer`'s).
+    """
+
+    kernel = staticmethod(trainer_step)
+    joint_axes = (1,) * 9 + (1, 1, 1, None, None)
+    batchable = False
+
+    def __init__(self, params: TrainerParams, n: int, *, diagnostics: bool = True) -> None:
+        if params.assist is not None or params.speed is not None or params.history:
+            stage = "assist" if params.assist is not None else \
+                "speed" if params.speed is not None else "history"
+            raise ConfigError(f"trainer.{stage}", getattr(params, stage),
+                              "the compiled trainer has no assist, speed or history stage",
+                              "Build a Trainer for these (build_trainer chooses).")
+        self.params = params
+        self.name = params.name
+        self.diagnostic_names = trainer_diagnostics(params.limits is not None)
+        super().__init__(n, diagnostics=diagnostics)
+        self.inner = Uppac(params.uppac, n)
+        pr = params.predictor
+        predictor_gains = pr.gains(params.uppac, n) if pr is not None \
+            else PREDICTOR_GAINS.zeros(n)
+        self._stage_gains = _stage_gains(params, self.inner, n)
+        self._stages = _stage_state(n)
+        self._predictor_state = PREDICTOR_STATE.zeros(n)
+        self._commands = np.zeros(((pr.max_steps if pr is not None else 0) + 1, n))
+        """The predictor's command history (row 0 newest)."""
+        self._filter_gains = FILTER_GAINS.zeros(2 * n)
+        self._filter_state = FILTER_STATE.zeros(2 * n)
+        self.kernel_args = (self._stage_gains, self._stages, predictor_gains,
+                            self._predictor_state, self._commands, self._filter_gains,
+                            self._filter_state, np.zeros((PREDICTED.size, n)),
+                            np.zeros((UPPAC_IO.size, n)), *self.inner.kernel_args)
+        self.reset()
+
+    def check_kernel(self, dt: float | None = None) -> None:
+        super().check_kernel(_check_dt(self.params) if dt is None else dt)
+
+    def reset(self) -> None:
+        self.inner.reset()
+        _reset_stages(self._stages)
+        self._predictor_state[:] = 0.0
+        self._commands[:] = 0.0
+        self._filter_gains[:] = 0.0
+        self._filter_state[:] = 0.0
+
+    @property
+    def guard_events(self) -> int:
+        """The inner UPPAC's guard activations since :meth:`reset`."""
+        return self.inner.guard_events
+
+    def with_actuation_delay(self) -> CompiledTrainer:
+        """This trainer for an I/O whose delay is the actuation's (see
+        :meth:`Trainer.with_actuation_delay`): a new, reset one."""
+        p = self.params
+        if p.predictor is not None:
+            p = dataclasses.replace(p, predictor=dataclasses.replace(
+                p.predictor, feedback_delay=p.predictor.delay))
+        return CompiledTrainer(p, self.n, diagnostics=self.diagnostics)
+
+    def parameters(self) -> dict[str, Any]:
+        out = super().parameters()
+        out["preset"] = self.name
+        return out
+
+
+def build_trainer(params: TrainerParams, n: int, *,
+                  phase_table: PhaseTable | None = None) -> Trainer | CompiledTrainer:
+    """The trainer for ``params``: a :class:`CompiledTrainer` where it needs no Python stage
+    (no assist, no speed, no history), else a :class:`Trainer`."""
+    if params.assist is None and params.speed is None and not params.history:
+        return CompiledTrainer(params, n)
+    return Trainer(params, n, phase_table=phase_table)

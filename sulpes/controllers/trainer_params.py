@@ -18,7 +18,6 @@ import numpy as np
 
 from sulpes.controllers.future_laws import (
     ASSIST_GAINS,
-    FILTER_GAINS,
     PREDICTOR_GAINS,
     WARP_GAINS,
 )
@@ -38,7 +37,9 @@ __all__ = [
 ]
 
 TRAINER_PRESETS = ("uppac_kf", "uppac_aan", "uppac_speed", "uppac_hw")
-"""The named configurations of :class:`~sulpes.controllers.trainer.Trainer`."""
+"""The named configurations of the trainer (:func:`~sulpes.controllers.trainer.build_trainer`:
+a :class:`~sulpes.controllers.trainer.CompiledTrainer` for ``uppac_kf`` and ``uppac_hw``, a
+:class:`~sulpes.controllers.trainer.Trainer` for the presets with Python stages)."""
 
 
 @dataclass(frozen=True)
@@ -55,16 +56,6 @@ class AngleFilterParams:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.bandwidth) and self.bandwidth > 0):
             raise ConfigError("angle_filter.bandwidth", self.bandwidth, "must be > 0 rad/s")
-
-    def gains(self, n: int, dt: float) -> np.ndarray:
-        """The rows of :data:`~sulpes.controllers.future_laws.FILTER_GAINS` for ``n`` joints
-        at the control period ``dt`` [s]: the channels θ_l of every joint, then θ_m (L = 1
-        where :attr:`motor` is off: the measured θ_m passes)."""
-        rows = FILTER_GAINS.pack({"gain": 1.0}, 2 * n)
-        rows[FILTER_GAINS.row("gain"), :n] = 1.0 - math.exp(-self.bandwidth * dt)
-        rows[FILTER_GAINS.row("gain"), n:] = 1.0 - math.exp(-self.bandwidth * dt) \
-            if self.motor else 1.0
-        return rows
 
 
 @dataclass(frozen=True)

@@ -28,12 +28,14 @@ from sulpes.controllers.future_laws import table_sample
 from sulpes.controllers.trainer import (
     AngleFilterParams,
     AssistParams,
+    CompiledTrainer,
     LimitParams,
     PhaseTable,
     PredictorParams,
     SpeedParams,
     Trainer,
     TrainerParams,
+    build_trainer,
 )
 from sulpes.errors import ConfigError
 from sulpes.jit import njit
@@ -218,8 +220,11 @@ def make_trainer(preset: str, scenario: Scenario, n: int, *,
                  assist: AssistParams | None = None, speed: SpeedParams | None = None,
                  table: PhaseTable | None = None, delay: float = 0.0,
                  feedback_delay: float = 0.0,
-                 history: tuple[str, ...] = (), robot: Robot | None = None) -> Trainer:
-    """A :class:`Trainer` preset with the scenario's UPPAC gains.
+                 history: tuple[str, ...] = (), robot: Robot | None = None
+                 ) -> Trainer | CompiledTrainer:
+    """A trainer preset with the scenario's UPPAC gains: a :class:`CompiledTrainer` where the
+    preset needs no Python stage (``uppac_kf``, ``uppac_hw`` without a ``history``), else a
+    :class:`Trainer` (:func:`~sulpes.controllers.trainer.build_trainer`).
 
     ``uppac_kf``: angle filters; ``uppac_aan``: + ability-adaptive impedance (``assist``);
     ``uppac_speed``: + adaptive speed (``speed``, ``table``); ``uppac_hw``: delay
@@ -259,7 +264,7 @@ def make_trainer(preset: str, scenario: Scenario, n: int, *,
     else:
         raise ConfigError("preset", preset,
                           "unknown; available: uppac_kf, uppac_aan, uppac_speed, uppac_hw")
-    return Trainer(params, n, phase_table=table)
+    return build_trainer(params, n, phase_table=table)
 
 
 def task_torque(need: np.ndarray, t: np.ndarray, cycle: float) -> np.ndarray:

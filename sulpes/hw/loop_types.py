@@ -86,6 +86,13 @@ class LoopParams:
     floor_duration: float = 10.0
     """Length of the empty loop measured just before the run [s] (at most the run's
     ``duration``; 0: none): the floor the run's misses are read against."""
+    sample_tolerance: float = 0.01
+    """How far [share of the period] the time between two samples the pipeline runs on may lie
+    from its nominal value (the periods since the last one) and still be given to the cycle as
+    nominal [ASSUMED].  A sample further off (the loop woke late, so the read and the SYNC came
+    late) gives the cycle the time that really passed, so that the laws' differences and
+    integrals span it: told the nominal period, UPPAC's time-delay estimate and the
+    admittance's derivative took a sample 0.7 ms late at 1 kHz for a jump of ~100 N·m."""
 
     def __post_init__(self) -> None:
         for key in ("rate_hz", "duration"):
@@ -105,6 +112,9 @@ class LoopParams:
         if not (math.isfinite(self.switch_interval) and self.switch_interval > 0):
             raise ConfigError("hw.switch_interval", self.switch_interval,
                               "must be finite and > 0")
+        if not (math.isfinite(self.sample_tolerance) and 0 <= self.sample_tolerance < 1):
+            raise ConfigError("hw.sample_tolerance", self.sample_tolerance,
+                              "must be a share of the period in [0, 1)")
         for key in ("spin", "hang_check", "start_delay", "hang_min", "floor_duration"):
             value = getattr(self, key)
             if not (math.isfinite(value) and value >= 0):

@@ -115,12 +115,12 @@ def hw_run_config(config: RunConfig, out: str | Path, *, backend: str,
     # report with its sensors (0x6077 at SYNC k is the torque of the command of SYNC k-2),
     # which a trainer's predictor is told (Trainer.with_actuation_delay; in simulate's
     # measurement delay the report is the command of k-1).
-    from sulpes.controllers.trainer import Trainer
+    from sulpes.controllers.trainer import CompiledTrainer, Trainer
 
     timing = dataclasses.replace(run.scenario, control_period=1.0 / rate,
                                  measurement_delay=delay)
     controller = config.build_controller(timing, robot)
-    if isinstance(controller, Trainer) and delay > 0:
+    if isinstance(controller, (Trainer, CompiledTrainer)) and delay > 0:
         controller = controller.with_actuation_delay()
     return hw_run(robot, run.scenario, controller, out, backend=backend, rate_hz=rate,
                   duration=run.scenario.duration, config_document=run.document, **options)

@@ -90,6 +90,28 @@ __all__ = ["LoopParams", "LoopRun", "RealTimeLoop", "enter_realtime", "timing_su
            "STATUSES", "STATUS_MEANINGS", "loop_held", "controller_state"]
 
 
+def _sample_period(t: float, last: float, period: float, skipped: int, tolerance: float,
+                   events: list[dict[str, Any]]) -> tuple[float, float]:
+    """The period to give the cycle for a sample taken at ``t`` [s] when the one before was
+    taken at ``last`` (NaN: none), ``skipped`` periods having gone without a cycle: the nominal
+    ``period`` where the time between the two is within ``tolerance`` of its nominal value,
+    else the time that really passed per period (the cycle multiplies by the periods).  A sample
+    not newer than the last is the drive's fault: it keeps the nominal period and is recorded
+    as a ``stale_sample`` event.  Returns the period and ``t``."""
+    if not math.isfinite(last):
+        return period, t
+    nominal = period * (1 + skipped)
+    elapsed = t - last
+    if elapsed <= 0.0:
+        events.append({"t": t, "kind": "stale_sample", "reason": (
+            f"the drive's sample is {-elapsed * 1e6:.0f} µs older than the last one; the cycle "
+            "keeps the nominal period")})
+        return period, t
+    if abs(elapsed - nominal) <= tolerance * period:
+        return period, t
+    return elapsed / (1 + skipped), t
+
+
 class RealTimeLoop:
     """Runs ``controller`` against ``drive`` with absolute deadlines.
 
@@ -215,6 +237,7 @@ class RealTimeLoop:
         consecutive = 0
         skipped = 0   # periods since the last cycle that ran the pipeline (the controller's dt)
         last_cmd: np.ndarray | None = None
+        taken = math.nan  # when the last sample the pipeline ran on was taken [s]
         held = np.zeros(n)
         clock = self.clock
         sup = self.supervisor
@@ -319,12 +342,17 @@ class RealTimeLoop:
                     stop_time = clock() - t0
                     self.drive.quick_stop()
                     break
-                j = ref_index[k]
+                # The reference at the instant the sample was taken: a read that came late
+                # (the loop woke late, so the SYNC did) sees the arm later than k·T, and the
+                # error against θ_d(k·T) would jump by θ̇_d times the lateness.
+                j = min(max(round(m.t / traj_dt), 0), last_index)
                 reference = next_reference if next_index == j else traj.reference(j)
                 io[THETA_D], io[DTHETA_D], io[DDTHETA_D] = \
                     reference.theta, reference.dtheta, reference.ddtheta
+                step, taken = _sample_period(m.t, taken, period, skipped,
+                                             p.sample_tolerance, events)
                 try:
-                    out, drive_out, cdiag, ctrl_ran = cycle(m.t, period, io, m, held,
+                    out, drive_out, cdiag, ctrl_ran = cycle(m.t, step, io, m, held,
                                                             skipped)
                     skipped = 0
                 except NonFiniteCommandError:

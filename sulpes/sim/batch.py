@@ -51,8 +51,9 @@ class BatchRun:
 
 def batch_key(robot: Robot, controller: Controller, timing: Timing) -> tuple[Any, ...] | None:
     """A key equal for runs that can share a batch, or ``None`` for a run that cannot (a plain
-    Python controller)."""
-    if not isinstance(controller, KernelController):
+    Python controller, or a compiled one that is not :attr:`~sulpes.controllers.
+    KernelController.batchable`)."""
+    if not isinstance(controller, KernelController) or not controller.batchable:
         return None
     pairs = zip(controller.kernel_args, controller.joint_axes, strict=True)
     shared = tuple(arg.tobytes() for arg, axis in pairs if axis is None)
