@@ -387,3 +387,50 @@ def test_uppac_s_time_delay_estimate_spans_the_skipped_cycles() -> None:
     assert 5 not in estimates and 6 not in estimates
     for k in (3, 4, 7, 8):
         np.testing.assert_allclose(estimates[k], accel, rtol=1e-9)
+
+
+def _every_controller() -> list[str]:
+    import sulpes.future  # noqa: F401  (registers the extensions)
+    from sulpes.studies.scenarios import CONTROLLERS, EXTENSIONS
+
+    return list(dict.fromkeys([*CONTROLLERS, *EXTENSIONS]))
+
+
+@pytest.mark.parametrize("name", _every_controller())
+def test_every_controller_in_the_loop_on_ideal_timing_is_simulate(
+        setup: dict[str, Any], name: str) -> None:
+    """Every registered controller, with the supervisor, at 1 kHz: the real-time loop on ideal
+    timing gives ``simulate``'s commands (to 1e-9: the loop's sample times are the plant's
+    steps · h, simulate's k · T).  ``uppac_speed``'s patient follows the trainer's cue in
+    ``run_scenario``, which the sim backend's patient does not: it is compared with
+    ``simulate`` on the backend's own patient."""
+    from sulpes.sim.loop import simulate
+
+    robot, n = setup["robot"], setup["robot"].nq
+    scenario = dataclasses.replace(setup["scenario"], control_period=1e-3)
+    local = {**setup, "scenario": scenario}
+
+    def supervisor() -> Supervisor:
+        return Supervisor(SupervisorParams.for_robot(robot), n)
+
+    if name == "uppac_speed":
+        plant = plant_setup(robot, scenario, setup["trajectory"])
+        reference = simulate(robot, make_controller(scenario, name, n, robot=robot),
+                             trajectory=setup["trajectory"], duration=scenario.duration,
+                             plant_dt=scenario.dt, control_period=scenario.control_period,
+                             patient=plant.patient, initial_state=plant.initial_state,
+                             noise=plant.noise, seed=plant.seed, supervisor=supervisor())
+    else:
+        reference = run_scenario(robot, scenario, make_controller(scenario, name, n,
+                                                                  robot=robot),
+                                 trajectory=setup["trajectory"], supervisor=supervisor())
+    loop = _ideal_loop(local, make_controller(scenario, name, n, robot=robot),
+                       supervisor=supervisor())
+    loop.params = dataclasses.replace(loop.params, rate_hz=1000.0)
+    run = loop.run()
+    assert run.loop_status == "completed", run.loop_reason
+    cycles = run.params.cycles
+    np.testing.assert_allclose(run.command, reference.motor_torque_cmd[:cycles], rtol=1e-9,
+                               atol=1e-9, equal_nan=True)
+    np.testing.assert_allclose(run.measurement["theta_link"],
+                               reference.meas_theta_link[:cycles], rtol=0, atol=1e-9)
