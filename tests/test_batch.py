@@ -60,3 +60,18 @@ def test_a_batch_refuses_what_it_cannot_step_together(arm):
                              BatchRun(Uppac(UppacParams(rbf_nodes=7), 2))], duration=0.01)
     with pytest.raises(ConfigError, match="at least one run"):
         simulate_batch(arm, [], duration=0.01)
+
+
+def test_a_single_run_views_its_log_and_a_batch_run_owns_its_columns(arm):
+    # A single run's signals are views of the log allocated for it (no copy of ~100 MB per
+    # 20 s run); a batch's run is copied out, so it does not keep the other runs alive.
+    scenario = case1(0.05)
+    trajectory = solve_joint_trajectory(arm, scenario.task, plant_times(scenario))
+    alone = run_scenario(arm, scenario, "uppac", trajectory=trajectory)
+    assert alone.theta_link.flags.c_contiguous and not alone.theta_link.flags.owndata
+    assert alone.theta_link.base is alone.motor_torque_cmd.base is alone.diagnostics["z1"].base
+    runs = [BatchRun(make_controller(scenario, "uppac", 2), seed=s, trajectory=trajectory)
+            for s in (1, 2)]
+    first, second = simulate_batch(arm, runs, duration=0.05)
+    assert first.theta_link.flags.owndata and second.motor_torque_cmd.flags.owndata
+    np.testing.assert_array_equal(first.theta_link, alone.theta_link)

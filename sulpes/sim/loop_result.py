@@ -11,6 +11,7 @@ robot, controller, task, patient, noise, timing).  Everything here is also impor
 from __future__ import annotations
 
 import dataclasses
+import functools
 import platform
 from importlib import metadata as importlib_metadata
 from typing import Any
@@ -32,6 +33,12 @@ __all__ = ["assemble", "endpoint_positions", "run_metadata", "versions"]
 
 def versions() -> dict[str, str]:
     """Versions of sulpes and the packages that shape its numbers."""
+    return dict(_versions())
+
+
+@functools.lru_cache(maxsize=1)
+def _versions() -> dict[str, str]:
+    # read once per process: the installed distributions' metadata cost ~10 ms a run
     out = {"python": platform.python_version()}
     for dist in ("sulpes", "pin", "numpy", "numba"):
         try:
@@ -47,8 +54,11 @@ def assemble(robot: Robot, run: Run, timing: Timing, logs: Logs, index: int, *,
     n = robot.nq
     columns = slice(index * n, (index + 1) * n)
     log = logs.log[:, :, columns]
-    signals = {name: log[r].copy() for r, name in enumerate(LOG_SIGNALS)}
-    diagnostics = {name: log[len(LOG_SIGNALS) + r].copy()
+    # A single run's log is its own (allocated for this call): its signals are views of it,
+    # each contiguous.  A batch's run is copied out, so that it keeps only its own columns.
+    own = logs.log.shape[2] == n
+    signals = {name: log[r] if own else log[r].copy() for r, name in enumerate(LOG_SIGNALS)}
+    diagnostics = {name: log[len(LOG_SIGNALS) + r] if own else log[len(LOG_SIGNALS) + r].copy()
                    for r, name in enumerate(logs.diagnostic_names)}
     diagnostics.update(logs.extra)
     diagnostics["drive_command"] = signals.pop("drive_command")
