@@ -363,6 +363,44 @@ def test_the_controller_s_dt_counts_periods_not_the_jittery_sample_times() -> No
     assert dts == [1, 1, 1, 1, 1, 1, 3, 1]
 
 
+def _sample(t: float) -> Measurement:
+    return Measurement(t=t, theta_motor=np.zeros(2), dtheta_motor=np.zeros(2),
+                       theta_link=np.zeros(2), dtheta_link=np.zeros(2), spring_torque=np.zeros(2))
+
+
+def test_with_a_tolerance_a_late_sample_gives_the_time_that_passed() -> None:
+    """The real-time loop's cycle (``sample_tolerance``): a sample off its whole periods by
+    more than the tolerance gives the time since the sample the controller last ran on; within
+    it (the bus's jitter), whole periods; a sample not newer than the last, whole periods."""
+    period = 1e-3
+    controller = Recording()
+    cycle = Cycle(controller, sample_tolerance=0.01)
+    io = np.zeros((IO_ROWS, 2))
+    times = [0.0, 1.0, 2.005, 3.6, 4.0, 7.0, 7.0]
+    skipped = {5: 2}
+    for k, t in enumerate(times):
+        cycle(t * period, period, io, _sample(t * period), np.zeros(2), skipped=skipped.get(k, 0))
+    dts = [round(dt / period, 9) for t, dt in controller.calls]
+    assert dts == [1, 1, 1, 1.595, 0.4, 3, 1]
+
+
+def test_a_late_sample_after_an_idle_controller_spans_the_time_since_it_ran() -> None:
+    # the controller skipped (a timing fault) at 3.7 ms: at 4 ms its dt is the 2 ms since the
+    # sample it last ran on (2 ms), not the 0.3 ms since the late one it did not run on
+    period = 1e-3
+    controller = Recording()
+    faults = FaultInjector([Fault("missed_cycles", start=0.0035, duration=0.0003)], 2, period)
+    supervisor = Supervisor(SupervisorParams.for_robot(load_robot(shipped_urdf(
+        "sulpes_arm.urdf"))), 2)
+    cycle = Cycle(controller, supervisor=supervisor, faults=faults, sample_tolerance=0.01)
+    io = np.zeros((IO_ROWS, 2))
+    for t in (0.0, 1.0, 2.0, 3.7, 4.0):
+        cycle(t * period, period, io, _sample(t * period), np.zeros(2))
+    calls = [(round(t / period, 9), round(dt / period, 9)) for t, dt in controller.calls
+             if not math.isnan(t)]
+    assert calls == [(0, 1), (1, 1), (2, 1), (4, 2)]
+
+
 def test_uppac_s_time_delay_estimate_spans_the_skipped_cycles() -> None:
     """UPPAC's TDE (10) through the cycle: the motor accelerating at a constant rate, a call
     after two skipped periods estimates F̂ = θ̈_m − α u_{k−1} as the calls before it do (with

@@ -208,7 +208,7 @@ def test_delay_predictor_is_exact_on_the_ultra_local_model() -> None:
     for k in range(40):
         history.append((y.copy(), v.copy()))
         ym, vm = history[max(k - d, 0)]
-        delay_predictor(gains, state, commands, ym, vm, ym, vm, dt, out)
+        delay_predictor(gains, state, commands, ym, vm, ym, vm, dt, out, dt)
         if k > d + 1:
             np.testing.assert_allclose(out[po.theta_motor], y, atol=1e-12)
             np.testing.assert_allclose(out[po.dtheta_motor], v, atol=1e-12)
@@ -245,7 +245,7 @@ def test_delay_predictor_link_model_follows_the_spring_torque() -> None:
             history.append(x.copy())
             old = history[max(k - d, 0)]
             delay_predictor(gains, state, commands, old[2:3], old[3:4], old[0:1], old[1:2], dt,
-                            out)
+                            out, dt)
             if k > d + 2:
                 worst = max(worst, abs(float(out[po.dtheta_link, 0] - x[1])))
             u = float(rng.normal(0, 0.5))

@@ -640,18 +640,3 @@ def test_a_late_sample_is_given_the_time_that_passed(setup: dict[str, Any]) -> N
     kick = np.nanmax(np.abs(np.diff(run.command[ran], axis=0)))
     assert funnel < 0.1, funnel
     assert kick < 30.0, kick
-
-
-@pytest.mark.parametrize(("elapsed", "skipped", "expected"), [
-    (1.0e-3, 0, 1.0e-3), (1.005e-3, 0, 1.0e-3), (1.5e-3, 0, 1.5e-3), (0.5e-3, 0, 0.5e-3),
-    (3.0e-3, 2, 1.0e-3), (3.6e-3, 2, 1.2e-3)])
-def test_the_period_a_sample_is_given(elapsed: float, skipped: int, expected: float) -> None:
-    from sulpes.hw.runtime import _sample_period
-
-    events: list[dict[str, Any]] = []
-    step, taken = _sample_period(2.0 + elapsed, 2.0, 1e-3, skipped, 0.01, events)
-    assert step == pytest.approx(expected, rel=1e-9) and taken == 2.0 + elapsed
-    assert not events
-    assert _sample_period(2.0, float("nan"), 1e-3, 0, 0.01, events) == (1e-3, 2.0)
-    assert _sample_period(2.0, 2.0, 1e-3, 0, 0.01, events)[0] == 1e-3
-    assert events and events[0]["kind"] == "stale_sample"

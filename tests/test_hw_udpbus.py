@@ -223,3 +223,40 @@ def test_the_controller_is_built_for_the_rate_the_loop_runs_at(
         assert timings[-1] == pytest.approx((2e-3, delay)), backend  # built for the loop
         if delay:
             assert np.asarray(got)[1] < 20.0  # the elbow's cap at 2 ms
+
+
+def _registered() -> list[str]:
+    import sulpes.future  # noqa: F401  (registers the extensions)
+    from sulpes.studies.scenarios import CONTROLLERS
+
+    return list(CONTROLLERS)
+
+
+@pytest.mark.parametrize("backend", ["sim", "canopen"])
+@pytest.mark.parametrize("name", _registered())
+def test_every_registered_controller_runs_a_second_on_the_seam(
+        tmp_path: Any, name: str, backend: str) -> None:
+    """Every controller of the registry that ``sulpes run`` uses runs one second on each
+    backend as ``sulpes hw run`` runs it (the config's controller built for the backend's rate
+    and delay, the supervisor in front, the emulator in its own process over loopback).  At
+    100 Hz the paper's laws diverge (they are built for 10 kHz): the supervisor must then stop
+    them and say why.  No run may end in an exception, and the drive is left safe."""
+    from sulpes.hw.run import hw_run_config
+    from sulpes.model.robot import shipped_urdf
+    from sulpes.studies.config import RunConfig
+    from sulpes.studies.scenarios import case1
+
+    config = RunConfig(urdf=shipped_urdf("sulpes_arm.urdf"), sea=None, controller=name,
+                       scenario=dataclasses.replace(case1(1.0), control_period=0.01))
+    options: dict[str, Any] = {"floor_duration": 0.2, "watchdog_periods": 5}
+    if backend == "canopen":
+        options["interface"] = "udp"
+    out = hw_run_config(config, tmp_path / "run", backend=backend, **options)
+    run = out.run
+    assert run.error is None, run.reason
+    assert run.status in ("completed", "protective_stop"), (run.status, run.reason)
+    assert run.ran.any() and run.cycles_run >= 1
+    if run.status == "protective_stop":
+        assert run.reason  # says why (a supervisor monitor, or missed deadlines)
+    assert (tmp_path / "run" / "timing.json").is_file()
+    assert out.timing["status"] == run.status

@@ -73,8 +73,8 @@ def test_the_predictor_predicts_over_each_samples_own_age():
     steps = []
     original = trainer._predict
 
-    def watched(m):
-        out = original(m)
+    def watched(m, dt):
+        out = original(m, dt)
         steps.append(int(trainer._predictor_gains[PREDICTOR_GAINS.index.delay_steps, 0]))
         return out
 

@@ -99,10 +99,41 @@ def test_a_changed_stage_shows_in_the_comparison(arm):
 
 def test_a_delay_off_the_period_is_refused(arm):
     sc = _timing(1, 1e-3, 1.5e-3)
-    law = make_trainer("uppac_hw", sc, arm.nq, robot=arm, delay=1.5e-3)
+    with pytest.raises(ConfigError, match=r"predictor.delay: must be a whole number \(<= 64\) "
+                       r"of control periods \(0.001 s\)"):
+        make_trainer("uppac_hw", sc, arm.nq, robot=arm, delay=1.5e-3)
+    # built for another period: the compiled stage refuses it at the first sample
+    law = make_trainer("uppac_hw", _timing(1, 5e-4, 0.0), arm.nq, robot=arm, delay=1.5e-3)
     with pytest.raises(PeriodError, match="predictor.delay: must be a whole number"):
         run_scenario(arm, dataclasses.replace(sc, measurement_delay=0.0), law)
     assert issubclass(PeriodError, ConfigError)
+
+
+def test_a_sample_taken_now_is_a_sample_that_does_not_say(arm):
+    # sample_time == t reads as "no sample time" on both paths (the I/O array cannot tell
+    # the two apart): the predictor uses its configured delay, not an age of zero
+    import math
+
+    from sulpes.signals import Measurement, Reference
+
+    sc = _timing(1, 1e-3, 2e-3)
+    compiled = make_controller(sc, "uppac_hw", arm.nq, robot=arm)
+    python = Trainer(compiled.params, arm.nq)
+    n = arm.nq
+    outs = []
+    for law in (python, compiled):
+        commands = []
+        for k in range(6):
+            t = k * 1e-3
+            m = Measurement(t=t, theta_motor=np.full(n, 0.2 + 1e-3 * k), dtheta_motor=np.ones(n),
+                            theta_link=np.full(n, 0.2 + 1e-3 * k), dtheta_link=np.ones(n),
+                            spring_torque=np.zeros(n), applied_torque=np.full(n, 1.0),
+                            sample_time=t)
+            r = Reference(t, np.full(n, 0.2 + 1e-3 * k), np.ones(n), np.zeros(n))
+            commands.append(law.step(m, r, 1e-3).motor_torque)
+        outs.append(np.array(commands))
+    np.testing.assert_array_equal(outs[0], outs[1])
+    assert np.isfinite(outs[0]).all() and not math.isnan(outs[0][0, 0])
 
 
 def test_which_trainer_a_preset_builds(arm):

@@ -309,10 +309,12 @@ _PREDICTOR_ROWS = (PREDICTOR_GAINS.size, PREDICTOR_STATE.size)
 
 
 @njit
-def delay_predictor(p, s, commands, theta_m, dtheta_m, theta_l, dtheta_l, dt, out):  # type: ignore[no-untyped-def]
-    """Predict the states at the present instant from measurements d·dt old: gains ``p``
-    (rows :data:`PREDICTOR_GAINS`), state ``s`` (rows :data:`PREDICTOR_STATE`), the command
-    history ``commands``; writes the rows of ``out`` (:data:`PREDICTED`)."""
+def delay_predictor(p, s, commands, theta_m, dtheta_m, theta_l, dtheta_l, dt, out, h):  # type: ignore[no-untyped-def]
+    """Predict the states at the present instant from measurements d·dt old (``dt`` the
+    control period): gains ``p`` (rows :data:`PREDICTOR_GAINS`), state ``s`` (rows
+    :data:`PREDICTOR_STATE`), the command history ``commands``; writes the rows of ``out``
+    (:data:`PREDICTED`), the TDE input for a controller whose step is ``h`` (the time since
+    the last sample it ran on: ``dt``, or more after skipped cycles or a late sample)."""
     # Motor: ÿ = F + αu with F from the delay-aligned TDE (10), F = Δẏ/h − α u_{k−1−d}
     # (tde_law on the delayed velocities and the command that acted between them); the commands
     # u_{k−d} … u_{k−1} that acted since the measurement are integrated exactly (ZOH).
@@ -374,7 +376,7 @@ def delay_predictor(p, s, commands, theta_m, dtheta_m, theta_l, dtheta_l, dt, ou
         out[PO.theta_link, i] = yl
         out[PO.dtheta_link, i] = vl
         previous = v if seen == 0.0 else s[PS.prev_prediction, i]
-        out[PO.applied_torque, i] = tde_input(v, previous, alpha, f, dt)
+        out[PO.applied_torque, i] = tde_input(v, previous, alpha, f, h)
         s[PS.prev_motor_velocity, i] = dtheta_m[i]
         s[PS.prev_link_velocity, i] = dtheta_l[i]
         s[PS.prev_prediction, i] = v

@@ -275,7 +275,7 @@ class Trainer(Controller):
             else None
 
     # ------------------------------------------------------------------ stages
-    def _predict(self, m: Measurement) -> Measurement:
+    def _predict(self, m: Measurement, dt: float) -> Measurement:
         """The delay predictor (:func:`~sulpes.controllers.trainer_stages.predict_stage`)."""
         n = self.n
         applied = self._no_feedback if m.applied_torque is None else \
@@ -288,7 +288,7 @@ class Trainer(Controller):
                               np.ascontiguousarray(m.theta_link, dtype=float),
                               np.ascontiguousarray(m.dtheta_link, dtype=float), applied,
                               float(m.t), math.nan if m.sample_time is None
-                              else float(m.sample_time), out)
+                              else float(m.sample_time), float(dt), out)
         # UPPAC's TDE differentiates the predicted velocity and subtracts the drive's report;
         # the predictor's u' makes that estimate the delay-aligned F (see delay_predictor).
         return dataclasses.replace(m, theta_motor=out[PO.theta_motor],
@@ -340,7 +340,7 @@ class Trainer(Controller):
         if math.isnan(self._stages[TS.period, 0]):
             self._stages[TS.period] = dt
         if p.predictor is not None:
-            m = self._predict(m)
+            m = self._predict(m, dt)
         if p.angle_filter is not None:
             m = self._filter(m, dt)
         diag: dict[str, np.ndarray] = {}
@@ -384,14 +384,17 @@ class Trainer(Controller):
             tau_r = np.asarray(command.assist_torque_ref, dtype=float)
             longest = p.assist.lap_time if p.speed is None else \
                 p.speed.period_max * p.assist.lap_time / p.speed.nominal_period
+            # the window holds one entry per sample: counted in control periods, not in this
+            # sample's dt (longer after skipped cycles or a late sample)
+            period = float(self._stages[TS.period, 0])
             if st[AS.started, 0] == 0.0:
                 # the lap window, sized for this control period and the slowest lap
-                self._assist_window = np.zeros((max(round(longest / dt), 2), ASSIST_SUMS.size,
-                                                self.n))
+                self._assist_window = np.zeros((max(round(longest / period), 2),
+                                                ASSIST_SUMS.size, self.n))
             # one lap: the nominal one, or with the time warp the current one (T_0/ṡ scaled)
             lap_time = p.assist.lap_time if p.speed is None else \
                 p.assist.lap_time / max(float(self._warp_state[WS.rate, 0]), 1e-6)
-            lap_samples = min(round(lap_time / dt), self._assist_window.shape[0] - 1)
+            lap_samples = min(round(lap_time / period), self._assist_window.shape[0] - 1)
             # the calibration lap is one lap of the task: in time, or in phase under the warp
             progress = float(st[AS.time, 0]) if p.speed is None \
                 else float(self._warp_state[WS.phase, 0])

@@ -233,6 +233,23 @@ class PredictorParams:
                               "must be finite and >= 0 per joint [1/(kg·m²)]",
                               "Give 1/M_jj, the diagonal of the link inertia, or 0.")
 
+    def check_period(self, period: float) -> None:
+        """Refuse a control period ``period`` [s] that :attr:`delay` or :attr:`feedback_delay`
+        is not a whole multiple of, or that makes the delay longer than :attr:`max_steps`
+        (the compiled stage refuses it too, at its first sample, without the numbers).
+
+        Raises:
+            ConfigError: It does.
+        """
+        for key, value in (("delay", self.delay), ("feedback_delay", self.feedback_delay)):
+            steps = round(value / period)
+            if abs(steps * period - value) > 1e-9 or (key == "delay" and steps > self.max_steps):
+                raise ConfigError(f"predictor.{key}", value,
+                                  f"must be a whole number (<= {self.max_steps}) of control "
+                                  f"periods ({period:g} s)",
+                                  "Give a delay of k control periods, or run at a period "
+                                  "that divides it.")
+
     def gains(self, uppac: UppacParams, n: int) -> np.ndarray:
         """The rows of :data:`~sulpes.controllers.future_laws.PREDICTOR_GAINS` for ``n`` joints:
         α from the inner UPPAC's ``uppac``, β (:attr:`link_gain`), K_s and B_s from its outer

@@ -101,14 +101,16 @@ def _whole(value, period):  # type: ignore[no-untyped-def]
 
 @njit
 def predict_stage(tg, ts, pg, ps, commands, theta_m, dtheta_m, theta_l, dtheta_l, applied,
-                  t, sample_time, out):  # type: ignore[no-untyped-def]
-    """The delay predictor at time ``t`` [s] on a sample taken at ``sample_time`` (NaN: a
-    sample that does not say when): the horizon d (the configured delay, or the sample's
+                  t, sample_time, dt, out):  # type: ignore[no-untyped-def]
+    """The delay predictor at time ``t`` [s] on a sample taken at ``sample_time`` (NaN or
+    ``t``: a sample that does not say when, as :meth:`sulpes.signals.Measurement.of_io` reads
+    it), for a controller step ``dt`` [s]: the horizon d (the configured delay, or the sample's
     own age plus the actuation's part), the periods since the last sample (the drive held the
     last command through any that were missed), the drive's applied-torque report ``applied``
     (NaN where it gives none) placed in the command history, then
-    :func:`~sulpes.controllers.future_laws.delay_predictor` over the control period.  Writes
-    the rows of ``out`` (:data:`~sulpes.controllers.future_laws.PREDICTED`) and returns d.
+    :func:`~sulpes.controllers.future_laws.delay_predictor` over the control period, its TDE
+    input for the step ``dt``.  Writes the rows of ``out``
+    (:data:`~sulpes.controllers.future_laws.PREDICTED`) and returns d.
 
     Raises:
         PeriodError: The delay is not a whole number of periods, or exceeds d_max.
@@ -127,7 +129,7 @@ def predict_stage(tg, ts, pg, ps, commands, theta_m, dtheta_m, theta_l, dtheta_l
                           "must be a whole number of control periods",
                           "Give a feedback delay of k control periods.")
     taken = t
-    if math.isfinite(sample_time):
+    if math.isfinite(sample_time) and sample_time != t:
         # The sample says how old it is: predict over its age (a delay that sets in or
         # changes, a delay fault) and the actuation's part of the delay.
         steps = min(max(round((t - sample_time) / period), 0) + lag, max_steps)
@@ -150,7 +152,7 @@ def predict_stage(tg, ts, pg, ps, commands, theta_m, dtheta_m, theta_l, dtheta_l
         # report is sampled with the sensors, u_{k-1-lag} (row lag).
         if math.isfinite(applied[i]):
             commands[lag, i] = applied[i]
-    delay_predictor(pg, ps, commands, theta_m, dtheta_m, theta_l, dtheta_l, period, out)
+    delay_predictor(pg, ps, commands, theta_m, dtheta_m, theta_l, dtheta_l, period, out, dt)
     return steps
 
 
@@ -238,11 +240,9 @@ def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta,
         for i in range(n):
             ts[TS.period, i] = dt
     if tg[TG.predictor, 0] != 0.0:
-        taken = io[SAMPLE_TIME, 0]  # a sample taken at t, or one that does not say: NaN
-        if not math.isfinite(taken) or taken == t:
-            taken = math.nan
         steps = predict_stage(tg, ts, pg, ps, commands, io[THETA_M], io[DTHETA_M],
-                              io[THETA_L], io[DTHETA_L], io[APPLIED], t, taken, predicted)
+                              io[THETA_L], io[DTHETA_L], io[APPLIED], t, io[SAMPLE_TIME, 0],
+                              dt, predicted)
         for i in range(n):
             inner[THETA_M, i] = predicted[_P.theta_motor, i]
             inner[DTHETA_M, i] = predicted[_P.dtheta_motor, i]

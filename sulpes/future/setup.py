@@ -259,6 +259,8 @@ def make_trainer(preset: str, scenario: Scenario, n: int, *,
         # elbow's motor velocity crosses its lens there).
         limits = None if robot is None else LimitParams(
             torque_limit=np.asarray(robot.torque_limit, dtype=float), start_time=HW_START_TIME)
+        predictor.check_period(scenario.control_period if scenario.control_period is not None
+                               else scenario.dt)
         params = TrainerParams(uppac=hw, angle_filter=AngleFilterParams(), predictor=predictor,
                                limits=limits, name=preset, history=history)
     else:

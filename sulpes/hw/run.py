@@ -259,6 +259,7 @@ def hw_run(robot: Robot, scenario: Scenario, controller: Controller, out: str | 
                       "realtime": realtime, "interface": interface, "actuation": actuation,
                       "miss_limit": params.miss_limit, "hang_periods": params.hang_periods,
                       "floor_duration": params.floor_duration, "spin": params.spin,
+                      "sample_tolerance": params.sample_tolerance,
                       "torque_slope": drive_params.torque_slope,
                       "watchdog_periods": drive_params.watchdog_periods}
     from sulpes.studies.config import to_toml

@@ -90,26 +90,14 @@ __all__ = ["LoopParams", "LoopRun", "RealTimeLoop", "enter_realtime", "timing_su
            "STATUSES", "STATUS_MEANINGS", "loop_held", "controller_state"]
 
 
-def _sample_period(t: float, last: float, period: float, skipped: int, tolerance: float,
-                   events: list[dict[str, Any]]) -> tuple[float, float]:
-    """The period to give the cycle for a sample taken at ``t`` [s] when the one before was
-    taken at ``last`` (NaN: none), ``skipped`` periods having gone without a cycle: the nominal
-    ``period`` where the time between the two is within ``tolerance`` of its nominal value,
-    else the time that really passed per period (the cycle multiplies by the periods).  A sample
-    not newer than the last is the drive's fault: it keeps the nominal period and is recorded
-    as a ``stale_sample`` event.  Returns the period and ``t``."""
-    if not math.isfinite(last):
-        return period, t
-    nominal = period * (1 + skipped)
-    elapsed = t - last
-    if elapsed <= 0.0:
+def _stale_sample(t: float, last: float, events: list[dict[str, Any]]) -> None:
+    """Record a ``stale_sample`` event where the drive's sample at ``t`` [s] is not newer than
+    the last one (``last``; NaN: none): the drive's fault.  The cycle then keeps whole periods
+    for the controller's ``dt``."""
+    if math.isfinite(last) and t <= last:
         events.append({"t": t, "kind": "stale_sample", "reason": (
-            f"the drive's sample is {-elapsed * 1e6:.0f} µs older than the last one; the cycle "
-            "keeps the nominal period")})
-        return period, t
-    if abs(elapsed - nominal) <= tolerance * period:
-        return period, t
-    return elapsed / (1 + skipped), t
+            f"the drive's sample is {(last - t) * 1e6:.0f} µs older than the last one; the "
+            "controller's dt stays whole periods")})
 
 
 class RealTimeLoop:
@@ -223,7 +211,7 @@ class RealTimeLoop:
         io_rows = IO_ROWS + len(names)
         io_buffer, io = guarded_io(io_rows, n)
         cycle = Cycle(controller, supervisor=self.supervisor, faults=self.faults,
-                      resets=self.supervisor_resets)
+                      resets=self.supervisor_resets, sample_tolerance=p.sample_tolerance)
         if self.faults is not None:
             diagnostics["controller_ran"] = np.full(cycles, np.nan)
         events: list[dict[str, Any]] = []
@@ -349,10 +337,10 @@ class RealTimeLoop:
                 reference = next_reference if next_index == j else traj.reference(j)
                 io[THETA_D], io[DTHETA_D], io[DDTHETA_D] = \
                     reference.theta, reference.dtheta, reference.ddtheta
-                step, taken = _sample_period(m.t, taken, period, skipped,
-                                             p.sample_tolerance, events)
+                _stale_sample(m.t, taken, events)
+                taken = m.t
                 try:
-                    out, drive_out, cdiag, ctrl_ran = cycle(m.t, step, io, m, held,
+                    out, drive_out, cdiag, ctrl_ran = cycle(m.t, period, io, m, held,
                                                             skipped)
                     skipped = 0
                 except NonFiniteCommandError:

@@ -14,7 +14,10 @@ The stages, in order (SPEC §1's loop, with the safety layer of ``docs/FAULTS.md
    may the real-time loop, for a period that was gone when it woke).  Its ``dt`` is the
    time since it last ran, in whole periods (the periods the cycle did not run it, and those
    the loop says it ``skipped``): the time over which its last command was held, which its
-   differences and integrals (UPPAC's TDE (10), the admittance (7), the adaptive laws) span;
+   differences and integrals (UPPAC's TDE (10), the admittance (7), the adaptive laws) span.
+   With a ``sample_tolerance`` (the real-time loop's), a sample whose time since the one the
+   controller last ran on is off that by more than the tolerance (the loop woke late, so the
+   read and the SYNC came late) gives the time that really passed instead;
 4. **supervisor command** — limits, monitors on the controller, protective stop and hold
    (:meth:`~sulpes.safety.supervisor.Supervisor.command`);
 5. **fault injection, drive** — what the faulty drive makes of the command
@@ -94,10 +97,14 @@ class Cycle:
         faults: A :class:`~sulpes.safety.FaultInjector`, or None.
         resets: Times [s] of an operator's restart (each resets the supervisor and the
             controller at the first cycle at or after it); they need a supervisor.
+        sample_tolerance: How far [share of the period] the time between the samples the
+            controller runs on may lie from its whole periods and still count as those
+            periods; beyond it the controller's ``dt`` is the time that passed.  None (in
+            ``simulate``, whose samples lie on the grid): whole periods always.
     """
 
     def __init__(self, controller: Controller, *, supervisor: Any = None, faults: Any = None,
-                 resets: Iterable[float] = ()) -> None:
+                 resets: Iterable[float] = (), sample_tolerance: float | None = None) -> None:
         self.controller = controller
         self.supervisor = supervisor
         self.faults = faults
@@ -106,10 +113,26 @@ class Cycle:
             raise ConfigError("supervisor_resets", self.resets, "must be finite times [s]")
         self._idle = 0
         """Periods since the controller last ran, less one (those it was not run in)."""
+        self.sample_tolerance = sample_tolerance
+        self._ran_at = math.nan
+        """When the sample the controller last ran on was taken [s] (NaN: none since the
+        start or a restart)."""
         if self.resets and supervisor is None:
             raise ConfigError("supervisor_resets", self.resets, "a restart resets the "
                               "supervisor, and there is none", "Give a supervisor, or no "
                               "resets.")
+
+    def _dt(self, t: float, period: float, skipped: int) -> float:
+        """The controller's ``dt`` for a sample at ``t`` (and remember ``t``): the periods since
+        it last ran, or the time that passed where that is off them by more than
+        :attr:`sample_tolerance`."""
+        dt = period * (1 + self._idle + skipped)
+        last, self._ran_at = self._ran_at, t
+        if self.sample_tolerance is not None and math.isfinite(last):
+            elapsed = t - last
+            if elapsed > 0.0 and abs(elapsed - dt) > self.sample_tolerance * period:
+                dt = elapsed
+        return dt
 
     def __call__(self, t: float, period: float, io: np.ndarray, true: Measurement | None,
                  held: np.ndarray, skipped: int = 0
@@ -138,7 +161,7 @@ class Cycle:
         if supervisor is None and faults is None:
             if true is not None:
                 _write_sample(io, true)
-            diagnostics = controller.compute(io, t, period * (1 + self._idle + skipped))
+            diagnostics = controller.compute(io, t, self._dt(t, period, skipped))
             self._idle = 0
             sent = io[MOTOR_TORQUE].copy()
             if not np.isfinite(sent).all():
@@ -153,9 +176,11 @@ class Cycle:
                 supervisor.reset(resets.pop(0))  # an operator's restart: both start afresh
                 controller.reset()
                 self._idle = skipped = 0
+                self._ran_at = math.nan
             restart_due = getattr(supervisor, "restart_due", None)  # a scripted operator's
             if restart_due is not None and restart_due(t):
                 self._idle = skipped = 0
+                self._ran_at = math.nan
             seen = supervisor.check(seen, period)
         _write_sample(io, seen)
         runs = faults is None or faults.controller_runs(t)
@@ -163,7 +188,7 @@ class Cycle:
         assist: np.ndarray | None = None
         wanted: np.ndarray | None = None
         if runs:
-            diagnostics = controller.compute(io, t, period * (1 + self._idle + skipped))
+            diagnostics = controller.compute(io, t, self._dt(t, period, skipped))
             self._idle = 0
             wanted = io[MOTOR_TORQUE].copy()
             if not np.all(np.isnan(io[ASSIST_TORQUE])):
