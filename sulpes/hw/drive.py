@@ -89,6 +89,16 @@ class Drive(ABC):
         (``uppac_hw``) is built for it (:func:`sulpes.hw.run.hw_run_config`)."""
         return 0.0
 
+    @property
+    def sample_times(self) -> bool:
+        """Whether :attr:`Measurement.t <sulpes.signals.Measurement.t>` is the instant the
+        sensors were sampled, so that the loop may give a late sample the time that really
+        passed (:attr:`LoopParams.sample_tolerance <sulpes.hw.loop_types.LoopParams.
+        sample_tolerance>`).  False (the default): the time is when the master asked (a SYNC's
+        send time), and a drive locked to the SYNC grid samples on that grid; the controller's
+        ``dt`` stays whole periods."""
+        return False
+
     def describe(self) -> dict[str, Any]:
         """What the run folder records about this drive."""
         return {"name": self.name, "joints": self.n}

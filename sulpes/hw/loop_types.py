@@ -92,7 +92,11 @@ class LoopParams:
     nominal [ASSUMED].  A sample further off (the loop woke late, so the read and the SYNC came
     late) gives the cycle the time that really passed, so that the laws' differences and
     integrals span it: told the nominal period, UPPAC's time-delay estimate and the
-    admittance's derivative took a sample 0.7 ms late at 1 kHz for a jump of ~100 N·m."""
+    admittance's derivative took a sample 0.7 ms late at 1 kHz for a jump of ~100 N·m.  Only
+    for a drive whose sample times are the sensors' own instants (:attr:`Drive.sample_times
+    <sulpes.hw.drive.Drive.sample_times>`: the sim backend); over CANopen the time is the
+    SYNC's send time, and a drive locked to the SYNC grid samples on that grid (a SYNC 195 µs
+    late at 500 Hz, given 2.195 ms, kicked uppac_hw's funnel ratio from 0.02 to 0.37)."""
 
     def __post_init__(self) -> None:
         for key in ("rate_hz", "duration"):

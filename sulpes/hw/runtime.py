@@ -211,7 +211,8 @@ class RealTimeLoop:
         io_rows = IO_ROWS + len(names)
         io_buffer, io = guarded_io(io_rows, n)
         cycle = Cycle(controller, supervisor=self.supervisor, faults=self.faults,
-                      resets=self.supervisor_resets, sample_tolerance=p.sample_tolerance)
+                      resets=self.supervisor_resets,
+                      sample_tolerance=p.sample_tolerance if self.drive.sample_times else None)
         if self.faults is not None:
             diagnostics["controller_ran"] = np.full(cycles, np.nan)
         events: list[dict[str, Any]] = []

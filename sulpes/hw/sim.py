@@ -236,6 +236,11 @@ class SimDrive(Drive):
         # the sensor noise, in the same order, as a read that measures it then).
         self._sample = (self._steps, self._plant().measure())
 
+    @property
+    def sample_times(self) -> bool:
+        """True: a read's time is the plant step its sample was taken at."""
+        return True
+
     # ----------------------------------------------------------------- safety
     @property
     def time(self) -> float:
