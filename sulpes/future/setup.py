@@ -162,7 +162,9 @@ def hardware_gains(scenario: Scenario, delay: float = 0.0, *,
     adaptation holds while the drive reports a clip (``anti_windup``).  α stays the paper's: an
     α centred on a ±35 % motor-inertia spread, α = 1/((1 − 0.35²) J_m), passes the campaign's
     −50 % row at 0.1 ms but makes the elbow diverge at 2 ms and at 1 ms with 1 ms of delay
-    (measured before the B_a cap)."""
+    (measured before the B_a cap).  With the cap (18 Dec): 1.14 α passes that row (24 of 27)
+    but diverges at 2 ms / 2 ms, CANopen's 500 Hz point (funnel ratio 2.6e5 in 10 s); 1.10 α
+    does both wrong; 1.05 α holds 2 ms / 2 ms and still fails the row.  No one α does both."""
     h = scenario.control_period if scenario.control_period is not None else scenario.dt
     damping: Any = HW_IMPEDANCE_DAMPING
     if inertia is not None and delay > 0:
