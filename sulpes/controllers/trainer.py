@@ -133,6 +133,15 @@ def _reset_stages(state: np.ndarray) -> None:
     state[TS.balancing] = 0.0
 
 
+def _with_actuation_delay(params: TrainerParams) -> TrainerParams:
+    """``params`` with the predictor's delay all in the actuation (``feedback_delay`` =
+    ``delay``); the same without a predictor."""
+    if params.predictor is None:
+        return params
+    return dataclasses.replace(params, predictor=dataclasses.replace(
+        params.predictor, feedback_delay=params.predictor.delay))
+
+
 def _stage_state(n: int) -> np.ndarray:
     state = TRAINER_STATE.zeros(n)
     state[TS.period] = math.nan
@@ -419,11 +428,7 @@ class Trainer(Controller):
         ``io_delay``: CANopen with SYNC actuation), so the report is placed that far back in the
         predictor's command history (``feedback_delay`` = ``delay``).  A new, reset trainer;
         without a predictor, one with the same parameters."""
-        p = self.params
-        if p.predictor is not None:
-            p = dataclasses.replace(p, predictor=dataclasses.replace(
-                p.predictor, feedback_delay=p.predictor.delay))
-        return Trainer(p, self.n, phase_table=self.table)
+        return Trainer(_with_actuation_delay(self.params), self.n, phase_table=self.table)
 
     def parameters(self) -> dict[str, Any]:
         out = super().parameters()
@@ -511,11 +516,8 @@ class CompiledTrainer(KernelController):
     def with_actuation_delay(self) -> CompiledTrainer:
         """This trainer for an I/O whose delay is the actuation's (see
         :meth:`Trainer.with_actuation_delay`): a new, reset one."""
-        p = self.params
-        if p.predictor is not None:
-            p = dataclasses.replace(p, predictor=dataclasses.replace(
-                p.predictor, feedback_delay=p.predictor.delay))
-        return CompiledTrainer(p, self.n, diagnostics=self.diagnostics)
+        return CompiledTrainer(_with_actuation_delay(self.params), self.n,
+                               diagnostics=self.diagnostics)
 
     def parameters(self) -> dict[str, Any]:
         out = super().parameters()

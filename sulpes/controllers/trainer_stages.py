@@ -100,8 +100,8 @@ def _whole(value, period):  # type: ignore[no-untyped-def]
 
 
 @njit
-def predict_stage(tg, ts, pg, ps, commands, theta_m, dtheta_m, theta_l, dtheta_l, applied,
-                  t, sample_time, dt, out):  # type: ignore[no-untyped-def]
+def predict_stage(tg, ts, pg, ps, commands, theta_m, dtheta_m, theta_l, dtheta_l, applied,  # type: ignore[no-untyped-def]
+                  t, sample_time, dt, out):
     """The delay predictor at time ``t`` [s] on a sample taken at ``sample_time`` (NaN or
     ``t``: a sample that does not say when, as :meth:`sulpes.signals.Measurement.of_io` reads
     it), for a controller step ``dt`` [s]: the horizon d (the configured delay, or the sample's
@@ -219,8 +219,8 @@ def balance_stage(tg, ts, theta_l, dtheta_l, theta_m, t, ref_theta, ref_dtheta):
 
 
 @njit
-def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta, r1, r2, io, t,
-                 dt):  # type: ignore[no-untyped-def]
+def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta, r1, r2, io,  # type: ignore[no-untyped-def]
+                 t, dt):
     """The hardware trainer for every joint (column) of ``io``: predictor → angle filters →
     balance → UPPAC (:func:`~sulpes.controllers.uppac.uppac_step` on the scratch I/O ``inner``
     with its gains ``p``, state ``s``, weights ``zeta`` and RBF layouts ``r1``, ``r2``) →

@@ -40,8 +40,10 @@ def speed_trainer(scenario: Scenario, robot: Robot) -> Trainer:
     table = phase_table(robot, scenario.task, horizon,
                         velocity_bound=scenario.uppac.lens.amplitude,
                         spring_stiffness=scenario.admittance.spring_stiffness)
-    return make_trainer("uppac_speed", scenario, robot.nq, speed=speed, table=table,
-                        history=SPEED_HISTORY)
+    trainer = make_trainer("uppac_speed", scenario, robot.nq, speed=speed, table=table,
+                           history=SPEED_HISTORY)
+    assert isinstance(trainer, Trainer)  # a time warp keeps Python stages
+    return trainer
 
 
 def _preset(name: str) -> Any:

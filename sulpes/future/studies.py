@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.trainer import AssistParams, PhaseTable, SpeedParams
+from sulpes.controllers.trainer import AssistParams, PhaseTable, SpeedParams, Trainer
 from sulpes.errors import SulpesError
 from sulpes.future.measures import (
     constraint_ratios,
@@ -282,6 +282,7 @@ def study_speed(robot: Robot, sc: Scenario, traj: Any, assist: AssistParams
     speed = SpeedParams(nominal_period=cycle, period_min=limit, period_max=8.0)
     trainer = make_trainer("uppac_speed", sc, robot.nq, assist=assist, speed=speed, table=table,
                            history=SPEED_HISTORY)
+    assert isinstance(trainer, Trainer)  # a time warp keeps Python stages
     model = session_patient(sc)
     times = 0.5 * sc.dt * np.arange(2 * len(traj) - 1)
     ability = schedule_on(model.voluntary.ability, times) \
