@@ -101,15 +101,15 @@ def _replay(setup: dict[str, Any], controller: Controller, reads: list[int],
     drive.enable(0.0)
     controller.reset()
     out: dict[str, list[np.ndarray]] = {"theta_link": [], "theta_motor": [], "command": []}
-    previous, last = None, 0
+    previous, last = None, 0.0
     for k, r, w in zip(cycles, reads, writes, strict=True):
         now[0] = (r + 0.5) * H
         m = drive.read()
         # as the loop's cycle does: after skipped cycles, the time since the controller ran
         dt = period if previous is None else max(k - previous, 1) * period
-        if previous is not None and abs(r * H - last * H - dt) > 0.01 * period:
-            dt = r * H - last * H  # a late (or early) sample: the time that really passed
-        previous, last = k, r
+        if previous is not None and abs(m.t - last - dt) > 0.01 * period:
+            dt = m.t - last  # a late (or early) sample: the time that really passed (Cycle)
+        previous, last = k, m.t
         # the reference at the sample's instant (the read's plant step), as the loop takes it
         command = controller.step(m, setup["trajectory"].reference(r), dt)
         now[0] = (w + 0.5) * H
