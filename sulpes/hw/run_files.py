@@ -68,7 +68,8 @@ def summary_lines(timing: dict[str, Any]) -> list[str]:
     if funnel:
         peaks = [r for r in funnel["ratio_max"] if r is not None]
         exit_s = funnel["first_exit_s"]
-        lines.append(f"funnel ratio max {max(peaks) if peaks else float('nan'):.3g} (≥ 1: outside"
+        lines.append(f"funnel ratio max {max(peaks) if peaks else float('nan'):.3g}, on the "
+                     "controller's own z₁ (≥ 1: outside"
                      + (f"; first outside at {exit_s:.3f} s)" if exit_s is not None else
                         "; never outside)"))
     if controller.get("ran") and not controller.get("last_command_finite", True):
