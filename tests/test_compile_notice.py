@@ -45,3 +45,29 @@ def test_the_first_run_prints_the_notice_and_the_second_does_not(tmp_path):
     second = run("second")
     assert second.returncode == 0, second.stderr
     assert NOTICE not in second.stderr, second.stderr
+
+
+def test_the_second_core_helper_starts_only_where_it_helps(tmp_path, monkeypatch):
+    from sulpes.sim import prewarm
+
+    monkeypatch.setattr(numba_config, "CACHE_DIR", str(tmp_path))  # a cold cache
+    monkeypatch.setenv("SULPES_PREWARM", "0")
+    assert prewarm.start() is None
+    monkeypatch.delenv("SULPES_PREWARM")
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)
+    assert prewarm.start() is None
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    mark_compiled()  # a warm cache: nothing to compile
+    assert prewarm.start() is None
+
+
+def test_the_helper_compiles_and_stop_ends_one_that_runs():
+    from sulpes.sim import prewarm
+
+    done = subprocess.run([sys.executable, "-m", "sulpes.sim.prewarm"], capture_output=True,
+                          text=True, timeout=600, check=False)
+    assert done.returncode == 0, done.stderr
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    prewarm.stop(sleeper, timeout=5.0)
+    assert sleeper.returncode is not None
+    prewarm.stop(None)
