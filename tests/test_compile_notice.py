@@ -48,7 +48,7 @@ def test_the_first_run_prints_the_notice_and_the_second_does_not(tmp_path):
 
 
 def test_the_second_core_helper_starts_only_where_it_helps(tmp_path, monkeypatch):
-    from sulpes.sim import prewarm
+    from sulpes.commands import prewarm
 
     monkeypatch.setattr(numba_config, "CACHE_DIR", str(tmp_path))  # a cold cache
     monkeypatch.setenv("SULPES_PREWARM", "0")
@@ -62,9 +62,9 @@ def test_the_second_core_helper_starts_only_where_it_helps(tmp_path, monkeypatch
 
 
 def test_the_helper_compiles_and_stop_ends_one_that_runs():
-    from sulpes.sim import prewarm
+    from sulpes.commands import prewarm
 
-    done = subprocess.run([sys.executable, "-m", "sulpes.sim.prewarm"], capture_output=True,
+    done = subprocess.run([sys.executable, "-m", "sulpes.commands.prewarm"], capture_output=True,
                           text=True, timeout=600, check=False)
     assert done.returncode == 0, done.stderr
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])

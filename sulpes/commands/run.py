@@ -30,7 +30,7 @@ __all__ = ["cmd_animate", "cmd_compare", "cmd_export", "cmd_run", "run_status"]
 
 def cmd_run(args: argparse.Namespace) -> int:
     """``sulpes run``: simulate one controller and write its run folder."""
-    from sulpes.sim import prewarm
+    from sulpes.commands import prewarm
 
     # a cold cache: the kernels every run shares compile in a second process meanwhile (it
     # starts first, so that it is done with them before this one needs them)

@@ -6,7 +6,7 @@ controller's law (UPPAC's ~2.8 s) when it is built, then the compiled run, which
 the loop's stages it calls (sense, actuate, the RK4 integration with the forward dynamics:
 ~2.8 s) and, after the run, the end-point kinematics.  Those stages are the same for every
 controller and robot, so :func:`start` runs a two-sample PD run of the shipped arm in another
-interpreter (``python -m sulpes.sim.prewarm``), which compiles them into numba's cache while
+interpreter (``python -m sulpes.commands.prewarm``), which compiles them into numba's cache while
 this process compiles the law; the run then loads them from the cache.  Measured on the 2-core
 machine: the first ``sulpes run`` after an install 11.1–11.4 s without, 8.8 s with.
 
@@ -37,7 +37,7 @@ def start() -> subprocess.Popen[bytes] | None:
     if compile_notice() is None:
         return None
     try:
-        return subprocess.Popen([sys.executable, "-m", "sulpes.sim.prewarm"],
+        return subprocess.Popen([sys.executable, "-m", "sulpes.commands.prewarm"],
                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
     except OSError:
