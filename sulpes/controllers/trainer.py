@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.base import Controller, KernelController, per_joint
+from sulpes.controllers.base import Controller, per_joint
 from sulpes.controllers.future_laws import (
     ASSIST_GAINS,
     ASSIST_STATE,
@@ -51,13 +51,19 @@ from sulpes.controllers.future_laws import (
     FILTER_GAINS,
     FILTER_STATE,
     PREDICTED,
-    PREDICTOR_GAINS,
     PREDICTOR_STATE,
     WARP_STATE,
     assist_update,
     push_command,
     table_sample,
     warp_step,
+)
+from sulpes.controllers.trainer_compiled import (
+    CompiledTrainer,
+    reset_stages,
+    stage_gains,
+    stage_state,
+    with_actuation_delay,
 )
 from sulpes.controllers.trainer_params import (
     TRAINER_PRESETS,
@@ -70,15 +76,11 @@ from sulpes.controllers.trainer_params import (
     TrainerParams,
 )
 from sulpes.controllers.trainer_stages import (
-    TRAINER_GAINS,
     TRAINER_STATE,
     balance_stage,
     filter_stage,
     predict_stage,
-    trainer_diagnostics,
-    trainer_step,
 )
-from sulpes.controllers.uppac import IO as UPPAC_IO
 from sulpes.controllers.uppac import Uppac
 from sulpes.errors import ConfigError
 from sulpes.signals import Command, Measurement, Reference
@@ -103,50 +105,6 @@ here."""
 AG, AS = ASSIST_GAINS.index, ASSIST_STATE.index
 WS, PO = WARP_STATE.index, PREDICTED.index
 TS = TRAINER_STATE.index
-
-
-def _stage_gains(params: TrainerParams, inner: Uppac, n: int) -> np.ndarray:
-    """The rows of :data:`~sulpes.controllers.trainer_stages.TRAINER_GAINS` for ``params``."""
-    pr, af, lim = params.predictor, params.angle_filter, params.limits
-    limit = None if lim is None else np.broadcast_to(
-        np.asarray(lim.torque_limit, dtype=float), (n,)).copy()
-    return TRAINER_GAINS.pack({
-        "predictor": float(pr is not None),
-        "delay": 0.0 if pr is None else pr.delay,
-        "feedback_delay": 0.0 if pr is None else pr.feedback_delay,
-        "max_steps": 0.0 if pr is None else float(pr.max_steps),
-        "filter": float(af is not None),
-        "bandwidth": 1.0 if af is None else af.bandwidth,
-        "filter_motor": 0.0 if af is None else float(af.motor),
-        "start_time": 0.0 if lim is None else lim.start_time,
-        "limit": float(lim is not None),
-        "torque_limit": math.inf if limit is None else limit,
-        "stiffness": inner.outer.k_a, "damping": inner.outer.b_a,
-        "spring_stiffness": inner.outer.k_s}, n)
-
-
-def _reset_stages(state: np.ndarray) -> None:
-    """Forget the stages' timing since the last sample; the control period and whether the
-    trainer has ever stepped are kept (a reset after that is a restart)."""
-    for key in ("taken", "filter_time", "filter_dt"):
-        state[TRAINER_STATE.row(key)] = math.nan
-    state[TS.balancing] = 0.0
-
-
-def _with_actuation_delay(params: TrainerParams) -> TrainerParams:
-    """``params`` with the predictor's delay all in the actuation (``feedback_delay`` =
-    ``delay``); the same without a predictor."""
-    if params.predictor is None:
-        return params
-    return dataclasses.replace(params, predictor=dataclasses.replace(
-        params.predictor, feedback_delay=params.predictor.delay))
-
-
-def _stage_state(n: int) -> np.ndarray:
-    state = TRAINER_STATE.zeros(n)
-    state[TS.period] = math.nan
-    _reset_stages(state)
-    return state
 
 
 class Trainer(Controller):
@@ -184,8 +142,8 @@ class Trainer(Controller):
             """θ_d, θ_d′, θ_d″ and r_cap of the phase table, as :func:`warp_step` reads them."""
         self._torque_limit = None if params.limits is None else np.broadcast_to(
             np.asarray(params.limits.torque_limit, dtype=float), (n,)).copy()
-        self._stage_gains = _stage_gains(params, self.inner, n)
-        self._stages = _stage_state(n)
+        self._stage_gains = stage_gains(params, self.inner, n)
+        self._stages = stage_state(n)
         """The compiled stages' timing (:data:`~sulpes.controllers.trainer_stages.
         TRAINER_STATE`): the control period (the ``dt`` of the first sample; a later ``dt``
         may span several periods, cycles skipped since the last call: the predictor counts its
@@ -201,7 +159,7 @@ class Trainer(Controller):
     def reset(self) -> None:
         n, p = self.n, self.params
         self.inner.reset()
-        _reset_stages(self._stages)
+        reset_stages(self._stages)
         # The angle filters' channels: θ_l of every joint, then θ_m (gains set at the first
         # sample, for its control period).
         self._filter_gains = FILTER_GAINS.zeros(2 * n)
@@ -428,96 +386,7 @@ class Trainer(Controller):
         ``io_delay``: CANopen with SYNC actuation), so the report is placed that far back in the
         predictor's command history (``feedback_delay`` = ``delay``).  A new, reset trainer;
         without a predictor, one with the same parameters."""
-        return Trainer(_with_actuation_delay(self.params), self.n, phase_table=self.table)
-
-    def parameters(self) -> dict[str, Any]:
-        out = super().parameters()
-        out["preset"] = self.name
-        return out
-
-
-def _check_dt(params: TrainerParams) -> float:
-    """A control period [s] that the predictor's delay and its actuation part are whole
-    multiples of, within its history (for the build-time check of the kernel)."""
-    pr = params.predictor
-    if pr is None or pr.delay <= 0:
-        return 1e-3
-    for k in range(1, pr.max_steps + 1):
-        dt = pr.delay / k
-        if abs(round(pr.feedback_delay / dt) * dt - pr.feedback_delay) <= 1e-9:
-            return dt
-    return pr.delay
-
-
-class CompiledTrainer(KernelController):
-    """A trainer without Python in its law: the delay predictor, the angle filters, the start at
-    the admittance's balance and the torque limit around the paper's UPPAC, as one kernel
-    (:func:`~sulpes.controllers.trainer_stages.trainer_step`), so that the simulator's
-    compiled loop and the hardware loop run it as they run UPPAC.  It computes what
-    :class:`Trainer` computes for the same parameters, to the last bit
-    (``tests/test_trainer_kernel.py``); the presets without an ability-adaptive impedance or a
-    time warp (``uppac_kf``, ``uppac_hw``) are built as this (:func:`build_trainer`).
-
-    Its runs do not share a batch (:attr:`batchable`): the stages' timing is the run's.
-
-    Raises:
-        ConfigError: ``params`` has an assist or a speed stage, or asks for a history (those
-            are :class:`Trainer`'s).
-    """
-
-    kernel = staticmethod(trainer_step)
-    joint_axes = (1,) * 9 + (1, 1, 1, None, None)
-    batchable = False
-
-    def __init__(self, params: TrainerParams, n: int, *, diagnostics: bool = True) -> None:
-        if params.assist is not None or params.speed is not None or params.history:
-            stage = "assist" if params.assist is not None else \
-                "speed" if params.speed is not None else "history"
-            raise ConfigError(f"trainer.{stage}", getattr(params, stage),
-                              "the compiled trainer has no assist, speed or history stage",
-                              "Build a Trainer for these (build_trainer chooses).")
-        self.params = params
-        self.name = params.name
-        self.diagnostic_names = trainer_diagnostics(params.limits is not None)
-        super().__init__(n, diagnostics=diagnostics)
-        self.inner = Uppac(params.uppac, n)
-        pr = params.predictor
-        predictor_gains = pr.gains(params.uppac, n) if pr is not None \
-            else PREDICTOR_GAINS.zeros(n)
-        self._stage_gains = _stage_gains(params, self.inner, n)
-        self._stages = _stage_state(n)
-        self._predictor_state = PREDICTOR_STATE.zeros(n)
-        self._commands = np.zeros(((pr.max_steps if pr is not None else 0) + 1, n))
-        """The predictor's command history (row 0 newest)."""
-        self._filter_gains = FILTER_GAINS.zeros(2 * n)
-        self._filter_state = FILTER_STATE.zeros(2 * n)
-        self.kernel_args = (self._stage_gains, self._stages, predictor_gains,
-                            self._predictor_state, self._commands, self._filter_gains,
-                            self._filter_state, np.zeros((PREDICTED.size, n)),
-                            np.zeros((UPPAC_IO.size, n)), *self.inner.kernel_args)
-        self.reset()
-
-    def check_kernel(self, dt: float | None = None) -> None:
-        super().check_kernel(_check_dt(self.params) if dt is None else dt)
-
-    def reset(self) -> None:
-        self.inner.reset()
-        _reset_stages(self._stages)
-        self._predictor_state[:] = 0.0
-        self._commands[:] = 0.0
-        self._filter_gains[:] = 0.0
-        self._filter_state[:] = 0.0
-
-    @property
-    def guard_events(self) -> int:
-        """The inner UPPAC's guard activations since :meth:`reset`."""
-        return self.inner.guard_events
-
-    def with_actuation_delay(self) -> CompiledTrainer:
-        """This trainer for an I/O whose delay is the actuation's (see
-        :meth:`Trainer.with_actuation_delay`): a new, reset one."""
-        return CompiledTrainer(_with_actuation_delay(self.params), self.n,
-                               diagnostics=self.diagnostics)
+        return Trainer(with_actuation_delay(self.params), self.n, phase_table=self.table)
 
     def parameters(self) -> dict[str, Any]:
         out = super().parameters()

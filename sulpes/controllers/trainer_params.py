@@ -38,7 +38,7 @@ __all__ = [
 
 TRAINER_PRESETS = ("uppac_kf", "uppac_aan", "uppac_speed", "uppac_hw")
 """The named configurations of the trainer (:func:`~sulpes.controllers.trainer.build_trainer`:
-a :class:`~sulpes.controllers.trainer.CompiledTrainer` for ``uppac_kf`` and ``uppac_hw``, a
+a :class:`~sulpes.controllers.trainer_compiled.CompiledTrainer` for ``uppac_kf`` and ``uppac_hw``, a
 :class:`~sulpes.controllers.trainer.Trainer` for the presets with Python stages)."""
 
 
