@@ -7,8 +7,9 @@ one kernel, :func:`trainer_step`.
 time warp, whose stages keep Python) calls :func:`predict_stage`, :func:`filter_stage` and
 :func:`balance_stage` from its ``step``;
 :class:`~sulpes.controllers.trainer_compiled.CompiledTrainer` (``uppac_kf``, ``uppac_hw``) runs
-:func:`trainer_step`, which calls the same three and the paper's :func:`~sulpes.controllers.uppac.uppac_step`, so a run's whole cycle can be one compiled
-call (the simulator's compiled loop, the hardware loop's short cycle).  Each stage is written
+:func:`trainer_step`, which calls the same three and the paper's
+:func:`~sulpes.controllers.uppac.uppac_step`, so a run's whole cycle can be one compiled call (the
+simulator's compiled loop, the hardware loop's short cycle).  Each stage is written
 once, here; the laws they call (:func:`~sulpes.controllers.future_laws.delay_predictor`,
 :func:`~sulpes.controllers.future_laws.position_filter`) are
 :mod:`sulpes.controllers.future_laws`'.
