@@ -140,3 +140,20 @@ def test_case1_uppac_agrees_with_the_reference_implementation(arm):
             assert ref / 2 <= ours <= 2 * ref, (key, ours, ref)
     assert max(m["max_funnel_ratio"]) < 1 and max(m["max_velocity_ratio"]) < 1
     assert m["guard_events"] == 0
+
+
+@pytest.mark.parametrize("make", [lambda: Uppac(UppacParams(), 2),
+                                  lambda: NnSmc(NnSmcParams(), 2)], ids=["uppac", "nnsmc"])
+def test_a_scratch_too_short_for_the_features_is_refused(make):
+    """The laws keep their RBF inputs and features in the scratch they are given (no
+    allocation per call); one too short would be written past its end, so the kernel refuses
+    it."""
+    from sulpes.controllers.layout import StaleKernelError
+
+    controller = make()
+    args = list(controller.kernel_args)
+    args[-1] = np.zeros(len(args[-1]) - 1)
+    io = np.zeros_like(controller._io)
+    with pytest.raises(StaleKernelError, match="scratch"):
+        controller.kernel(*args, io, 0.0, 1e-3)
+    controller.kernel(*controller.kernel_args, io, 0.0, 1e-3)  # the controller's own: fine

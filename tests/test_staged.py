@@ -192,8 +192,7 @@ class _Rebinding(Uppac):
     def reset(self) -> None:
         self.memory = np.zeros_like(self.memory)
         self.weights = np.zeros_like(self.weights)
-        self.kernel_args = (self.gains, self.memory, self.weights, self.rbf1.packed,
-                            self.rbf2.packed)
+        self.kernel_args = (self.gains, self.memory, self.weights, *self.kernel_args[3:])
 
 
 def test_a_restart_runs_on_the_arrays_the_controller_has_after_its_reset(monkeypatch, arm,

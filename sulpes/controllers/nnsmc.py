@@ -21,7 +21,7 @@ import numpy as np
 
 from sulpes.controllers.base import KernelController, io_layout
 from sulpes.controllers.feedforward import AccelerationFeedforward, FeedforwardMode, feedforward
-from sulpes.controllers.layout import Layout, check_rows, gain
+from sulpes.controllers.layout import Layout, StaleKernelError, check_rows, gain
 from sulpes.controllers.outer import (
     OUTER_GAINS,
     OUTER_MEMORY,
@@ -78,16 +78,20 @@ _ROWS = (GAINS.size, MEMORY.size, IO.size)
 
 
 @njit
-def nnsmc_step(p, s, weights, r, io, t, dt):  # type: ignore[no-untyped-def]
+def nnsmc_step(p, s, weights, r, scratch, io, t, dt):  # type: ignore[no-untyped-def]
     """SPEC (~51) for every joint (column) of ``io``; ``weights`` Ŵ, shape (m, nodes).
 
     ``p``/``s``: packed gains and state (rows :data:`GAINS`, :data:`MEMORY`); ``io``: rows
-    :data:`IO`.
+    :data:`IO`; ``scratch``: room for one joint's X and Q (5 + nodes entries, overwritten
+    every call: no state).
     """
     check_rows(p, s, io, _ROWS)
     outer_g, outer_m, ff_state = p[G.outer], s[M.outer], s[M.ff_state]
     nodes = weights.shape[1]
-    x, q = np.empty(5), np.empty(nodes)
+    if scratch.shape[0] < 5 + nodes:
+        raise StaleKernelError("nnsmc_step", "scratch", "is shorter than X and Q",
+                               "Pass an array of 5 + nodes entries.")
+    x, q = scratch[:5], scratch[5:5 + nodes]
     for i in range(io.shape[1]):
         theta_l, dtheta_l = io[R.theta_link, i], io[R.dtheta_link, i]
         y, dy = io[R.theta_motor, i], io[R.dtheta_motor, i]
@@ -131,7 +135,7 @@ class NnSmc(KernelController):
     name = "nnsmc"
     diagnostic_names = DIAGNOSTICS
     kernel = staticmethod(nnsmc_step)
-    joint_axes = (1, 1, 0, None)
+    joint_axes = (1, 1, 0, None, None)
 
     def __init__(self, params: NnSmcParams, n: int, *, diagnostics: bool = True) -> None:
         super().__init__(n, diagnostics=diagnostics)
@@ -149,7 +153,10 @@ class NnSmc(KernelController):
         self.memory = MEMORY.zeros(n)
         self.weights = np.zeros((n, params.rbf_nodes))
         """Ŵ, shape (n, nodes)."""
-        self.kernel_args = (self.gains, self.memory, self.weights, self.rbf.packed)
+        self.scratch = np.zeros(5 + params.rbf_nodes)
+        """The kernel's room for one joint's X and Q (overwritten every call)."""
+        self.kernel_args = (self.gains, self.memory, self.weights, self.rbf.packed,
+                            self.scratch)
         self.reset()
 
     def reset(self) -> None:

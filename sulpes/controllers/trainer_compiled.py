@@ -110,7 +110,7 @@ class CompiledTrainer(KernelController):
     """
 
     kernel = staticmethod(trainer_step)
-    joint_axes = (1,) * 9 + (1, 1, 1, None, None)
+    joint_axes = (1,) * 9 + (1, 1, 1, None, None, None)
     batchable = False
 
     def __init__(self, params: TrainerParams, n: int, *, diagnostics: bool = True) -> None:

@@ -220,11 +220,12 @@ def balance_stage(tg, ts, theta_l, dtheta_l, theta_m, t, ref_theta, ref_dtheta):
 
 
 @njit
-def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta, r1, r2, io,  # type: ignore[no-untyped-def]
-                 t, dt):
+def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta, r1, r2,  # type: ignore[no-untyped-def]
+                 scratch, io, t, dt):
     """The hardware trainer for every joint (column) of ``io``: predictor → angle filters →
     balance → UPPAC (:func:`~sulpes.controllers.uppac.uppac_step` on the scratch I/O ``inner``
-    with its gains ``p``, state ``s``, weights ``zeta`` and RBF layouts ``r1``, ``r2``) →
+    with its gains ``p``, state ``s``, weights ``zeta``, RBF layouts ``r1``, ``r2`` and
+    ``scratch``) →
     torque limit.  Writes τ_m, τ_r and :func:`trainer_diagnostics` into ``io``, whose
     measurement rows stay what the loop gave."""
     n = io.shape[1]
@@ -263,7 +264,7 @@ def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta,
                       inner[THETA_D], inner[DTHETA_D])
     for i in range(n):
         ts[TS.has_run, i] = 1.0
-    uppac_step(p, s, zeta, r1, r2, inner, t, dt)
+    uppac_step(p, s, zeta, r1, r2, scratch, inner, t, dt)
     after = IO_ROWS + _UPPAC_DIAGNOSTICS
     u = np.empty(n)
     for i in range(n):

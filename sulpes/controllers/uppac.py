@@ -41,7 +41,7 @@ from sulpes.controllers.funnels import (
     lens_bound,
 )
 from sulpes.controllers.iblf import b_term, kernel
-from sulpes.controllers.layout import Layout, check_rows, gain
+from sulpes.controllers.layout import Layout, StaleKernelError, check_rows, gain
 from sulpes.controllers.outer import (
     OUTER_GAINS,
     OUTER_MEMORY,
@@ -55,7 +55,7 @@ from sulpes.errors import ConfigError
 from sulpes.jit import njit
 
 __all__ = ["UppacParams", "Uppac", "X1_SCALES", "X2_SCALES", "GUARD_KINDS", "GAINS", "MEMORY",
-           "IO", "uppac_step"]
+           "IO", "scratch_size", "uppac_step"]
 
 X1_SCALES = (1.0, 1.0, 0.01, 0.05, 0.01, 0.05)
 """SPEC §7.4: scales of X_1 = [y, y_d, μ_zl, μ̇_zl, μ_zu, μ̇_zu]."""
@@ -131,12 +131,21 @@ _ROWS = (GAINS.size, MEMORY.size, IO.size)
 _OM, _TM = OUTER_MEMORY.index, TDE_MEMORY.index
 
 
+def scratch_size(nodes: int) -> int:
+    """The length of :func:`uppac_step`'s ``scratch``: X_1 (6), Q_1 (``nodes``), X_2 (17),
+    Q_2 (``nodes``)."""
+    return 23 + 2 * nodes
+
+
 @njit
-def uppac_step(p, s, zeta, r1, r2, io, t, dt):  # type: ignore[no-untyped-def]
+def uppac_step(p, s, zeta, r1, r2, scratch, io, t, dt):  # type: ignore[no-untyped-def]
     """SPEC §14, steps 1–12, for every joint (column) of ``io`` at time ``t`` [s], period ``dt``.
 
     ``p``/``s``: packed gains and state (rows :data:`GAINS`, :data:`MEMORY`); ``zeta``:
-    NN weights ζ̂_1, ζ̂_2, shape (2, m, nodes); ``r1``/``r2``: the RBF layouts of X_1 and X_2.
+    NN weights ζ̂_1, ζ̂_2, shape (2, m, nodes); ``r1``/``r2``: the RBF layouts of X_1 and X_2;
+    ``scratch``: room for X_1, Q_1, X_2 and Q_2 of one joint (:func:`scratch_size`), which
+    the kernel overwrites before it reads (no state: an allocation per call would cost more
+    than a sixth of the law).
     Reads the measurement rows of ``io`` and writes τ_m, τ_r and :data:`DIAGNOSTICS` (rows
     :data:`IO`).
     """
@@ -144,8 +153,11 @@ def uppac_step(p, s, zeta, r1, r2, io, t, dt):  # type: ignore[no-untyped-def]
     outer_g, outer_m, tde, guards = p[G.outer], s[M.outer], s[M.tde], s[M.guards]
     funnel, lens = p[G.funnel], p[G.lens]
     nodes = zeta.shape[2]
-    x1, q1 = np.empty(6), np.empty(nodes)
-    x2, q2 = np.empty(17), np.empty(nodes)
+    if scratch.shape[0] < 23 + 2 * nodes:
+        raise StaleKernelError("uppac_step", "scratch", "is shorter than X_1, Q_1, X_2 and Q_2",
+                               "Pass an array of scratch_size(nodes) entries.")
+    x1, q1 = scratch[:6], scratch[6:6 + nodes]
+    x2, q2 = scratch[6 + nodes:23 + nodes], scratch[23 + nodes:23 + 2 * nodes]
     for i in range(io.shape[1]):
         theta_l, dtheta_l = io[R.theta_link, i], io[R.dtheta_link, i]
         y, dy = io[R.theta_motor, i], io[R.dtheta_motor, i]
@@ -250,7 +262,7 @@ class Uppac(KernelController):
     name = "uppac"
     diagnostic_names = DIAGNOSTICS
     kernel = staticmethod(uppac_step)
-    joint_axes = (1, 1, 1, None, None)
+    joint_axes = (1, 1, 1, None, None, None)
 
     def __init__(self, params: UppacParams, n: int, *, diagnostics: bool = True) -> None:
         super().__init__(n, diagnostics=diagnostics)
@@ -278,8 +290,10 @@ class Uppac(KernelController):
         self.memory = MEMORY.zeros(n)
         self.weights = np.zeros((2, n, params.rbf_nodes))
         """ζ̂_1 and ζ̂_2, shape (2, n, nodes)."""
+        self.scratch = np.zeros(scratch_size(params.rbf_nodes))
+        """The kernel's room for one joint's X_1, Q_1, X_2, Q_2 (overwritten every call)."""
         self.kernel_args = (self.gains, self.memory, self.weights, self.rbf1.packed,
-                            self.rbf2.packed)
+                            self.rbf2.packed, self.scratch)
         self.reset()
 
     def reset(self) -> None:
