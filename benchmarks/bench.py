@@ -266,7 +266,7 @@ def cold_start(duration: float) -> None:
         times = []
         for attempt in ("cold", "warm"):
             started = time.perf_counter()
-            done = subprocess.run([sys.executable, "-m", "sulpes.commands.cli", "run", "--duration",
+            done = subprocess.run([sys.executable, "-m", "sulpes.commands.launch", "run", "--duration",
                                    f"{duration:g}", "--out", str(Path(folder) / attempt),
                                    "--quiet"], env=env, stdout=subprocess.DEVNULL)
             times.append(time.perf_counter() - started)

@@ -21,7 +21,6 @@ function's module and of every module of the package it imports, directly or not
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import hashlib
 import os
@@ -33,23 +32,12 @@ from typing import Any, TypeVar, cast
 from numba import njit as _numba_njit
 from numba.core import caching as _caching
 
+from sulpes.jit_marker import compile_notice, kernel_sources_digest, mark_compiled
+
 __all__ = ["compile_notice", "imported_stamp", "kernel_sources_digest", "mark_compiled",
            "module_closure", "module_stamp", "njit"]
 
 _PACKAGE = Path(__file__).resolve().parent
-
-
-@functools.lru_cache(maxsize=1)
-def kernel_sources_digest() -> str:
-    """SHA-256 over the modules of this package that compile with numba (their paths and
-    contents): the stamp of every cached compiled function of the package."""
-    digest = hashlib.sha256()
-    for path in sorted(_PACKAGE.rglob("*.py")):
-        data = path.read_bytes()
-        if b"njit" in data:
-            digest.update(path.relative_to(_PACKAGE).as_posix().encode())
-            digest.update(data)
-    return digest.hexdigest()
 
 
 def _in_package(py_file: str) -> bool:
@@ -158,47 +146,6 @@ class _PackageStamp:
         if not _in_package(py_file) and not imported_stamp(py_file):
             return None
         return super().from_function(py_func, py_file)  # type: ignore[misc]
-
-
-def _marker() -> Path | None:
-    """The file that says this install's kernels are compiled: beside numba's cache of this
-    package (``NUMBA_CACHE_DIR``, else the package's ``__pycache__`` where it is writable, else
-    the user's cache folder), named by :func:`kernel_sources_digest`."""
-    from numba.core import config
-
-    name = f"sulpes-kernels-{kernel_sources_digest()[:16]}.compiled"
-    candidates = []
-    cache_dir = getattr(config, "CACHE_DIR", "")
-    if cache_dir:
-        candidates.append(Path(cache_dir))
-    candidates.append(_PACKAGE / "__pycache__")
-    candidates.append(Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "sulpes")
-    for folder in candidates:
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError:
-            continue
-        if os.access(folder, os.W_OK):
-            return folder / name
-    return None
-
-
-def compile_notice() -> str | None:
-    """The one line a run prints before it compiles this install's kernels for the first
-    time (once: :func:`mark_compiled` records that it happened), or ``None``."""
-    marker = _marker()
-    if marker is None or marker.exists():
-        return None
-    return ("sulpes: compiling the controllers and the plant for this install (once; later "
-            "runs load them from numba's cache)...")
-
-
-def mark_compiled() -> None:
-    """Record that this install's kernels are compiled (see :func:`compile_notice`)."""
-    marker = _marker()
-    if marker is not None:
-        with contextlib.suppress(OSError):  # a read-only cache: the notice shows again
-            marker.touch()
 
 
 def _install_locators() -> None:

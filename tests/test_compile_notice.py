@@ -71,3 +71,69 @@ def test_the_helper_compiles_and_stop_ends_one_that_runs():
     prewarm.stop(sleeper, timeout=5.0)
     assert sleeper.returncode is not None
     prewarm.stop(None)
+
+
+def test_the_command_starts_the_helper_first_and_only_once(monkeypatch):
+    """``sulpes run`` starts the helper before the package's heavy imports
+    (:mod:`sulpes.commands.launch`), and ``cmd_run`` does not start a second one while it runs;
+    the command ends it.  Other commands and ``--help`` never start one."""
+    from sulpes.commands import cli, launch, prewarm
+
+    started: list[object] = []
+    stopped: list[object] = []
+
+    class Helper:
+        def poll(self) -> None:
+            return None
+
+    def fake_start() -> object | None:
+        if prewarm._running is not None:
+            return None
+        prewarm._running = Helper()  # type: ignore[assignment]
+        started.append(prewarm._running)
+        return prewarm._running
+
+    monkeypatch.setattr(prewarm, "_running", None)
+    monkeypatch.setattr(prewarm, "start", fake_start)
+    monkeypatch.setattr(prewarm, "stop", lambda helper, timeout=2.0: stopped.append(helper))
+    seen: list[list[str]] = []
+    monkeypatch.setattr(cli, "main", lambda argv=None: seen.append(list(argv)) or 0)
+    assert launch.main(["robot", "inspect"]) == 0 and launch.main(["run", "--help"]) == 0
+    assert started == [] and stopped == []
+    assert launch.main(["run", "--duration", "0.1"]) == 0
+    assert len(started) == 1 and stopped == started
+    assert fake_start() is None  # one is still "running": no second
+    assert seen == [["robot", "inspect"], ["run", "--help"], ["run", "--duration", "0.1"]]
+
+
+def test_the_real_start_refuses_a_second_helper_while_one_runs(tmp_path, monkeypatch):
+    from sulpes.commands import prewarm
+
+    monkeypatch.setattr(numba_config, "CACHE_DIR", str(tmp_path))  # a cold cache
+    monkeypatch.delenv("SULPES_PREWARM", raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    monkeypatch.setattr(prewarm, "_running", sleeper)
+    try:
+        assert prewarm.start() is None
+    finally:
+        prewarm.stop(sleeper, timeout=5.0)
+
+
+def test_the_cold_check_before_the_helper_imports_nothing_heavy(tmp_path):
+    """The command asks whether the cache is cold before it imports numpy, numba or Pinocchio
+    (that is what lets the helper start at once); the marker it finds is numba's
+    ``NUMBA_CACHE_DIR``, as with numba imported."""
+    code = ("import sys; from sulpes import jit_marker; import sulpes.commands.launch, "
+            "sulpes.commands.prewarm; print(jit_marker.marker()); "
+            "print(sorted(m for m in ('numba', 'numpy', 'pinocchio') if m in sys.modules))")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          timeout=120, check=True)
+    path, heavy = done.stdout.splitlines()
+    assert heavy == "[]"
+    assert path.startswith(str(tmp_path)) and path.endswith(".compiled")
+    with_numba = subprocess.run([sys.executable, "-c", "import numba; from sulpes import "
+                                 "jit_marker; print(jit_marker.marker())"],
+                                env=env, capture_output=True, text=True, timeout=120, check=True)
+    assert with_numba.stdout.strip() == path
