@@ -260,21 +260,26 @@ def panda_loop(duration: float) -> None:
 
 def cold_start(duration: float) -> None:
     """(f) `sulpes run` in a fresh process with an empty numba cache (the first run after an
-    install), then again with the cache it left (every later run)."""
+    install), then again with the cache it left (every later run); the baseline, in the same
+    run: the first run without the second-core helper (``SULPES_PREWARM=0``)."""
+    times = {}
     with tempfile.TemporaryDirectory() as folder:
-        env = dict(os.environ, NUMBA_CACHE_DIR=str(Path(folder) / "numba"))
-        times = []
-        for attempt in ("cold", "warm"):
+        for attempt, cache, helper in (("cold", "a", "1"), ("warm", "a", "1"),
+                                       ("no helper", "b", "0")):
+            env = dict(os.environ, NUMBA_CACHE_DIR=str(Path(folder) / cache / "numba"),
+                       SULPES_PREWARM=helper)
             started = time.perf_counter()
-            done = subprocess.run([sys.executable, "-m", "sulpes.commands.launch", "run", "--duration",
-                                   f"{duration:g}", "--out", str(Path(folder) / attempt),
-                                   "--quiet"], env=env, stdout=subprocess.DEVNULL)
-            times.append(time.perf_counter() - started)
+            done = subprocess.run([sys.executable, "-m", "sulpes.commands.launch", "run",
+                                   "--duration", f"{duration:g}", "--out",
+                                   str(Path(folder) / attempt.replace(" ", "_")), "--quiet"],
+                                  env=env, stdout=subprocess.DEVNULL)
+            times[attempt] = time.perf_counter() - started
             if done.returncode != 0:
                 raise SystemExit(f"(f) sulpes run ({attempt}): exited {done.returncode}")
     print(f"(f) sulpes run --duration {duration:g}, a fresh process: first after an install "
-          f"(empty numba cache) {times[0]:.1f} s, later {times[1]:.1f} s   (target: first "
-          f"<= 10 s: {'met' if times[0] <= 10 else 'not met'})")
+          f"(empty numba cache) {times['cold']:.1f} s, without the second-core helper "
+          f"{times['no helper']:.1f} s, later runs {times['warm']:.1f} s   (target: first "
+          f"<= 10 s: {'met' if times['cold'] <= 10 else 'not met'})")
 
 
 def sweep_speedup(runs: int, duration: float) -> bool:
