@@ -26,7 +26,8 @@ from sulpes.sim.loop import simulate
 from tests.conftest import ROOT
 
 FORBIDDEN_TOP = {"pinocchio", "yourdfpy", "meshcat", "example_robot_data", "hppfcl", "coal"}
-ALLOWED_INTERNAL = ("sulpes.signals", "sulpes.errors", "sulpes.controllers", "sulpes.jit")
+ALLOWED_INTERNAL = ("sulpes.signals", "sulpes.errors", "sulpes.controllers", "sulpes.jit",
+                    "sulpes.jit_marker")
 
 
 def imports_of(path: Path, package: str) -> set[str]:
@@ -73,8 +74,8 @@ def violations(folder: Path, package: str) -> list[str]:
 
 # ------------------------------------------------------------------ the layer rule
 FLOORS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("base", ("sulpes.errors", "sulpes.signals", "sulpes.jit", "sulpes.atomic",
-              "sulpes.outputs", "sulpes.progress", "sulpes.pools")),
+    ("base", ("sulpes.errors", "sulpes.signals", "sulpes.jit", "sulpes.jit_marker",
+              "sulpes.atomic", "sulpes.outputs", "sulpes.progress", "sulpes.pools")),
     ("model", ("sulpes.model", "sulpes.tasks")),
     ("controllers", ("sulpes.controllers",)),
     ("safety", ("sulpes.safety",)),
