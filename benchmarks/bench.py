@@ -30,8 +30,9 @@
 (e) Wall time of ``sulpes faults`` (the whole campaign, a fresh process).
 (e') Campaign rows through the compiled cycle (sulpes.sim.staged) beside the same rows through
     the Python cycle (``SULPES_CYCLE=python``), in this process.
-(f) Cold start: ``sulpes run`` in a fresh process with an empty numba cache (the first run
-    after an install), then again (every later run).
+(f) Cold start: ``sulpes run`` (its console script's entry point) in a fresh process with an
+    empty numba cache (the first run after an install), then again (every later run), and the
+    first run once more without the second-core helper (``SULPES_PREWARM=0``): the baseline.
 (g) ``sulpes soak`` (``--soak 3600``: the hour) in a fresh process, with its memory after each
     chunk, beside a 30 s soak on the compiled and on the Python cycle.
 

@@ -6,7 +6,9 @@ it before the package's heavy imports, so that the second-core helper
 (:mod:`sulpes.commands.prewarm`) can start at once.  The answer is a marker file beside
 numba's cache of this package, named by :func:`kernel_sources_digest`: numba's ``CACHE_DIR``
 where numba is imported, else ``NUMBA_CACHE_DIR`` (what numba would read), else the package's
-``__pycache__`` where it is writable, else the user's cache folder.
+``__pycache__`` where it is writable, else the user's cache folder.  (A ``cache_dir`` given
+only in a ``.numba_config.yaml`` is not seen before numba is imported: the notice then shows,
+and the helper starts, on every run; set ``NUMBA_CACHE_DIR`` instead.)
 """
 
 from __future__ import annotations

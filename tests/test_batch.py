@@ -75,3 +75,30 @@ def test_a_single_run_views_its_log_and_a_batch_run_owns_its_columns(arm):
     first, second = simulate_batch(arm, runs, duration=0.05)
     assert first.theta_link.flags.owndata and second.motor_torque_cmd.flags.owndata
     np.testing.assert_array_equal(first.theta_link, alone.theta_link)
+
+
+@pytest.mark.parametrize("name", ["uppac", "nnsmc"])
+def test_controllers_that_have_run_share_a_batch_and_keep_their_scratch(arm, name):
+    """A law's scratch (its RBF inputs and features: :data:`~sulpes.controllers.base.SCRATCH`)
+    holds the last call's numbers, which differ from run to run; runs still share a batch, the
+    batch steps its own scratch, and a controller's scratch is not the batch's."""
+    from sulpes.sim.batch import batch_key
+    from sulpes.sim.loop_setup import stack_kernel_args
+
+    scenario = case1(0.05)
+    trajectory = solve_joint_trajectory(arm, scenario.task, plant_times(scenario))
+    used = make_controller(scenario, name, 2)
+    run_scenario(arm, scenario, used, trajectory=trajectory)  # its scratch now holds numbers
+    fresh = make_controller(scenario, name, 2)
+    scratch = used.kernel_args[-1]
+    scratch[:] = 7.0  # other numbers than the fresh controller's (a call leaves its own)
+    assert batch_key(arm, used, None) == batch_key(arm, fresh, None)  # type: ignore[arg-type]
+    stacked = stack_kernel_args([used, fresh])
+    assert stacked[-1] is not scratch and not np.any(stacked[-1])
+    alone = run_scenario(arm, scenario, make_controller(scenario, name, 2), trajectory=trajectory)
+    batch = simulate_batch(arm, [BatchRun(used, trajectory=trajectory, task=scenario.task),
+                                 BatchRun(fresh, trajectory=trajectory, task=scenario.task)],
+                           duration=0.05)
+    for result in batch:
+        np.testing.assert_allclose(result.motor_torque_cmd, alone.motor_torque_cmd, rtol=0,
+                                   atol=1e-9)

@@ -73,37 +73,49 @@ def test_the_helper_compiles_and_stop_ends_one_that_runs():
     prewarm.stop(None)
 
 
-def test_the_command_starts_the_helper_first_and_only_once(monkeypatch):
+def test_the_command_starts_the_helper_first_and_only_once(tmp_path, monkeypatch, capsys):
     """``sulpes run`` starts the helper before the package's heavy imports
-    (:mod:`sulpes.commands.launch`), and ``cmd_run`` does not start a second one while it runs;
-    the command ends it.  Other commands and ``--help`` never start one."""
-    from sulpes.commands import cli, launch, prewarm
+    (:mod:`sulpes.commands.launch`); ``cmd_run``'s own start then starts none, nor does a later
+    run in the same process; the command ends the helper.  ``--help`` starts none."""
+    import pytest
 
-    started: list[object] = []
-    stopped: list[object] = []
+    from sulpes.commands import launch, prewarm
+    from sulpes.commands import run as run_command
 
-    class Helper:
-        def poll(self) -> None:
-            return None
+    started: list[FakeHelper] = []
 
-    def fake_start() -> object | None:
-        if prewarm._running is not None:
-            return None
-        prewarm._running = Helper()  # type: ignore[assignment]
-        started.append(prewarm._running)
-        return prewarm._running
+    class FakeHelper:
+        stdout = None
+        returncode = None
 
+        def __init__(self, args: list[str], **_: object) -> None:
+            assert args[1:] == ["-m", "sulpes.commands.prewarm"]
+            started.append(self)
+
+        def poll(self) -> int | None:
+            return self.returncode
+
+        def terminate(self) -> None:
+            self.returncode = -15
+
+        def wait(self, timeout: float | None = None) -> int | None:
+            return self.returncode
+
+    monkeypatch.setattr(numba_config, "CACHE_DIR", str(tmp_path))  # a cold cache
+    monkeypatch.delenv("SULPES_PREWARM", raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
     monkeypatch.setattr(prewarm, "_running", None)
-    monkeypatch.setattr(prewarm, "start", fake_start)
-    monkeypatch.setattr(prewarm, "stop", lambda helper, timeout=2.0: stopped.append(helper))
-    seen: list[list[str]] = []
-    monkeypatch.setattr(cli, "main", lambda argv=None: seen.append(list(argv)) or 0)
-    assert launch.main(["robot", "inspect"]) == 0 and launch.main(["run", "--help"]) == 0
-    assert started == [] and stopped == []
-    assert launch.main(["run", "--duration", "0.1"]) == 0
-    assert len(started) == 1 and stopped == started
-    assert fake_start() is None  # one is still "running": no second
-    assert seen == [["robot", "inspect"], ["run", "--help"], ["run", "--duration", "0.1"]]
+    monkeypatch.setattr(prewarm.subprocess, "Popen", FakeHelper)
+    monkeypatch.setattr(run_command, "_run", lambda args: 0)  # the run itself: not the point
+    for help_flag in ("--help", "--hel", "-h"):
+        with pytest.raises(SystemExit):
+            launch.main(["run", help_flag])
+    assert started == []
+    capsys.readouterr()
+    assert launch.main(["run", "--duration", "0.1", "--out", str(tmp_path / "o")]) == 0
+    assert len(started) == 1 and started[0].returncode == -15  # started once, and ended
+    assert launch.main(["run", "--duration", "0.1", "--out", str(tmp_path / "o")]) == 0
+    assert len(started) == 1  # once per process
 
 
 def test_the_real_start_refuses_a_second_helper_while_one_runs(tmp_path, monkeypatch):

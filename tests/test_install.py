@@ -85,7 +85,7 @@ def test_installed_wheel_finds_its_robots_and_configs_from_any_folder(installed,
 
 
 def test_installed_wheel_runs_the_cli_outside_the_checkout(installed, tmp_path):
-    code = ("import sys\nfrom sulpes.commands.cli import main\n"
+    code = ("import sys\nfrom sulpes.commands.launch import main\n"  # the console script's
             "sys.exit(main(sys.argv[1:]))\n")
     env = {**os.environ, "PYTHONPATH": str(installed)}
     for args in (["run", "--duration", "0.2", "--out", "run", "--quiet"],

@@ -165,7 +165,9 @@ def _failure_of_run(err: SulpesError) -> bool:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``sulpes`` command; returns the exit status (see the module text)."""
+    """Parse ``argv`` and run the command; returns the exit status (see the module text).  The
+    ``sulpes`` console script enters through :func:`sulpes.commands.launch.main`, which calls
+    this."""
     args = _parser().parse_args(argv)
     with plain_warnings():  # "sulpes: warning: ..." without the source line that raised it
         return _dispatch(args)

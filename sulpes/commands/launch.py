@@ -21,7 +21,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     status."""
     args = list(sys.argv[1:] if argv is None else argv)
     helper = None
-    if args[:1] == ["run"] and not {"-h", "--help"} & set(args):
+    if args[:1] == ["run"] and not any(a == "-h" or (len(a) >= 4 and "--help".startswith(a))
+                                       for a in args):  # argparse takes --hel for --help
         from sulpes.commands import prewarm
 
         helper = prewarm.start()

@@ -16,8 +16,7 @@ It is an optimisation only: the helper's output goes nowhere, a helper that fail
 leaves this process to compile what it needs itself (numba writes each cache file whole), and
 :func:`stop` ends a helper that is still running when the command ends.  It starts only where
 the cache is cold (:func:`sulpes.jit_marker.compile_notice`), on a machine with two cores or
-more, not with ``SULPES_PREWARM=0``, and once per process: while one helper runs, :func:`start`
-starts no second.
+more, not with ``SULPES_PREWARM=0``, and once per process.
 """
 
 from __future__ import annotations
@@ -30,18 +29,18 @@ import sys
 __all__ = ["start", "stop"]
 
 _running: subprocess.Popen[bytes] | None = None
-"""The helper this process started, while it may still run."""
+"""The helper this process started (it starts no second one, running or not)."""
 
 
 def start() -> subprocess.Popen[bytes] | None:
     """Start the helper where it helps (a cold cache, two cores or more, ``SULPES_PREWARM``
-    not ``0``, none of this process's running); returns it, or ``None``."""
+    not ``0``, none started by this process before); returns it, or ``None``."""
     global _running
     from sulpes.jit_marker import compile_notice
 
     if os.environ.get("SULPES_PREWARM", "1") == "0" or (os.cpu_count() or 1) < 2:
         return None
-    if _running is not None and _running.poll() is None:
+    if _running is not None:
         return None
     if compile_notice() is None:
         return None

@@ -38,8 +38,14 @@ from sulpes.signals import (
     Reference,
 )
 
-__all__ = ["Controller", "GUARD_ROWS", "GUARD_VALUE", "KernelController", "UndeclaredRowError",
-           "check_guard_rows", "guarded_io", "io_layout", "jsonable", "per_joint"]
+__all__ = ["Controller", "GUARD_ROWS", "GUARD_VALUE", "KernelController", "SCRATCH",
+           "UndeclaredRowError", "check_guard_rows", "guarded_io", "io_layout", "jsonable",
+           "per_joint"]
+
+SCRATCH = "scratch"
+"""The :attr:`KernelController.joint_axes` entry of a kernel argument that is scratch: room the
+kernel overwrites before it reads, no state.  A batch gives its kernel a fresh one of the same
+shape, and runs whose scratch holds different numbers still share a batch."""
 
 
 class Controller(ABC):
@@ -201,9 +207,10 @@ class KernelController(Controller, metaclass=_Probed):
     batchable: bool = True
     """Whether runs of this class may share a batch (:func:`sulpes.sim.batch.batch_key`): its
     kernel treats every column as a joint of its own."""
-    joint_axes: tuple[int | None, ...]
-    """For each of :attr:`kernel_args`, its joint axis, or ``None`` for an argument the joints
-    share; :func:`sulpes.sim.loop.stack_kernel_args` joins the runs of a batch along these."""
+    joint_axes: tuple[int | str | None, ...]
+    """For each of :attr:`kernel_args`, its joint axis, ``None`` for an argument the joints
+    share, or :data:`SCRATCH`; :func:`sulpes.sim.loop.stack_kernel_args` joins the runs of a
+    batch along these."""
 
     def __init__(self, n: int, *, diagnostics: bool = True) -> None:
         self.n = n

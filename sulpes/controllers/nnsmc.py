@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.base import KernelController, io_layout
+from sulpes.controllers.base import SCRATCH, KernelController, io_layout
 from sulpes.controllers.feedforward import AccelerationFeedforward, FeedforwardMode, feedforward
 from sulpes.controllers.layout import Layout, StaleKernelError, check_rows, gain
 from sulpes.controllers.outer import (
@@ -135,7 +135,7 @@ class NnSmc(KernelController):
     name = "nnsmc"
     diagnostic_names = DIAGNOSTICS
     kernel = staticmethod(nnsmc_step)
-    joint_axes = (1, 1, 0, None, None)
+    joint_axes = (1, 1, 0, None, SCRATCH)
 
     def __init__(self, params: NnSmcParams, n: int, *, diagnostics: bool = True) -> None:
         super().__init__(n, diagnostics=diagnostics)
@@ -162,6 +162,7 @@ class NnSmc(KernelController):
     def reset(self) -> None:
         self.memory[:] = 0.0
         self.weights[:] = 0.0
+        self.scratch[:] = 0.0
 
     @property
     def guard_events(self) -> int:

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.base import KernelController
+from sulpes.controllers.base import SCRATCH, KernelController
 from sulpes.controllers.future_laws import (
     FILTER_GAINS,
     FILTER_STATE,
@@ -110,7 +110,7 @@ class CompiledTrainer(KernelController):
     """
 
     kernel = staticmethod(trainer_step)
-    joint_axes = (1,) * 9 + (1, 1, 1, None, None, None)
+    joint_axes = (1,) * 9 + (1, 1, 1, None, None, SCRATCH)
     batchable = False
 
     def __init__(self, params: TrainerParams, n: int, *, diagnostics: bool = True) -> None:

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.base import KernelController, io_layout
+from sulpes.controllers.base import SCRATCH, KernelController, io_layout
 from sulpes.controllers.funnels import (
     FUNNEL_GAINS,
     LENS_GAINS,
@@ -262,7 +262,7 @@ class Uppac(KernelController):
     name = "uppac"
     diagnostic_names = DIAGNOSTICS
     kernel = staticmethod(uppac_step)
-    joint_axes = (1, 1, 1, None, None, None)
+    joint_axes = (1, 1, 1, None, None, SCRATCH)
 
     def __init__(self, params: UppacParams, n: int, *, diagnostics: bool = True) -> None:
         super().__init__(n, diagnostics=diagnostics)
@@ -299,6 +299,7 @@ class Uppac(KernelController):
     def reset(self) -> None:
         self.memory[:] = 0.0
         self.weights[:] = 0.0
+        self.scratch[:] = 0.0
 
     @property
     def zeta1(self) -> np.ndarray:

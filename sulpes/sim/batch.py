@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from sulpes.controllers.base import Controller, KernelController
+from sulpes.controllers.base import SCRATCH, Controller, KernelController
 from sulpes.errors import ConfigError
 from sulpes.model.plant import PlantState, SensorNoise
 from sulpes.model.robot import Robot
@@ -56,7 +56,8 @@ def batch_key(robot: Robot, controller: Controller, timing: Timing) -> tuple[Any
     if not isinstance(controller, KernelController) or not controller.batchable:
         return None
     pairs = zip(controller.kernel_args, controller.joint_axes, strict=True)
-    shared = tuple(arg.tobytes() for arg, axis in pairs if axis is None)
+    shared = tuple(arg.tobytes() if axis is None else arg.shape for arg, axis in pairs
+                   if axis is None or axis == SCRATCH)
     return (id(robot), type(controller), shared, timing)
 
 

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from sulpes.controllers.base import Controller
+from sulpes.controllers.base import SCRATCH, Controller
 from sulpes.errors import ConfigError, TimeStepError
 from sulpes.model.patient import Patient
 from sulpes.model.plant import PATIENT_ROWS, PlantState, SeaPlant, SensorNoise, droop_equilibrium
@@ -313,13 +313,17 @@ def stack_kernel_args(controllers: Sequence[Controller]) -> tuple[np.ndarray, ..
     stacked = []
     for position, axis in enumerate(first.joint_axes):  # type: ignore[attr-defined]
         parts = [c.kernel_args[position] for c in controllers]  # type: ignore[attr-defined]
-        shapes = {tuple(np.delete(p.shape, axis)) if axis is not None else p.shape
+        shapes = {tuple(np.delete(p.shape, axis)) if isinstance(axis, int) else p.shape
                   for p in parts}
         if len(shapes) != 1 or (axis is None and not all(np.array_equal(p, parts[0])
                                                           for p in parts)):
             raise ConfigError("controller", first.name,
                               f"kernel argument {position} differs between the runs (e.g. "
                               "the RBF layout); such runs cannot share a batch")
-        stacked.append(parts[0] if axis is None
-                       else np.ascontiguousarray(np.concatenate(parts, axis=axis)))
+        if axis == SCRATCH:
+            stacked.append(np.zeros_like(parts[0]))  # the batch's own room
+        elif axis is None:
+            stacked.append(parts[0])
+        else:
+            stacked.append(np.ascontiguousarray(np.concatenate(parts, axis=axis)))
     return tuple(stacked)
