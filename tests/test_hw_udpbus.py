@@ -260,3 +260,54 @@ def test_every_registered_controller_runs_a_second_on_the_seam(
         assert run.reason  # says why (a supervisor monitor, or missed deadlines)
     assert (tmp_path / "run" / "timing.json").is_file()
     assert out.timing["status"] == run.status
+
+
+def test_the_metrics_compare_each_measurement_with_the_deflection_of_its_instant() -> None:
+    """A hardware run's metrics take z₁ on the measured state against the controller's Δθ of
+    the measurement's own instant (``deflection_at_sample``): the cycle's own where the sample
+    is of the cycle's instant and the controller does not predict; the previous cycle's for a
+    trainer that predicts one period ahead (CANopen's synchronous actuation); the first
+    cycle's before any."""
+    import numpy as np
+
+    from sulpes.hw.run_files import _deflection_at_samples
+
+    period = 0.002
+    t = np.arange(6) * period
+    deflection = np.arange(12, dtype=float).reshape(6, 2)
+    sent = t + 1e-4  # the SYNC's send time, a little after the deadline
+    own = _deflection_at_samples({"deflection": deflection}, np.zeros((6, 2)), t, sent, period)
+    np.testing.assert_array_equal(own, deflection)
+    ahead = {"deflection": deflection, "state_time": np.repeat((sent + period)[:, None], 2, 1)}
+    shifted = _deflection_at_samples(ahead, np.zeros((6, 2)), t, sent, period)
+    np.testing.assert_array_equal(shifted, np.vstack([deflection[:1], deflection[:-1]]))
+    unknown = _deflection_at_samples({"deflection": deflection}, np.zeros((6, 2)), t,
+                                     np.full(6, np.nan), period)
+    np.testing.assert_array_equal(unknown, deflection)
+    from_reference = _deflection_at_samples({"theta_r": deflection + 1.0}, np.ones((6, 2)), t,
+                                            sent, period)
+    np.testing.assert_array_equal(from_reference, deflection)
+    assert _deflection_at_samples({}, np.zeros((6, 2)), t, sent, period) is None
+
+
+def test_a_canopen_run_of_the_trainer_logs_the_instant_of_its_state(tmp_path: Any) -> None:
+    """Over CANopen the trainer predicts over the actuation's period: its state is for the
+    next SYNC, and the run's metrics take each measurement against the previous cycle's Δθ."""
+    import numpy as np
+
+    from sulpes import SimulationResult
+    from sulpes.hw.run import hw_run_config
+    from sulpes.model.robot import shipped_urdf
+    from sulpes.studies.config import RunConfig
+    from sulpes.studies.scenarios import case1
+
+    config = RunConfig(urdf=shipped_urdf("sulpes_arm.urdf"), sea=None, controller="uppac_hw",
+                       scenario=dataclasses.replace(case1(1.0), control_period=0.002))
+    out = hw_run_config(config, tmp_path / "run", backend="canopen", interface="udp",
+                        floor_duration=0.2, watchdog_periods=5)
+    result = SimulationResult.load(tmp_path / "run" / "result.npz")
+    d = result.diagnostics
+    ahead = d["state_time"][:, 0] - result.t
+    assert np.median(ahead) == pytest.approx(0.002, abs=5e-4), out.run.reason
+    previous = np.all(d["deflection_at_sample"][1:] == d["deflection"][:-1], axis=1)
+    assert previous.mean() > 0.9, previous.mean()

@@ -51,6 +51,7 @@ from sulpes.controllers.future_laws import (
     FILTER_GAINS,
     FILTER_STATE,
     PREDICTED,
+    PREDICTOR_GAINS,
     PREDICTOR_STATE,
     WARP_STATE,
     assist_update,
@@ -80,6 +81,7 @@ from sulpes.controllers.trainer_stages import (
     balance_stage,
     filter_stage,
     predict_stage,
+    state_time,
 )
 from sulpes.controllers.uppac import Uppac
 from sulpes.errors import ConfigError
@@ -150,8 +152,8 @@ class Trainer(Controller):
         history in periods, the other stages span the time that passed), and whether the
         trainer has stepped since it was built (a reset after that is a restart, which
         :class:`~sulpes.safety.Rejoin` handles)."""
-        if params.predictor is not None:
-            self._predictor_gains = params.predictor.gains(params.uppac, n)
+        self._predictor_gains = params.predictor.gains(params.uppac, n) \
+            if params.predictor is not None else PREDICTOR_GAINS.zeros(n)
         self._no_feedback = np.full(n, math.nan)
         self.reset()
 
@@ -373,6 +375,9 @@ class Trainer(Controller):
             push_command(self._commands, motor_torque)
         diag["deflection"] = command.diagnostics["theta_r"] - m.theta_link
         diag["theta_link_used"] = np.asarray(m.theta_link, dtype=float).copy()
+        diag["state_time"] = np.full(self.n, state_time(
+            self._stage_gains, self._stages, self._predictor_gains, float(measurement.t),
+            math.nan if measurement.sample_time is None else float(measurement.sample_time)))
         diagnostics = {**command.diagnostics, **diag}
         if p.history:
             self._keep(diagnostics)

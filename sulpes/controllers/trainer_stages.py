@@ -53,7 +53,7 @@ from sulpes.signals import (
 )
 
 __all__ = ["TRAINER_GAINS", "TRAINER_STATE", "PeriodError", "balance_stage", "filter_gain",
-           "filter_stage", "predict_stage", "trainer_diagnostics",
+           "filter_stage", "predict_stage", "state_time", "trainer_diagnostics",
            "trainer_step"]
 
 TRAINER_GAINS = Layout("trainer gains", "predictor", "delay", "feedback_delay", "max_steps",
@@ -88,10 +88,26 @@ class PeriodError(ConfigError):
 
 def trainer_diagnostics(limit: bool) -> tuple[str, ...]:
     """The diagnostic rows of :func:`trainer_step`, in order: UPPAC's, then ``motor_torque_law``
-    (the law's command before the torque limit, where there is one), ``deflection`` and
-    ``theta_link_used`` (the link angle the inner law saw)."""
+    (the law's command before the torque limit, where there is one), ``deflection``,
+    ``theta_link_used`` (the link angle the inner law saw) and ``state_time``
+    (:func:`state_time`)."""
     return UPPAC_DIAGNOSTICS + (("motor_torque_law",) if limit else ()) + (
-        "deflection", "theta_link_used")
+        "deflection", "theta_link_used", "state_time")
+
+
+@njit
+def state_time(tg, ts, pg, t, sample_time):  # type: ignore[no-untyped-def]
+    """The instant [s] of the state the inner law ran on at time ``t``: the sample's own
+    (``sample_time``; ``t`` where it is NaN or ``t``, a sample that does not say), and with the
+    predictor, that instant plus its horizon (:func:`predict_stage`'s d periods).  UPPAC's
+    θ_r, and so the deflection Δθ = θ_r − θ_l, are for that instant: the metrics of a hardware
+    run compare each measurement with the Δθ of its own instant
+    (:mod:`sulpes.hw.run_files`)."""
+    if tg[TG.predictor, 0] != 0.0:
+        return ts[TS.taken, 0] + pg[_G.delay_steps, 0] * ts[TS.period, 0]
+    if math.isfinite(sample_time) and sample_time != t:
+        return sample_time
+    return t
 
 
 @njit
@@ -230,7 +246,7 @@ def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta,
     measurement rows stay what the loop gave."""
     n = io.shape[1]
     limit = tg[TG.limit, 0] != 0.0
-    rows = IO_ROWS + _UPPAC_DIAGNOSTICS + (3 if limit else 2)
+    rows = IO_ROWS + _UPPAC_DIAGNOSTICS + (4 if limit else 3)
     if io.shape[0] != rows or inner.shape[0] != _UPPAC_ROWS or inner.shape[1] != n:
         raise StaleKernelError("trainer_step", "io", "has other rows than the trainer's "
                                "layout", "Pass the I/O array sized by the controller's "
@@ -265,6 +281,7 @@ def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta,
     for i in range(n):
         ts[TS.has_run, i] = 1.0
     uppac_step(p, s, zeta, r1, r2, scratch, inner, t, dt)
+    instant = state_time(tg, ts, pg, t, io[SAMPLE_TIME, 0])
     after = IO_ROWS + _UPPAC_DIAGNOSTICS
     u = np.empty(n)
     for i in range(n):
@@ -286,5 +303,6 @@ def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta,
         used = after + (1 if limit else 0)
         io[used, i] = inner[_R.theta_r, i] - inner[THETA_L, i]  # θ_r − θ_l: the deflection
         io[used + 1, i] = inner[THETA_L, i]
+        io[used + 2, i] = instant
     if tg[TG.predictor, 0] != 0.0:
         push_command(commands, u)

@@ -126,6 +126,10 @@ def loop_result(robot: Robot, scenario: Scenario, controller: Controller, run: L
     if diagnostics.get("guard_events") is not None and diagnostics["guard_events"].ndim == 2:
         # Per-joint guard counts summed, as the simulator's loop logs them.
         diagnostics["guard_events"] = diagnostics["guard_events"].sum(axis=1)
+    sample_deflection = _deflection_at_samples(diagnostics, m["theta_link"][rows], t,
+                                               m["t"][rows], run.params.period)
+    if sample_deflection is not None:
+        diagnostics["deflection_at_sample"] = sample_deflection
     diagnostics["drive_command"] = run.drive_command[rows]
     diagnostics["latency_us"] = run.latency[rows] * 1e6
     diagnostics["jitter_us"] = run.jitter[rows] * 1e6
@@ -161,6 +165,36 @@ def loop_result(robot: Robot, scenario: Scenario, controller: Controller, run: L
         p_desired=scenario.task.position(t), p_endpoint=p_endpoint,
         diagnostics=diagnostics, metadata=json.loads(json.dumps(metadata,
                                                                 default=_json_default)))
+
+
+def _deflection_at_samples(diagnostics: dict[str, np.ndarray], theta_link: np.ndarray,
+                           t: np.ndarray, sample_t: np.ndarray,
+                           period: float) -> np.ndarray | None:
+    """The controller's admittance deflection Δθ of (8) at the instant each measurement was
+    taken, shape (N, n), or ``None`` where the controller logs no motor reference.
+
+    The metrics' z₁ on the measured state, θ_m − (θ_l + Δθ), needs the Δθ that the controller
+    had for the measurement's own instant.  A controller's Δθ of a cycle is for the instant of
+    the state it ran on: its sample's (the sample time, the cycle's time where the drive does
+    not say), or, for a trainer that predicts over the I/O delay, that instant plus the
+    horizon (its ``state_time``).  Each measurement takes the Δθ of the cycle whose instant is
+    nearest its own (the last one not more than half a period after it; the first cycle's
+    before any).  Without a delay or a prediction that is the cycle's own Δθ.
+    """
+    if "deflection" in diagnostics:
+        deflection = np.asarray(diagnostics["deflection"], dtype=float)
+    elif "theta_r" in diagnostics:
+        deflection = np.asarray(diagnostics["theta_r"], dtype=float) - theta_link
+    else:
+        return None
+    if not len(t):
+        return deflection.copy()
+    taken = np.where(np.isfinite(sample_t), sample_t, t)
+    instants = np.asarray(diagnostics["state_time"], dtype=float).reshape(len(t), -1)[:, 0] \
+        if "state_time" in diagnostics else taken
+    instants = np.maximum.accumulate(np.where(np.isfinite(instants), instants, t))
+    cycle = np.searchsorted(instants, taken + 0.5 * period, side="right") - 1
+    return deflection[np.clip(cycle, 0, len(t) - 1)]
 
 
 def write_timing(folder: Path, run: LoopRun, timing: dict[str, Any]) -> None:

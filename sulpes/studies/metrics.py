@@ -61,7 +61,10 @@ METRIC_KEYS = (
 def true_motor_error(result: SimulationResult) -> np.ndarray:
     """z_1 on the true state [rad], shape (N, n): θ_m − (θ_l + Δθ) with the true θ_m, θ_l and
     the controller's admittance deflection Δθ of (8) (``deflection`` when the controller logs
-    it, else θ_r minus the link angle it received, ``meas_theta_link``).
+    it, else θ_r minus the link angle it received, ``meas_theta_link``).  A hardware run's
+    "true" state is the drive's measurements, each of the instant it was taken; its log holds
+    Δθ at those instants (``deflection_at_sample``: :mod:`sulpes.hw.run_files`), which this
+    uses where it is there.
 
     The one recipe of the true z_1: the metrics, the fault campaign and the future-work study
     use it.  With exact sensors it is the controller's own z_1.
@@ -70,7 +73,9 @@ def true_motor_error(result: SimulationResult) -> np.ndarray:
         ConfigError: The controller logged neither ``deflection`` nor ``theta_r``.
     """
     d = result.diagnostics
-    if "deflection" in d:
+    if "deflection_at_sample" in d:  # a hardware run: Δθ at each measurement's own instant
+        deflection = np.asarray(d["deflection_at_sample"])
+    elif "deflection" in d:
         deflection = np.asarray(d["deflection"])
     elif "theta_r" in d:
         deflection = d["theta_r"] - result.meas_theta_link
