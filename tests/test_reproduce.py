@@ -222,3 +222,22 @@ def test_without_figures_no_log_is_kept_and_the_report_is_the_same(arm, tmp_path
         other = kept.metrics["controllers"][name]
         assert {k: v for k, v in metrics.items() if k not in drop} == \
             {k: v for k, v in other.items() if k not in drop}
+
+
+def test_all_cases_at_once_send_what_the_figures_draw_and_draw_the_same(arm, tmp_path):
+    """``reproduce --case all`` (:func:`reproduce_cases`): the workers send what the figures
+    draw of each run instead of its log (none is kept), and the figures are the same files as
+    those drawn from the logs, case by case in this process."""
+    from sulpes.studies.reproduce import reproduce_cases
+
+    together = reproduce_cases({1: tmp_path / "all1", 2: tmp_path / "all2"}, duration=0.6,
+                               workers=2)
+    assert [o.results for o in together] == [{}, {}]
+    for case, output in zip((1, 2), together, strict=True):
+        alone = reproduce_case(case, tmp_path / f"one{case}", duration=0.6, robot=arm,
+                               workers=1)
+        assert alone.figures == output.figures and len(alone.figures) >= 5
+        assert sorted(alone.results) == ["blftc", "nnsmc", "uppac"]  # drawn from the logs
+        for name in alone.figures:
+            assert (output.folder / name).read_bytes() == (alone.folder / name).read_bytes(), \
+                name

@@ -4,10 +4,9 @@ controller in its one colour and line style (:data:`CONTROLLER_STYLES`).
 
 from __future__ import annotations
 
-import math
 import multiprocessing
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,11 +16,11 @@ import numpy as np
 
 from sulpes.sim.result import SimulationResult
 from sulpes.studies.claims import DISPLAY_NAMES, _sci
-from sulpes.studies.metrics import signals_for_metrics
+from sulpes.studies.figure_data import STARTUP_S, FigureData, Views, decimate, figure_data
 from sulpes.studies.scenarios import Scenario
 
-__all__ = ["CONTROLLER_STYLES", "STARTUP_S", "LineStyle", "figure_kinds", "figure_names",
-           "style_of", "write_figures"]
+__all__ = ["CONTROLLER_STYLES", "STARTUP_S", "FigureData", "LineStyle", "figure_data",
+           "figure_kinds", "figure_names", "style_of", "write_figures"]
 
 
 @dataclass(frozen=True)
@@ -55,10 +54,6 @@ constraints are black)."""
 
 _OTHER = ("#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
 
-STARTUP_S = 0.1
-"""The start-up transient [s]: the figures show it in panels of its own, so that its spikes do
-not squash the rest of the run."""
-
 _REFERENCE = {"color": "black", "linestyle": (0, (5, 3)), "linewidth": 0.9}
 
 
@@ -71,19 +66,9 @@ def style_of(name: str, order: int = 0) -> LineStyle:
                      "solid")
 
 
-def _decimate(n: int, target: int = 4000) -> slice:
-    return slice(None, None, max(n // target, 1))
-
-
 def _plot(ax: Any, x: np.ndarray, y: np.ndarray, name: str, order: int = 0) -> None:
     (line,) = ax.plot(x, y, **style_of(name, order).kwargs())
     line.set_gid(f"controller:{name}")
-
-
-def _signed_funnel_ratio(funnel: Any, z1: np.ndarray, joint: int) -> np.ndarray:
-    """z₁ of ``joint`` as a fraction of its funnel: z₁/μ_zu above zero, z₁/μ_zl below (the
-    edges are ±1)."""
-    return np.where(z1 >= 0, z1 / funnel.upper[:, joint], z1 / funnel.lower[:, joint])
 
 
 class _Figure:
@@ -123,28 +108,23 @@ class _Figure:
         plt.close(self.fig)
 
 
-def _time_views(fig: _Figure, row: int, col: int, t: np.ndarray,
-                series: dict[str, np.ndarray], ylabel: str, joint: str,
+def _time_views(fig: _Figure, row: int, col: int, times: FigureData,
+                series: dict[str, Views], ylabel: str, joint: str,
                 whole_run: bool = False) -> None:
     """Row ``row``: the start-up transient with every controller; the rows below: one
     controller each, after the start-up (or over ``whole_run``), on its own scale."""
-    early = t <= STARTUP_S
     ax = fig.axes[row, col]
-    for i, (name, y) in enumerate(series.items()):
-        _plot(ax, t[early], y[early], name, i)
+    for i, (name, views) in enumerate(series.items()):
+        _plot(ax, times.t_early, views.early, name, i)
     ax.set_title(f"{joint}: start-up, 0–{STARTUP_S:g} s", fontsize=9)
     ax.set_ylabel(ylabel, fontsize=9)
-    late = slice(None) if whole_run else t > STARTUP_S
-    tl = t[late]
-    sl = _decimate(len(tl))
-    for i, (name, y) in enumerate(series.items()):
+    tl = times.t_whole if whole_run else times.t_late
+    for i, (name, views) in enumerate(series.items()):
         ax = fig.axes[row + 1 + i, col]
-        yl = y[late]
-        _plot(ax, tl[sl], yl[sl], name, i)
+        _plot(ax, tl, views.late, name, i)
         window = "whole run" if whole_run else f"t > {STARTUP_S:g} s"
-        peak = float(np.nanmax(np.abs(yl))) if yl.size else math.nan
         ax.set_title(f"{joint}: {style_of(name, i).label}, {window} (own scale; "
-                     f"max |·| {_sci(peak)})", fontsize=9)
+                     f"max |·| {_sci(views.peak)})", fontsize=9)
         ax.set_ylabel(ylabel, fontsize=9)
     fig.axes[row + len(series), col].set_xlabel("t [s]")
 
@@ -161,33 +141,32 @@ def figure_names(case: int) -> list[str]:
     return [f"fig{first + i:02d}_{kind}.png" for i, kind in enumerate(figure_kinds(case))]
 
 
-def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
+def write_figures(out: Path, case: int, results: Mapping[str, SimulationResult | FigureData],
                   scenario: Scenario, workers: int = 1) -> list[str]:
     """PNG figures matching the paper's Figs. 3–8 (case 1) or 9–13 (case 2); returns names.
 
-    Each controller keeps its :data:`CONTROLLER_STYLES` entry in every figure.  Signals whose
-    curves coincide get one panel per controller on its own scale, and the first
-    :data:`STARTUP_S` seconds get panels of their own.  ``workers`` > 1 draws the figures
-    in that many forked processes (Linux); the files do not depend on it.
+    ``results``: each controller's run, its log or what the figures draw of it
+    (:func:`~sulpes.studies.figure_data.figure_data`; the files are the same).  Each controller
+    keeps its :data:`CONTROLLER_STYLES` entry in every figure.  Signals whose curves coincide
+    get one panel per controller on its own scale, and the first :data:`STARTUP_S` seconds get
+    panels of their own.  ``workers`` > 1 draws the figures in that many forked processes
+    (Linux); the files do not depend on it.
     """
     import matplotlib
 
     matplotlib.use("Agg")
 
-    from sulpes.controllers import Funnel, Lens
+    from sulpes.controllers import Lens
 
     first = 3 if case == 1 else 9
     kinds = figure_kinds(case)
     names = list(results)
-    signals = {k: signals_for_metrics(r, scenario) for k, r in results.items()}
+    data = {k: figure_data(r, scenario) for k, r in results.items()}
     lead = "uppac" if "uppac" in results else names[0]
-    main = results[lead]
-    t = main.t
-    n = main.theta_link.shape[1]
+    main = data[lead]
+    n = main.n
     joints = [("shoulder", "elbow")[j] if n == 2 else f"joint {j + 1}" for j in range(n)]
-    funnel = Funnel(scenario.uppac.funnel, n).at(t)
     lens = Lens(scenario.uppac.lens, n)
-    sl = _decimate(len(t))
     rows_per = 1 + len(names)
 
     def draw(offset: int) -> str:
@@ -196,18 +175,18 @@ def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
         title = f"Case {case}, Fig. {number}: {kind.replace('_', ' ')}"
         filename = f"fig{number:02d}_{kind}.png"
         refs: list[tuple[str, Any]] = []
+        t = main.t_whole
         if kind == "motor_tracking":
             fig = _Figure(1 + rows_per, n, title)
             for j in range(n):
                 ax = fig.axes[0, j]
-                ax.plot(t[sl], main.diagnostics["theta_r"][sl, j], **_REFERENCE)
-                _plot(ax, t[sl], main.theta_motor[sl, j], lead, names.index(lead))
+                ax.plot(t, main.whole["theta_r"][:, j], **_REFERENCE)
+                _plot(ax, t, main.whole["theta_motor"][:, j], lead, names.index(lead))
                 ax.set_title(f"motor {j + 1} ({joints[j]}): θ_m of {style_of(lead).label} "
                              "and θ_r", fontsize=9)
                 ax.set_ylabel("angle [rad]", fontsize=9)
-                ratios = {k: _signed_funnel_ratio(funnel, s["z1"][:, j], j)
-                          for k, s in signals.items()}
-                _time_views(fig, 1, j, t, ratios, "z₁ / funnel (edge ±1)", joints[j],
+                ratios = {k: d.views["funnel_ratio"][j] for k, d in data.items()}
+                _time_views(fig, 1, j, main, ratios, "z₁ / funnel (edge ±1)", joints[j],
                             whole_run=True)
             refs = [("θ_r (reference)", _REFERENCE)]
         elif kind == "phase_portrait":
@@ -218,21 +197,21 @@ def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
                 ax = fig.axes[0, j]
                 ax.plot(z, bound, **_REFERENCE)
                 ax.plot(z, -bound, **_REFERENCE)
-                for i, (k, s) in enumerate(signals.items()):
-                    _plot(ax, s["z1"][sl, j], results[k].dtheta_motor[sl, j], k, i)
+                for i, (k, d) in enumerate(data.items()):
+                    _plot(ax, d.whole["z1"][:, j], d.whole["dtheta_motor"][:, j], k, i)
                 ax.set_title(f"{joints[j]}: the whole constraint", fontsize=9)
                 ax.set_ylabel("θ̇_m [rad/s]", fontsize=9)
-                for i, (k, s) in enumerate(signals.items()):
+                for i, (k, d) in enumerate(data.items()):
                     ax = fig.axes[1 + i, j]
-                    zk = s["z1"][sl, j]
+                    zk = d.whole["z1"][:, j]
                     wide = 1.15 * float(np.max(np.abs(zk))) or lens.width[j]
                     zz = np.linspace(-wide, wide, 200)
                     bz = lens.true_bound(np.repeat(zz[:, None], n, axis=1))[:, j]
                     ax.plot(zz, bz, **_REFERENCE)
                     ax.plot(zz, -bz, **_REFERENCE)
-                    _plot(ax, zk, results[k].dtheta_motor[sl, j], k, i)
+                    _plot(ax, zk, d.whole["dtheta_motor"][:, j], k, i)
                     ax.set_xlim(-wide, wide)
-                    top = _sci(float(np.max(s["velocity_ratio"][:, j])))
+                    top = _sci(float(d.top_velocity_ratio[j]))
                     ax.set_title(f"{joints[j]}: {style_of(k, i).label}, zoom on its own z₁ "
                                  f"(max |θ̇_m| / bound {top})", fontsize=9)
                     ax.set_ylabel("θ̇_m [rad/s]", fontsize=9)
@@ -242,21 +221,21 @@ def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
             fig = _Figure(1 + rows_per, n, title)
             for j in range(n):
                 ax = fig.axes[0, j]
-                ax.plot(t[sl], main.assist_torque_ref[sl, j], **_REFERENCE)
-                _plot(ax, t[sl], main.spring_torque[sl, j], lead, names.index(lead))
+                ax.plot(t, main.whole["assist_torque_ref"][:, j], **_REFERENCE)
+                _plot(ax, t, main.whole["spring_torque"][:, j], lead, names.index(lead))
                 ax.set_title(f"{joints[j]}: τ_s of {style_of(lead).label} and τ_r", fontsize=9)
                 ax.set_ylabel("torque [N·m]", fontsize=9)
-                errors = {k: s["torque_error"][:, j] for k, s in signals.items()}
-                _time_views(fig, 1, j, t, errors, "τ_r − τ_s [N·m]", joints[j])
+                errors = {k: d.views["torque_error"][j] for k, d in data.items()}
+                _time_views(fig, 1, j, main, errors, "τ_r − τ_s [N·m]", joints[j])
             refs = [("τ_r (reference)", _REFERENCE)]
         elif kind == "endpoint":
             fig = _Figure(1 + rows_per, 2, title)
             plane = scenario.task.plane
             ax = fig.axes[0, 0]
-            p_d = main.p_desired[sl] @ plane.T
+            p_d = main.whole["p_desired"] @ plane.T
             ax.plot(p_d[:, 0], p_d[:, 1], **_REFERENCE)
-            for i, (k, r) in enumerate(results.items()):
-                p = r.p_endpoint[sl] @ plane.T
+            for i, (k, d) in enumerate(data.items()):
+                p = d.whole["p_endpoint"] @ plane.T
                 _plot(ax, p[:, 0], p[:, 1], k, i)
             ax.set_aspect("equal", adjustable="datalim")
             ax.set_title("path in the task plane: the three coincide (errors ~1e-3 m)",
@@ -264,27 +243,28 @@ def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
             ax.set_xlabel("x [m]")
             ax.set_ylabel("y [m]")
             ax = fig.axes[0, 1]
-            for i, (k, s) in enumerate(signals.items()):
-                _plot(ax, t[sl], s["endpoint_distance"][sl], k, i)
+            for i, (k, d) in enumerate(data.items()):
+                _plot(ax, t, d.whole["endpoint_distance"], k, i)
             ax.set_title("|P_d − P_p|, every controller", fontsize=9)
             ax.set_ylabel("distance [m]", fontsize=9)
             ax.set_xlabel("t [s]")
             for a, axis in enumerate("xy"):
                 ax = fig.axes[1, a]
-                for i, (k, s) in enumerate(signals.items()):
-                    _plot(ax, t[sl], s["endpoint_error"][sl, a], k, i)
+                for i, (k, d) in enumerate(data.items()):
+                    _plot(ax, t, d.whole["endpoint_error"][:, a], k, i)
                 ax.set_title(f"end-point error {axis}, every controller", fontsize=9)
                 ax.set_ylabel(f"error {axis} [m]", fontsize=9)
-                base = signals[lead]["endpoint_error"][:, a]
-                for i, (k, s) in enumerate(signals.items()):
+                base = main.endpoint_error[:, a]
+                sl = decimate(len(base))
+                for i, (k, d) in enumerate(data.items()):
                     ax = fig.axes[2 + i, a]
                     if k == lead:
-                        _plot(ax, t[sl], base[sl], k, i)
+                        _plot(ax, t, base[sl], k, i)
                         ax.set_title(f"{style_of(k, i).label}: error {axis} alone", fontsize=9)
                         ax.set_ylabel(f"error {axis} [m]", fontsize=9)
                         continue
-                    diff = s["endpoint_error"][:, a] - base
-                    _plot(ax, t[sl], diff[sl], k, i)
+                    diff = d.endpoint_error[:, a] - base
+                    _plot(ax, t, diff[sl], k, i)
                     ax.axhline(0.0, **_REFERENCE)
                     peak = _sci(float(np.max(np.abs(diff))))
                     ax.set_title(f"{style_of(k, i).label} − {style_of(lead).label}, error "
@@ -293,23 +273,20 @@ def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
                 fig.axes[-1, a].set_xlabel("t [s]")
             refs = [("P_d (desired)", _REFERENCE)]
         elif kind == "adaptive_weights":
-            weights = results["uppac"].diagnostics if "uppac" in results else {}
+            weights = data["uppac"].views if "uppac" in data else {}
             fig = _Figure(4, n, title + " (UPPAC only)")
             if "zeta1_sum" in weights:
+                uppac = data["uppac"]
                 for j in range(n):
                     for row, key, symbol in ((0, "zeta1_sum", "Σ ζ̂₁"), (2, "zeta2_sum", "Σ ζ̂₂")):
-                        series = {"uppac": weights[key][:, j]}
-                        early = t <= STARTUP_S
+                        views = weights[key][j]
                         ax = fig.axes[row, j]
-                        _plot(ax, t[early], series["uppac"][early], "uppac")
+                        _plot(ax, uppac.t_early, views.early, "uppac")
                         ax.set_title(f"{joints[j]}: {symbol}, start-up 0–{STARTUP_S:g} s",
                                      fontsize=9)
                         ax.set_ylabel(symbol, fontsize=9)
                         ax = fig.axes[row + 1, j]
-                        late = t > STARTUP_S
-                        tl, yl = t[late], series["uppac"][late]
-                        dl = _decimate(len(tl))
-                        _plot(ax, tl[dl], yl[dl], "uppac")
+                        _plot(ax, uppac.t_late, views.late, "uppac")
                         ax.set_title(f"{joints[j]}: {symbol}, t > {STARTUP_S:g} s", fontsize=9)
                         ax.set_ylabel(symbol, fontsize=9)
                     fig.axes[-1, j].set_xlabel("t [s]")
@@ -319,11 +296,11 @@ def write_figures(out: Path, case: int, results: dict[str, SimulationResult],
         else:  # control_input
             fig = _Figure(rows_per, 2 * n, title, width=4.4)
             for j in range(n):
-                inputs = {k: r.motor_torque[:, j] for k, r in results.items()}
-                dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
-                rates = {k: np.concatenate([[0.0], np.diff(u) / dt]) for k, u in inputs.items()}
-                _time_views(fig, 0, 2 * j, t, inputs, f"u {joints[j]} [N·m]", joints[j])
-                _time_views(fig, 0, 2 * j + 1, t, rates, f"u̇ {joints[j]} [N·m/s]", joints[j])
+                inputs = {k: d.views["u"][j] for k, d in data.items()}
+                rates = {k: d.views["u_rate"][j] for k, d in data.items()}
+                _time_views(fig, 0, 2 * j, main, inputs, f"u {joints[j]} [N·m]", joints[j])
+                _time_views(fig, 0, 2 * j + 1, main, rates, f"u̇ {joints[j]} [N·m/s]",
+                            joints[j])
         fig.finish(out / filename, names, refs)
         return filename
 

@@ -17,7 +17,7 @@ import math
 import multiprocessing
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +28,7 @@ from sulpes.errors import ResultFileError
 from sulpes.model.robot import Robot, load_robot, shipped_urdf
 from sulpes.sim.result import SimulationResult
 from sulpes.studies.case_figures import figure_names
+from sulpes.studies.figure_data import FigureData, figure_data
 from sulpes.studies.metrics import compute_metrics
 from sulpes.studies.report import case2_claims, case_claims, render_report, write_figures
 from sulpes.studies.scenarios import (
@@ -54,9 +55,10 @@ class CaseOutput:
     folder: Path
     metrics: dict[str, Any]
     results: dict[str, SimulationResult]
-    """The full logs, by controller, where the figures or ``save_runs`` needed them; else
-    empty (each run's metrics are taken from its log, and the log is not kept: 110–150 MB
-    each)."""
+    """The full logs, by controller, where ``save_runs`` or this case's figures needed them;
+    else empty (each run's metrics are taken from its log, and the log is not kept: 110–150
+    MB each).  :func:`reproduce_cases` keeps them only for ``save_runs``: for the figures its
+    workers send what the figures draw (:class:`~sulpes.studies.figure_data.FigureData`)."""
     figures: list[str]
 
 
@@ -113,7 +115,7 @@ def reproduce_case(
     figures: bool = True,
     progress: Callable[[str, float], None] | None = None,
     workers: int | None = None,
-    results: dict[str, SimulationResult | None] | None = None,
+    results: Mapping[str, SimulationResult | FigureData | None] | None = None,
     compile_time: float | None = None,
     metrics: dict[str, dict[str, Any]] | None = None,
     claims2: list[Any] | None = None,
@@ -137,7 +139,8 @@ def reproduce_case(
             results do not depend on it.
         results: The runs, if already simulated (:func:`reproduce_cases` runs every case's
             controllers in one pool); then nothing is simulated here.  A None entry is a run
-            whose log was not kept (its ``metrics`` are given).
+            whose log was not kept, a :class:`~sulpes.studies.figure_data.FigureData` one of
+            which only what the figures draw was kept (its ``metrics`` are given).
         compile_time: With ``results``: the seconds their warm-up took (``compile_time_s``).
             Without, this function times its own :func:`warm_up`.
         metrics: With ``results``: their :func:`compute_metrics`, if already computed.
@@ -169,7 +172,8 @@ def reproduce_case(
         count = min(workers or os.cpu_count() or 1, len(names))
     if count > 1 and "fork" in multiprocessing.get_all_start_methods():
         # Forked workers inherit the robot and the reference; only names and results travel.
-        _SHARED.update(robot=robot, scenario=run_def, trajectory=trajectory, keep=keep)
+        _SHARED.update(robot=robot, scenario=run_def, trajectory=trajectory,
+                       send="log" if keep else None)
         context = multiprocessing.get_context("fork")
         try:
             with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
@@ -190,16 +194,17 @@ def reproduce_case(
                                   progress=callback)
         if callback is not None:
             callback(1.0)
-        if result is not None:
+        if isinstance(result, SimulationResult):
             per_controller[name] = (known[name] if name in known
                                     else compute_metrics(result, run_def))
             if case == 2 and name == "uppac" and claims2 is None:
                 claims2 = case2_claims(result, run_def)
-        else:
+        else:  # no log here (None, or what the figures draw of it): its metrics are given
             per_controller[name] = known[name]
         results[name] = result if keep else None
         del result
     kept = {name: r for name in controllers if (r := results[name]) is not None}
+    logs = {name: r for name, r in kept.items() if isinstance(r, SimulationResult)}
     document = metrics_document(run_def, per_controller, compile_time_s=compile_time)
     claims = case_claims(case, document)
     if case == 2 and claims2 is not None:
@@ -208,7 +213,7 @@ def reproduce_case(
     # place (metrics.json and report.md last): an interrupted reproduce leaves no partial case.
     with staging_folder(folder, order=("metrics.json", "report.md")) as stage:
         if save_runs:
-            for name, run in kept.items():
+            for name, run in logs.items():
                 run.save(stage / f"{name}.npz", overwrite=True)
         write_metrics(stage / "metrics.json", document)
         names = (write_figures(stage, case, kept, run_def,
@@ -218,7 +223,7 @@ def reproduce_case(
     if force and not figures:  # the figures of an earlier run would not be this run's
         for name in figure_names(case):
             (folder / name).unlink(missing_ok=True)
-    return CaseOutput(case, folder, document, kept, names)
+    return CaseOutput(case, folder, document, logs, names)
 
 
 def reproduce_cases(folders: dict[int, Path], *, duration: float | None = None,
@@ -246,7 +251,10 @@ def reproduce_cases(folders: dict[int, Path], *, duration: float | None = None,
                                save_runs=save_runs, robot=robot, workers=1, figures=figures)
                 for case, folder in folders.items()]
     context = multiprocessing.get_context("fork")
-    _SHARED.update(robot=robot, definitions=definitions, keep=figures or save_runs)
+    # A worker sends its run's log only for save_runs; for the figures, what they draw of it
+    # (a few MB instead of 110-150 MB: the parent holds every case's runs at once).
+    _SHARED.update(robot=robot, definitions=definitions,
+                   send="log" if save_runs else "figures" if figures else None)
     try:
         with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
             references = dict(zip(folders, pool.map(_solve_shared, list(folders)),
@@ -277,17 +285,19 @@ def _solve_shared(case: int) -> Any:
     return solve_joint_trajectory(_SHARED["robot"], definition.task, plant_times(definition))
 
 
-Outcome = tuple[SimulationResult | None, dict[str, Any], list[Any] | None]
-"""A worker's run: its log (None where nothing reads it later, ``_SHARED["keep"]`` False: a
-log is 110–150 MB to send back and hold), its metrics and, for UPPAC on case 2, the case's
-time-domain claims."""
+Outcome = tuple[SimulationResult | FigureData | None, dict[str, Any], list[Any] | None]
+"""A worker's run: its log (``_SHARED["send"]`` "log"), what the figures draw of it
+("figures"), or None where nothing reads it later (a log is 110–150 MB to send back and
+hold); its metrics; and, for UPPAC on case 2, the case's time-domain claims."""
 
 
 def _outcome(name: str, definition: Scenario, result: SimulationResult) -> Outcome:
     claims = case2_claims(result, definition) if definition.case == 2 and name == "uppac" \
         else None
-    return (result if _SHARED.get("keep", True) else None,
-            compute_metrics(result, definition), claims)
+    send = _SHARED.get("send", "log")
+    kept = result if send == "log" else figure_data(result, definition) \
+        if send == "figures" else None
+    return kept, compute_metrics(result, definition), claims
 
 
 def _run_job(job: tuple[int, str]) -> Outcome:
