@@ -284,6 +284,16 @@ def test_the_metrics_compare_each_measurement_with_the_deflection_of_its_instant
     unknown = _deflection_at_samples({"deflection": deflection}, np.zeros((6, 2)), t,
                                      np.full(6, np.nan), period)
     np.testing.assert_array_equal(unknown, deflection)
+    stale = sent.copy()
+    stale[2] = stale[1]  # a sample that came again: its own cycle's Δθ still
+    at_sample = {"deflection": deflection, "state_time": np.repeat(stale[:, None], 2, 1)}
+    np.testing.assert_array_equal(
+        _deflection_at_samples(at_sample, np.zeros((6, 2)), t, stale, period), deflection)
+    ahead_stale = {"deflection": deflection,
+                   "state_time": np.repeat((stale + period)[:, None], 2, 1)}
+    np.testing.assert_array_equal(  # the repeated sample's instant is the cycle 0's Δθ's
+        _deflection_at_samples(ahead_stale, np.zeros((6, 2)), t, stale, period),
+        deflection[[0, 0, 0, 2, 3, 4]])
     from_reference = _deflection_at_samples({"theta_r": deflection + 1.0}, np.ones((6, 2)), t,
                                             sent, period)
     np.testing.assert_array_equal(from_reference, deflection)

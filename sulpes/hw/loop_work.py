@@ -19,6 +19,7 @@ from sulpes.signals import (
     DTHETA_L,
     DTHETA_M,
     IO_ROWS,
+    SAMPLE_TIME,
     TAU_S,
     THETA_D,
     THETA_L,
@@ -71,3 +72,4 @@ def record_sample(k: int, t: float, io: np.ndarray, meas: dict[str, np.ndarray],
     meas["dtheta_motor"][k] = io[DTHETA_M]
     meas["spring_torque"][k] = io[TAU_S]
     meas["applied_torque"][k] = io[APPLIED]
+    meas["sample_time"][k] = io[SAMPLE_TIME]  # its instant (a planted delay makes it older)

@@ -110,7 +110,9 @@ def loop_result(robot: Robot, scenario: Scenario, controller: Controller, run: L
                 wall_time: float, extra: dict[str, Any] | None = None) -> Any:
     """The run as a :class:`~sulpes.SimulationResult` over the cycles where the controller
     ran: the drive's measurements stand in for the true state; the timing of every cycle is in
-    ``diagnostics`` (``latency_us``, ``jitter_us``, ``missed``, ``drive_command``)."""
+    ``diagnostics`` (``latency_us``, ``jitter_us``, ``missed``, ``drive_command``), and so is
+    the controller's deflection at each measurement's instant (``deflection_at_sample``:
+    :func:`_deflection_at_samples`, for the metrics)."""
     from sulpes import SimulationResult
     from sulpes.controllers.base import jsonable
 
@@ -127,7 +129,7 @@ def loop_result(robot: Robot, scenario: Scenario, controller: Controller, run: L
         # Per-joint guard counts summed, as the simulator's loop logs them.
         diagnostics["guard_events"] = diagnostics["guard_events"].sum(axis=1)
     sample_deflection = _deflection_at_samples(diagnostics, m["theta_link"][rows], t,
-                                               m["t"][rows], run.params.period)
+                                               m["sample_time"][rows, 0], run.params.period)
     if sample_deflection is not None:
         diagnostics["deflection_at_sample"] = sample_deflection
     diagnostics["drive_command"] = run.drive_command[rows]
@@ -174,12 +176,14 @@ def _deflection_at_samples(diagnostics: dict[str, np.ndarray], theta_link: np.nd
     taken, shape (N, n), or ``None`` where the controller logs no motor reference.
 
     The metrics' z₁ on the measured state, θ_m − (θ_l + Δθ), needs the Δθ that the controller
-    had for the measurement's own instant.  A controller's Δθ of a cycle is for the instant of
-    the state it ran on: its sample's (the sample time, the cycle's time where the drive does
-    not say), or, for a trainer that predicts over the I/O delay, that instant plus the
-    horizon (its ``state_time``).  Each measurement takes the Δθ of the cycle whose instant is
-    nearest its own (the last one not more than half a period after it; the first cycle's
-    before any).  Without a delay or a prediction that is the cycle's own Δθ.
+    had for the measurement's own instant (``sample_t``: the sample time the controller was
+    given, a planted delay's included; the cycle's time ``t`` where it is NaN).  A cycle's Δθ
+    is for the instant of the state the controller ran on: its sample's, or, for a trainer
+    that predicts over the I/O delay, that instant plus the horizon (its ``state_time``).  A
+    measurement takes its own cycle's Δθ where that cycle's instant lies within half a period
+    of its own (always, without a prediction: stale and repeated samples included), else that
+    of the cycle whose instant is nearest its own (the earlier of two as near, to 1 % of a
+    period).
     """
     if "deflection" in diagnostics:
         deflection = np.asarray(diagnostics["deflection"], dtype=float)
@@ -187,14 +191,22 @@ def _deflection_at_samples(diagnostics: dict[str, np.ndarray], theta_link: np.nd
         deflection = np.asarray(diagnostics["theta_r"], dtype=float) - theta_link
     else:
         return None
-    if not len(t):
+    if not len(t) or "state_time" not in diagnostics:
         return deflection.copy()
     taken = np.where(np.isfinite(sample_t), sample_t, t)
-    instants = np.asarray(diagnostics["state_time"], dtype=float).reshape(len(t), -1)[:, 0] \
-        if "state_time" in diagnostics else taken
-    instants = np.maximum.accumulate(np.where(np.isfinite(instants), instants, t))
-    cycle = np.searchsorted(instants, taken + 0.5 * period, side="right") - 1
-    return deflection[np.clip(cycle, 0, len(t) - 1)]
+    instants = np.asarray(diagnostics["state_time"], dtype=float).reshape(len(t), -1)[:, 0]
+    instants = np.where(np.isfinite(instants), instants, taken)
+    cycle = np.arange(len(t))
+    elsewhere = ~(np.abs(instants - taken) <= 0.5 * period)
+    ordered = np.maximum.accumulate(instants)
+    wanted = taken[elsewhere]
+    before = np.searchsorted(ordered, wanted, side="right") - 1  # the last not after it
+    after = before + 1
+    last = len(t) - 1
+    gap_before = np.where(before >= 0, wanted - ordered[np.clip(before, 0, last)], np.inf)
+    gap_after = np.where(after <= last, ordered[np.clip(after, 0, last)] - wanted, np.inf)
+    cycle[elsewhere] = np.where(gap_after < gap_before - 0.01 * period, after, before)
+    return deflection[np.clip(cycle, 0, last)]
 
 
 def write_timing(folder: Path, run: LoopRun, timing: dict[str, Any]) -> None:

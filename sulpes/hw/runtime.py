@@ -199,7 +199,7 @@ class RealTimeLoop:
         ran = np.zeros(cycles, dtype=bool)
         meas = {k: np.full((cycles, n), np.nan) for k in
                 ("theta_motor", "dtheta_motor", "theta_link", "dtheta_link", "spring_torque",
-                 "applied_torque")}
+                 "applied_torque", "sample_time")}
         meas_t = np.full(cycles, np.nan)
         command = np.full((cycles, n), np.nan)
         drive_command = np.full((cycles, n), np.nan)

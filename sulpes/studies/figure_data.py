@@ -2,8 +2,9 @@
 log once: the decimated curves, the start-up windows at every sample, the peaks of the panels'
 titles, and the one full signal that is compared between runs (the end-point error).
 
-A worker of ``sulpes reproduce`` sends this instead of the run's log: a few MB whatever the
-run's length, against 110–150 MB for a 20 s log, so that the parent holds six of them easily.
+A worker of ``sulpes reproduce`` sends this instead of the run's log: about 4 MB for the
+paper's runs (the end-point error, kept at every sample, is 16 bytes a sample; the rest does not
+grow with the run), against 110–150 MB for a 20 s log, so that the parent holds six easily.
 :func:`sulpes.studies.case_figures.write_figures` draws from it, and takes a full
 :class:`~sulpes.SimulationResult` through :func:`figure_data` too: the files are the same
 either way.

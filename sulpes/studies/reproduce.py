@@ -57,8 +57,10 @@ class CaseOutput:
     results: dict[str, SimulationResult]
     """The full logs, by controller, where ``save_runs`` or this case's figures needed them;
     else empty (each run's metrics are taken from its log, and the log is not kept: 110–150
-    MB each).  :func:`reproduce_cases` keeps them only for ``save_runs``: for the figures its
-    workers send what the figures draw (:class:`~sulpes.studies.figure_data.FigureData`)."""
+    MB each).  :func:`reproduce_cases` with its pool of workers keeps them only for
+    ``save_runs``: for the figures they send what the figures draw
+    (:class:`~sulpes.studies.figure_data.FigureData`); on one core, or without ``fork``, it
+    reproduces case by case, as this function does."""
     figures: list[str]
 
 
