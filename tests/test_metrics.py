@@ -71,3 +71,44 @@ def test_true_motor_error_takes_the_logged_deflection_first(short_run):
     bare = dataclasses.replace(result, diagnostics={})
     with pytest.raises(ConfigError, match="logged no motor reference theta_r"):
         true_motor_error(bare)
+
+
+def test_compare_draws_the_metrics_z1_and_a_run_without_a_reference(tmp_path, monkeypatch):
+    """``sulpes compare`` overlays the z₁ that the metrics take (the true state,
+    :func:`true_motor_error`; with case 2's sensor noise it differs from θ_m − θ_r), and a
+    run whose controller logged no motor reference is a row of the table with nothing drawn
+    for z₁."""
+    import shutil
+
+    import matplotlib.axes
+
+    from sulpes.commands.cli import main as cli
+    from sulpes.sim.result import SimulationResult
+    from sulpes.studies import compare as compare_module
+    from sulpes.studies.metrics import true_motor_error
+
+    for name in ("uppac", "pd"):
+        assert cli(["run", "--controller", name, "--case", "2", "--duration", "0.05",
+                    "--log-every", "1", "--out", str(tmp_path / name), "--quiet"]) == 0
+    shutil.copytree(tmp_path / "pd", tmp_path / "bare")
+    bare = SimulationResult.load(tmp_path / "bare" / "result.npz")
+    for key in ("theta_r", "deflection"):
+        bare.diagnostics.pop(key, None)
+    bare.save(tmp_path / "bare" / "result.npz", overwrite=True)
+    drawn: list[np.ndarray] = []
+    original = matplotlib.axes.Axes.plot
+
+    def plot(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        drawn.append(np.asarray(args[1]))
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", plot)
+    folders = [tmp_path / "uppac", tmp_path / "pd", tmp_path / "bare"]
+    table, path = compare_module.compare_runs(folders, tmp_path / "compare.png")
+    assert path is not None and path.is_file() and table.count("\n") >= 4
+    for k, name in enumerate(("uppac", "pd")):  # per run: z₁ of each joint, the end point
+        run = SimulationResult.load(tmp_path / name / "result.npz")
+        step = max(len(run.t) // 5000, 1)
+        for j in range(2):
+            np.testing.assert_array_equal(drawn[3 * k + j], true_motor_error(run)[::step, j])
+    assert np.all(np.isnan(drawn[6])) and np.all(np.isnan(drawn[7]))

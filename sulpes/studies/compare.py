@@ -11,6 +11,7 @@ import numpy as np
 
 from sulpes.errors import ConfigError, ResultFileError
 from sulpes.sim.result import SimulationResult
+from sulpes.studies.metrics import true_motor_error
 
 __all__ = ["compare_runs", "comparison_table"]
 
@@ -43,7 +44,8 @@ def comparison_table(rows: Sequence[tuple[str, str, dict[str, Any]]]) -> str:
 
 def compare_runs(folders: Sequence[Path], plot: str | Path | None = "compare.png", *,
                  force: bool = False) -> tuple[str, Path | None]:
-    """Table and overlay plot (z₁ per joint, end-point error) of two or more runs.
+    """Table and overlay plot (z₁ per joint, as the metrics take it on the true state:
+    :func:`~sulpes.studies.metrics.true_motor_error`; end-point error) of two or more runs.
 
     Raises:
         ConfigError: Fewer than two runs.
@@ -70,8 +72,10 @@ def compare_runs(folders: Sequence[Path], plot: str | Path | None = "compare.png
     for label, (_, name, _, result) in zip(labels, loaded, strict=True):
         step = max(len(result.t) // 5000, 1)
         t = result.t[::step]
-        z1 = result.theta_motor - result.diagnostics.get("theta_r", np.full_like(
-            result.theta_motor, np.nan))
+        try:  # the metrics' z₁ (the true state; a hardware run's at each sample's instant)
+            z1 = true_motor_error(result)
+        except ConfigError:  # no motor reference logged (PD): nothing to draw
+            z1 = np.full_like(result.theta_motor, np.nan)
         for j in range(result.theta_link.shape[1]):
             axes[j].plot(t, z1[::step, j], lw=0.8, label=f"{label} ({name})")
         axes[-1].plot(t, np.linalg.norm(result.endpoint_error[::step], axis=1), lw=0.8,
