@@ -53,7 +53,8 @@ from sulpes.signals import (
 )
 
 __all__ = ["TRAINER_GAINS", "TRAINER_STATE", "PeriodError", "balance_stage", "filter_gain",
-           "filter_stage", "predict_stage", "state_time", "trainer_diagnostics",
+           "filter_stage", "predict_stage", "sample_instant", "state_time",
+           "trainer_diagnostics",
            "trainer_step"]
 
 TRAINER_GAINS = Layout("trainer gains", "predictor", "delay", "feedback_delay", "max_steps",
@@ -96,6 +97,14 @@ def trainer_diagnostics(limit: bool) -> tuple[str, ...]:
 
 
 @njit
+def sample_instant(t, sample_time):  # type: ignore[no-untyped-def]
+    """When a sample read at time ``t`` was taken: ``sample_time``, or ``t`` where that is NaN
+    or ``t`` (a sample that does not say, as :meth:`sulpes.signals.Measurement.of_io` reads
+    it)."""
+    return sample_time if math.isfinite(sample_time) and sample_time != t else t
+
+
+@njit
 def state_time(tg, ts, pg, t, sample_time):  # type: ignore[no-untyped-def]
     """The instant [s] of the state the inner law ran on at time ``t``: the sample's own
     (``sample_time``; ``t`` where it is NaN or ``t``, a sample that does not say), and with the
@@ -105,9 +114,7 @@ def state_time(tg, ts, pg, t, sample_time):  # type: ignore[no-untyped-def]
     (:mod:`sulpes.hw.run_files`)."""
     if tg[TG.predictor, 0] != 0.0:
         return ts[TS.taken, 0] + pg[_G.delay_steps, 0] * ts[TS.period, 0]
-    if math.isfinite(sample_time) and sample_time != t:
-        return sample_time
-    return t
+    return sample_instant(t, sample_time)
 
 
 @njit
@@ -145,12 +152,11 @@ def predict_stage(tg, ts, pg, ps, commands, theta_m, dtheta_m, theta_l, dtheta_l
         raise PeriodError("predictor.feedback_delay", "the control period's multiple",
                           "must be a whole number of control periods",
                           "Give a feedback delay of k control periods.")
-    taken = t
-    if math.isfinite(sample_time) and sample_time != t:
+    taken = sample_instant(t, sample_time)
+    if taken != t:
         # The sample says how old it is: predict over its age (a delay that sets in or
         # changes, a delay fault) and the actuation's part of the delay.
-        steps = min(max(round((t - sample_time) / period), 0) + lag, max_steps)
-        taken = sample_time
+        steps = min(max(round((t - taken) / period), 0) + lag, max_steps)
     last = ts[TS.taken, 0]
     between = 1 if last != last else max(round((taken - last) / period), 0)
     for i in range(ts.shape[1]):
@@ -283,7 +289,6 @@ def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta,
     uppac_step(p, s, zeta, r1, r2, scratch, inner, t, dt)
     instant = state_time(tg, ts, pg, t, io[SAMPLE_TIME, 0])
     after = IO_ROWS + _UPPAC_DIAGNOSTICS
-    u = np.empty(n)
     for i in range(n):
         law = inner[MOTOR_TORQUE, i]
         command = law
@@ -295,7 +300,6 @@ def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta,
             elif command < -top:
                 command = -top
             io[after, i] = law
-        u[i] = command
         io[MOTOR_TORQUE, i] = command
         io[ASSIST_TORQUE, i] = inner[ASSIST_TORQUE, i]
         for row in range(IO_ROWS, after):
@@ -305,4 +309,4 @@ def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta,
         io[used + 1, i] = inner[THETA_L, i]
         io[used + 2, i] = instant
     if tg[TG.predictor, 0] != 0.0:
-        push_command(commands, u)
+        push_command(commands, io[MOTOR_TORQUE])  # the limited command, as sent

@@ -185,11 +185,10 @@ def _deflection_at_samples(diagnostics: dict[str, np.ndarray], theta_link: np.nd
     of the cycle whose instant is nearest its own (the earlier of two as near, to 1 % of a
     period).
     """
-    if "deflection" in diagnostics:
-        deflection = np.asarray(diagnostics["deflection"], dtype=float)
-    elif "theta_r" in diagnostics:
-        deflection = np.asarray(diagnostics["theta_r"], dtype=float) - theta_link
-    else:
+    from sulpes.studies.metrics import logged_deflection
+
+    deflection = logged_deflection(diagnostics, theta_link)
+    if deflection is None:
         return None
     if not len(t) or "state_time" not in diagnostics:
         return deflection.copy()

@@ -44,8 +44,8 @@ from sulpes.errors import ConfigError
 from sulpes.sim.result import SimulationResult
 from sulpes.studies.scenarios import Scenario
 
-__all__ = ["STEADY_AFTER_S", "METRIC_KEYS", "compute_metrics", "signals_for_metrics",
-           "true_motor_error"]
+__all__ = ["STEADY_AFTER_S", "METRIC_KEYS", "compute_metrics", "logged_deflection",
+           "signals_for_metrics", "true_motor_error"]
 
 STEADY_AFTER_S = 2.0
 """Start of the steady window [s] (SPEC §13)."""
@@ -56,6 +56,18 @@ METRIC_KEYS = (
     "max_funnel_ratio", "max_velocity_ratio", "funnel_violations", "velocity_violations",
     "saturated_samples", "guard_events", "endpoint_distance_mae", "endpoint_distance_max",
 )
+
+
+def logged_deflection(diagnostics: dict[str, np.ndarray],
+                      theta_link: np.ndarray) -> np.ndarray | None:
+    """The admittance deflection Δθ of (8) a controller logged, shape (N, n): ``deflection``
+    where it logs it, else θ_r minus ``theta_link``, the link angle it received; ``None``
+    where it logged neither."""
+    if "deflection" in diagnostics:
+        return np.asarray(diagnostics["deflection"], dtype=float)
+    if "theta_r" in diagnostics:
+        return np.asarray(diagnostics["theta_r"], dtype=float) - theta_link
+    return None
 
 
 def true_motor_error(result: SimulationResult) -> np.ndarray:
@@ -73,13 +85,9 @@ def true_motor_error(result: SimulationResult) -> np.ndarray:
         ConfigError: The controller logged neither ``deflection`` nor ``theta_r``.
     """
     d = result.diagnostics
-    if "deflection_at_sample" in d:  # a hardware run: Δθ at each measurement's own instant
-        deflection = np.asarray(d["deflection_at_sample"])
-    elif "deflection" in d:
-        deflection = np.asarray(d["deflection"])
-    elif "theta_r" in d:
-        deflection = d["theta_r"] - result.meas_theta_link
-    else:
+    deflection = np.asarray(d["deflection_at_sample"]) if "deflection_at_sample" in d \
+        else logged_deflection(d, result.meas_theta_link)  # at_sample: a hardware run's
+    if deflection is None:
         raise ConfigError("result.diagnostics", sorted(d),
                           "the controller logged no motor reference theta_r")
     return np.asarray(result.theta_motor - (result.theta_link + deflection))
