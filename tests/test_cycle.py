@@ -296,8 +296,7 @@ def test_a_controller_after_skipped_cycles_is_given_the_time_since_it_last_ran()
     period = 1e-3
     controller = Recording()
     faults = FaultInjector([Fault("missed_cycles", start=0.0035, duration=0.003)], 2, period)
-    supervisor = Supervisor(SupervisorParams.for_robot(load_robot(shipped_urdf(
-        "sulpes_arm.urdf"))), 2)
+    supervisor = _arm_supervisor()
     cycle = Cycle(controller, supervisor=supervisor, faults=faults, resets=(0.0095,))
     io = np.zeros((IO_ROWS, 2))
     for k in range(14):
@@ -318,8 +317,7 @@ def test_an_operator_s_restart_starts_the_controller_s_dt_afresh_as_a_reset_does
     period = 1e-3
     controller = Recording()
     faults = FaultInjector([Fault("missed_cycles", start=0.0015, duration=0.004)], 2, period)
-    supervisor = Supervisor(SupervisorParams.for_robot(load_robot(shipped_urdf(
-        "sulpes_arm.urdf"))), 2)
+    supervisor = _arm_supervisor()
     operator = Operator(supervisor, controller, 1.0)
     operator.due = 0.0045  # a stop has come to rest: the operator resets at 4.5 ms
     cycle = Cycle(controller, supervisor=operator, faults=faults)
@@ -337,8 +335,7 @@ def test_an_operator_s_restart_starts_the_controller_s_dt_afresh_as_a_reset_does
 
 
 def test_reset_times_must_be_finite() -> None:
-    supervisor = Supervisor(SupervisorParams.for_robot(load_robot(shipped_urdf(
-        "sulpes_arm.urdf"))), 2)
+    supervisor = _arm_supervisor()
     for bad in (math.nan, math.inf):
         with pytest.raises(ConfigError, match="supervisor_resets"):
             Cycle(Recording(), supervisor=supervisor, resets=(0.5, bad))
@@ -361,6 +358,11 @@ def test_the_controller_s_dt_counts_periods_not_the_jittery_sample_times() -> No
         cycle(t, period, io, true, np.zeros(2), skipped=2 if k == 8 else 0)
     dts = [round(dt / period, 9) for t, dt in controller.calls if not math.isnan(t)]
     assert dts == [1, 1, 1, 1, 1, 1, 3, 1]
+
+
+def _arm_supervisor() -> Supervisor:
+    """The supervisor of the shipped arm, with its own limits."""
+    return Supervisor(SupervisorParams.for_robot(load_robot(shipped_urdf("sulpes_arm.urdf"))), 2)
 
 
 def _sample(t: float) -> Measurement:
@@ -390,8 +392,7 @@ def test_a_late_sample_after_an_idle_controller_spans_the_time_since_it_ran() ->
     period = 1e-3
     controller = Recording()
     faults = FaultInjector([Fault("missed_cycles", start=0.0035, duration=0.0003)], 2, period)
-    supervisor = Supervisor(SupervisorParams.for_robot(load_robot(shipped_urdf(
-        "sulpes_arm.urdf"))), 2)
+    supervisor = _arm_supervisor()
     cycle = Cycle(controller, supervisor=supervisor, faults=faults, sample_tolerance=0.01)
     io = np.zeros((IO_ROWS, 2))
     for t in (0.0, 1.0, 2.0, 3.7, 4.0):
