@@ -33,6 +33,41 @@ def test_case2_schedule_and_tremor():
     np.testing.assert_allclose(patient.torque(0.3, zero, zero, zero, zero), tremor(0.3))
 
 
+def test_the_loops_patient_grid_takes_the_same_tremor_from_a_whole_grid():
+    """A tremor with ``at`` (the case-2 one) fills the patient grid in one call; a plain
+    callable is called at each half step.  Both give the grid to the last bit, on a run that
+    starts at 0 and on one that starts later on the plant grid."""
+    from sulpes.sim.loop_setup import patient_grid
+    from sulpes.tasks import JointTrajectory
+
+    tremor = case2_tremor()
+    for t0 in (0.0, 12.3456):
+        t = t0 + 1e-4 * np.arange(2001)
+        trajectory = JointTrajectory(t, np.zeros((len(t), 2)), np.zeros((len(t), 2)),
+                                     np.zeros((len(t), 2)))
+        grid = patient_grid(Patient(tremor=tremor), trajectory, 1e-4)
+        plain = patient_grid(Patient(tremor=lambda x: tremor(x)), trajectory, 1e-4)
+        assert np.array_equal(grid, plain)
+        assert np.abs(grid[2]).max() > 0.1
+
+    class Doubled(type(tremor)):  # changes __call__ alone: the grid must call it
+        def __call__(self, t):
+            return 2.0 * super().__call__(t)
+
+    doubled = patient_grid(Patient(tremor=Doubled(tremor.amplitude, tremor.angular_frequency,
+                                                  tremor.phase)), trajectory, 1e-4)
+    assert np.array_equal(doubled[2], 2.0 * grid[2])
+
+    class Odd:  # an unrelated attribute named ``at`` is not a grid method
+        at = 3
+
+        def __call__(self, t):
+            return 0.1
+
+    odd = patient_grid(Patient(activity=Odd()), trajectory, 1e-4)
+    assert np.all(odd[3] == 0.1)
+
+
 def test_user_schedule_is_any_callable():
     patient = Patient(activity=lambda t: 0.5 if t > 1 else 0.0)
     x = np.array([0.1, 0.1])

@@ -110,6 +110,14 @@ class SinusoidalTremor:
         return np.asarray(self.amplitude) * np.sin(self.angular_frequency * t
                                                    + np.asarray(self.phase))
 
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """τ_tremor at every time of ``t``, shape (len(t), n) (the same numbers as calling it
+        at each: the simulation loop's patient grid takes it from here, half a million times
+        in a 25 s run)."""
+        times = np.asarray(t, dtype=float).reshape(-1, 1)
+        return np.asarray(self.amplitude) * np.sin(self.angular_frequency * times
+                                                   + np.asarray(self.phase))
+
 
 def case2_tremor() -> SinusoidalTremor:
     """SPEC §10: [0.15 sin(10 t); 0.05 cos(10 t)] N·m."""
@@ -131,9 +139,12 @@ class Patient:
     damping: Sequence[float] = (15.0, 15.0)
     """B_p per joint [N·m·s/rad] (SPEC §2; the paper's "diag{15.5}" read as 15, 15)."""
     activity: Callable[[float], float] = field(default_factory=ConstantActivity)
-    """k_p(t) ∈ [0, 1]."""
+    """k_p(t) ∈ [0, 1].  A schedule whose class also defines ``at(t)`` (the same numbers at
+    every time of an array, as the classes here do) is evaluated on the simulation's whole
+    time grid at once; any other callable is called at each time."""
     tremor: Callable[[float], np.ndarray] | None = None
-    """Optional tremor torque τ_tremor(t) [N·m], shape (n,)."""
+    """Optional tremor torque τ_tremor(t) [N·m], shape (n,); ``at(t)`` (shape (len(t), n)) as
+    for :attr:`activity`."""
     _k: np.ndarray = field(init=False, repr=False, compare=False)
     _b: np.ndarray = field(init=False, repr=False, compare=False)
 

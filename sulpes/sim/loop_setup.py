@@ -25,8 +25,9 @@ from sulpes.model.plant import PATIENT_ROWS, PlantState, SeaPlant, SensorNoise, 
 from sulpes.model.robot import Robot
 from sulpes.tasks import CircleTask, JointTrajectory, solve_joint_trajectory
 
-__all__ = ["LOG_SIGNALS", "NoiseSource", "NoiseStream", "Run", "Timing", "half_step_times",
-           "half_steps", "patient_grid", "prepare_run", "stack_kernel_args", "whole_multiple"]
+__all__ = ["LOG_SIGNALS", "NoiseSource", "NoiseStream", "Run", "Timing", "grid_method",
+           "half_step_times", "half_steps", "patient_grid", "prepare_run", "stack_kernel_args",
+           "whole_multiple"]
 
 
 LOG_SIGNALS = ("theta_link", "dtheta_link", "theta_motor", "dtheta_motor", "meas_theta_link",
@@ -79,6 +80,27 @@ def half_step_times(trajectory: JointTrajectory, plant_dt: float) -> np.ndarray:
     return t0 + 0.5 * plant_dt * np.arange(half)
 
 
+def grid_method(schedule: Any) -> Any:
+    """The ``at(t)`` of a patient's schedule (its activity or tremor) that evaluates a whole
+    grid of times at once, where the class that defines the schedule's ``__call__`` defines
+    it too (so a subclass that changes ``__call__`` alone is called at each time, as it
+    asks); else None."""
+    if schedule is None or not callable(getattr(schedule, "at", None)):
+        return None
+    owners = [next((c for c in type(schedule).__mro__ if name in vars(c)), None)
+              for name in ("__call__", "at")]
+    return schedule.at if owners[0] is not None and owners[0] is owners[1] else None
+
+
+def _on_grid(schedule: Any, times: np.ndarray) -> np.ndarray:
+    """A patient's schedule at every time of ``times``: through its :func:`grid_method` in
+    one call where it has one, else called at each time."""
+    at = grid_method(schedule)
+    if at is not None:
+        return np.asarray(at(times), dtype=float)
+    return np.array([schedule(float(t)) for t in times], dtype=float)
+
+
 def patient_grid(patient: Patient, trajectory: JointTrajectory, plant_dt: float) -> np.ndarray:
     """The patient's inputs on the half-step grid of RK4, shape (5, 2K − 1, n): θ_d, θ̇_d
     (:func:`half_steps`), τ_tremor, k_p (at :func:`half_step_times`, from the trajectory's
@@ -89,11 +111,8 @@ def patient_grid(patient: Patient, trajectory: JointTrajectory, plant_dt: float)
     pat = np.empty((PATIENT_ROWS, half, n))
     pat[0], pat[1] = half_steps(trajectory)
     t_half = half_step_times(trajectory, plant_dt)
-    pat[2] = 0.0 if patient.tremor is None else np.array([patient.tremor(float(t))
-                                                          for t in t_half])
-    at = getattr(patient.activity, "at", None)  # a schedule that evaluates a whole grid
-    pat[3] = (np.asarray(at(t_half), dtype=float) if at is not None else
-              np.array([patient.activity(float(t)) for t in t_half]))[:, None]
+    pat[2] = 0.0 if patient.tremor is None else _on_grid(patient.tremor, t_half)
+    pat[3] = _on_grid(patient.activity, t_half)[:, None]
     pat[4, 0::2] = trajectory.ddtheta
     pat[4, 1::2] = 0.5 * (trajectory.ddtheta[1:] + trajectory.ddtheta[:-1])
     return pat
