@@ -130,33 +130,44 @@ def _finite(values: np.ndarray) -> list[float | None]:
     return [float(v) if math.isfinite(v) else None for v in np.atleast_1d(values)]
 
 
-def _window(signals: dict[str, np.ndarray], mask: np.ndarray, dt: float) -> dict[str, Any]:
-    z1, tau_e, ep = signals["z1"][mask], signals["torque_error"][mask], \
-        signals["endpoint_error"][mask]
-    u = signals["u"][mask]
-    du = np.diff(u, axis=0) / dt
+def _rows(values: np.ndarray, start: int) -> np.ndarray:
+    """Samples ``start`` … of a signal with its joints (or axes) as contiguous rows, shape
+    (n, N − start), or (N − start,) for a signal of one value per sample.  numpy reduces a
+    contiguous row several times as fast as a column of an (N, n) array."""
+    window = np.asarray(values)[start:]
+    return window if window.ndim == 1 else np.ascontiguousarray(window.T)
+
+
+def _window(signals: dict[str, np.ndarray], start: int, dt: float) -> dict[str, Any]:
+    """The metrics of samples ``start`` … of the run (the whole run, or its steady part)."""
+    z1, tau_e, ep = (_rows(signals[key], start)
+                     for key in ("z1", "torque_error", "endpoint_error"))
+    u = _rows(signals["u"], start)
+    du = np.diff(u, axis=-1) / dt
     guards = signals["guard_events"]
-    first = int(np.argmax(mask))
-    before = guards[first - 1] if first > 0 else 0.0
-    world = signals["endpoint_world"][mask]
-    normal = signals["endpoint_normal"][mask]
-    distance = signals["endpoint_distance"][mask]
+    before = guards[start - 1] if start > 0 else 0.0
+    world, normal, distance = (_rows(signals[key], start)
+                               for key in ("endpoint_world", "endpoint_normal",
+                                           "endpoint_distance"))
+    funnel, velocity = _rows(signals["funnel_ratio"], start), \
+        _rows(signals["velocity_ratio"], start)
     return {
-        "motor_error_mae": _finite(np.mean(np.abs(z1), axis=0)),
-        "motor_error_std": _finite(np.std(z1, axis=0)),
-        "torque_error_mae": _finite(np.mean(np.abs(tau_e), axis=0)),
-        "torque_error_std": _finite(np.std(tau_e, axis=0)),
-        "endpoint_error_mae": _finite(np.mean(np.abs(ep), axis=0)),
-        "endpoint_error_std": _finite(np.std(ep, axis=0)),
-        "input_std": _finite(np.std(u, axis=0)),
-        "input_rate_std": _finite(np.std(du, axis=0)) if len(du) else [None] * u.shape[1],
-        "max_funnel_ratio": _finite(np.max(signals["funnel_ratio"][mask], axis=0)),
-        "max_velocity_ratio": _finite(np.max(signals["velocity_ratio"][mask], axis=0)),
-        "funnel_violations": [int(v) for v in np.sum(signals["funnel_ratio"][mask] >= 1, axis=0)],
-        "velocity_violations": [int(v) for v in
-                                np.sum(signals["velocity_ratio"][mask] >= 1, axis=0)],
-        "saturated_samples": [int(v) for v in np.sum(signals["saturated"][mask], axis=0)],
-        "guard_events": int(guards[mask][-1] - before) if np.any(mask) else 0,
+        "motor_error_mae": _finite(np.mean(np.abs(z1), axis=-1)),
+        "motor_error_std": _finite(np.std(z1, axis=-1)),
+        "torque_error_mae": _finite(np.mean(np.abs(tau_e), axis=-1)),
+        "torque_error_std": _finite(np.std(tau_e, axis=-1)),
+        "endpoint_error_mae": _finite(np.mean(np.abs(ep), axis=-1)),
+        "endpoint_error_std": _finite(np.std(ep, axis=-1)),
+        "input_std": _finite(np.std(u, axis=-1)),
+        "input_rate_std": (_finite(np.std(du, axis=-1)) if du.shape[-1]
+                           else [None] * u.shape[0]),
+        "max_funnel_ratio": _finite(np.max(funnel, axis=-1)),
+        "max_velocity_ratio": _finite(np.max(velocity, axis=-1)),
+        "funnel_violations": [int(v) for v in np.sum(funnel >= 1, axis=-1)],
+        "velocity_violations": [int(v) for v in np.sum(velocity >= 1, axis=-1)],
+        "saturated_samples": [int(v) for v in
+                              np.sum(_rows(signals["saturated"], start), axis=-1)],
+        "guard_events": int(guards[-1] - before) if len(guards) > start else 0,
         # The hand's 3-D distance from P_d, out-of-plane error included (3-D tasks) [m].
         "endpoint_distance_mae": _finite(np.mean(distance))[0],
         "endpoint_distance_max": _finite(np.max(distance))[0],
@@ -174,10 +185,10 @@ def _endpoint(distance: np.ndarray, world: np.ndarray, plane: np.ndarray,
         "distance_mae": _finite(np.mean(distance))[0],
         "distance_std": _finite(np.std(distance))[0],
         "distance_max": _finite(np.max(distance))[0],
-        "world_mae": named(np.mean(np.abs(world), axis=0), "xyz"),
-        "world_std": named(np.std(world, axis=0), "xyz"),
-        "plane_mae": named(np.mean(np.abs(plane), axis=0), "uv"),
-        "plane_std": named(np.std(plane, axis=0), "uv"),
+        "world_mae": named(np.mean(np.abs(world), axis=-1), "xyz"),
+        "world_std": named(np.std(world, axis=-1), "xyz"),
+        "plane_mae": named(np.mean(np.abs(plane), axis=-1), "uv"),
+        "plane_std": named(np.std(plane, axis=-1), "uv"),
         "normal_mae": _finite(np.mean(np.abs(normal)))[0],
         "normal_std": _finite(np.std(normal))[0],
     }
@@ -188,14 +199,16 @@ def compute_metrics(result: SimulationResult, scenario: Scenario,
     """Metrics of one run (the ``metrics.json`` entry of one controller).
 
     Infinite ratios (the lens closed while the motor moved) are reported as ``null``; the
-    violation counts say how often any bound was broken.
+    violation counts say how often any bound was broken.  ``result.t`` increases, as in every
+    run's log (invariant I5): the steady window is the samples after ``steady_after``.
     """
     signals = signals_for_metrics(result, scenario)
     dt = float(result.metadata.get("control_period_s", np.diff(result.t[:2])[0]))
-    full = _window(signals, np.ones(len(result.t), dtype=bool), dt)
-    steady_mask = result.t > steady_after
+    full = _window(signals, 0, dt)
+    # the steady part: every sample after steady_after (t increases, so it is a suffix)
+    steady = int(np.searchsorted(result.t, steady_after, side="right"))
     full["wall_time_s"] = float(result.metadata.get("wall_time_s", math.nan))
-    full["steady"] = _window(signals, steady_mask, dt) if np.any(steady_mask) else None
+    full["steady"] = _window(signals, steady, dt) if steady < len(result.t) else None
     u, v = scenario.task.plane
     axes = {"u": _finite(u), "v": _finite(v)}
     for window in (full, full["steady"]):
