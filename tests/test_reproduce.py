@@ -241,3 +241,53 @@ def test_all_cases_at_once_send_what_the_figures_draw_and_draw_the_same(arm, tmp
         for name in alone.figures:
             assert (output.folder / name).read_bytes() == (alone.folder / name).read_bytes(), \
                 name
+
+
+@pytest.mark.parametrize("workers", [1, 2], ids=["serial", "forked"])
+def test_one_case_without_its_logs_draws_the_same_figures(arm, tmp_path, workers):
+    """``sulpes reproduce --case 1`` (``keep_logs=False``): no log is kept past its metrics,
+    the figures are drawn from what they draw of each run, and they are the same files as
+    those drawn from the logs."""
+    logs = reproduce_case(1, tmp_path / "logs", duration=0.6, robot=arm, workers=workers)
+    told: list[tuple[str, float]] = []
+    light = reproduce_case(1, tmp_path / "light", duration=0.6, robot=arm, workers=workers,
+                           keep_logs=False, progress=lambda name, f: told.append((name, f)))
+    assert sorted(logs.results) == ["blftc", "nnsmc", "uppac"] and light.results == {}
+    assert sorted({name for name, f in told if f == 1.0}) == ["blftc", "nnsmc", "uppac"]
+    assert light.figures == logs.figures and len(light.figures) >= 5
+    for name in light.figures:
+        assert (light.folder / name).read_bytes() == (logs.folder / name).read_bytes(), name
+    saved = reproduce_case(1, tmp_path / "saved", duration=0.6, robot=arm, workers=workers,
+                           keep_logs=False, save_runs=True, figures=False)
+    assert sorted(saved.results) == ["blftc", "nnsmc", "uppac"]  # save_runs keeps them
+
+
+def test_all_cases_at_once_leave_nothing_when_a_run_fails(tmp_path, monkeypatch):
+    """A run that fails in :func:`reproduce_cases`' pool (where the figures of a finished case
+    are drawn while the other runs go on): the error reaches the caller, and neither a case
+    folder, nor the hidden folder of drawn figures, nor the output folder made for them is
+    left."""
+    import sulpes.studies.reproduce as reproduce
+    from sulpes.errors import SulpesError
+
+    real = reproduce.run_scenario
+
+    def failing(robot, definition, name, **kw):  # forked workers inherit the patch
+        if definition.case == 1 and name == "blftc" and definition.duration > 0.1:
+            raise SulpesError("planted failure")
+        return real(robot, definition, name, **kw)
+
+    monkeypatch.setattr(reproduce, "run_scenario", failing)
+    with pytest.raises(SulpesError, match="planted failure"):
+        reproduce.reproduce_cases({1: tmp_path / "out" / "case1", 2: tmp_path / "out" / "case2"},
+                                  duration=0.6, workers=2)
+    assert list(tmp_path.iterdir()) == []  # not even the output folder it made for them
+
+
+def test_every_figure_has_a_drawing_cost():
+    from sulpes.studies.case_figures import drawing_order, figure_kinds
+
+    for case in (1, 2):
+        order = drawing_order(case)
+        assert sorted(order) == list(range(len(figure_kinds(case))))
+        assert figure_kinds(case)[order[-1]] == "adaptive_weights"

@@ -66,7 +66,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         else:
             outputs = [reproduce_case(case, folder, duration=args.duration, force=args.force,
                                       save_runs=args.save_runs, figures=not args.no_figures,
-                                      progress=progress(case) if show else None)
+                                      progress=progress(case) if show else None,
+                                      keep_logs=False)
                        for case, folder in folders.items()]
     finally:
         for bar in bars.values():

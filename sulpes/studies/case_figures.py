@@ -19,8 +19,9 @@ from sulpes.studies.claims import DISPLAY_NAMES, _sci
 from sulpes.studies.figure_data import STARTUP_S, FigureData, Views, decimate, figure_data
 from sulpes.studies.scenarios import Scenario
 
-__all__ = ["CONTROLLER_STYLES", "STARTUP_S", "FigureData", "LineStyle", "figure_data",
-           "figure_kinds", "figure_names", "style_of", "write_figures"]
+__all__ = ["CONTROLLER_STYLES", "FIGURE_COST", "STARTUP_S", "FigureData", "LineStyle",
+           "draw_figure", "drawing_order", "figure_data", "figure_kinds", "figure_names",
+           "style_of", "write_figures"]
 
 
 @dataclass(frozen=True)
@@ -152,6 +153,47 @@ def write_figures(out: Path, case: int, results: Mapping[str, SimulationResult |
     panels of their own.  ``workers`` > 1 draws the figures in that many forked processes
     (Linux); the files do not depend on it.
     """
+    draw = _drawer(out, case, results, scenario)
+    count = min(workers, len(figure_kinds(case)))
+    offsets = drawing_order(case)
+    if count < 2 or not sys.platform.startswith("linux"):  # fork is safe on Linux only
+        drawn = {offset: draw(offset) for offset in offsets}
+    else:
+        # Forked workers inherit the runs and ``draw``; only the figure numbers travel.
+        _FORKED["draw"] = draw
+        try:
+            context = multiprocessing.get_context("fork")
+            with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
+                drawn = dict(zip(offsets, pool.map(_draw_forked, offsets), strict=True))
+        finally:
+            _FORKED.clear()
+    return [drawn[offset] for offset in range(len(drawn))]
+
+
+def draw_figure(out: Path, case: int, results: Mapping[str, SimulationResult | FigureData],
+                scenario: Scenario, offset: int) -> str:
+    """Draw figure ``offset`` of case ``case`` (:func:`figure_kinds`) into ``out``, as
+    :func:`write_figures` draws it (the same file); returns its name.  For a pool that draws
+    each figure as a job of its own (:mod:`sulpes.studies.reproduce`'s)."""
+    return _drawer(out, case, results, scenario)(offset)
+
+
+FIGURE_COST = {"control_input": 10, "motor_tracking": 8, "assistive_torque": 8, "endpoint": 7,
+               "phase_portrait": 6, "adaptive_weights": 5}
+"""The figures' drawing times relative to one another, for drawing the longest first
+(measured on both cases: the control input about 1 s, the adaptive weights about 0.5 s)."""
+
+
+def drawing_order(case: int) -> list[int]:
+    """The figures of case ``case`` (offsets into :func:`figure_kinds`), the longest to draw
+    first, so that workers drawing them side by side finish together."""
+    kinds = figure_kinds(case)
+    return sorted(range(len(kinds)), key=lambda offset: -FIGURE_COST[kinds[offset]])
+
+
+def _drawer(out: Path, case: int, results: Mapping[str, SimulationResult | FigureData],
+            scenario: Scenario) -> Any:
+    """The function ``draw(offset) -> file name`` of the figures of ``results``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -304,17 +346,7 @@ def write_figures(out: Path, case: int, results: Mapping[str, SimulationResult |
         fig.finish(out / filename, names, refs)
         return filename
 
-    count = min(workers, len(kinds))
-    if count < 2 or not sys.platform.startswith("linux"):  # fork is safe on Linux only
-        return [draw(offset) for offset in range(len(kinds))]
-    # Forked workers inherit the runs and ``draw``; only the figure numbers travel.
-    _FORKED["draw"] = draw
-    try:
-        context = multiprocessing.get_context("fork")
-        with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
-            return list(pool.map(_draw_forked, range(len(kinds))))
-    finally:
-        _FORKED.clear()
+    return draw
 
 
 _FORKED: dict[str, Any] = {}

@@ -12,13 +12,16 @@ numba's on-disk cache).  ``metrics.json`` reports that time as ``compile_time_s`
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import multiprocessing
 import os
+import sys
+import tempfile
 import time
-from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,7 +30,7 @@ from sulpes.atomic import staging_folder
 from sulpes.errors import ResultFileError
 from sulpes.model.robot import Robot, load_robot, shipped_urdf
 from sulpes.sim.result import SimulationResult
-from sulpes.studies.case_figures import figure_names
+from sulpes.studies.case_figures import draw_figure, drawing_order, figure_names
 from sulpes.studies.figure_data import FigureData, figure_data
 from sulpes.studies.metrics import compute_metrics
 from sulpes.studies.report import case2_claims, case_claims, render_report, write_figures
@@ -55,12 +58,11 @@ class CaseOutput:
     folder: Path
     metrics: dict[str, Any]
     results: dict[str, SimulationResult]
-    """The full logs, by controller, where ``save_runs`` or this case's figures needed them;
-    else empty (each run's metrics are taken from its log, and the log is not kept: 110–150
-    MB each).  :func:`reproduce_cases` with its pool of workers keeps them only for
-    ``save_runs``: for the figures they send what the figures draw
-    (:class:`~sulpes.studies.figure_data.FigureData`); on one core, or without ``fork``, it
-    reproduces case by case, as this function does."""
+    """The full logs, by controller, where ``save_runs`` or this case's figures needed them
+    (:func:`reproduce_case`'s ``keep_logs``); else empty (each run's metrics are taken from
+    its log, and the log is not kept: 110–150 MB each).  :func:`reproduce_cases` and
+    ``sulpes reproduce`` keep them only for ``save_runs``: for the figures they keep what the
+    figures draw (:class:`~sulpes.studies.figure_data.FigureData`)."""
     figures: list[str]
 
 
@@ -121,6 +123,8 @@ def reproduce_case(
     compile_time: float | None = None,
     metrics: dict[str, dict[str, Any]] | None = None,
     claims2: list[Any] | None = None,
+    keep_logs: bool = True,
+    drawn: Path | None = None,
 ) -> CaseOutput:
     """Run the paper's case ``case`` for each controller and write its outputs to ``out``.
 
@@ -134,11 +138,13 @@ def reproduce_case(
         save_runs: Also save each controller's full log as ``<name>.npz``.
         figures: Write the PNG figures (with ``force`` and without figures, those of an
             earlier run in ``out`` are removed: they would not be this run's).
-        progress: ``(controller, fraction)`` callback (only when the controllers run in this
-            process, ``workers=1``).
-        workers: Processes that run the controllers side by side, then draw the figures
-            (Linux fork); default one per core, at most one per controller for the runs;
-            results do not depend on it.
+        progress: ``(controller, fraction)`` callback: as each run goes where the controllers
+            run in this process (``workers=1``), else when each run is done.
+        workers: Processes that run the controllers side by side and draw the figures in
+            the same pool once the runs are done (Linux fork; :func:`reproduce_cases`' way);
+            default one per core, at most one per run or figure; results and files do not
+            depend on it.  The reference is then solved in the pool beside the warm-up, so
+            ``compile_time_s`` is measured beside it.
         results: The runs, if already simulated (:func:`reproduce_cases` runs every case's
             controllers in one pool); then nothing is simulated here.  A None entry is a run
             whose log was not kept, a :class:`~sulpes.studies.figure_data.FigureData` one of
@@ -148,6 +154,15 @@ def reproduce_case(
         metrics: With ``results``: their :func:`compute_metrics`, if already computed.
         claims2: Case 2's time-domain claims, if already computed from UPPAC's run (then
             ``results`` need not hold it).
+        keep_logs: Keep each run's full log for the figures and return it in
+            :attr:`CaseOutput.results`.  False draws the figures from what they draw of each
+            run (:class:`~sulpes.studies.figure_data.FigureData`, a few MB, the same files) and
+            keeps no log past its metrics (110–150 MB each): ``sulpes reproduce``'s way.
+            ``save_runs`` keeps the logs either way.
+        drawn: With ``results``: a folder that holds this case's figures, already drawn
+            (the pool of :func:`reproduce_cases`, and of this function with ``workers`` > 1,
+            draws them while other runs go on); they are moved into ``out`` instead of drawn
+            here.
 
     Raises:
         ResultFileError: An output exists and ``force`` is False.
@@ -159,34 +174,25 @@ def reproduce_case(
     per_controller: dict[str, dict[str, Any]] = {}
     known = dict(metrics or {})
     names = list(controllers)
-    # The logs are kept only where something reads them after their metrics: the figures,
-    # the saved runs.  Otherwise each is dropped once its metrics (and, for UPPAC on case 2,
-    # the case's time-domain claims) are taken.
-    keep = figures or save_runs
+    # The logs are kept only where something reads them after their metrics: the saved runs,
+    # the figures (unless they draw from FigureData), the caller.  Otherwise each is dropped
+    # once its metrics (and, for UPPAC on case 2, the case's time-domain claims) are taken.
+    keep = save_runs or (figures and keep_logs)
+    light = figures and not keep  # what the figures draw of each run is kept instead
+    trajectory = None
     if results is not None:
         results = dict(results)
-        trajectory = None
-        count = 0
     else:
+        # at most a process per run, or per figure where they are drawn in the same pool
+        count = min(workers or os.cpu_count() or 1,
+                    max(len(names), len(figure_names(case)) if figures else 0))
+        if count > 1 and "fork" in multiprocessing.get_all_start_methods():
+            return _reproduce_pooled({case: folder}, {case: run_def}, names, robot, count,
+                                     force=force, save_runs=save_runs, figures=figures,
+                                     keep_logs=keep_logs, progress=progress)[0]
         results = {}
         compile_time = warm_up(robot, run_def, names)
         trajectory = solve_joint_trajectory(robot, run_def.task, plant_times(run_def))
-        count = min(workers or os.cpu_count() or 1, len(names))
-    if count > 1 and "fork" in multiprocessing.get_all_start_methods():
-        # Forked workers inherit the robot and the reference; only names and results travel.
-        _SHARED.update(robot=robot, scenario=run_def, trajectory=trajectory,
-                       send="log" if keep else None)
-        context = multiprocessing.get_context("fork")
-        try:
-            with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
-                for name, (result, measured, claims) in zip(
-                        names, pool.map(_run_shared, names), strict=True):
-                    results[name] = result
-                    known[name] = measured
-                    if claims is not None:
-                        claims2 = claims
-        finally:
-            _SHARED.clear()
     for name in controllers:
         callback = None if progress is None else (lambda f, n=name: progress(n, f))
         if name in results:
@@ -201,9 +207,11 @@ def reproduce_case(
                                     else compute_metrics(result, run_def))
             if case == 2 and name == "uppac" and claims2 is None:
                 claims2 = case2_claims(result, run_def)
+            results[name] = (result if keep else figure_data(result, run_def) if light
+                             else None)
         else:  # no log here (None, or what the figures draw of it): its metrics are given
             per_controller[name] = known[name]
-        results[name] = result if keep else None
+            results[name] = result if figures else None
         del result
     kept = {name: r for name in controllers if (r := results[name]) is not None}
     logs = {name: r for name, r in kept.items() if isinstance(r, SimulationResult)}
@@ -218,9 +226,15 @@ def reproduce_case(
             for name, run in logs.items():
                 run.save(stage / f"{name}.npz", overwrite=True)
         write_metrics(stage / "metrics.json", document)
-        names = (write_figures(stage, case, kept, run_def,
-                               workers=workers or os.cpu_count() or 1)
-                 if figures else [])
+        if not figures:
+            names = []
+        elif drawn is not None:
+            names = figure_names(case)
+            for name in names:
+                os.replace(drawn / name, stage / name)
+        else:
+            names = write_figures(stage, case, kept, run_def,
+                                  workers=workers or os.cpu_count() or 1)
         (stage / "report.md").write_text(render_report(case, run_def, document, claims, names))
     if force and not figures:  # the figures of an earlier run would not be this run's
         for name in figure_names(case):
@@ -233,9 +247,14 @@ def reproduce_cases(folders: dict[int, Path], *, duration: float | None = None,
                     workers: int | None = None) -> list[CaseOutput]:
     """Reproduce several cases, every (case, controller) run side by side in one pool.
 
-    The joint references of all cases are solved first (in parallel), then all runs go to one
-    pool of forked workers, longest first, then each case's outputs are written as
-    :func:`reproduce_case` writes them.  The numbers do not depend on it.
+    The joint references of all cases are solved first (in parallel, while this process loads
+    or compiles the controllers' kernels), then all runs go to one pool of forked workers,
+    longest first.  On Linux the same pool draws each case's figures, one job each, as soon
+    as the case's runs are done, into a hidden folder next to the case's
+    (``.<case folder>.partial-figures-*``, removed when the command ends, Ctrl-C included).
+    Then each case's outputs are written as :func:`reproduce_case` writes them.  The numbers
+    and the files do not depend on it.  ``compile_time_s`` is measured while the references
+    are solved beside it.
 
     Raises:
         ResultFileError: An output exists and ``force`` is False.
@@ -246,40 +265,127 @@ def reproduce_cases(folders: dict[int, Path], *, duration: float | None = None,
     robot = load_robot(shipped_urdf("sulpes_arm.urdf"))
     definitions = {case: scenario(case, duration) for case in folders}
     count = workers or os.cpu_count() or 1
-    jobs = sorted(((case, name) for case in folders for name in PAPER_CONTROLLERS),
-                  key=lambda job: -definitions[job[0]].duration)
     if count < 2 or "fork" not in multiprocessing.get_all_start_methods():
         return [reproduce_case(case, folder, duration=duration, force=force,
-                               save_runs=save_runs, robot=robot, workers=1, figures=figures)
+                               save_runs=save_runs, robot=robot, workers=1, figures=figures,
+                               keep_logs=False)
                 for case, folder in folders.items()]
+    return _reproduce_pooled(folders, definitions, PAPER_CONTROLLERS, robot, count, force=force,
+                             save_runs=save_runs, figures=figures, keep_logs=False)
+
+
+def _reproduce_pooled(folders: Mapping[int, Path], definitions: Mapping[int, Scenario],
+                      controllers: Sequence[str], robot: Robot, count: int, *, force: bool,
+                      save_runs: bool, figures: bool, keep_logs: bool,
+                      progress: Callable[[str, float], None] | None = None
+                      ) -> list[CaseOutput]:
+    """:func:`reproduce_case` for each case of ``folders`` with ``controllers``, every run in
+    one pool of ``count`` forked workers (longest first) that also draws each case's figures
+    once its runs are done (Linux); then each case's outputs are written as
+    :func:`reproduce_case` writes them (``progress`` is told when each run is done)."""
     context = multiprocessing.get_context("fork")
-    # A worker sends its run's log only for save_runs; for the figures, what they draw of it
-    # (a few MB instead of 110-150 MB: the parent holds every case's runs at once).
+    jobs = sorted(((case, name) for case in folders for name in controllers),
+                  key=lambda job: -definitions[job[0]].duration)
+    keep = save_runs or (figures and keep_logs)
+    # A worker sends its run's log only where it is kept; for the figures, what they draw of
+    # it (a few MB instead of 110-150 MB: the parent holds every case's runs at once).
     _SHARED.update(robot=robot, definitions=definitions,
-                   send="log" if save_runs else "figures" if figures else None)
+                   send="log" if keep else "figures" if figures else None)
+    pooled = figures and sys.platform.startswith("linux")  # pyplot after fork: Linux only
+    with contextlib.ExitStack() as stack:
+        # Each case's figures are drawn, one job each, in the same pool as the runs, as soon as
+        # the case's runs are done, into a hidden folder next to the case's; reproduce_case
+        # moves them in.  A folder made for them here goes again if the command fails.
+        drawn: dict[int, Path] = {}
+        if pooled:
+            for case, folder in folders.items():
+                stack.enter_context(_made_folder(folder.parent))
+                drawn[case] = Path(stack.enter_context(tempfile.TemporaryDirectory(
+                    prefix=f".{folder.name}.partial-figures-", dir=folder.parent)))
+        try:
+            with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
+                solving = pool.map(_solve_shared, list(folders))
+                # While the references are solved: compile once here, and import pyplot,
+                # before the second fork, so that every worker inherits both.
+                compiled = {case: warm_up(robot, definitions[case], controllers)
+                            for case in folders}
+                if pooled:
+                    import matplotlib
+
+                    matplotlib.use("Agg")
+                    import matplotlib.pyplot
+                references = dict(zip(folders, solving, strict=True))
+                _SHARED["trajectories"] = references
+            with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
+                runs = _run_and_draw(pool, jobs, definitions, drawn, controllers,
+                                     done=None if progress is None
+                                     else lambda job: progress(job[1], 1.0))
+        finally:
+            _SHARED.clear()
+        return [reproduce_case(case, folder, duration=definitions[case].duration, force=force,
+                               controllers=controllers, save_runs=save_runs, robot=robot,
+                               compile_time=compiled[case], figures=figures, workers=count,
+                               results={name: runs[(case, name)][0] for name in controllers},
+                               metrics={name: runs[(case, name)][1] for name in controllers},
+                               claims2=runs.get((case, "uppac"), (None, None, None))[2],
+                               keep_logs=keep_logs, drawn=drawn.get(case))
+                for case, folder in folders.items()]
+
+
+@contextlib.contextmanager
+def _made_folder(folder: Path) -> Iterator[None]:
+    """``folder`` (and its missing parents) exists in the block; those this made are removed
+    again if the block raises and they are still empty."""
+    missing = [p for p in (folder, *folder.parents) if not p.exists()]
+    folder.mkdir(parents=True, exist_ok=True)
     try:
-        with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
-            references = dict(zip(folders, pool.map(_solve_shared, list(folders)),
-                                  strict=True))
-            _SHARED["trajectories"] = references
-        # Compile once here, before the fork: every worker inherits the compiled kernels.
-        compiled = {case: warm_up(robot, definitions[case], PAPER_CONTROLLERS)
-                    for case in folders}
-        with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
-            runs = dict(zip(jobs, pool.map(_run_job, jobs), strict=True))
-    finally:
-        _SHARED.clear()
-    return [reproduce_case(case, folder, duration=duration, force=force, save_runs=save_runs,
-                           robot=robot, compile_time=compiled[case], figures=figures,
-                           workers=count,
-                           results={name: runs[(case, name)][0] for name in PAPER_CONTROLLERS},
-                           metrics={name: runs[(case, name)][1] for name in PAPER_CONTROLLERS},
-                           claims2=runs.get((case, "uppac"), (None, None, None))[2])
-            for case, folder in folders.items()]
+        yield
+    except BaseException:
+        for made in missing:  # the deepest first
+            with contextlib.suppress(OSError):
+                made.rmdir()
+        raise
+
+
+def _run_and_draw(pool: ProcessPoolExecutor, jobs: Sequence[tuple[int, str]],
+                  definitions: Mapping[int, Scenario], drawn: Mapping[int, Path],
+                  controllers: Sequence[str],
+                  done: Callable[[tuple[int, str]], None] | None = None
+                  ) -> dict[tuple[int, str], Outcome]:
+    """Run ``jobs`` in ``pool`` (``done(job)`` as each ends); as soon as every run of a case is
+    done, draw its figures in the same pool (the longest first) into ``drawn[case]`` (no
+    figures where ``drawn`` has no folder for it), ``controllers`` in their order.  Returns
+    the runs' outcomes once every figure is drawn.  On an error (or a Ctrl-C) the jobs not
+    yet started are cancelled."""
+    futures = {pool.submit(_run_job, job): job for job in jobs}
+    left = {case: sum(1 for job in jobs if job[0] == case) for case in definitions}
+    runs: dict[tuple[int, str], Outcome] = {}
+    drawing: list[Future[str]] = []
+    try:
+        for future in as_completed(futures):
+            job = futures[future]
+            runs[job] = future.result()
+            if done is not None:
+                done(job)
+            case = job[0]
+            left[case] -= 1
+            if left[case] == 0 and case in drawn:
+                definition = definitions[case]
+                data = {name: figure_data(run, definition)  # in their order: each keeps
+                        for name in controllers                  # its colour
+                        if (run := runs[(case, name)][0]) is not None}
+                drawing += [pool.submit(draw_figure, drawn[case], case, data, definition, offset)
+                            for offset in drawing_order(case)]
+        for figure in drawing:
+            figure.result()
+    except BaseException:
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    return runs
 
 
 _SHARED: dict[str, Any] = {}
-"""What forked workers of :func:`reproduce_case` inherit (set just before the fork)."""
+"""What the forked workers of :func:`_reproduce_pooled` inherit (set just before the fork)."""
 
 
 def _solve_shared(case: int) -> Any:
@@ -309,12 +415,6 @@ def _run_job(job: tuple[int, str]) -> Outcome:
     result = run_scenario(_SHARED["robot"], definition, name,
                           trajectory=_SHARED["trajectories"][case])
     return _outcome(name, definition, result)
-
-
-def _run_shared(name: str) -> Outcome:
-    result = run_scenario(_SHARED["robot"], _SHARED["scenario"], name,
-                          trajectory=_SHARED["trajectory"])
-    return _outcome(name, _SHARED["scenario"], result)
 
 
 def total_wall_time(outputs: Sequence[CaseOutput]) -> float:
