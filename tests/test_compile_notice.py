@@ -61,12 +61,48 @@ def test_the_second_core_helper_starts_only_where_it_helps(tmp_path, monkeypatch
     assert prewarm.start() is None
 
 
-def test_the_helper_compiles_and_stop_ends_one_that_runs():
+def test_the_helper_compiles_what_a_run_needs_and_stop_ends_one_that_runs(tmp_path):
+    """The helper compiles the stages with the types a run calls them with: a run after it,
+    on the same cache, compiles none of them again (numba reports each file it saves), and
+    the metrics' tables it needs are loaded too."""
     from sulpes.commands import prewarm
 
-    done = subprocess.run([sys.executable, "-m", "sulpes.commands.prewarm"], capture_output=True,
-                          text=True, timeout=600, check=False)
-    assert done.returncode == 0, done.stderr
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "NUMBA_DEBUG_CACHE": "1"}
+    env.pop("NUMBA_DISABLE_JIT", None)
+
+    def cache_lines(*args: str) -> tuple[list[str], list[str]]:
+        """The cache files that ``python args`` saved and loaded (it must exit 0)."""
+        done = subprocess.run([sys.executable, *args], capture_output=True, text=True,
+                              timeout=600, check=False, env=env, cwd=tmp_path)
+        assert done.returncode == 0, done.stderr
+        lines = done.stdout.splitlines()
+        return ([line for line in lines if "data saved" in line],
+                [line for line in lines if "data loaded" in line])
+
+    shared = ("ticks.sense", "ticks.actuate", "runner.integrate", "runner.aba_columns",
+              "plant_kernel.rk4_stage", "native.forward", "featherstone.frame_positions",
+              "funnels._funnel_table", "funnels._lens_table")
+    saved, _ = cache_lines("-m", "sulpes.commands.prewarm")
+    assert all(any(f"{name}-" in line for line in saved) for name in shared), saved
+    saved, _ = cache_lines("-c", "from sulpes.model.robot import load_robot, shipped_urdf; "
+                                 "from sulpes.studies.scenarios import case1, run_scenario; "
+                                 "from sulpes.studies.metrics import compute_metrics; s = "
+                                 "case1(0.002); compute_metrics(run_scenario(load_robot("
+                                 "shipped_urdf()), s, 'pd'), s)")
+    assert any("pd_step" in line for line in saved), saved  # the run compiled its law...
+    again = [line for line in saved if any(f"{name}-" in line for name in shared)]
+    assert again == [], again  # ... but none of what the helper had compiled
+
+    # For reproduce it also compiles the paper's controllers, laws and compiled runs: the
+    # command's warm-up (case 2 here) then compiles none of them.
+    cache_lines("-m", "sulpes.commands.prewarm", "reproduce")
+    saved, loaded = cache_lines("-c", "from sulpes.model.robot import load_robot, shipped_urdf; "
+                                      "from sulpes.studies.scenarios import scenario, "
+                                      "PAPER_CONTROLLERS; from sulpes.studies.reproduce import "
+                                      "warm_up; warm_up(load_robot(shipped_urdf()), scenario(2, "
+                                      "None), PAPER_CONTROLLERS)")
+    assert sum("_run_of_" in line for line in loaded) == 3, loaded
+    assert saved == [], saved
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     prewarm.stop(sleeper, timeout=5.0)
     assert sleeper.returncode is not None
@@ -89,7 +125,8 @@ def test_the_command_starts_the_helper_first_and_only_once(tmp_path, monkeypatch
         returncode = None
 
         def __init__(self, args: list[str], **_: object) -> None:
-            assert args[1:] == ["-m", "sulpes.commands.prewarm"]
+            assert args[1:3] == ["-m", "sulpes.commands.prewarm"]
+            self.command = args[3:]
             started.append(self)
 
         def poll(self) -> int | None:
@@ -114,8 +151,22 @@ def test_the_command_starts_the_helper_first_and_only_once(tmp_path, monkeypatch
     capsys.readouterr()
     assert launch.main(["run", "--duration", "0.1", "--out", str(tmp_path / "o")]) == 0
     assert len(started) == 1 and started[0].returncode == -15  # started once, and ended
+    assert started[0].command == ["run"]
     assert launch.main(["run", "--duration", "0.1", "--out", str(tmp_path / "o")]) == 0
     assert len(started) == 1  # once per process
+
+    # reproduce starts one for itself (its controllers too), in a process that started none
+    from sulpes.commands import cli
+
+    monkeypatch.setattr(prewarm, "_running", None)
+    monkeypatch.setattr(cli, "cmd_reproduce", lambda args: 0)
+    for help_flag in ("--help", "--h", "-h"):
+        with pytest.raises(SystemExit):
+            launch.main(["reproduce", help_flag])
+    assert len(started) == 1
+    assert launch.main(["reproduce", "--case", "1", "--out", str(tmp_path / "r")]) == 0
+    assert len(started) == 2 and started[1].command == ["reproduce"]
+    assert started[1].returncode == -15
 
 
 def test_the_real_start_refuses_a_second_helper_while_one_runs(tmp_path, monkeypatch):

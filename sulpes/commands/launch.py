@@ -1,11 +1,11 @@
 """The ``sulpes`` command's entry point.
 
 Before it imports the package's heavy parts (numpy, numba, Pinocchio and the commands: about a
-second), ``sulpes run`` on a cold numba cache starts the second-core helper
-(:mod:`sulpes.commands.prewarm`), so that the kernels every run shares compile from the first
-moment; then :func:`sulpes.commands.cli.main` parses the arguments and runs the command, and
-the helper is ended with it (Ctrl-C too).  Every other command, and ``sulpes run --help``, goes
-straight to the CLI.
+second), ``sulpes run`` and ``sulpes reproduce`` on a cold numba cache start the second-core
+helper (:mod:`sulpes.commands.prewarm`), so that the kernels every run shares compile from the
+first moment; then :func:`sulpes.commands.cli.main` parses the arguments and runs the command, and
+the helper is ended with it (Ctrl-C too).  Every other command, and ``--help``, goes straight to
+the CLI.
 """
 
 from __future__ import annotations
@@ -21,11 +21,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     status."""
     args = list(sys.argv[1:] if argv is None else argv)
     helper = None
-    if args[:1] == ["run"] and not any(a == "-h" or (len(a) >= 4 and "--help".startswith(a))
-                                       for a in args):  # argparse takes --hel for --help
+    if args[:1] in (["run"], ["reproduce"]) and not any(
+            a == "-h" or (len(a) >= 3 and "--help".startswith(a))
+            for a in args):  # argparse takes a prefix such as --h or --hel for --help
         from sulpes.commands import prewarm
 
-        helper = prewarm.start()
+        helper = prewarm.start(args[0])
     try:
         try:
             from sulpes.commands.cli import main as cli_main

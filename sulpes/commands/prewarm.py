@@ -2,13 +2,16 @@
 that every run shares while this one compiles its controller.
 
 On a cold numba cache a run of case 1 spends ~8 s compiling, one kernel after another: the
-controller's law (UPPAC's ~2.8 s) when it is built, then the compiled run, which first compiles
+controller's law (UPPAC's ~3.5 s) when it is built, then, once the reference is solved, the
+end-point kinematics (the compiled dynamics' check) and the compiled run, which first compiles
 the loop's stages it calls (sense, actuate, the RK4 integration with the forward dynamics:
-~2.8 s) and, after the run, the end-point kinematics and the metrics' funnel and lens
-tables.  Those stages are the same for every
-controller and robot, so :func:`start` runs a two-sample PD run of the shipped arm in another
-interpreter (``python -m sulpes.commands.prewarm``), which compiles them into numba's cache while
-this process compiles the law; the run then loads them from the cache.  The ``sulpes`` command
+~3 s), and, after the run, the metrics' funnel and lens tables.  Those stages and tables are
+the same for every controller and robot, so :func:`start` compiles them into numba's cache in
+another interpreter (``python -m sulpes.commands.prewarm``: :func:`main`, in the order the run
+needs them, with the types the run calls them with) while this process compiles the law; the
+run then loads them from the cache.  For ``sulpes reproduce`` (three controllers, each a law
+and a compiled run) it then compiles the paper's controllers in the other order from the
+command's, so that the two processes meet in the middle.  The ``sulpes`` command
 (:mod:`sulpes.commands.launch`) starts it before it imports the package's heavy parts (numpy,
 numba, Pinocchio: about a second), ``sulpes run`` itself where the command did not.
 
@@ -25,6 +28,7 @@ import contextlib
 import os
 import subprocess
 import sys
+from typing import Any
 
 __all__ = ["start", "stop"]
 
@@ -32,9 +36,10 @@ _running: subprocess.Popen[bytes] | None = None
 """The helper this process started (it starts no second one, running or not)."""
 
 
-def start() -> subprocess.Popen[bytes] | None:
-    """Start the helper where it helps (a cold cache, two cores or more, ``SULPES_PREWARM``
-    not ``0``, none started by this process before); returns it, or ``None``."""
+def start(command: str = "run") -> subprocess.Popen[bytes] | None:
+    """Start the helper for ``command`` (``run`` or ``reproduce``: :func:`main`) where it
+    helps (a cold cache, two cores or more, ``SULPES_PREWARM`` not ``0``, none started by this
+    process before); returns it, or ``None``."""
     global _running
     from sulpes.jit_marker import compile_notice
 
@@ -45,7 +50,7 @@ def start() -> subprocess.Popen[bytes] | None:
     if compile_notice() is None:
         return None
     try:
-        _running = subprocess.Popen([sys.executable, "-m", "sulpes.commands.prewarm"],
+        _running = subprocess.Popen([sys.executable, "-m", "sulpes.commands.prewarm", command],
                                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                     stderr=subprocess.DEVNULL)
     except OSError:
@@ -67,28 +72,32 @@ def stop(helper: subprocess.Popen[bytes] | None, timeout: float = 2.0) -> None:
                 helper.wait(timeout)
 
 
-def main() -> int:
-    """Two samples of PD on the shipped arm, held at a posture (no inverse kinematics to
-    solve first), and their metrics: the loop's stages, the plant's integration, the end-point
-    kinematics and the metrics' funnel and lens tables compiled into numba's cache."""
+def main(argv: list[str] | None = None) -> int:
+    """Compile into numba's cache what every run shares: its stages, with the types a run
+    calls them with (:func:`sulpes.sim.runner.compile_stages`, in the order a run needs them),
+    and the metrics' funnel and lens tables.  For ``reproduce`` (``argv``'s first word) then
+    also the paper's controllers, each law and its compiled run, in the other order from the
+    command's (it builds them in :data:`~sulpes.studies.scenarios.PAPER_CONTROLLERS`' order):
+    each is compiled by whichever process comes to it first and loaded by the other."""
     import numpy as np
 
-    from sulpes.model.resources import shipped_urdf
-    from sulpes.model.robot import load_robot
-    from sulpes.sim.loop import simulate
-    from sulpes.studies.metrics import compute_metrics
-    from sulpes.studies.scenarios import case1, make_controller
-    from sulpes.tasks import JointTrajectory
+    from sulpes.controllers import Funnel, FunnelParams, Lens, LensParams
+    from sulpes.sim.runner import compile_run, compile_stages
 
-    arm = load_robot(shipped_urdf())
-    scenario = case1(2e-4)
-    times = np.arange(3) * scenario.dt
-    posture = np.tile(0.5 * (arm.position_lower + arm.position_upper), (len(times), 1))
-    still = np.zeros_like(posture)
-    result = simulate(arm, make_controller(scenario, "pd", arm.nq), duration=scenario.duration,
-                      plant_dt=scenario.dt,
-                      trajectory=JointTrajectory(times, posture, still, still))
-    compute_metrics(result, scenario)  # the funnel's and the lens's tables of metrics.json
+    command = (sys.argv[1:] if argv is None else argv)[:1]
+    compile_stages()
+    # the metrics' funnel and lens tables, through the calls the metrics make
+    Funnel(FunnelParams(), 2).at(np.zeros(2))
+    Lens(LensParams(), 2).true_bound(np.zeros((2, 2)))
+    if command == ["reproduce"]:
+        from sulpes.model.resources import shipped_urdf
+        from sulpes.model.robot import load_robot
+        from sulpes.studies.scenarios import PAPER_CONTROLLERS, case1, make_controller
+
+        arm = load_robot(shipped_urdf())
+        for name in PAPER_CONTROLLERS[::-1]:
+            controller: Any = make_controller(case1(), name, arm.nq)  # compiles its law
+            compile_run(controller.kernel, controller.kernel_args)
     return 0
 
 

@@ -19,17 +19,22 @@ from __future__ import annotations
 
 import sys
 import types
+from collections.abc import Sequence
 from typing import Any
 
 from numba import njit as _numba_njit
+from numba import typeof
+from numba import types as nb
 
 from sulpes.jit import module_stamp, njit
+from sulpes.model.featherstone import frame_positions
 from sulpes.model.native import forward
 from sulpes.model.plant_kernel import STAGE, TAU_LINK, XS_ROW, rk4_stage
 from sulpes.signals import MOTOR_TORQUE
 from sulpes.sim.ticks import actuate, sense
 
-__all__ = ["aba_columns", "integrate", "kernel_copy", "run_for"]
+__all__ = ["RUN_SIGNATURE", "STAGE_SIGNATURES", "aba_columns", "compile_run", "compile_stages",
+           "integrate", "kernel_copy", "run_for"]
 
 
 @njit
@@ -133,3 +138,44 @@ def kernel_copy(body: Any, kernel: Any, prefix: str) -> Any:
     copy.__qualname__ = name
     copy.__doc__ = body.__doc__
     return _numba_njit(cache=cached)(copy)
+
+
+_I, _F = nb.int64, nb.float64
+_A1, _A2, _A3 = nb.float64[::1], nb.float64[:, ::1], nb.float64[:, :, ::1]
+STAGE_SIGNATURES: tuple[tuple[Any, tuple[Any, ...]], ...] = (
+    (frame_positions, (_A2, _A2, _A2, _I, _A1, _A2)),
+    (sense, (_I, _I, _A2, _A3, _A3, _I, _A3, _I, _A2, _A3, _I, _F, _A1, _F, _F)),
+    (actuate, (_I, _I, _A2, _A2, _A1, _A3, _A3, _F, _A1)),
+    (integrate, (_I, _I, _F, _A2, _A3, _A1, _A2, _A2, _I, _I, _A2)),
+)
+"""What every compiled run (:func:`run_for`) shares with every other, each with the argument
+types it is called with, in the order a run needs them once its controller is built: the
+end-point kinematics (:func:`sulpes.model.featherstone.frame_positions`, which the dynamics'
+check and the log read), then the stages the compiled run calls.  A test runs a real run
+after :func:`compile_stages` and checks that the run needed no other
+(tests/test_compile_notice.py)."""
+
+
+def compile_stages() -> None:
+    """Compile (or load from numba's cache) :data:`STAGE_SIGNATURES`, in their order, with
+    what the stages call (the RK4 stage, the patient, the end stops, the forward dynamics'
+    call).
+
+    The second-core helper of the first run after an install calls it
+    (:mod:`sulpes.commands.prewarm`) while the run compiles its controller's law; the run
+    then loads them from numba's cache."""
+    for function, signature in STAGE_SIGNATURES:
+        function.compile(signature)
+
+
+RUN_SIGNATURE = (_I, _I, _I, _I, _F, _I, _A3, _A2, _A3, _A3, _I, _A2, _A3, _F, _A1, _A2, _A2,
+                 _I, _I, _A2)
+"""The argument types of a compiled run (:func:`run_for`) before its ``kernel_args``, as the
+simulation loop passes them."""
+
+
+def compile_run(kernel: Any, kernel_args: Sequence[Any]) -> None:
+    """Compile (or load from numba's cache) the compiled run of ``kernel`` for arguments of
+    the types of ``kernel_args`` (a controller's), as the simulation loop calls it."""
+    run_for(kernel).compile((*RUN_SIGNATURE, typeof(tuple(kernel_args))))
+
