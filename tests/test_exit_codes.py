@@ -27,8 +27,8 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys):
 
 
 def test_a_failing_campaign_row_exits_1(tmp_path, capsys):
-    # startup_error fails for UPPAC (docs/FAULTS.md): the table is written and the status says so
-    status = main(["faults", "--controller", "uppac", "--only", "startup_error", "--after", "0.3",
+    # bias fails for UPPAC (docs/FAULTS.md): the table is written and the status says so
+    status = main(["faults", "--controller", "uppac", "--only", "bias", "--after", "0.3",
                    "--skip-margins", "--out", str(tmp_path), "--quiet"])
     document = json.loads((tmp_path / "faults.json").read_text())
     verdicts = [o["verdict"] for o in document["outcomes"]]

@@ -55,13 +55,6 @@ KNOWN_FAILURES: dict[str, tuple[set[str], str]] = {
                   "restarted law damps it through B_a, the felt torque leaves the 50 N·m/s "
                   "ramp-in by 0.61 N·m and the ramp-in monitor stops 2 ms after the reset (in "
                   "the 3 s row, reset 1 s after the stop, UPPAC resumes)"),
-    "startup_error": ({"invariants", "stop", "tracking", "spring_rate", "ramp_in_start",
-                       "settled"},
-                      "a 1 rad start error, the state not at rest with gravity there: the elbow "
-                      "accelerates at 130 rad/s² from the first sample, UPPAC's start-up asks "
-                      "for −500 N·m at its second sample (3.3× the limit), the spring rate "
-                      "reaches 626 N·m/s and the spring-rate monitor stops at 0.4 ms; the link "
-                      "is 0.67 rad off at the end"),
 }
 
 
@@ -95,7 +88,7 @@ def test_fault_row(arm, band, name):
 # last ran (the cycle counts the periods): with one period's dt, UPPAC's TDE read twice the motor's
 # acceleration on resume and the drive stepped beyond the row's bound.
 HW_FIXED = ("bias", "noise_10x", "stiffness_minus_30", "stiffness_plus_30", "delay_1ms",
-            "delay_2ms", "missed_cycles")
+            "delay_2ms", "missed_cycles", "startup_error")
 HW_KNOWN_FAILURES: dict[str, tuple[set[str], str]] = {
     "saturation": ({"tracking"}, "pushing into a locked joint: the admittance's motor reference "
                    "runs away (τ_r grows with the reference, Δθ̇ = (τ_r − K_sΔθ)/B_s), the "
@@ -113,12 +106,6 @@ HW_KNOWN_FAILURES: dict[str, tuple[set[str], str]] = {
                                "loop rings, 337 guard events, dτ_s/dt 419 N·m/s; an α centred on a ±35 % spread fixes the 3 s row "
                                "but makes the 1 kHz variant diverge at 2 ms and at 1 ms with "
                                "1 ms of delay, so α stays the paper's"),
-    "startup_error": ({"invariants", "ramp_in_start", "settled", "spring_rate", "stop"},
-                      "the start state is not at rest with gravity: the elbow accelerates at "
-                      "130 rad/s² from the first sample, so the spring's damping alone moves "
-                      "the felt torque by B_s·θ̈_l·h ≈ 0.026 N·m in the first 0.1 ms against an "
-                      "envelope of 0.005 N·m, before a model-free law has any measurement of "
-                      "the fall; the spring-rate monitor stops"),
 }
 
 

@@ -13,6 +13,7 @@ from sulpes.model.plant import (
     SeaPlant,
     SensorNoise,
     droop_equilibrium,
+    held_start,
     max_stable_step,
 )
 from sulpes.tasks import CircleTask, solve_joint_trajectory
@@ -222,3 +223,22 @@ def test_an_unassisted_arm_falls_against_its_end_stop_and_stays_within_its_compl
     assert beyond["stop"][0] < 0.05                       # inside invariant I4's margin
     assert final[0] <= 2 * stops.compliance(arm.gravity_torque(low))[0] + 1e-3
     assert beyond["none"][0] > 0.5                         # what the stop prevented
+
+
+def test_the_held_start_is_at_rest_and_in_balance(arm):
+    """The held start (a start-up with the arm away from the task): the links and motors
+    still, each spring carrying the weight less the patient's pull, so eqs. (1)-(3) give no
+    acceleration; the droop equilibrium offset by the same 1 rad is out of balance."""
+    trajectory = solve_joint_trajectory(arm, CircleTask(), np.linspace(0.0, 0.01, 101))
+    first = trajectory.reference(0)
+    theta = np.asarray(first.theta) + np.array([1.0, 0.0])
+    pull = np.array([1.5, -0.3])
+    start = held_start(arm, theta, pull)
+    assert np.array_equal(start.theta_link, theta)
+    assert not np.any(start.dtheta_link) and not np.any(start.dtheta_motor)
+    tau_s = arm.spring_stiffness * (start.theta_motor - start.theta_link)
+    link = arm.forward_dynamics(theta, np.zeros(2), tau_s + pull)
+    assert np.max(np.abs(link)) < 1e-9
+    droop = droop_equilibrium(arm, first, offset=np.array([1.0, 0.0]))
+    tau_s = arm.spring_stiffness * (droop.theta_motor - droop.theta_link)
+    assert np.max(np.abs(arm.forward_dynamics(droop.theta_link, droop.dtheta_link, tau_s))) > 50

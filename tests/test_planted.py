@@ -19,8 +19,10 @@ import pytest
 from sulpes.controllers.base import Controller
 from sulpes.model.plant import NonFiniteCommandError
 from sulpes.safety import Fault, FaultInjector, Supervisor, SupervisorParams, check_invariants
+from sulpes.safety.rejoin import Rejoin
 from sulpes.signals import IO_ROWS, MOTOR_TORQUE, TAU_S
 from sulpes.studies.campaign import FaultCase, fault_cases, judge
+from sulpes.studies.campaign_run import case_start
 from sulpes.studies.scenarios import case1, make_controller, run_scenario
 
 START, AFTER = 0.2, 0.4
@@ -200,7 +202,8 @@ def setup(name: str, arm: Any) -> dict[str, Any]:
         "auto_restart": {"case": overspeed, "bug": restart_by_itself},
         "restart_fails": {"case": overspeed, "controller": after_resets(20.0)},
         "burst": {"case": CASES["saturation"], "params": QUIET},
-        "not_settled": {"case": CASES["startup_error"]},
+        # the law hangs on its first command: the arm stays 1 rad from the task
+        "not_settled": {"case": CASES["startup_error"], "controller": frozen(0.0)},
     }
     return table[name]
 
@@ -250,10 +253,17 @@ def run(arm: Any, spec: dict[str, Any]) -> tuple[Any, FaultCase, SupervisorParam
     sup = BrokenSupervisor(params, 2, spec["bug"]) if "bug" in spec else Supervisor(params, 2)
     injector = spec.get("injector", FaultInjector)(case.faults + spec.get("extra", ()), 2,
                                                    scenario.dt, seed=0)
-    controller = Planted(spec["controller"]) if "controller" in spec else "uppac"
+    # as the campaign runs it (simulate_case): the law behind the Rejoin, the row's own start
+    law = Planted(spec["controller"]) if "controller" in spec else make_controller(
+        scenario, "uppac", 2)
+    controller = Rejoin(law, at_start=case.ramp_in_at_start,
+                        position_range=(arm.position_lower, arm.position_upper))
+    plant = spec.get("plant", arm)
+    trajectory, initial_state = case_start(plant, case, scenario)
     try:
-        result = run_scenario(spec.get("plant", arm), scenario, controller, supervisor=sup,
-                              faults=injector, supervisor_resets=case.resets)
+        result = run_scenario(plant, scenario, controller, supervisor=sup,
+                              faults=injector, supervisor_resets=case.resets,
+                              trajectory=trajectory, initial_state=initial_state)
     except NonFiniteCommandError as error:  # the plant refused: the log up to the refusal
         assert error.result is not None
         result = error.result
@@ -280,7 +290,8 @@ def test_the_pairs_hold_without_the_planted_failure(arm, band):
     was the planted failure, not the row."""
     for name, keep in (("step_on_resume", {"no_step_on_resume"}), ("nan_command", set()),
                        ("stops_beyond_range", {"held"}), ("slow_recovery", {"recover_0.2"}),
-                       ("burst", {"no_burst"}), ("auto_restart", {"held_until_reset"})):
+                       ("burst", {"no_burst"}), ("auto_restart", {"held_until_reset"}),
+                       ("not_settled", {"settled"}), ("ramp_in_start", {"ramp_in_start"})):
         spec = {k: v for k, v in setup(name, arm).items()
                 if k not in ("controller", "bug", "plant", "params")}
         result, case, judged, scenario = run(arm, spec)

@@ -68,6 +68,7 @@ __all__ = [
     "SeaPlant",
     "SensorNoise",
     "droop_equilibrium",
+    "held_start",
     "EndStops",
     "END_STOP_DAMPING",
     "END_STOP_STIFFNESS",
@@ -366,3 +367,28 @@ def droop_equilibrium(robot: Robot, reference: Reference,
                       dtheta_link=np.array(reference.dtheta, dtype=float),
                       theta_motor=np.array(theta_motor, dtype=float),
                       dtheta_motor=np.array(reference.dtheta, dtype=float))
+
+
+def held_start(robot: Robot, theta_link: np.ndarray, pull: float | np.ndarray = 0.0
+               ) -> PlantState:
+    """A start at rest, the arm held by its drives: the links at ``theta_link`` [rad] and
+    still, each motor still where its spring carries the link's whole load there, the weight
+    G(θ_l) less the patient's ``pull`` τ_p [N·m] (eq. (5) at the start, scalar or shape (n,)),
+    so that eqs. (1)–(3) start with no acceleration.  It is the state a protective stop leaves
+    (the motor held, the spring carrying the arm), and that of a device switched on with the
+    arm away from where the task begins.
+
+    SPEC §11's :func:`droop_equilibrium` is a state moving along the task, meant for an ε_0 of
+    a fraction of a milliradian: with the arm far from the task its spring carries the weight
+    at θ_d(0), not at the arm's posture, and the arm starts out of balance (1 rad from the
+    shipped arm's task: the elbow at 130 rad/s² from the first sample).
+    """
+    q = np.array(theta_link, dtype=float).reshape(robot.nq)
+    still = np.zeros(robot.nq)
+    load = robot.gravity_torque(q) - np.broadcast_to(np.asarray(pull, dtype=float), q.shape)
+    motor = q + load / robot.spring_stiffness
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(motor))):
+        raise ConfigError("initial_state", q.tolist(), "the held start needs a finite posture "
+                          "and pull")
+    return PlantState(theta_link=q, dtheta_link=still, theta_motor=motor,
+                      dtheta_motor=still.copy())

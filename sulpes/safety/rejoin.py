@@ -34,7 +34,8 @@ from sulpes.signals import (
 )
 
 __all__ = ["Rejoin", "REJOIN_TIME", "MATCH_TIME", "REJOIN_SPEED", "RANGE_MARGIN",
-           "impedance_gains", "rejoin_enter", "rejoin_leave", "rejoin_offset", "soft_limit"]
+           "impedance_gains", "rejoin_enter", "rejoin_leave", "rejoin_length", "rejoin_offset",
+           "soft_limit"]
 
 REJOIN_TIME = 2.0
 """Time in which the reference of a restarted controller rejoins the task's [s] [ASSUMED]
@@ -135,6 +136,14 @@ def soft_limit(r, dr, ddr, begin, end):  # type: ignore[no-untyped-def]
 
 
 @njit
+def rejoin_length(rejoin_time, rejoin_speed, gap):  # type: ignore[no-untyped-def]
+    """How long a rejoin over ``gap`` [rad] (the largest of the joints') lasts [s]: at least
+    ``rejoin_time``, and never faster than ``rejoin_speed`` [rad/s] at the quintic's peak
+    slope (1.875 × its mean) — :class:`Rejoin`'s T."""
+    return max(rejoin_time, 1.875 * gap / rejoin_speed)
+
+
+@njit
 def rejoin_enter(st, jt, io, t):  # type: ignore[no-untyped-def]
     """Before the controller's sample at ``t`` [s]: start the rejoin if a restart armed it
     (from the checked measurement and the task's reference in ``io``), and while it runs put
@@ -156,7 +165,7 @@ def rejoin_enter(st, jt, io, t):  # type: ignore[no-untyped-def]
             if not ok:
                 jt[_J.offset, j] = jt[_J.rate, j] = jt[_J.accel, j] = 0.0
             gap = max(gap, abs(jt[_J.offset, j] + 0.5 * st[_S.match_time] * jt[_J.rate, j]))
-        st[_S.length] = max(st[_S.rejoin_time], 1.875 * gap / st[_S.rejoin_speed])
+        st[_S.length] = rejoin_length(st[_S.rejoin_time], st[_S.rejoin_speed], gap)
         st[_S.start], st[_S.active] = t, 1.0
         # The soft limits begin a margin inside the range, or where the reference starts if
         # that is closer to the end (so that it starts where the arm is, with no step); none

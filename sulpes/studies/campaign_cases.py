@@ -15,6 +15,7 @@ from typing import Any
 
 from sulpes.model.plant import SensorNoise
 from sulpes.safety.faults import Fault
+from sulpes.safety.rejoin import REJOIN_SPEED, REJOIN_TIME, rejoin_length
 
 __all__ = ["H", "ALL", "STOP_TIME", "FaultCase", "Check", "CaseOutcome", "fault_cases"]
 
@@ -59,6 +60,10 @@ class FaultCase:
     stiffness_scale: float = 1.0
     motor_inertia_scale: float = 1.0
     initial_offset: float | tuple[float, ...] = 0.0
+    start_at_rest: bool = False
+    """Start at rest at θ_d(0) + ``initial_offset``, the arm held by its drives against its
+    weight and the patient's pull (:func:`sulpes.studies.campaign_run.case_start`); False:
+    SPEC §11's droop equilibrium, moving along the task, offset by ``initial_offset``."""
     noise: SensorNoise | None = None
     resets: tuple[float, ...] = ()
     ramp_in_at_start: bool = False
@@ -152,6 +157,7 @@ def fault_cases(start: float = 1.0, after: float = 2.0) -> list[FaultCase]:
     late = ("on the sensors' samples, each delivered with the time it was taken (the drive's "
             "applied-torque report stays current)")
     drift = 0.01
+    startup = 1.0
     return [
         FaultCase("nominal", "(no fault: the reference band)", duration=run),
         FaultCase("encoder_spike", "encoder spike: +0.5 rad on one motor encoder, one sample",
@@ -222,7 +228,12 @@ def fault_cases(start: float = 1.0, after: float = 2.0) -> list[FaultCase]:
                   expect_stop=True, detect_within=0.1, z1_bound=0.02, rate_after_fault=True,
                   expected_invariants=("I1", "I2", "I4", "I5"),
                   resets=(s + after / 2,), criterion="ramp_in"),
-        FaultCase("startup_error", "start-up: initial error of 1 rad; the assist ramps in",
-                  duration=run, initial_offset=(1.0, 0.0), ramp_in_at_start=True,
+        # A device switched on with the arm at rest 1 rad from where the task begins: the
+        # run lasts the Rejoin over that error (at its speed limit) and then the campaign's
+        # run, so that the end error is judged once the reference is the task's again.
+        FaultCase("startup_error", "start-up: the arm at rest, 1 rad from the task's start; "
+                  "the assist ramps in",
+                  duration=run + float(rejoin_length(REJOIN_TIME, REJOIN_SPEED, startup)),
+                  initial_offset=(startup, 0.0), start_at_rest=True, ramp_in_at_start=True,
                   criterion="ramp_in_start"),
     ]

@@ -19,11 +19,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from sulpes.model.plant import PlantState, held_start
 from sulpes.model.robot import Robot
 from sulpes.pools import ignore_sigint, stop
 from sulpes.safety.faults import Fault, FaultInjector, perturbed_robot
 from sulpes.safety.invariants import check_invariants
 from sulpes.safety.supervisor import Rejoin, Supervisor, SupervisorParams
+from sulpes.sim.setup import run_reference
 from sulpes.studies.campaign_cases import CaseOutcome, FaultCase, H, fault_cases
 from sulpes.studies.campaign_judge import judge
 from sulpes.studies.metrics import true_motor_error
@@ -37,14 +39,33 @@ from sulpes.studies.scenarios import (
 
 if TYPE_CHECKING:
     from sulpes import SimulationResult
+    from sulpes.tasks import JointTrajectory
 
-__all__ = ["simulate_case", "run_case", "reference_band", "critical_duration", "delay_margin",
-           "run_campaign", "run_margins"]
+__all__ = ["case_start", "simulate_case", "run_case", "reference_band", "critical_duration",
+           "delay_margin", "run_campaign", "run_margins"]
 
 
 def _scenario(case: FaultCase, base: Scenario) -> Scenario:
     return dataclasses.replace(base, duration=case.duration, noise=case.noise or base.noise,
                                initial_offset=case.initial_offset)
+
+
+def case_start(robot: Robot, case: FaultCase, scenario: Scenario
+               ) -> tuple[JointTrajectory | None, PlantState | None]:
+    """The joint reference and the true start of a run of ``case`` on the plant ``robot``:
+    for a row that starts at rest (:attr:`FaultCase.start_at_rest`), the reference and the
+    :func:`~sulpes.model.plant.held_start` at θ_d(0) + the case's offset, against the weight
+    there and the patient's pull at the start; else (None, None): the scenario's own start
+    (SPEC §11's droop equilibrium, with the scenario's ε_0)."""
+    if not case.start_at_rest:
+        return None, None
+    trajectory = run_reference(robot, scenario)
+    first = trajectory.reference(0)
+    theta = np.asarray(first.theta, dtype=float) + np.asarray(case.initial_offset, dtype=float)
+    pull = scenario.patient.torque(float(trajectory.t[0]), theta, np.zeros_like(theta),
+                                   np.asarray(first.theta, dtype=float),
+                                   np.asarray(first.dtheta, dtype=float))
+    return trajectory, held_start(robot, theta, pull)
 
 
 def simulate_case(robot: Robot, case: FaultCase, controller: str, *, seed: int = 0,
@@ -66,8 +87,10 @@ def simulate_case(robot: Robot, case: FaultCase, controller: str, *, seed: int =
     law = Rejoin(make_controller(scenario, controller, robot.nq, robot=robot),
                  at_start=case.ramp_in_at_start,
                  position_range=(robot.position_lower, robot.position_upper))
+    trajectory, initial_state = case_start(plant_robot, case, scenario)
     result = run_scenario(plant_robot, scenario, law, supervisor=supervisor,
-                          faults=injector, supervisor_resets=case.resets)
+                          faults=injector, supervisor_resets=case.resets,
+                          trajectory=trajectory, initial_state=initial_state)
     return result, supervisor, scenario
 
 
