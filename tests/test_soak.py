@@ -182,6 +182,7 @@ def test_i3_is_attributed_to_the_patient_only_inside_a_patient_fault(arm, monkey
     split = document["i3_attribution"]
     assert not document["invariants"]["I3"]["held"]
     assert split["violating_samples"] > 0 and split["outside"] == 0
+    assert split["in_windows_by_kind"] == {"link_torque": split["violating_samples"], "resist": 0}
     assert split["worst_outside"] is None and split["first_outside_s"] is None
     # the same spasm with no settle time: what breaks after the spasm's end is counted outside
     short = run_soak(arm, SoakParams(duration=0.4, seed=0, chunk=0.2, reset_after=0.1,

@@ -271,13 +271,15 @@ def run_soak(robot: Robot, params: SoakParams = SoakParams(), *,
 class _I3Attribution:
     """Where I3 broke: the samples whose spring rate was beyond its bound, split into those
     during a fault of the patient's own (:data:`PATIENT_FAULTS`) or within ``settle`` [s] of
-    its end, and the others, with the worst rate and the first time of the others."""
+    its end (also counted by that fault's kind: a sample in the windows of two kinds counts
+    for each), and the others, with the worst rate and the first time of the others."""
 
     def __init__(self, settle: float) -> None:
         self.settle = settle
-        self.windows: list[tuple[float, float]] = []
+        self.windows: list[tuple[float, float, str]] = []
         self.violating = 0
         self.inside = 0
+        self.by_kind = dict.fromkeys(PATIENT_FAULTS, 0)
         self.worst_outside = -math.inf
         self.first_outside: float | None = None
 
@@ -285,19 +287,23 @@ class _I3Attribution:
         for fault in faults:
             if fault.kind in PATIENT_FAULTS:
                 self.windows.append((fault.start - 1e-12,
-                                     fault.start + max(fault.duration, dt) + self.settle))
+                                     fault.start + max(fault.duration, dt) + self.settle,
+                                     fault.kind))
         bad = np.asarray(report.violations["I3"], dtype=bool)
         t = result.t
-        patient = np.zeros(len(t), dtype=bool)
-        for low, high in self.windows:
+        kinds = {kind: np.zeros(len(t), dtype=bool) for kind in PATIENT_FAULTS}
+        for low, high, kind in self.windows:
             if high >= t[0] and low <= t[-1]:
-                patient |= (t >= low) & (t < high)
+                kinds[kind] |= (t >= low) & (t < high)
         self.windows = [w for w in self.windows if w[1] >= t[-1]]  # may reach the next chunk
         if not bad.any():
             return
+        patient = np.logical_or.reduce(list(kinds.values()))
         outside = bad & ~patient
         self.violating += int(np.count_nonzero(bad))
         self.inside += int(np.count_nonzero(bad & patient))
+        for kind, window in kinds.items():
+            self.by_kind[kind] += int(np.count_nonzero(bad & window))
         if outside.any():
             rate = np.concatenate([[0.0], np.max(spring_torque_rate(result.spring_torque, dt),
                                                  axis=1)])
@@ -308,6 +314,7 @@ class _I3Attribution:
     def summary(self) -> dict[str, Any]:
         return {"patient_faults": list(PATIENT_FAULTS), "settle_s": self.settle,
                 "violating_samples": self.violating, "in_patient_windows": self.inside,
+                "in_windows_by_kind": dict(self.by_kind),
                 "outside": self.violating - self.inside,
                 "worst_outside": _finite(self.worst_outside),
                 "first_outside_s": self.first_outside}
