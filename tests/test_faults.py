@@ -244,3 +244,26 @@ def test_faults_workers_must_be_positive(tmp_path, capsys):
     assert main(["faults", "--workers", "0", "--out", str(tmp_path), "--quiet"]) == 2
     assert "--workers 0: must be at least 1" in capsys.readouterr().err
     assert not (tmp_path / "faults.md").exists()
+
+
+@pytest.mark.parametrize("offset", [1.0, -1.0])
+def test_the_start_up_row_runs_its_rejoin_and_then_its_own_duration(arm, offset):
+    """The row that starts at rest lasts as long as its Rejoin takes from the start (the
+    Rejoin's own gap and length, whichever way the task moves from the offset arm) plus the
+    case's duration, so its end error is judged with the reference back on the task."""
+    from sulpes.safety.rejoin import STATE
+    from sulpes.safety.supervisor import Rejoin, Supervisor, SupervisorParams
+    from sulpes.studies.campaign_run import _scenario, case_start
+    from sulpes.studies.scenarios import case1, make_controller, run_scenario
+
+    case = dataclasses.replace(CASES["startup_error"], initial_offset=(offset, 0.0))
+    scenario = _scenario(case, case1())
+    law = Rejoin(make_controller(scenario, "uppac", 2), at_start=True,
+                 position_range=(arm.position_lower, arm.position_upper))
+    scenario, trajectory, start = case_start(arm, case, scenario, law)
+    params = dataclasses.replace(SupervisorParams.for_robot(arm), ramp_in_at_start=True)
+    run_scenario(arm, scenario, law, supervisor=Supervisor(params, 2), trajectory=trajectory,
+                 initial_state=start)
+    length = float(law.state[STATE.index.length])
+    assert length > 10.0  # about 11.4 s and 13.5 s: 1 rad at 0.15 rad/s, the task moving
+    assert case.duration <= scenario.duration - length <= case.duration + 0.1 + 1e-9

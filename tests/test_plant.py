@@ -242,3 +242,11 @@ def test_the_held_start_is_at_rest_and_in_balance(arm):
     droop = droop_equilibrium(arm, first, offset=np.array([1.0, 0.0]))
     tau_s = arm.spring_stiffness * (droop.theta_motor - droop.theta_link)
     assert np.max(np.abs(arm.forward_dynamics(droop.theta_link, droop.dtheta_link, tau_s))) > 50
+
+
+def test_the_held_start_names_a_wrong_posture_or_pull(arm):
+    from sulpes.errors import ConfigError
+
+    for theta, pull in (([0.1], 0.0), ([0.1, 0.2], [1.0, 2.0, 3.0]), ([0.1, np.nan], 0.0)):
+        with pytest.raises(ConfigError, match="held start"):
+            held_start(arm, np.array(theta), np.array(pull))

@@ -4,7 +4,8 @@ invariant layer, a misbehaving controller, supervisor, fault or plant goes throu
 check.  ``tests/test_invariants.py`` plants the same failures into copies of a clean log and
 checks that every row's checks are covered here.
 
-Runs are the campaign's rows shortened to 0.6 s (fault at 0.2 s)."""
+Runs are the campaign's rows shortened to 0.6 s (fault at 0.2 s); the start-up row starts at rest
+and runs the Rejoin from there (about 11 s) and then 0.6 s."""
 
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ from sulpes.studies.scenarios import case1, make_controller, run_scenario
 
 START, AFTER = 0.2, 0.4
 CASES = {c.name: c for c in fault_cases(start=START, after=AFTER)}
+RESTART_CASES = {c.name: c for c in fault_cases(start=START, after=2.0)}
 
 
 class Planted(Controller):
@@ -38,6 +40,11 @@ class Planted(Controller):
         self.name = self.inner.name
         self.diagnostic_names = self.inner.diagnostic_names
         self.memory: dict[str, Any] = {}
+
+    @property
+    def params(self) -> Any:
+        """UPPAC's gains, as the Rejoin reads them (its K_a)."""
+        return self.inner.params
 
     def reset(self) -> None:
         self.inner.reset()
@@ -70,12 +77,12 @@ def frozen(since: float, until: float = math.inf):
     return plant
 
 
-def after_resets(torque: float):
-    """+``torque`` on joint 0 once the operator has reset the controller."""
-    def plant(c: Planted, t: float, io: np.ndarray) -> None:
-        if c.memory.get("resets", 0) >= 1:
-            io[MOTOR_TORQUE, 0] += torque
-    return plant
+def hung_after_reset(c: Planted, t: float, io: np.ndarray) -> None:
+    """Once the operator has reset the controller, its command stops changing (a law that
+    hangs on its restart: UPPAC absorbs a constant offset as a disturbance, not this)."""
+    if c.memory.get("resets", 0) >= 1:
+        held = c.memory.setdefault("held_after_reset", io[MOTOR_TORQUE].copy())
+        io[MOTOR_TORQUE] = held
 
 
 def felt_plus(torque: float, *, after_reset: bool):
@@ -174,6 +181,9 @@ def setup(name: str, arm: Any) -> dict[str, Any]:
                                position_upper=arm.position_upper + 0.5)
     overspeed = CASES["overspeed"]
     pushed = dataclasses.replace(overspeed, faults=(PUSH_OUT,), resets=())
+    # the over-speed row as the campaign times it (the reset 1 s after the spasm, the run 1 s
+    # after that), where UPPAC resumes with nothing planted: what fails is the planted fault
+    restart = RESTART_CASES["overspeed"]
     table: dict[str, dict[str, Any]] = {
         "nan_command": {"case": CASES["nominal"], "controller": nan_at(0.25)},
         "nan_drive": {"case": CASES["nominal"], "bug": nan_drive},
@@ -186,7 +196,7 @@ def setup(name: str, arm: Any) -> dict[str, Any]:
         "no_stop": {"case": CASES["freeze_long"], "params": {"freeze_time": 10.0}},
         "hold_pushes": {"case": CASES["dropout_ten"], "bug": push_while_stopped},
         "funnel": {"case": CASES["nominal"], "controller": frozen(0.25)},
-        "z1_bound": {"case": CASES["bias"], "controller": frozen(0.25)},
+        "z1_bound": {"case": restart, "controller": frozen(0.02)},
         "slow_recovery": {"case": CASES["encoder_spike"],
                           "controller": frozen(START, START + 0.35)},
         "weights": {"case": CASES["nan"], "controller": poison_weights(0.3)},
@@ -194,15 +204,16 @@ def setup(name: str, arm: Any) -> dict[str, Any]:
                            "controller": once_after(START + 3e-4, 150.0)},
         # a supervisor whose ramp-in lets the felt torque rise at 5000 N·m/s (judged at 50),
         # and nothing else that stops, against a drive pushing 60 N·m beyond the felt torque
-        "ramp_in": {"case": overspeed, "params": {**QUIET, "ramp_in_rate": 5000.0},
+        "ramp_in": {"case": restart, "params": {**QUIET, "ramp_in_rate": 5000.0},
                     "controller": felt_plus(60.0, after_reset=True)},
         "ramp_in_start": {"case": CASES["startup_error"],
                           "params": {**QUIET, "ramp_in_rate": 5000.0},
                           "controller": felt_plus(60.0, after_reset=False)},
-        "auto_restart": {"case": overspeed, "bug": restart_by_itself},
-        "restart_fails": {"case": overspeed, "controller": after_resets(20.0)},
+        "auto_restart": {"case": restart, "bug": restart_by_itself},
+        "restart_fails": {"case": restart, "controller": hung_after_reset},
         "burst": {"case": CASES["saturation"], "params": QUIET},
-        # the law hangs on its first command: the arm stays 1 rad from the task
+        # the law hangs on its first command: the supervisor stops it (the felt torque leaves
+        # the assist reference) and holds the arm, 1 rad from the task
         "not_settled": {"case": CASES["startup_error"], "controller": frozen(0.0)},
     }
     return table[name]
@@ -259,7 +270,7 @@ def run(arm: Any, spec: dict[str, Any]) -> tuple[Any, FaultCase, SupervisorParam
     controller = Rejoin(law, at_start=case.ramp_in_at_start,
                         position_range=(arm.position_lower, arm.position_upper))
     plant = spec.get("plant", arm)
-    trajectory, initial_state = case_start(plant, case, scenario)
+    scenario, trajectory, initial_state = case_start(plant, case, scenario, controller)
     try:
         result = run_scenario(plant, scenario, controller, supervisor=sup,
                               faults=injector, supervisor_resets=case.resets,
@@ -291,7 +302,9 @@ def test_the_pairs_hold_without_the_planted_failure(arm, band):
     for name, keep in (("step_on_resume", {"no_step_on_resume"}), ("nan_command", set()),
                        ("stops_beyond_range", {"held"}), ("slow_recovery", {"recover_0.2"}),
                        ("burst", {"no_burst"}), ("auto_restart", {"held_until_reset"}),
-                       ("not_settled", {"settled"}), ("ramp_in_start", {"ramp_in_start"})):
+                       ("not_settled", {"settled"}), ("ramp_in_start", {"ramp_in_start"}),
+                       ("ramp_in", {"ramp_in"}), ("restart_fails", {"resumed"}),
+                       ("z1_bound", {"tracking"})):
         spec = {k: v for k, v in setup(name, arm).items()
                 if k not in ("controller", "bug", "plant", "params")}
         result, case, judged, scenario = run(arm, spec)

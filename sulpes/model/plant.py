@@ -383,9 +383,14 @@ def held_start(robot: Robot, theta_link: np.ndarray, pull: float | np.ndarray = 
     at θ_d(0), not at the arm's posture, and the arm starts out of balance (1 rad from the
     shipped arm's task: the elbow at 130 rad/s² from the first sample).
     """
-    q = np.array(theta_link, dtype=float).reshape(robot.nq)
+    q = np.array(theta_link, dtype=float)
+    force = np.asarray(pull, dtype=float)
+    if q.shape != (robot.nq,) or force.shape not in ((), (robot.nq,)):
+        raise ConfigError("initial_state", [q.shape, force.shape], f"the held start needs a "
+                          f"posture of {robot.nq} angles and a pull of one number or "
+                          f"{robot.nq}")
     still = np.zeros(robot.nq)
-    load = robot.gravity_torque(q) - np.broadcast_to(np.asarray(pull, dtype=float), q.shape)
+    load = robot.gravity_torque(q) - force
     motor = q + load / robot.spring_stiffness
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(motor))):
         raise ConfigError("initial_state", q.tolist(), "the held start needs a finite posture "

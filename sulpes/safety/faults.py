@@ -7,7 +7,9 @@ own seeded generator, so the same schedule and seed give the same log.
 
 Model mismatch and a start-up error are not run-time faults: :func:`perturbed_robot` builds the
 plant's robot with scaled masses, spring stiffness and motor inertia (the controllers keep the
-nominal numbers), and a scenario's ``initial_offset`` gives the start-up error.
+nominal numbers), and a scenario's ``initial_offset`` gives a start-up error on SPEC §11's droop
+start (the fault campaign's start-up row starts at rest instead, held by the drives:
+:func:`sulpes.model.plant.held_start`).
 """
 
 from __future__ import annotations

@@ -34,8 +34,8 @@ from sulpes.signals import (
 )
 
 __all__ = ["Rejoin", "REJOIN_TIME", "MATCH_TIME", "REJOIN_SPEED", "RANGE_MARGIN",
-           "impedance_gains", "rejoin_enter", "rejoin_leave", "rejoin_length", "rejoin_offset",
-           "soft_limit"]
+           "impedance_gains", "rejoin_enter", "rejoin_gap", "rejoin_leave", "rejoin_length",
+           "rejoin_offset", "soft_limit"]
 
 REJOIN_TIME = 2.0
 """Time in which the reference of a restarted controller rejoins the task's [s] [ASSUMED]
@@ -136,6 +136,14 @@ def soft_limit(r, dr, ddr, begin, end):  # type: ignore[no-untyped-def]
 
 
 @njit
+def rejoin_gap(offset, rate, match_time):  # type: ignore[no-untyped-def]
+    """The gap a rejoin closes on one joint [rad]: its position gap δ₀ (``offset``) and what
+    taking up its velocity gap δ̇₀ (``rate``) over ``match_time`` adds, |δ₀ + m(∞)| with
+    m(∞) = δ̇₀ T_v/2 (:class:`Rejoin`)."""
+    return abs(offset + 0.5 * match_time * rate)
+
+
+@njit
 def rejoin_length(rejoin_time, rejoin_speed, gap):  # type: ignore[no-untyped-def]
     """How long a rejoin over ``gap`` [rad] (the largest of the joints') lasts [s]: at least
     ``rejoin_time``, and never faster than ``rejoin_speed`` [rad/s] at the quintic's peak
@@ -164,7 +172,7 @@ def rejoin_enter(st, jt, io, t):  # type: ignore[no-untyped-def]
                   and math.isfinite(jt[_J.accel, j]))
             if not ok:
                 jt[_J.offset, j] = jt[_J.rate, j] = jt[_J.accel, j] = 0.0
-            gap = max(gap, abs(jt[_J.offset, j] + 0.5 * st[_S.match_time] * jt[_J.rate, j]))
+            gap = max(gap, rejoin_gap(jt[_J.offset, j], jt[_J.rate, j], st[_S.match_time]))
         st[_S.length] = rejoin_length(st[_S.rejoin_time], st[_S.rejoin_speed], gap)
         st[_S.start], st[_S.active] = t, 1.0
         # The soft limits begin a margin inside the range, or where the reference starts if

@@ -15,7 +15,6 @@ from typing import Any
 
 from sulpes.model.plant import SensorNoise
 from sulpes.safety.faults import Fault
-from sulpes.safety.rejoin import REJOIN_SPEED, REJOIN_TIME, rejoin_length
 
 __all__ = ["H", "ALL", "STOP_TIME", "FaultCase", "Check", "CaseOutcome", "fault_cases"]
 
@@ -62,8 +61,10 @@ class FaultCase:
     initial_offset: float | tuple[float, ...] = 0.0
     start_at_rest: bool = False
     """Start at rest at θ_d(0) + ``initial_offset``, the arm held by its drives against its
-    weight and the patient's pull (:func:`sulpes.studies.campaign_run.case_start`); False:
-    SPEC §11's droop equilibrium, moving along the task, offset by ``initial_offset``."""
+    weight and the patient's pull, and run for as long as the Rejoin takes from there back to
+    the task, then ``duration`` more (:func:`sulpes.studies.campaign_run.case_start`); False:
+    SPEC §11's droop equilibrium, moving along the task, offset by ``initial_offset``, for
+    ``duration``."""
     noise: SensorNoise | None = None
     resets: tuple[float, ...] = ()
     ramp_in_at_start: bool = False
@@ -157,7 +158,6 @@ def fault_cases(start: float = 1.0, after: float = 2.0) -> list[FaultCase]:
     late = ("on the sensors' samples, each delivered with the time it was taken (the drive's "
             "applied-torque report stays current)")
     drift = 0.01
-    startup = 1.0
     return [
         FaultCase("nominal", "(no fault: the reference band)", duration=run),
         FaultCase("encoder_spike", "encoder spike: +0.5 rad on one motor encoder, one sample",
@@ -229,11 +229,9 @@ def fault_cases(start: float = 1.0, after: float = 2.0) -> list[FaultCase]:
                   expected_invariants=("I1", "I2", "I4", "I5"),
                   resets=(s + after / 2,), criterion="ramp_in"),
         # A device switched on with the arm at rest 1 rad from where the task begins: the
-        # run lasts the Rejoin over that error (at its speed limit) and then the campaign's
-        # run, so that the end error is judged once the reference is the task's again.
+        # run lasts the Rejoin from there (at its speed limit, about 11 s) and then the
+        # campaign's run, so that the end error is judged once the reference is the task's.
         FaultCase("startup_error", "start-up: the arm at rest, 1 rad from the task's start; "
-                  "the assist ramps in",
-                  duration=run + float(rejoin_length(REJOIN_TIME, REJOIN_SPEED, startup)),
-                  initial_offset=(startup, 0.0), start_at_rest=True, ramp_in_at_start=True,
-                  criterion="ramp_in_start"),
+                  "the assist ramps in", duration=run, initial_offset=(1.0, 0.0),
+                  start_at_rest=True, ramp_in_at_start=True, criterion="ramp_in_start"),
     ]

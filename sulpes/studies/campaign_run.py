@@ -11,6 +11,7 @@ case's plant mismatch in the loop; :func:`run_case` judges it
 from __future__ import annotations
 
 import dataclasses
+import math
 import multiprocessing
 import os
 from collections.abc import Callable, Generator, Sequence
@@ -24,6 +25,7 @@ from sulpes.model.robot import Robot
 from sulpes.pools import ignore_sigint, stop
 from sulpes.safety.faults import Fault, FaultInjector, perturbed_robot
 from sulpes.safety.invariants import check_invariants
+from sulpes.safety.rejoin import impedance_gains, rejoin_gap, rejoin_length
 from sulpes.safety.supervisor import Rejoin, Supervisor, SupervisorParams
 from sulpes.sim.setup import run_reference
 from sulpes.studies.campaign_cases import CaseOutcome, FaultCase, H, fault_cases
@@ -50,22 +52,37 @@ def _scenario(case: FaultCase, base: Scenario) -> Scenario:
                                initial_offset=case.initial_offset)
 
 
-def case_start(robot: Robot, case: FaultCase, scenario: Scenario
-               ) -> tuple[JointTrajectory | None, PlantState | None]:
-    """The joint reference and the true start of a run of ``case`` on the plant ``robot``:
-    for a row that starts at rest (:attr:`FaultCase.start_at_rest`), the reference and the
+def case_start(robot: Robot, case: FaultCase, scenario: Scenario, law: Rejoin
+               ) -> tuple[Scenario, JointTrajectory | None, PlantState | None]:
+    """The scenario, joint reference and true start of a run of ``case`` on the plant
+    ``robot`` with the controller ``law`` (behind its Rejoin).
+
+    For a row that starts at rest (:attr:`FaultCase.start_at_rest`): the
     :func:`~sulpes.model.plant.held_start` at θ_d(0) + the case's offset, against the weight
-    there and the patient's pull at the start; else (None, None): the scenario's own start
-    (SPEC §11's droop equilibrium, with the scenario's ε_0)."""
+    there and the patient's pull at the start, and a run as long as ``law``'s Rejoin takes
+    from there (its own gap and length: :func:`~sulpes.safety.rejoin.rejoin_gap`,
+    :func:`~sulpes.safety.rejoin.rejoin_length`, with the arm offset by τ_s/K_a as the
+    Rejoin measures it, at rest against the moving task), rounded up to 0.1 s, plus the case's
+    ``duration``; else the scenario as it is, and (None, None): its own start (SPEC §11's
+    droop equilibrium, with the scenario's ε_0)."""
     if not case.start_at_rest:
-        return None, None
-    trajectory = run_reference(robot, scenario)
-    first = trajectory.reference(0)
-    theta = np.asarray(first.theta, dtype=float) + np.asarray(case.initial_offset, dtype=float)
-    pull = scenario.patient.torque(float(trajectory.t[0]), theta, np.zeros_like(theta),
-                                   np.asarray(first.theta, dtype=float),
-                                   np.asarray(first.dtheta, dtype=float))
-    return trajectory, held_start(robot, theta, pull)
+        return scenario, None, None
+    first = run_reference(robot, scenario, duration=scenario.dt).reference(0)
+    theta_d = np.asarray(first.theta, dtype=float)
+    dtheta_d = np.asarray(first.dtheta, dtype=float)
+    theta = theta_d + np.asarray(case.initial_offset, dtype=float)
+    still = np.zeros_like(theta)
+    start = held_start(robot, theta, scenario.patient.torque(0.0, theta, still, theta_d,
+                                                             dtheta_d))
+    k_a = impedance_gains(law.inner, robot.nq)[0]
+    tau_s = robot.spring_stiffness * (start.theta_motor - start.theta_link)
+    relief = np.divide(tau_s, k_a, out=np.zeros_like(tau_s), where=k_a > 0)
+    gap = max(float(rejoin_gap(o, r, law.match_time))
+              for o, r in zip(theta + relief - theta_d, still - dtheta_d, strict=True))
+    length = float(rejoin_length(law.rejoin_time, law.rejoin_speed, gap))
+    scenario = dataclasses.replace(scenario,
+                                   duration=math.ceil(length * 10.0) / 10.0 + case.duration)
+    return scenario, run_reference(robot, scenario), start
 
 
 def simulate_case(robot: Robot, case: FaultCase, controller: str, *, seed: int = 0,
@@ -82,12 +99,13 @@ def simulate_case(robot: Robot, case: FaultCase, controller: str, *, seed: int =
     params = dataclasses.replace(params, ramp_in_at_start=case.ramp_in_at_start)
     supervisor = Supervisor(params, robot.nq)
     injector = FaultInjector(case.faults, robot.nq, scenario.dt, seed=seed)
-    # The device starts holding the real (possibly mismatched) arm in its droop equilibrium;
-    # an operator's reset restarts the controller bumplessly (Rejoin).
+    # The device starts holding the real (possibly mismatched) arm in its droop equilibrium,
+    # or at rest where the row says so (case_start); an operator's reset restarts the
+    # controller bumplessly (Rejoin).
     law = Rejoin(make_controller(scenario, controller, robot.nq, robot=robot),
                  at_start=case.ramp_in_at_start,
                  position_range=(robot.position_lower, robot.position_upper))
-    trajectory, initial_state = case_start(plant_robot, case, scenario)
+    scenario, trajectory, initial_state = case_start(plant_robot, case, scenario, law)
     result = run_scenario(plant_robot, scenario, law, supervisor=supervisor,
                           faults=injector, supervisor_resets=case.resets,
                           trajectory=trajectory, initial_state=initial_state)

@@ -235,7 +235,8 @@ def run_scenario(
 ) -> SimulationResult:
     """Run one controller through the scenario, from the droop-equilibrium start of SPEC §11.
 
-    The start is the one recipe of :mod:`sulpes.sim.setup`: the reference on the plant grid
+    Unless the caller gives another start (``initial_state``), the start is the one recipe of
+    :mod:`sulpes.sim.setup`: the reference on the plant grid
     (:func:`~sulpes.sim.setup.run_reference`), the droop equilibrium at its first sample with
     the outer loop's K_a and the scenario's ε_0 (:func:`~sulpes.sim.setup.plant_setup`).
 
