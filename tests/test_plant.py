@@ -15,6 +15,7 @@ from sulpes.model.plant import (
     droop_equilibrium,
     held_start,
     max_stable_step,
+    spring_torques,
 )
 from sulpes.tasks import CircleTask, solve_joint_trajectory
 
@@ -236,11 +237,13 @@ def test_the_held_start_is_at_rest_and_in_balance(arm):
     start = held_start(arm, theta, pull)
     assert np.array_equal(start.theta_link, theta)
     assert not np.any(start.dtheta_link) and not np.any(start.dtheta_motor)
-    tau_s = arm.spring_stiffness * (start.theta_motor - start.theta_link)
+    tau_s = spring_torques(arm.spring_stiffness, arm.spring_damping, start.theta_motor,
+                           start.theta_link, start.dtheta_motor, start.dtheta_link)
     link = arm.forward_dynamics(theta, np.zeros(2), tau_s + pull)
     assert np.max(np.abs(link)) < 1e-9
     droop = droop_equilibrium(arm, first, offset=np.array([1.0, 0.0]))
-    tau_s = arm.spring_stiffness * (droop.theta_motor - droop.theta_link)
+    tau_s = spring_torques(arm.spring_stiffness, arm.spring_damping, droop.theta_motor,
+                           droop.theta_link, droop.dtheta_motor, droop.dtheta_link)
     assert np.max(np.abs(arm.forward_dynamics(droop.theta_link, droop.dtheta_link, tau_s))) > 50
 
 

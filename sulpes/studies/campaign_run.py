@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sulpes.model.plant import PlantState, held_start
+from sulpes.model.plant import PlantState, held_start, spring_torques
 from sulpes.model.robot import Robot
 from sulpes.pools import ignore_sigint, stop
 from sulpes.safety.faults import Fault, FaultInjector, perturbed_robot
@@ -75,7 +75,8 @@ def case_start(robot: Robot, case: FaultCase, scenario: Scenario, law: Rejoin
     start = held_start(robot, theta, scenario.patient.torque(0.0, theta, still, theta_d,
                                                              dtheta_d))
     k_a = impedance_gains(law.inner, robot.nq)[0]
-    tau_s = robot.spring_stiffness * (start.theta_motor - start.theta_link)
+    tau_s = spring_torques(robot.spring_stiffness, robot.spring_damping, start.theta_motor,
+                           start.theta_link, start.dtheta_motor, start.dtheta_link)
     relief = np.divide(tau_s, k_a, out=np.zeros_like(tau_s), where=k_a > 0)
     gap = max(float(rejoin_gap(o, r, law.match_time))
               for o, r in zip(theta + relief - theta_d, still - dtheta_d, strict=True))
