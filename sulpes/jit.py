@@ -166,8 +166,22 @@ _install_locators()
 F = TypeVar("F", bound=Callable[..., Any])
 
 
-def njit(function: F) -> F:
+def njit(function: F | None = None, *, counted: bool = True) -> Any:
     """Compile ``function`` with numba (nopython), cached on disk next to its module when it
-    has one (a function typed at a prompt or in ``python -c`` compiles without a cache)."""
-    cached = os.path.isfile(function.__code__.co_filename)
-    return cast(F, _numba_njit(cache=cached)(function))
+    has one (a function typed at a prompt or in ``python -c`` compiles without a cache).
+
+    ``@njit(counted=False)`` compiles it without numba's runtime (NRT) for the arrays it
+    touches: numba otherwise counts a reference up at the entry of every compiled function
+    for each array argument and each view it takes, and down at its exit, each an atomic
+    instruction, and LLVM prunes few of those pairs across the branches of a law.  On the
+    2-joint arm that came to about a fifth of a compiled run's time.  Such a function must
+    not allocate (numba refuses to compile one that does) and must not keep a view beyond
+    its call; the loop's kernels, which write into arrays they are given, qualify."""
+    def compile_(f: F) -> F:
+        cached = os.path.isfile(f.__code__.co_filename)
+        options: dict[str, Any] = {"cache": cached}
+        if not counted:
+            options["_nrt"] = False
+        return cast(F, _numba_njit(**options)(f))
+
+    return compile_ if function is None else compile_(function)

@@ -80,7 +80,7 @@ def test_the_helper_compiles_what_a_run_needs_and_stop_ends_one_that_runs(tmp_pa
                 [line for line in lines if "data loaded" in line])
 
     shared = ("ticks.sense", "ticks.actuate", "runner.integrate", "runner.aba_columns",
-              "plant_kernel.rk4_stage", "native.forward", "featherstone.frame_positions",
+              "plant_kernel.rk4_stage", "native.forward_rows", "featherstone.frame_positions",
               "funnels._funnel_table", "funnels._lens_table")
     saved, _ = cache_lines("-m", "sulpes.commands.prewarm")
     assert all(any(f"{name}-" in line for line in saved) for name in shared), saved

@@ -240,6 +240,57 @@ def test_a_users_compiled_controller_runs_fused_and_matches_its_python_twin(arm)
     np.testing.assert_allclose(command.motor_torque, [5.0, 5.0])
 
 
+@njit
+def _spring_p_allocating(p, s, io, t, dt):  # the same law, through a temporary array
+    error = np.empty(io.shape[1])
+    for i in range(io.shape[1]):
+        error[i] = io[THETA_D, i] - io[THETA_L, i]
+    for i in range(io.shape[1]):
+        io[MOTOR_TORQUE, i] = io[TAU_S, i] + p[0, i] * error[i]
+        io[ASSIST_TORQUE, i] = math.nan
+        s[0, i] += 1.0
+        io[IO_ROWS, i] = s[0, i]
+
+
+@njit(counted=False)
+def _spring_p_uncounted(p, s, io, t, dt):  # the same law, compiled without reference counts
+    for i in range(io.shape[1]):
+        io[MOTOR_TORQUE, i] = io[TAU_S, i] + p[0, i] * (io[THETA_D, i] - io[THETA_L, i])
+        io[ASSIST_TORQUE, i] = math.nan
+        s[0, i] += 1.0
+        io[IO_ROWS, i] = s[0, i]
+
+
+def test_a_kernel_that_allocates_runs_and_an_uncounted_one_runs_uncounted(arm):
+    """A run is compiled without numba's reference counting only for a kernel compiled so
+    (which cannot allocate); a user's kernel that allocates keeps it and runs as before, and
+    both give the numbers of the plain kernel."""
+    from sulpes.controllers.uppac import uppac_step
+    from sulpes.sim.runner import counted
+
+    assert not counted(uppac_step) and counted(_spring_p_step)
+    assert counted(_spring_p_allocating) and not counted(_spring_p_uncounted)
+    plain = sulpes.simulate(arm, CompiledSpringP(2), duration=0.05)
+    for kernel in (_spring_p_allocating, _spring_p_uncounted):
+        controller = CompiledSpringP(2)
+        controller.kernel = kernel  # type: ignore[assignment]
+        result = sulpes.simulate(arm, controller, duration=0.05)
+        assert result.metadata["cycle"] == "kernel"
+        for name in ("theta_link", "motor_torque_cmd", "motor_torque"):
+            np.testing.assert_array_equal(getattr(result, name), getattr(plain, name))
+
+
+def test_an_uncounted_function_that_allocates_is_refused_when_it_compiles():
+    from numba.core.errors import TypingError
+
+    @njit(counted=False)
+    def allocates(n):  # type: ignore[no-untyped-def]
+        return np.zeros(n)
+
+    with pytest.raises(TypingError):
+        allocates(3)
+
+
 @pytest.mark.parametrize("compiled", [True, False])
 def test_a_refused_command_is_logged_before_the_run_ends(arm, compiled):
     """The plant refuses a NaN command; the error carries the log up to and including the

@@ -73,7 +73,7 @@ G, M, R = GAINS.index, MEMORY.index, IO.index
 _ROWS = (GAINS.size, MEMORY.size, IO.size)
 
 
-@njit
+@njit(counted=False)
 def blftc_step(p, s, io, t, dt):  # type: ignore[no-untyped-def]
     """SPEC (~52) for every joint (column) of ``io``; writes τ_m, τ_r and the diagnostics.
 

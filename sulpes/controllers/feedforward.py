@@ -18,7 +18,7 @@ FEEDFORWARD_MODES: tuple[str, ...] = ("none", "raw", "lowpass")
 
 
 
-@njit
+@njit(counted=False)
 def feedforward(mode, time_constant, state, i, ddyd, dt):  # type: ignore[no-untyped-def]
     """ÿ_d as joint ``i`` of a baseline uses it [rad/s²]: mode 0 none, 1 raw, 2 low-passed with
     time constant τ_f [s] (exact discretisation at ``dt``; ``state`` holds the filter)."""

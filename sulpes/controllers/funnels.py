@@ -39,7 +39,7 @@ ARGUMENT_LIMIT = 0.49 * math.pi
 """Largest |scale · z| used (SPEC §8 guard); beyond it the bound is clamped."""
 
 
-@njit
+@njit(counted=False)
 def funnel_at(g, i, t):  # type: ignore[no-untyped-def]
     """Eqs. (13)–(14) for joint ``i`` at time ``t`` [s] since the start; ``g``: the rows of
     :data:`FUNNEL_GAINS`.
@@ -54,7 +54,7 @@ def funnel_at(g, i, t):  # type: ignore[no-untyped-def]
             du + g[F.uf, i], -ku * du, ku * ku * du)
 
 
-@njit
+@njit(counted=False)
 def lens_bound(g, i, z1):  # type: ignore[no-untyped-def]
     """μ_x(z_1) of (~50) for joint ``i``, its slope dμ_x/dz, and whether the guard clamped;
     ``g``: the rows of :data:`LENS_GAINS`.
@@ -70,7 +70,7 @@ def lens_bound(g, i, z1):  # type: ignore[no-untyped-def]
     return (amplitude * math.cos(arg), -amplitude * scale * math.sin(arg), clamped)
 
 
-@njit
+@njit(counted=False)
 def _funnel_table(g, t, out):  # type: ignore[no-untyped-def]
     for k in range(t.shape[0]):
         for i in range(g.shape[1]):
@@ -79,7 +79,7 @@ def _funnel_table(g, t, out):  # type: ignore[no-untyped-def]
                 out[r, k, i] = b[r]
 
 
-@njit
+@njit(counted=False)
 def _lens_table(g, z, out):  # type: ignore[no-untyped-def]
     for k in range(z.shape[0]):
         for i in range(g.shape[1]):

@@ -279,7 +279,7 @@ class StaleKernelError(ConfigError):
     Without this check the kernel would read and write the wrong rows."""
 
 
-@njit
+@njit(counted=False)
 def check_rows(gains, state, io, rows):  # type: ignore[no-untyped-def]
     """Raise :class:`StaleKernelError` unless ``gains``, ``state`` and ``io`` have the row counts
     ``rows`` (a module constant of the kernel, so the one compiled into it).  A kernel calls it

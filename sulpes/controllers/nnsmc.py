@@ -77,7 +77,7 @@ G, M, R = GAINS.index, MEMORY.index, IO.index
 _ROWS = (GAINS.size, MEMORY.size, IO.size)
 
 
-@njit
+@njit(counted=False)
 def nnsmc_step(p, s, weights, r, scratch, io, t, dt):  # type: ignore[no-untyped-def]
     """SPEC (~51) for every joint (column) of ``io``; ``weights`` Ŵ, shape (m, nodes).
 

@@ -63,7 +63,7 @@ def impedance_torques(stiffness: Any, damping: Any, theta_d: Any, dtheta_d: Any,
                                         dtheta_l), dtype=float)
 
 
-@njit
+@njit(counted=False)
 def outer_law(g, mem, i, theta_l, dtheta_l, theta_m, theta_d, dtheta_d, dt):  # type: ignore[no-untyped-def]
     """Eqs. (6)–(8) for joint ``i`` at one sample, from the measured θ_l, θ̇_l, θ_m [rad, rad/s].
 
@@ -91,7 +91,7 @@ def outer_law(g, mem, i, theta_l, dtheta_l, theta_m, theta_d, dtheta_d, dt):  # 
     return tau_r, theta_r, dtheta_r, ddtheta_r
 
 
-@njit
+@njit(counted=False)
 def _outer_step(p, s, theta_l, dtheta_l, theta_m, theta_d, dtheta_d, dt, out):  # type: ignore[no-untyped-def]
     for i in range(theta_l.shape[0]):
         out[0, i], out[1, i], out[2, i], out[3, i] = outer_law(

@@ -56,7 +56,7 @@ G, M, R = GAINS.index, MEMORY.index, IO.index
 _ROWS = (GAINS.size, MEMORY.size, IO.size)
 
 
-@njit
+@njit(counted=False)
 def pd_step(p, s, io, t, dt):  # type: ignore[no-untyped-def]
     """τ_m = τ̂_s + K_p(θ_r − θ_m) + K_d(θ̇_r − θ̇_m) for every joint (column) of ``io``.
 

@@ -21,7 +21,7 @@ _SMALLEST_NORMAL = 2.2250738585072014e-308
 """The smallest normal float64 (``sys.float_info.min``)."""
 
 
-@njit
+@njit(counted=False)
 def rbf_features(r, x, q):  # type: ignore[no-untyped-def]
     """Q(X) for one input ``x`` (shape (d,)), written into ``q`` (shape (nodes,)).
 
@@ -80,7 +80,7 @@ def rbf_features(r, x, q):  # type: ignore[no-untyped-def]
         down *= shrink
 
 
-@njit
+@njit(counted=False)
 def _features_table(r, x, q):  # type: ignore[no-untyped-def]
     for k in range(x.shape[0]):
         rbf_features(r, x[k], q[k])

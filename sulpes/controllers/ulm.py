@@ -54,7 +54,7 @@ def tde_input(dy, dy_prev, alpha, f_hat, dt):  # type: ignore[no-untyped-def]
     return ((dy - dy_prev) / dt - f_hat) / alpha
 
 
-@njit
+@njit(counted=False)
 def tde_estimate(mem, i, alpha, dy, applied, use_feedback, dt):  # type: ignore[no-untyped-def]
     """F̂_k of (10) for joint ``i`` from ẏ_k [rad/s]; returns (F̂, u_{k−1}).
 
@@ -73,7 +73,7 @@ def tde_estimate(mem, i, alpha, dy, applied, use_feedback, dt):  # type: ignore[
     return tde_law(dy, mem[_M.v_prev, i], alpha, mem[_M.u_prev, i], dt), mem[_M.u_prev, i]
 
 
-@njit
+@njit(counted=False)
 def tde_commit(mem, i, dy, u):  # type: ignore[no-untyped-def]
     """Remember ẏ_k [rad/s] and u_k [N·m] of joint ``i`` in the :data:`TDE_MEMORY` rows."""
     mem[_M.v_prev, i] = dy
@@ -81,13 +81,13 @@ def tde_commit(mem, i, dy, u):  # type: ignore[no-untyped-def]
     mem[_M.started, i] = 1.0
 
 
-@njit
+@njit(counted=False)
 def _estimate_all(s, alpha, dy, applied, use_feedback, dt, out):  # type: ignore[no-untyped-def]
     for i in range(dy.shape[0]):
         out[i] = tde_estimate(s, i, alpha[i], dy[i], applied[i], use_feedback, dt)[0]
 
 
-@njit
+@njit(counted=False)
 def _commit_all(s, dy, u):  # type: ignore[no-untyped-def]
     for i in range(dy.shape[0]):
         tde_commit(s, i, dy[i], u[i])

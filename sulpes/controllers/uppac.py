@@ -137,7 +137,7 @@ def scratch_size(nodes: int) -> int:
     return 23 + 2 * nodes
 
 
-@njit
+@njit(counted=False)
 def uppac_step(p, s, zeta, r1, r2, scratch, io, t, dt):  # type: ignore[no-untyped-def]
     """SPEC §14, steps 1–12, for every joint (column) of ``io`` at time ``t`` [s], period ``dt``.
 

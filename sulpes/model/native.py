@@ -55,7 +55,7 @@ from sulpes.jit import njit
 from sulpes.model import featherstone as fs
 
 __all__ = ["ENTRY", "NativeABA", "NativeUnavailableError", "build", "cache_dir", "call_native",
-           "forward"]
+           "call_native_rows", "forward", "forward_rows"]
 
 VERSION = 2
 """The generator's version: part of every library's name, so a changed generator never loads
@@ -139,6 +139,44 @@ def _call_native_compiled(entry, const, work, q, v, tau, out):  # type: ignore[n
     return implementation
 
 
+def call_native_rows(entry, const, work, rows):  # type: ignore[no-untyped-def]
+    """:func:`call_native` on the four rows of ``rows`` (shape (4, n), C-contiguous): q, v,
+    τ and the output θ̈."""
+    call_native(entry, const, work, rows[0], rows[1], rows[2], rows[3])
+
+
+@intrinsic
+def _call_rows(typingctx, entry, const, work, rows):  # type: ignore[no-untyped-def]
+    sig = types.void(entry, const, work, rows)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        pointer = ir.DoubleType().as_pointer()
+        function = builder.inttoptr(args[0], ir.FunctionType(
+            ir.VoidType(), [pointer] * 6 + [ir.IntType(64)]).as_pointer())
+        const_, work_, rows_ = (context.make_array(kind)(context, builder, value)
+                                for kind, value in zip(signature.args[1:], args[1:],
+                                                       strict=True))
+        n = builder.extract_value(rows_.shape, 1)
+        row = [builder.gep(rows_.data, [builder.mul(n, ir.Constant(n.type, r))])
+               for r in range(4)]
+        builder.call(function, [const_.data, work_.data, *row,
+                                builder.extract_value(const_.shape, 0)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@overload(call_native_rows, jit_options={"cache": True})  # type: ignore[typeddict-unknown-key]
+def _call_native_rows_compiled(entry, const, work, rows):  # type: ignore[no-untyped-def]
+    if not (isinstance(rows, types.Array) and rows.ndim == 2 and rows.layout == "C"):
+        return None
+
+    def implementation(entry, const, work, rows):  # type: ignore[no-untyped-def]
+        _call_rows(entry, const, work, rows)  # type: ignore[call-arg]
+
+    return implementation
+
+
 if getattr(_numba_config, "DISABLE_JIT", False):  # plain Python (a debugger): the numba ABA too
     def forward(const, work, entry, q, v, tau, out):  # type: ignore[no-untyped-def]
         """``out`` ← θ̈: :func:`~sulpes.model.featherstone.aba` as plain Python where
@@ -147,6 +185,11 @@ if getattr(_numba_config, "DISABLE_JIT", False):  # plain Python (a debugger): t
             fs.aba(const, work, q, v, tau, out)
         else:
             call_native(entry, const, work, q, v, tau, out)
+
+    def forward_rows(const, work, entry, rows):  # type: ignore[no-untyped-def]
+        """:func:`forward` on the rows q, v, τ, θ̈ of ``rows`` (shape (4, n))."""
+        forward(const, work, entry, rows[0], rows[1], rows[2], rows[3])
+
 else:
     @njit
     def forward(const, work, entry, q, v, tau, out):  # type: ignore[no-untyped-def]
@@ -161,6 +204,18 @@ else:
                 out[i] = math.nan
             return
         call_native(entry, const, work, q, v, tau, out)
+
+    @njit(counted=False)
+    def forward_rows(const, work, entry, rows):  # type: ignore[no-untyped-def]
+        """:func:`forward` on the rows of ``rows`` (shape (4, n), C-contiguous): q, v, τ in
+        rows 0–2, θ̈ written into row 3.  The rows are passed by address, not as row views:
+        a view costs an atomic reference count up and down (numba's), and the plant calls
+        forward dynamics four times a step."""
+        if entry == 0:
+            for i in range(rows.shape[1]):
+                rows[3, i] = math.nan
+            return
+        call_native_rows(entry, const, work, rows)
 
 
 def cache_dir() -> Path:

@@ -108,7 +108,7 @@ def end_stop_torque(q, v, low, high, k, b):  # type: ignore[no-untyped-def]
     return 0.0
 
 
-@njit
+@njit(counted=False)
 def rk4_stage(s, h, w, accel, pat, j):  # type: ignore[no-untyped-def]
     """The bookkeeping of one RK4 stage of SPEC eqs. (1)–(3), around Pinocchio's ABA.
 

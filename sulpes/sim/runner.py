@@ -28,20 +28,20 @@ from numba import types as nb
 
 from sulpes.jit import module_stamp, njit
 from sulpes.model.featherstone import frame_positions
-from sulpes.model.native import forward
+from sulpes.model.native import forward_rows
 from sulpes.model.plant_kernel import STAGE, TAU_LINK, XS_ROW, rk4_stage
 from sulpes.signals import MOTOR_TORQUE
 from sulpes.sim.ticks import actuate, sense
 
 __all__ = ["RUN_SIGNATURE", "STAGE_SIGNATURES", "aba_columns", "compile_run", "compile_stages",
-           "integrate", "kernel_copy", "run_for"]
+           "counted", "integrate", "kernel_copy", "run_for"]
 
 
-@njit
+@njit(counted=False)
 def aba_columns(const, work, entry, w, accel, n, buf):  # type: ignore[no-untyped-def]
     """``accel`` ← the link acceleration of every run (``n`` columns each) of the work array
     ``w`` at its stage state (rows θ_l, θ̇_l of the stage and its link torque), by
-    :func:`sulpes.model.native.forward` (``entry``: the generated C ABA, or 0).  ``buf`` is
+    :func:`sulpes.model.native.forward_rows` (``entry``: the generated C ABA, or 0).  ``buf`` is
     (4, n) scratch."""
     for r in range(w.shape[1] // n):
         for j in range(n):
@@ -49,12 +49,12 @@ def aba_columns(const, work, entry, w, accel, n, buf):  # type: ignore[no-untype
             buf[0, j] = w[XS_ROW, col]
             buf[1, j] = w[XS_ROW + 1, col]
             buf[2, j] = w[TAU_LINK, col]
-        forward(const, work, entry, buf[0], buf[1], buf[2], buf[3])
+        forward_rows(const, work, entry, buf)
         for j in range(n):
             accel[r * n + j] = buf[3, j]
 
 
-@njit
+@njit(counted=False)
 def integrate(substeps, j, h, w, pat, accel, const, work, entry, n, buf):  # type: ignore[no-untyped-def]
     """The plant over one control period: ``substeps`` RK4 steps of ``h`` [s] from plant
     step ``j``, the first one prepared by the tick (stage 1 ready in ``w``).
@@ -112,11 +112,20 @@ def run_for(kernel: Any) -> Any:
     controller) gets one compiled once per process.
     """
     if kernel not in _RUNS:
-        _RUNS[kernel] = kernel_copy(_run, kernel, "_run")
+        _RUNS[kernel] = kernel_copy(_run, kernel, "_run", counted=counted(kernel))
     return _RUNS[kernel]
 
 
-def kernel_copy(body: Any, kernel: Any, prefix: str) -> Any:
+def counted(kernel: Any) -> bool:
+    """Whether a compiled run of ``kernel`` needs numba's reference counting: True unless the
+    kernel itself was compiled without it (``sulpes.jit.njit(counted=False)``, as the paper's
+    laws are), which promises that it allocates nothing.  A run compiled without it compiles
+    what it calls without it too, so a kernel that allocates must keep it."""
+    options = getattr(kernel, "targetoptions", None) or {}
+    return bool(options.get("_nrt", True))
+
+
+def kernel_copy(body: Any, kernel: Any, prefix: str, *, counted: bool = True) -> Any:
     """A compiled copy of ``body`` (a function that calls the global ``_KERNEL``) whose
     ``_KERNEL`` is ``kernel``: the compiled runs of :func:`run_for` and
     :func:`sulpes.sim.staged.staged_run_for`.
@@ -125,7 +134,9 @@ def kernel_copy(body: Any, kernel: Any, prefix: str) -> Any:
     every kernel, named ``prefix`` and the stamp of the kernel's module
     (:func:`sulpes.jit.module_stamp`; the copy carries the kernel's code), so that a changed
     law is never loaded stale; any other (a user's compiled controller) gets one compiled once
-    per process.
+    per process.  ``counted=False`` compiles it without numba's reference counting (see
+    :func:`sulpes.jit.njit`): only for a body whose every callee, the kernel included,
+    allocates nothing.
     """
     func = getattr(kernel, "py_func", kernel)
     module = sys.modules.get(getattr(func, "__module__", None) or "", None)
@@ -134,10 +145,14 @@ def kernel_copy(body: Any, kernel: Any, prefix: str) -> Any:
               and "<locals>" not in func.__qualname__)
     name = (f"{prefix}_of_{func.__module__.replace('.', '_')}_{func.__name__}_"
             f"{module_stamp(func.__code__.co_filename)[:12]}") if cached else prefix
+    options: dict[str, Any] = {"cache": cached}
+    if not counted:
+        options["_nrt"] = False
+        name += "_uncounted"
     copy = types.FunctionType(body.__code__, {**body.__globals__, "_KERNEL": kernel}, name)
     copy.__qualname__ = name
     copy.__doc__ = body.__doc__
-    return _numba_njit(cache=cached)(copy)
+    return _numba_njit(**options)(copy)
 
 
 _I, _F = nb.int64, nb.float64

@@ -77,7 +77,7 @@ _N = _NOISE.index
 MEASURED = TAU_S + 1
 """The I/O rows the sensors fill (θ_l, θ̇_l, θ_m, θ̇_m, τ_s), which the delay ring keeps."""
 
-@njit
+@njit(counted=False)
 def sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel, t, period):  # type: ignore[no-untyped-def]
     """Finish the last RK4 step (if ``i`` > 0), log the true state at log row ``k`` (if
     ``k`` ≥ 0) and read the sensors into ``io``.
@@ -118,7 +118,7 @@ def sense(i, j, w, pat, noise, b, ring, lag, io, log, k, h, accel, t, period):  
         io[APPLIED, col] = w[TAU_M, col]
 
 
-@njit
+@njit(counted=False)
 def actuate(k, j, w, io, drive, pat, log, h, accel):  # type: ignore[no-untyped-def]
     """Saturate ``drive`` into the plant, log the sample at row ``k`` (if ≥ 0) and prepare the
     first RK4 stage.  Returns False (and changes nothing) if ``drive`` is not finite."""
