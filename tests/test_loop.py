@@ -280,6 +280,49 @@ def test_a_kernel_that_allocates_runs_and_an_uncounted_one_runs_uncounted(arm):
             np.testing.assert_array_equal(getattr(result, name), getattr(plain, name))
 
 
+@njit
+def _spring_p_fails_late(p, s, io, t, dt):  # the spring P law, NaN from t = 0.0103 s on
+    _spring_p_step(p, s, io, t, dt)
+    if t >= 0.0103:
+        io[MOTOR_TORQUE, 1] = math.nan
+
+
+@pytest.mark.parametrize("log_every", [1, 3])
+def test_the_compiled_run_writes_every_row_of_its_unfilled_log(arm, monkeypatch, log_every):
+    """The compiled run's log is not filled before the run: filled here with a sentinel
+    instead, no row of the result (a whole run, and one refused part-way) may still hold it."""
+    import sulpes.sim.loop_advance as loop
+    from sulpes.model.plant import NonFiniteCommandError
+
+    sentinel = 7.25e77
+    original, used = loop.new_log, []
+
+    def planted(shape, *, every_row_written):  # type: ignore[no-untyped-def]
+        used.append(every_row_written)
+        log = original(shape, every_row_written=every_row_written)
+        if every_row_written:
+            log[...] = sentinel
+        return log
+
+    monkeypatch.setattr(loop, "new_log", planted)
+
+    def rows(result):  # type: ignore[no-untyped-def]
+        arrays = [getattr(result, f.name) for f in dataclasses.fields(result)
+                  if isinstance(getattr(result, f.name), np.ndarray)]
+        return arrays + [np.asarray(v) for v in result.diagnostics.values()]
+
+    whole = sulpes.simulate(arm, CompiledSpringP(2), duration=0.0317, log_every=log_every)
+    assert used == [True] and len(whole.t) == -(-317 // log_every)
+    assert not any(np.any(a == sentinel) for a in rows(whole))
+    controller = CompiledSpringP(2)
+    controller.kernel = _spring_p_fails_late  # type: ignore[assignment]
+    with pytest.raises(NonFiniteCommandError) as caught:
+        sulpes.simulate(arm, controller, duration=0.0317, log_every=log_every)
+    refused = caught.value.result
+    assert refused is not None and 0.0 < refused.t[-1] <= 0.0103 + 1e-12
+    assert not any(np.any(a == sentinel) for a in rows(refused))
+
+
 def test_an_uncounted_function_that_allocates_is_refused_when_it_compiles():
     from numba.core.errors import TypingError
 

@@ -180,7 +180,7 @@ def _to_parent(ws, i, p, s):  # type: ignore[no-untyped-def]
                         + ws[i, W_ROT + 8] * nn[2] + px * rf1 - py * rf0)
 
 
-@njit
+@njit(counted=False)
 def aba(const, ws, q, v, tau, out):  # type: ignore[no-untyped-def]
     """Featherstone's articulated-body algorithm: ``out`` ← θ̈ with M(q) θ̈ + C(q, θ̇) θ̇ + G(q)
     = τ (SPEC eq. 1), for the model whose constants are ``const`` (n, :data:`CONST_COLUMNS`),
@@ -285,7 +285,7 @@ def aba(const, ws, q, v, tau, out):  # type: ignore[no-untyped-def]
         ws[i, W_ACC + off + 2] += const[i, C_AXIS + 2] * qdd
 
 
-@njit
+@njit(counted=False)
 def frame_positions(const, work, theta, joint, point, out):  # type: ignore[no-untyped-def]
     """``out[k]`` ← the world position [m] of ``point`` (a point fixed in joint ``joint``'s
     frame, e.g. the task point) at each row ``theta[k]`` of joint angles: forward kinematics on

@@ -139,7 +139,6 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
     # the I/O array is the start of a buffer with guard rows: a kernel that writes a row it did
     # not declare is a typed error, never another array's memory
     io_buffer, io = guarded_io(io_rows, m)
-    log = np.full((len(LOG_SIGNALS) + len(diag_names), logged, m), np.nan)
     extra_diag: dict[str, np.ndarray] = {}
     supervisor_state = np.zeros(logged) if supervisor is not None else None
     if faults is not None:  # a timing fault may skip the controller: say when it ran
@@ -169,6 +168,8 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
     elif count > 1:
         raise ConfigError("controller", first.name, "a batch needs compiled controllers "
                                                     "(KernelController)")
+    log = new_log((len(LOG_SIGNALS) + len(diag_names), logged, m),
+                  every_row_written=tick is not None and dynamics is not None)
     accel = np.zeros(m)
     report_every = max(samples // 100, 1)
     used = "pinocchio" if dynamics is None else dynamics.kind
@@ -203,6 +204,14 @@ def advance(robot: Robot, runs: Sequence[Run], timing: Timing, *,
     rk4_stage(4, h, w, accel, pat, 0)
     return Logs(log, diag_names, extra_diag, supervisor_state, time.perf_counter() - wall_start,
                 w[0:4].copy(), w[TAU_M].copy(), used, how)
+
+
+def new_log(shape: tuple[int, int, int], *, every_row_written: bool) -> np.ndarray:
+    """The loop's log array.  The compiled run writes every row of every logged sample (sense
+    and actuate, or the refusal's own row, after which the log ends), so its log is not filled
+    first (a fifth of a 20 s run's fixed cost); on the other paths a row may stay unwritten,
+    and reads NaN."""
+    return np.empty(shape) if every_row_written else np.full(shape, np.nan)
 
 
 def _compiled_loop(timing: Timing, noise_block: np.ndarray, sources: list[NoiseSource],

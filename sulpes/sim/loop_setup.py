@@ -52,16 +52,18 @@ def whole_multiple(key: str, value: float, step: float) -> int:
     return count
 
 
-def half_steps(trajectory: JointTrajectory) -> tuple[np.ndarray, np.ndarray]:
+def half_steps(trajectory: JointTrajectory,
+               out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """θ_d and θ̇_d on the half-step grid of RK4, each shape (2K − 1, n): the trajectory's
     samples at the plant steps and their cubic Hermite midpoints
-    (:meth:`~sulpes.tasks.JointTrajectory.midpoints`) between them.  The simulation loop's
+    (:meth:`~sulpes.tasks.JointTrajectory.midpoints`) between them, written into ``out``
+    where given (two arrays of that shape), else into new arrays.  The simulation loop's
     patient grid (:func:`patient_grid`) and the hardware sim backend's patient load take the
     reference from here, so that both see it to the last bit."""
     theta_mid, dtheta_mid = trajectory.midpoints()
     n = trajectory.theta.shape[1]
     half = 2 * len(trajectory) - 1
-    theta, dtheta = np.empty((half, n)), np.empty((half, n))
+    theta, dtheta = out if out is not None else (np.empty((half, n)), np.empty((half, n)))
     theta[0::2], theta[1::2] = trajectory.theta, theta_mid
     dtheta[0::2], dtheta[1::2] = trajectory.dtheta, dtheta_mid
     return theta, dtheta
@@ -109,7 +111,7 @@ def patient_grid(patient: Patient, trajectory: JointTrajectory, plant_dt: float)
     n = trajectory.theta.shape[1]
     half = 2 * len(trajectory) - 1
     pat = np.empty((PATIENT_ROWS, half, n))
-    pat[0], pat[1] = half_steps(trajectory)
+    half_steps(trajectory, (pat[0], pat[1]))
     t_half = half_step_times(trajectory, plant_dt)
     pat[2] = 0.0 if patient.tremor is None else _on_grid(patient.tremor, t_half)
     pat[3] = _on_grid(patient.activity, t_half)[:, None]
