@@ -59,7 +59,7 @@ __all__ = [
 ]
 
 
-@njit
+@njit(counted=False)
 def _check_rows(gains, state, rows):  # type: ignore[no-untyped-def]
     # StaleKernelError unless ``gains`` and ``state`` have the row counts ``rows`` (the layouts
     # the kernel was compiled with): two integer compares per call.
@@ -82,7 +82,7 @@ FG, FS = FILTER_GAINS.index, FILTER_STATE.index
 _FILTER_ROWS = (FILTER_GAINS.size, FILTER_STATE.size)
 
 
-@njit
+@njit(counted=False)
 def position_filter(p, s, meas_angle, meas_velocity, dt, out):  # type: ignore[no-untyped-def]
     """One sample of the filter for every channel (column): writes x̂_k into ``out`` and the
     state ``s`` (rows :data:`FILTER_STATE`); ``p``: gains (rows :data:`FILTER_GAINS`)."""
@@ -308,7 +308,7 @@ PG, PS, PO = PREDICTOR_GAINS.index, PREDICTOR_STATE.index, PREDICTED.index
 _PREDICTOR_ROWS = (PREDICTOR_GAINS.size, PREDICTOR_STATE.size)
 
 
-@njit
+@njit(counted=False)
 def delay_predictor(p, s, commands, theta_m, dtheta_m, theta_l, dtheta_l, dt, out, h):  # type: ignore[no-untyped-def]
     """Predict the states at the present instant from measurements d·dt old (``dt`` the
     control period): gains ``p`` (rows :data:`PREDICTOR_GAINS`), state ``s`` (rows
@@ -385,7 +385,7 @@ def delay_predictor(p, s, commands, theta_m, dtheta_m, theta_l, dtheta_l, dt, ou
         s[PS.started, i] = seen + 1.0
 
 
-@njit
+@njit(counted=False)
 def push_command(commands, u):  # type: ignore[no-untyped-def]
     """Shift the command history by one period and store u_k as the newest (row 0)."""
     for row in range(commands.shape[0] - 1, 0, -1):

@@ -77,6 +77,7 @@ from sulpes.controllers.trainer_params import (
     TrainerParams,
 )
 from sulpes.controllers.trainer_stages import (
+    FILTER_WORK,
     TRAINER_STATE,
     balance_stage,
     filter_stage,
@@ -270,14 +271,15 @@ class Trainer(Controller):
     def _filter(self, m: Measurement, dt: float) -> Measurement:
         """The angle filters (:func:`~sulpes.controllers.trainer_stages.filter_stage`)."""
         n = self.n
-        out = np.empty(2 * n)
+        work = FILTER_WORK.zeros(2 * n)
         filter_stage(self._stage_gains, self._stages, self._filter_gains, self._filter_state,
                      np.ascontiguousarray(m.theta_link, dtype=float),
                      np.ascontiguousarray(m.dtheta_link, dtype=float),
                      np.ascontiguousarray(m.theta_motor, dtype=float),
                      np.ascontiguousarray(m.dtheta_motor, dtype=float), float(m.t), float(dt),
-                     out)
-        return dataclasses.replace(m, theta_link=out[:n], theta_motor=out[n:])
+                     work)
+        out = work[FILTER_WORK.row("estimate")]
+        return dataclasses.replace(m, theta_link=out[:n].copy(), theta_motor=out[n:].copy())
 
     def _balance(self, m: Measurement, ref: Reference) -> Reference:
         """The start at the admittance's balance (:attr:`LimitParams.start_time`,

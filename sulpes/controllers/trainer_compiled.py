@@ -21,6 +21,7 @@ from sulpes.controllers.future_laws import (
 )
 from sulpes.controllers.trainer_params import TrainerParams
 from sulpes.controllers.trainer_stages import (
+    FILTER_WORK,
     TRAINER_GAINS,
     TRAINER_STATE,
     trainer_diagnostics,
@@ -110,7 +111,7 @@ class CompiledTrainer(KernelController):
     """
 
     kernel = staticmethod(trainer_step)
-    joint_axes = (1,) * 9 + (1, 1, 1, None, None, SCRATCH)
+    joint_axes = (1,) * 10 + (1, 1, 1, None, None, SCRATCH)
     batchable = False
 
     def __init__(self, params: TrainerParams, n: int, *, diagnostics: bool = True) -> None:
@@ -137,7 +138,8 @@ class CompiledTrainer(KernelController):
         self._filter_state = FILTER_STATE.zeros(2 * n)
         self.kernel_args = (self._stage_gains, self._stages, predictor_gains,
                             self._predictor_state, self._commands, self._filter_gains,
-                            self._filter_state, np.zeros((PREDICTED.size, n)),
+                            self._filter_state, FILTER_WORK.zeros(2 * n),
+                            np.zeros((PREDICTED.size, n)),
                             np.zeros((UPPAC_IO.size, n)), *self.inner.kernel_args)
         self.reset()
 

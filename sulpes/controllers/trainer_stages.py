@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from sulpes.controllers.future_laws import (
     FILTER_GAINS,
     PREDICTED,
@@ -52,10 +50,9 @@ from sulpes.signals import (
     THETA_M,
 )
 
-__all__ = ["TRAINER_GAINS", "TRAINER_STATE", "PeriodError", "balance_stage", "filter_gain",
-           "filter_stage", "predict_stage", "sample_instant", "state_time",
-           "trainer_diagnostics",
-           "trainer_step"]
+__all__ = ["FILTER_WORK", "TRAINER_GAINS", "TRAINER_STATE", "PeriodError", "balance_stage",
+           "filter_gain", "filter_stage", "predict_stage", "sample_instant", "state_time",
+           "trainer_diagnostics", "trainer_step"]
 
 TRAINER_GAINS = Layout("trainer gains", "predictor", "delay", "feedback_delay", "max_steps",
                        "filter", "bandwidth", "filter_motor", "start_time", "limit",
@@ -73,9 +70,12 @@ sample's ``dt``; NaN before it; kept across resets), when the predictor's last s
 for (NaN: none), 1 once the trainer has stepped (kept across resets: a later reset is a restart,
 which :class:`~sulpes.safety.Rejoin` handles), 1 while the start's balance offset fades, its
 start t_0 [s] and δ_0 [rad]."""
+FILTER_WORK = Layout("filter work", "angle", "rate", "estimate")
+"""The rows of :func:`filter_stage`'s work array, one column per channel (every joint's θ_l,
+then θ_m): the measured angle and rate it filters, and the estimate θ̂ it writes."""
 TG, TS = TRAINER_GAINS.index, TRAINER_STATE.index
 _G, _P, _R = PREDICTOR_GAINS.index, PREDICTED.index, UPPAC_IO.index
-_FG = FILTER_GAINS.index
+_FG, _FW = FILTER_GAINS.index, FILTER_WORK.index
 _UPPAC_ROWS = UPPAC_IO.size
 _UPPAC_DIAGNOSTICS = len(UPPAC_DIAGNOSTICS)
 
@@ -96,7 +96,7 @@ def trainer_diagnostics(limit: bool) -> tuple[str, ...]:
         "deflection", "theta_link_used", "state_time")
 
 
-@njit
+@njit(counted=False)
 def sample_instant(t, sample_time):  # type: ignore[no-untyped-def]
     """When a sample read at time ``t`` was taken: ``sample_time``, or ``t`` where that is NaN
     or ``t`` (a sample that does not say, as :meth:`sulpes.signals.Measurement.of_io` reads
@@ -104,7 +104,7 @@ def sample_instant(t, sample_time):  # type: ignore[no-untyped-def]
     return sample_time if math.isfinite(sample_time) and sample_time != t else t
 
 
-@njit
+@njit(counted=False)
 def state_time(tg, ts, pg, t, sample_time):  # type: ignore[no-untyped-def]
     """The instant [s] of the state the inner law ran on at time ``t``: the sample's own
     (``sample_time``; ``t`` where it is NaN or ``t``, a sample that does not say), and with the
@@ -117,13 +117,13 @@ def state_time(tg, ts, pg, t, sample_time):  # type: ignore[no-untyped-def]
     return sample_instant(t, sample_time)
 
 
-@njit
+@njit(counted=False)
 def _whole(value, period):  # type: ignore[no-untyped-def]
     steps = round(value / period)
     return steps, abs(steps * period - value) <= 1e-9
 
 
-@njit
+@njit(counted=False)
 def predict_stage(tg, ts, pg, ps, commands, theta_m, dtheta_m, theta_l, dtheta_l, applied,  # type: ignore[no-untyped-def]
                   t, sample_time, dt, out):
     """The delay predictor at time ``t`` [s] on a sample taken at ``sample_time`` (NaN or
@@ -164,7 +164,7 @@ def predict_stage(tg, ts, pg, ps, commands, theta_m, dtheta_m, theta_l, dtheta_l
     for _ in range(min(between - 1, max_steps)):
         # Periods without a call (a skipped cycle, a missed one): the drive held the last
         # command through them, so the history gets it once per period.
-        push_command(commands, commands[0].copy())
+        push_command(commands, commands[0])  # the shift leaves row 0 as it was: no copy
     for i in range(pg.shape[1]):
         pg[_G.delay_steps, i] = steps
         pg[_G.sample_steps, i] = between
@@ -179,17 +179,18 @@ def predict_stage(tg, ts, pg, ps, commands, theta_m, dtheta_m, theta_l, dtheta_l
     return steps
 
 
-@njit
+@njit(counted=False)
 def filter_gain(bandwidth, dt):  # type: ignore[no-untyped-def]
     """L = 1 − e^{−ω_f h} of the angle filter at the period ``dt``."""
     return 1.0 - math.exp(-bandwidth * dt)
 
 
-@njit
-def filter_stage(tg, ts, fg, fs, theta_l, dtheta_l, theta_m, dtheta_m, t, dt, out):  # type: ignore[no-untyped-def]
+@njit(counted=False)
+def filter_stage(tg, ts, fg, fs, theta_l, dtheta_l, theta_m, dtheta_m, t, dt, work):  # type: ignore[no-untyped-def]
     """The angle filters of θ_l and θ_m (channels: every joint's θ_l, then θ_m) at time ``t``
     [s] for a period ``dt``, over the time that really passed where cycles were missed; the
-    gains ``fg`` follow the period.  Writes θ̂_l, θ̂_m into ``out`` (2n)."""
+    gains ``fg`` follow the period.  Writes θ̂_l, θ̂_m into the ``estimate`` row of ``work``
+    (rows :data:`FILTER_WORK`, 2n columns; its other rows are overwritten: no allocation)."""
     n = theta_l.shape[0]
     last = ts[TS.filter_time, 0]
     for i in range(ts.shape[1]):
@@ -203,15 +204,13 @@ def filter_stage(tg, ts, fg, fs, theta_l, dtheta_l, theta_m, dtheta_m, t, dt, ou
             fg[_FG.gain, n + i] = gain if tg[TG.filter_motor, 0] != 0.0 else 1.0
         for i in range(ts.shape[1]):
             ts[TS.filter_dt, i] = dt
-    angles = np.empty(2 * n)
-    rates = np.empty(2 * n)
     for i in range(n):
-        angles[i], angles[n + i] = theta_l[i], theta_m[i]
-        rates[i], rates[n + i] = dtheta_l[i], dtheta_m[i]
-    position_filter(fg, fs, angles, rates, dt, out)
+        work[_FW.angle, i], work[_FW.angle, n + i] = theta_l[i], theta_m[i]
+        work[_FW.rate, i], work[_FW.rate, n + i] = dtheta_l[i], dtheta_m[i]
+    position_filter(fg, fs, work[_FW.angle], work[_FW.rate], dt, work[_FW.estimate])
 
 
-@njit
+@njit(counted=False)
 def balance_stage(tg, ts, theta_l, dtheta_l, theta_m, t, ref_theta, ref_dtheta):  # type: ignore[no-untyped-def]
     """The start at the admittance's balance: on the trainer's first sample ever, the
     impedance (6) is offset by δ_0 = (K_sΔθ(0) − τ_r(0))/K_a (zero where it is not finite), which
@@ -241,10 +240,11 @@ def balance_stage(tg, ts, theta_l, dtheta_l, theta_m, t, ref_theta, ref_dtheta):
         ref_dtheta[i] = ref_dtheta[i] + dw * ts[TS.offset, i]
 
 
-@njit
-def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta, r1, r2,  # type: ignore[no-untyped-def]
+@njit(counted=False)
+def trainer_step(tg, ts, pg, ps, commands, fg, fs, fw, predicted, inner, p, s, zeta, r1, r2,  # type: ignore[no-untyped-def]
                  scratch, io, t, dt):
-    """The hardware trainer for every joint (column) of ``io``: predictor → angle filters →
+    """The hardware trainer for every joint (column) of ``io`` (``fw``: the angle filters'
+    work rows, :data:`FILTER_WORK`; nothing is allocated): predictor → angle filters →
     balance → UPPAC (:func:`~sulpes.controllers.uppac.uppac_step` on the scratch I/O ``inner``
     with its gains ``p``, state ``s``, weights ``zeta``, RBF layouts ``r1``, ``r2`` and
     ``scratch``) →
@@ -275,12 +275,11 @@ def trainer_step(tg, ts, pg, ps, commands, fg, fs, predicted, inner, p, s, zeta,
             if steps:
                 inner[APPLIED, i] = predicted[_P.applied_torque, i]
     if tg[TG.filter, 0] != 0.0:
-        out = np.empty(2 * n)
         filter_stage(tg, ts, fg, fs, inner[THETA_L], inner[DTHETA_L], inner[THETA_M],
-                     inner[DTHETA_M], t, dt, out)
+                     inner[DTHETA_M], t, dt, fw)
         for i in range(n):
-            inner[THETA_L, i] = out[i]
-            inner[THETA_M, i] = out[n + i]
+            inner[THETA_L, i] = fw[_FW.estimate, i]
+            inner[THETA_M, i] = fw[_FW.estimate, n + i]
     if tg[TG.start_time, 0] > 0.0:
         balance_stage(tg, ts, inner[THETA_L], inner[DTHETA_L], inner[THETA_M], t,
                       inner[THETA_D], inner[DTHETA_D])

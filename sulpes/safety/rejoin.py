@@ -73,10 +73,12 @@ STATE = Layout("rejoin state", "armed", "ran", "active", "start", "length", "rej
 run, whether a rejoin is under way, its start t₀ and length T [s], and the times, speed and
 range margin it was built with."""
 JOINTS = Layout("rejoin joints", "offset", "rate", "accel", "stiffness", "theta_d", "dtheta_d",
-                "ddtheta_d", "lower", "upper", "lower_zone", "upper_zone")
+                "ddtheta_d", "lower", "upper", "lower_zone", "upper_zone", "shift", "shift_rate",
+                "shift_accel")
 """The rejoin's rows per joint: δ₀, δ̇₀, δ̈₀, the controller's K_a, the task's reference of the
-current sample (put back after the controller ran), the range of motion [rad] (±inf: none), and
-where the current rejoin's soft limit begins below and above (:func:`soft_limit`)."""
+current sample (put back after the controller ran), the range of motion [rad] (±inf: none),
+where the current rejoin's soft limit begins below and above (:func:`soft_limit`), and the
+current sample's δ, δ̇, δ̈ (:func:`rejoin_offset`, written by :func:`rejoin_enter`)."""
 RANGE_MARGIN = 0.1
 """Width of the band inside each end of the range of motion in which a rejoining reference is
 bent towards the end instead of crossing it [rad] [ASSUMED] (:class:`Rejoin`)."""
@@ -188,7 +190,7 @@ def rejoin_enter(st, jt, io, t):  # type: ignore[no-untyped-def]
     st[_S.ran] = 1.0
     if st[_S.active] == 0.0:
         return False
-    shift = np.empty((3, n))
+    shift = jt[_J.shift:_J.shift_accel + 1]  # this sample's δ, δ̇, δ̈ (no allocation)
     if not rejoin_offset(st, jt, t, shift):  # the rejoin is over
         return False
     for j in range(n):

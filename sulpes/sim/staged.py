@@ -66,7 +66,7 @@ from sulpes.signals import (
     THETA_L,
     THETA_M,
 )
-from sulpes.sim.runner import aba_columns, integrate, kernel_copy
+from sulpes.sim.runner import aba_columns, counted, integrate, kernel_copy
 from sulpes.sim.ticks import LOG, actuate, sense
 
 __all__ = ["DONE", "EVENTS", "REFUSED", "DRAWS", "STATUS", "StagedCycle", "cycle_choice",
@@ -233,9 +233,11 @@ def staged_run_for(kernel: Any) -> Any:
     stages and returns the sample it stopped before (its ``reason`` says why: :data:`DONE`,
     :data:`EVENTS`, :data:`REFUSED`, :data:`DRAWS`).  Cached on disk as
     :func:`~sulpes.sim.runner.run_for` is: for a kernel of this package, named by the stamp of
-    its module."""
+    its module; without numba's reference counting where the kernel is compiled so
+    (:func:`~sulpes.sim.runner.counted`), which every stage of the cycle allows (none
+    allocates)."""
     if kernel not in _RUNS:
-        _RUNS[kernel] = kernel_copy(_staged, kernel, "_staged")
+        _RUNS[kernel] = kernel_copy(_staged, kernel, "_staged", counted=counted(kernel))
     return _RUNS[kernel]
 
 
