@@ -127,7 +127,7 @@ def parts(kernel: Any, a: dict[str, Any], samples: int, repeats: int) -> dict[st
     sa_w, sa_io, sa_log, sa_ring = fresh("w"), fresh("io"), fresh("log"), fresh("ring")
     run = run_for(kernel)
 
-    def whole() -> None:
+    def whole() -> int:
         w, io, log, accel = fresh("w"), fresh("io"), fresh("log"), fresh("accel")
         kernel_args = args_copy()
         done = 0
@@ -136,6 +136,7 @@ def parts(kernel: Any, a: dict[str, Any], samples: int, repeats: int) -> dict[st
                 a["noise"], w, a["pat"], fresh("ring"), a["lag"], io, log, a["h"], accel,
                 a["const"], a["work"], a["entry"], a["n"], a["buf"], kernel_args)
             done += block
+        return done
 
     calls = {
         "law": lambda: _law(samples, kernel, law_args, law_io, a["period"]),
@@ -149,10 +150,12 @@ def parts(kernel: Any, a: dict[str, Any], samples: int, repeats: int) -> dict[st
     }
     for call in calls.values():  # compile, and warm the caches
         call()
+    whole_samples = -(-samples // block) * block  # whole() runs whole copies of the run
     per_sample = {key: np.inf for key in calls}
     for _ in range(repeats):  # interleaved, so that a noisy moment costs every part alike
         for key, call in calls.items():
-            per_sample[key] = min(per_sample[key], 1e6 * _best(call, 1) / samples)
+            count = whole_samples if key == "whole" else samples
+            per_sample[key] = min(per_sample[key], 1e6 * _best(call, 1) / count)
     return per_sample
 
 

@@ -175,8 +175,14 @@ def njit(function: F | None = None, *, counted: bool = True) -> Any:
     for each array argument and each view it takes, and down at its exit, each an atomic
     instruction, and LLVM prunes few of those pairs across the branches of a law.  On the
     2-joint arm that came to about a fifth of a compiled run's time.  Such a function must
-    not allocate (numba refuses to compile one that does) and must not keep a view beyond
-    its call; the loop's kernels, which write into arrays they are given, qualify."""
+    not allocate, and must not keep a view beyond its call; the loop's kernels, which write
+    into arrays they are given, qualify.  numba refuses to compile one whose own code
+    allocates, and compiles a helper it calls for the first time without counting too (so an
+    allocating helper is refused there as well); but a helper already compiled with counting
+    (called from Python before, or loaded from the disk cache) is used as it is, and an array
+    it allocated would never be freed.  So every helper of the package that such a function
+    calls with arrays is compiled with ``counted=False`` itself, and a helper of your own
+    that an uncounted kernel calls should be too."""
     def compile_(f: F) -> F:
         cached = os.path.isfile(f.__code__.co_filename)
         options: dict[str, Any] = {"cache": cached}

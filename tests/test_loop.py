@@ -324,7 +324,11 @@ def test_the_compiled_run_writes_every_row_of_its_unfilled_log(arm, monkeypatch,
 
 
 def test_an_uncounted_function_that_allocates_is_refused_when_it_compiles():
+    from numba import config
     from numba.core.errors import TypingError
+
+    if config.DISABLE_JIT:
+        pytest.skip("NUMBA_DISABLE_JIT: nothing is compiled")
 
     @njit(counted=False)
     def allocates(n):  # type: ignore[no-untyped-def]

@@ -330,8 +330,9 @@ _ENTRY: list[object] = []
 def aba_entry() -> int:
     """The address of :func:`aba` as a C function of :data:`ENTRY_SIGNATURE`, for compiled
     code that calls forward dynamics through an address
-    (:func:`sulpes.model.native.forward`).  Compiled on the first call (cached on disk), so a
-    run that uses the generated C ABA never compiles this one.  0 when numba is disabled
+    (:func:`sulpes.model.native.forward` and :func:`~sulpes.model.native.forward_rows`).
+    Compiled on the first call (cached on disk), so a run that uses the generated C ABA never
+    compiles this one.  0 when numba is disabled
     (``NUMBA_DISABLE_JIT=1``: :func:`sulpes.model.native.forward` then runs :func:`aba` as
     plain Python)."""
     if getattr(_numba_config, "DISABLE_JIT", False):

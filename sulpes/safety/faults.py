@@ -169,7 +169,7 @@ _DELAYED = (THETA_L, DTHETA_L, THETA_M, DTHETA_M, TAU_S, SAMPLE_TIME)
 """The I/O rows a delay holds back: the sensors and the time they were taken."""
 
 
-@njit
+@njit(counted=False)
 def _acted(mem, f, t):  # type: ignore[no-untyped-def]
     if mem[f, _F.calls] == 0.0:
         mem[f, _F.first] = t
@@ -177,12 +177,12 @@ def _acted(mem, f, t):  # type: ignore[no-untyped-def]
     mem[f, _F.calls] += 1.0
 
 
-@njit
+@njit(counted=False)
 def _active(tab, f, t):  # type: ignore[no-untyped-def]
     return not t < tab[f, _T.low] and t < tab[f, _T.high]
 
 
-@njit
+@njit(counted=False)
 def draws_short(state, width, row):  # type: ignore[no-untyped-def]
     """Whether the block of draws ``row`` (0 uniform, 1 normal; ``width`` numbers) has fewer
     left than one sample may take (:data:`STATE`): then it is drawn anew before the sample."""
@@ -190,7 +190,7 @@ def draws_short(state, width, row):  # type: ignore[no-untyped-def]
     return state[need] != 0.0 and width - state[cursor] < state[need]
 
 
-@njit
+@njit(counted=False)
 def fault_corrupt(tab, mem, order, bounds, state, draws, ring, t, io):  # type: ignore[no-untyped-def]
     """The sensor faults and the delay at time ``t`` [s] on the measurement rows of the I/O
     array ``io`` (in place): the sample as the faulty sensors deliver it, the time it was taken
@@ -257,7 +257,7 @@ def fault_corrupt(tab, mem, order, bounds, state, draws, ring, t, io):  # type: 
                 io[_DELAYED[r], j] = ring[head, r, j]
 
 
-@njit
+@njit(counted=False)
 def fault_controller_runs(tab, mem, order, bounds, t):  # type: ignore[no-untyped-def]
     """False while a ``missed_cycles`` fault is active at ``t`` [s]."""
     runs = True
@@ -269,7 +269,7 @@ def fault_controller_runs(tab, mem, order, bounds, t):  # type: ignore[no-untype
     return runs
 
 
-@njit
+@njit(counted=False)
 def fault_actuate(tab, mem, order, bounds, t, torque):  # type: ignore[no-untyped-def]
     """What the faulty drive makes of ``torque`` [N·m] at ``t`` [s] (in place)."""
     for p in range(bounds[3], bounds[4]):
@@ -283,7 +283,7 @@ def fault_actuate(tab, mem, order, bounds, t, torque):  # type: ignore[no-untype
                 torque[j] *= tab[f, _T.magnitude]
 
 
-@njit
+@njit(counted=False)
 def fault_link_torque(tab, mem, order, bounds, t, theta, out):  # type: ignore[no-untyped-def]
     """Add the link torque [N·m] of the active ``link_torque`` and ``resist`` faults at ``t``
     [s], the links at ``theta`` [rad], to ``out`` (one arm's joints)."""

@@ -144,7 +144,7 @@ template, the channel (a row of :data:`CHANNEL_ROWS`) and a number for the reaso
 S, E, K, T = SCALARS.index, EVENT.index, KINDS.index, TEMPLATES.index
 
 
-@njit
+@njit(counted=False)
 def _clip(x, low, high):  # type: ignore[no-untyped-def]
     """``np.clip`` of one float: NaN stays NaN, ``high`` wins over ``low``."""
     if x != x:
@@ -155,7 +155,7 @@ def _clip(x, low, high):  # type: ignore[no-untyped-def]
     return y if y < high else high
 
 
-@njit
+@njit(counted=False)
 def _emit(sc, ev, kind, joint, template, channel, number):  # type: ignore[no-untyped-def]
     r = int(sc[S.events])
     if r < ev.shape[0]:
@@ -167,7 +167,7 @@ def _emit(sc, ev, kind, joint, template, channel, number):  # type: ignore[no-un
     sc[S.events] = r + 1
 
 
-@njit
+@njit(counted=False)
 def _stop(sc, rep, ev, kind, joint, template, channel, number):  # type: ignore[no-untyped-def]
     """A protective stop for ``kind`` on ``joint`` (−1: none), reported once per stop."""
     if sc[S.state] != NORMAL and rep[kind, joint + 1] != 0.0:
@@ -179,7 +179,7 @@ def _stop(sc, rep, ev, kind, joint, template, channel, number):  # type: ignore[
         _emit(sc, ev, K.stop, joint, T.stop, channel, kind)
 
 
-@njit
+@njit(counted=False)
 def _in_a_row(mem, row, j, beyond, cycles):  # type: ignore[no-untyped-def]
     """A monitored limit's time to react: count in ``mem[row, j]`` the cycles in a row that
     ``beyond`` holds (a cycle within the bound starts it again); True when the count reaches

@@ -27,7 +27,7 @@ __all__: list[str] = []
 L, M, K, T = LIMITS.index, MEMORY.index, KINDS.index, TEMPLATES.index
 
 
-@njit
+@njit(counted=False)
 def _monitor_controller(g, mem, sc, rep, ev, torque, assist, has_assist, spring):  # type: ignore[no-untyped-def]
     """The monitors on the controller's own output, before any shaping: its command beyond
     ``command_factor`` × the limit, and the felt spring torque away from its τ_r."""
@@ -51,7 +51,7 @@ def _monitor_controller(g, mem, sc, rep, ev, torque, assist, has_assist, spring)
 
 
 
-@njit
+@njit(counted=False)
 def _windup(g, mem, sc, rep, ev, j, torque, o, limit):  # type: ignore[no-untyped-def]
     """Wind-up on joint ``j``: the controller's command ``torque[j]`` that the supervisor clips
     to ``o`` (its limit ``limit``) and that keeps growing."""

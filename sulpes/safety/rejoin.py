@@ -85,7 +85,7 @@ bent towards the end instead of crossing it [rad] [ASSUMED] (:class:`Rejoin`).""
 _S, _J = STATE.index, JOINTS.index
 
 
-@njit
+@njit(counted=False)
 def rejoin_offset(st, jt, t, out):  # type: ignore[no-untyped-def]
     """δ, δ̇, δ̈ at ``t`` [s] into the rows of ``out`` (shape (3, n)); False (and the rejoin
     over) outside a rejoin.  ``st``/``jt``: :data:`STATE`, :data:`JOINTS`."""
@@ -123,7 +123,7 @@ def rejoin_offset(st, jt, t, out):  # type: ignore[no-untyped-def]
     return True
 
 
-@njit
+@njit(counted=False)
 def soft_limit(r, dr, ddr, begin, end):  # type: ignore[no-untyped-def]
     """A reference (value ``r``, rate ``dr``, acceleration ``ddr``) bent smoothly towards
     ``end`` beyond ``begin`` instead of crossing it: r' = end − s·exp(−(r − begin)/s), s = end −
@@ -137,7 +137,7 @@ def soft_limit(r, dr, ddr, begin, end):  # type: ignore[no-untyped-def]
     return end - s * e, e * dr, e * (ddr - dr * dr / s)
 
 
-@njit
+@njit(counted=False)
 def rejoin_gap(offset, rate, match_time):  # type: ignore[no-untyped-def]
     """The gap a rejoin closes on one joint [rad]: its position gap δ₀ (``offset``) and what
     taking up its velocity gap δ̇₀ (``rate``) over ``match_time`` adds, |δ₀ + m(∞)| with
@@ -145,7 +145,7 @@ def rejoin_gap(offset, rate, match_time):  # type: ignore[no-untyped-def]
     return abs(offset + 0.5 * match_time * rate)
 
 
-@njit
+@njit(counted=False)
 def rejoin_length(rejoin_time, rejoin_speed, gap):  # type: ignore[no-untyped-def]
     """How long a rejoin over ``gap`` [rad] (the largest of the joints') lasts [s]: at least
     ``rejoin_time``, and never faster than ``rejoin_speed`` [rad/s] at the quintic's peak
@@ -153,7 +153,7 @@ def rejoin_length(rejoin_time, rejoin_speed, gap):  # type: ignore[no-untyped-de
     return max(rejoin_time, 1.875 * gap / rejoin_speed)
 
 
-@njit
+@njit(counted=False)
 def rejoin_enter(st, jt, io, t):  # type: ignore[no-untyped-def]
     """Before the controller's sample at ``t`` [s]: start the rejoin if a restart armed it
     (from the checked measurement and the task's reference in ``io``), and while it runs put
@@ -207,7 +207,7 @@ def rejoin_enter(st, jt, io, t):  # type: ignore[no-untyped-def]
     return True
 
 
-@njit
+@njit(counted=False)
 def rejoin_leave(jt, io):  # type: ignore[no-untyped-def]
     """After the controller's sample: the task's reference back into ``io`` (the log keeps
     it)."""

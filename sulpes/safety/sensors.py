@@ -44,7 +44,7 @@ L, M, S = LIMITS.index, MEMORY.index, SCALARS.index
 C, K, T = CHANNEL_ROWS.index, KINDS.index, TEMPLATES.index
 
 
-@njit
+@njit(counted=False)
 def _check_position(g, mem, sc, rep, ev, ch, value, velocity, dt, out):  # type: ignore[no-untyped-def]
     # ``ch``: a position channel, whose row in CHANNEL_ROWS is its row in POSITION_ROWS too.
     n = value.shape[0]
@@ -105,7 +105,7 @@ def _check_position(g, mem, sc, rep, ev, ch, value, velocity, dt, out):  # type:
         out[j] = o
 
 
-@njit
+@njit(counted=False)
 def _check_velocity(g, mem, sc, rep, ev, ch, value, out):  # type: ignore[no-untyped-def]
     n = value.shape[0]
     has_last = S.has_last.start + ch
@@ -138,7 +138,7 @@ def _check_velocity(g, mem, sc, rep, ev, ch, value, out):  # type: ignore[no-unt
         out[j] = o
 
 
-@njit
+@njit(counted=False)
 def _check_spring(g, mem, sc, rep, ev, value, out):  # type: ignore[no-untyped-def]
     ch = C.spring_torque
     has_last = S.has_last.start + ch
@@ -163,7 +163,7 @@ def _check_spring(g, mem, sc, rep, ev, value, out):  # type: ignore[no-untyped-d
     sc[has_last] = 1.0
 
 
-@njit
+@njit(counted=False)
 def _monitor(g, mem, sc, rep, ev, theta_l, dtheta_l, spring, dt):  # type: ignore[no-untyped-def]
     n = theta_l.shape[0]
     margin = g[L.range_margin, 0]
@@ -221,7 +221,7 @@ def _monitor(g, mem, sc, rep, ev, theta_l, dtheta_l, spring, dt):  # type: ignor
     sc[S.spring_head] = (head + 1) % SPRING_SLOTS
 
 
-@njit
+@njit(counted=False)
 def _freeze(g, mem, sc, rep, ev, ch, raw, spring, t):  # type: ignore[no-untyped-def]
     # ``ch``: a position channel, whose row in CHANNEL_ROWS is its row in POSITION_ROWS too.
     n = raw.shape[0]
@@ -245,7 +245,7 @@ def _freeze(g, mem, sc, rep, ev, ch, raw, spring, t):  # type: ignore[no-untyped
             mem[unchanged, j] = t  # report once per window
 
 
-@njit
+@njit(counted=False)
 def supervisor_check(g, mem, sc, rep, ev, theta_m, theta_l, dtheta_m, dtheta_l, spring, t,  # type: ignore[no-untyped-def]
                      dt, out):
     """One plausibility check and monitor pass (``Supervisor.check``): the raw channels in,

@@ -58,7 +58,7 @@ _UNCHANGED_MOTOR = M.unchanged.start + C.theta_motor
 CHANNEL_ROWS is its row in POSITION_ROWS)."""
 
 
-@njit
+@njit(counted=False)
 def supervisor_command(g, mem, sc, rep, ev, torque, has_torque, assist, has_assist, spring,  # type: ignore[no-untyped-def]
                        theta_m, dtheta_m, dtheta_l, t, dt, out):
     """One command shaping (``Supervisor.command``): ``torque`` (ignored unless

@@ -10,9 +10,11 @@ report), so a 20 s run at 0.1 ms makes about a hundred crossings from Python ins
 a million.
 
 The arithmetic is the loop's own: the same :func:`~sulpes.model.plant.rk4_stage`, the same tick, in
-the same order; only ``pin.aba`` is replaced by :func:`~sulpes.model.native.forward`, which agrees
-with
-it to :data:`~sulpes.model.dynamics.AGREEMENT` (checked when the robot's dynamics are built).
+the same order; only ``pin.aba`` is replaced by :func:`~sulpes.model.native.forward_rows`, which
+agrees with it to :data:`~sulpes.model.dynamics.AGREEMENT` (checked when the robot's dynamics are
+built).  A run of a kernel compiled with ``sulpes.jit.njit(counted=False)`` (the paper's laws,
+the trainer) is compiled without numba's reference counting, as its stages are
+(:func:`counted`).
 """
 
 from __future__ import annotations

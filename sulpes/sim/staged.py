@@ -87,7 +87,7 @@ _WANTED, _SENT, _DRIVE, _EXTRA = range(_CHANNELS.size, _CHANNELS.size + 4)
 _DRIVE_COMMAND = LOG.index.drive_command
 
 
-@njit
+@njit(counted=False)
 def integrate_with_link(substeps, j, h, w, pat, accel, const, work, entry, n, buf, step0, tab,  # type: ignore[no-untyped-def]
                         mem, order, bounds, extra):
     """:func:`~sulpes.sim.runner.integrate` with the link torque of the injector's
