@@ -253,12 +253,8 @@ def _spring_p_allocating(p, s, io, t, dt):  # the same law, through a temporary 
 
 
 @njit(counted=False)
-def _spring_p_uncounted(p, s, io, t, dt):  # the same law, compiled without reference counts
-    for i in range(io.shape[1]):
-        io[MOTOR_TORQUE, i] = io[TAU_S, i] + p[0, i] * (io[THETA_D, i] - io[THETA_L, i])
-        io[ASSIST_TORQUE, i] = math.nan
-        s[0, i] += 1.0
-        io[IO_ROWS, i] = s[0, i]
+def _spring_p_uncounted(p, s, io, t, dt):  # the same law, in a kernel compiled uncounted
+    _spring_p_step(p, s, io, t, dt)
 
 
 def test_a_kernel_that_allocates_runs_and_an_uncounted_one_runs_uncounted(arm):
