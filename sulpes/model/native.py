@@ -114,14 +114,20 @@ def call_native(entry, const, work, q, v, tau, out):  # type: ignore[no-untyped-
                        const.shape[0])
 
 
+def _entry_function(builder: Any, address: Any) -> Any:
+    """The C function of :data:`~sulpes.model.featherstone.ENTRY_SIGNATURE` at ``address`` (an
+    LLVM integer), for an intrinsic to call."""
+    pointer = ir.DoubleType().as_pointer()
+    return builder.inttoptr(address, ir.FunctionType(
+        ir.VoidType(), [pointer] * 6 + [ir.IntType(64)]).as_pointer())
+
+
 @intrinsic
 def _call(typingctx, entry, const, work, q, v, tau, out):  # type: ignore[no-untyped-def]
     sig = types.void(entry, const, work, q, v, tau, out)
 
     def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        pointer = ir.DoubleType().as_pointer()
-        function = builder.inttoptr(args[0], ir.FunctionType(
-            ir.VoidType(), [pointer] * 6 + [ir.IntType(64)]).as_pointer())
+        function = _entry_function(builder, args[0])
         arrays = [context.make_array(kind)(context, builder, value)
                   for kind, value in zip(signature.args[1:], args[1:], strict=True)]
         rows = builder.extract_value(arrays[0].shape, 0)
@@ -150,9 +156,7 @@ def _call_rows(typingctx, entry, const, work, rows):  # type: ignore[no-untyped-
     sig = types.void(entry, const, work, rows)
 
     def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        pointer = ir.DoubleType().as_pointer()
-        function = builder.inttoptr(args[0], ir.FunctionType(
-            ir.VoidType(), [pointer] * 6 + [ir.IntType(64)]).as_pointer())
+        function = _entry_function(builder, args[0])
         const_, work_, rows_ = (context.make_array(kind)(context, builder, value)
                                 for kind, value in zip(signature.args[1:], args[1:],
                                                        strict=True))

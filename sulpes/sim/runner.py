@@ -114,7 +114,7 @@ def run_for(kernel: Any) -> Any:
     controller) gets one compiled once per process.
     """
     if kernel not in _RUNS:
-        _RUNS[kernel] = kernel_copy(_run, kernel, "_run", counted=counted(kernel))
+        _RUNS[kernel] = kernel_copy(_run, kernel, "_run")
     return _RUNS[kernel]
 
 
@@ -127,7 +127,7 @@ def counted(kernel: Any) -> bool:
     return bool(options.get("_nrt", True))
 
 
-def kernel_copy(body: Any, kernel: Any, prefix: str, *, counted: bool = True) -> Any:
+def kernel_copy(body: Any, kernel: Any, prefix: str) -> Any:
     """A compiled copy of ``body`` (a function that calls the global ``_KERNEL``) whose
     ``_KERNEL`` is ``kernel``: the compiled runs of :func:`run_for` and
     :func:`sulpes.sim.staged.staged_run_for`.
@@ -136,9 +136,9 @@ def kernel_copy(body: Any, kernel: Any, prefix: str, *, counted: bool = True) ->
     every kernel, named ``prefix`` and the stamp of the kernel's module
     (:func:`sulpes.jit.module_stamp`; the copy carries the kernel's code), so that a changed
     law is never loaded stale; any other (a user's compiled controller) gets one compiled once
-    per process.  ``counted=False`` compiles it without numba's reference counting (see
-    :func:`sulpes.jit.njit`): only for a body whose every callee, the kernel included,
-    allocates nothing.
+    per process.  The copy is compiled without numba's reference counting where the kernel
+    is (:func:`counted`; see :func:`sulpes.jit.njit`), so ``body``'s other callees must
+    allocate nothing.
     """
     func = getattr(kernel, "py_func", kernel)
     module = sys.modules.get(getattr(func, "__module__", None) or "", None)
@@ -148,7 +148,7 @@ def kernel_copy(body: Any, kernel: Any, prefix: str, *, counted: bool = True) ->
     name = (f"{prefix}_of_{func.__module__.replace('.', '_')}_{func.__name__}_"
             f"{module_stamp(func.__code__.co_filename)[:12]}") if cached else prefix
     options: dict[str, Any] = {"cache": cached}
-    if not counted:
+    if not counted(kernel):
         options["_nrt"] = False
         name += "_uncounted"
     copy = types.FunctionType(body.__code__, {**body.__globals__, "_KERNEL": kernel}, name)

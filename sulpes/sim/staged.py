@@ -66,7 +66,7 @@ from sulpes.signals import (
     THETA_L,
     THETA_M,
 )
-from sulpes.sim.runner import aba_columns, counted, integrate, kernel_copy
+from sulpes.sim.runner import aba_columns, integrate, kernel_copy
 from sulpes.sim.ticks import LOG, actuate, sense
 
 __all__ = ["DONE", "EVENTS", "REFUSED", "DRAWS", "STATUS", "StagedCycle", "cycle_choice",
@@ -237,7 +237,7 @@ def staged_run_for(kernel: Any) -> Any:
     (:func:`~sulpes.sim.runner.counted`), which every stage of the cycle allows (none
     allocates)."""
     if kernel not in _RUNS:
-        _RUNS[kernel] = kernel_copy(_staged, kernel, "_staged", counted=counted(kernel))
+        _RUNS[kernel] = kernel_copy(_staged, kernel, "_staged")
     return _RUNS[kernel]
 
 
